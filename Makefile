@@ -1,0 +1,42 @@
+# PIP ROS 2: the two commands are `make demo` and `make test` (both run `make setup` first).
+#
+#   make setup   create/update .venv (Python 3.11): pinned wheels, pip_msgs (cmake), editable packages, ament layout
+#   make test    setup, then pytest over test/
+#   make demo    setup, then the demo (three nodes as processes + a synthetic IMU stream)
+#   make bench   setup, then pip-bench (when it exists)
+#   make clean   remove .venv, build/ and caches
+#
+# To use the environment in a shell afterwards:  source .venv/bin/activate
+# (the activate script also exports AMENT_PREFIX_PATH=$PWD/.venv so ROS lookups find pip_msgs and our packages)
+
+PYTHON ?= python3.11
+VENV   := .venv
+VPY    := $(VENV)/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: setup test demo bench clean help
+
+help:
+	@sed -n '2,11p' Makefile | sed 's/^# \{0,1\}//'
+
+setup:
+	@$(PYTHON) tools/bootstrap.py --venv $(VENV) --python $(PYTHON)
+	@echo "[setup] to use it in your shell: source $(VENV)/bin/activate   (sets AMENT_PREFIX_PATH=$(CURDIR)/$(VENV))"
+
+test: setup
+	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VPY) -m pytest test -rs -p no:cacheprovider $(PYTEST_ARGS)
+
+demo: setup
+	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-demo
+
+bench: setup
+	@if [ -f pip_bringup_scripts/pip_bringup_scripts/bench.py ]; then \
+		AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-bench; \
+	else \
+		echo "[bench] pip_bringup_scripts.bench is not written yet: nothing to run"; \
+	fi
+
+clean:
+	rm -rf $(VENV) build demo_output .pytest_cache .hypothesis
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +
+	find . -name '*.egg-info' -type d -prune -exec rm -rf {} +

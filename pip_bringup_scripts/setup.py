@@ -1,0 +1,38 @@
+"""ament_python package pip_bringup_scripts (see package.xml)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "pip_bringup_scripts"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
+        (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/config", glob("config/*.yaml")),
+        (f"share/{package_name}/launch", glob("launch/*.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="PIP ROS 2 maintainers",
+    maintainer_email="pip-ros2@example.org",
+    description="Converters, replay/record, pipeline runner, evaluation, benchmarks and demo of the PIP ROS 2 suite.",
+    license="BSD-3-Clause",
+    extras_require={"test": ["pytest"]},
+    entry_points={
+        "console_scripts": [
+            "pip-convert = pip_bringup_scripts.convert:main",
+            "pip-replay = pip_bringup_scripts.replay:main",
+            "pip-record = pip_bringup_scripts.record:main",
+            "pip-pipeline = pip_bringup_scripts.pipeline:main",
+            "pip-process = pip_bringup_scripts.process:main",
+            "pip-evaluate = pip_bringup_scripts.evaluate:main",
+            "pip-bench = pip_bringup_scripts.bench:main",
+            "pip-demo = pip_bringup_scripts.demo:main",
+        ],
+    },
+)

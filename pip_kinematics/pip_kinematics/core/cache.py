@@ -1,0 +1,580 @@
+"""The training dataset cache: every mocap take converted once to virtual IMUs + labels, reused by training and
+evaluation (``pip-build-cache``).
+
+Format (version 1)
+------------------
+A directory::
+
+    <cache>/index.json                 the index (below)
+    <cache>/<source>/<stem>.npz        one archive per take, e.g. cmu_bvh/07_10.npz, cmu_amc/14_27.npz
+
+``index.json`` (UTF-8 JSON object):
+
+* ``format`` = ``"pip_ros2.dataset_cache"``, ``version`` = 1, ``created`` (ISO 8601 UTC);
+* ``skeleton_height_m`` (every take is retargeted to ``Skeleton(height_m)``), ``fps`` (60.0);
+* ``synthesis``: ``acc_n`` (4), ``contact_threshold_m`` (0.008 per 60 Hz frame), ``imu_joints``,
+  ``imu_mount_offsets`` (6 x 3, m, bone frames);
+* ``arrays``: for each array name its per-frame shape (the full shape is (frames, ...)), all ``float32``;
+* ``data_root``: absolute path of the source data when built;
+* ``takes``: list of ``{id, name, source, file, asf, description, activity, split, frames, seconds, npz,
+  source_bytes, source_mtime_ns}``: ``id`` = ``"<source>/<stem>"``; ``file``/``asf`` relative to ``data_root``;
+  ``activity`` a class in ``ACTIVITY_CLASSES``; ``split`` "train" or "test"; ``npz`` relative to the cache;
+* ``failed``: list of ``{file, error}`` for takes that could not be converted (reported, not fatal).
+
+Each ``.npz`` is written with :func:`numpy.savez` (uncompressed, no pickles; read with ``allow_pickle=False``) and
+holds exactly these float32 arrays, N = frames, world = REP 103 (x forward, y left, z up, m, s), 60 Hz:
+
+=====================  ===============  ============================================================================
+``orientation``        (N, 6, 3, 3)     virtual IMU bone orientations R_MB, sites in IMU_SITES order (root last)
+``free_acceleration``  (N, 6, 3)        world free acceleration of the mount points, gravity removed, m/s^2 (n = 4)
+``local_rot``          (N, 24, 3, 3)    local joint rotations (root: relative to world), SMPL joint order
+``root_translation``   (N, 3)           world pelvis position, m (floor z = 0)
+``leaf_pos``           (N, 5, 3)        LEAF_JOINTS positions, root-relative, in the root frame, m
+``full_pos``           (N, 23, 3)       joints 1..23, root-relative, in the root frame, m
+``reduced_6d``         (N, 15, 6)       6D of R_root^T R_global(j), j in REDUCED_JOINTS
+``velocity``           (N, 24, 3)       joint velocities in the root frame, m/s (not divided by vel_scale)
+``contact``            (N, 2)           foot contact labels (left, right), 1.0 = contact
+=====================  ===============  ============================================================================
+
+The formulas are those of :mod:`pip_kinematics.core.synthesis`. No noise is baked in: training adds its own.
+
+Split: the ``split`` column of ``MANIFEST_extra.tsv`` where a take is listed, else the README's test list
+(``README_TEST_TAKES``), else train. Activity classes: the README's classes for test takes; for the others a
+keyword rule on the manifest description (``activity_class``), or a table for the ``cmu_bvh`` takes
+(``CMU_BVH_CLASSES``, from the CMU index; best effort, used for reporting counts only).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import fnmatch
+import json
+import os
+import sys
+import tempfile
+import zipfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from .datasets.motion import FPS, MotionSequence
+from .skeleton import IMU_JOINTS, Skeleton
+from .synthesis import ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, make_labels, synthesize_imu
+
+__all__ = [
+    "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
+    "TakeSource", "CachedTake", "BuildReport", "discover_takes", "activity_class", "take_arrays", "write_take",
+    "read_take", "read_index", "build_cache", "load_cache", "summarize", "main",
+]
+
+CACHE_FORMAT = "pip_ros2.dataset_cache"
+CACHE_VERSION = 1
+INDEX_NAME = "index.json"
+MANIFEST_NAME = "MANIFEST_extra.tsv"
+MIN_FRAMES = 13  # PIP discards sequences of <= 12 frames
+
+#: Per-frame shape of each array of a take archive (all float32).
+ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
+    "orientation": (6, 3, 3), "free_acceleration": (6, 3), "local_rot": (24, 3, 3), "root_translation": (3,),
+    "leaf_pos": (5, 3), "full_pos": (23, 3), "reduced_6d": (15, 6), "velocity": (24, 3), "contact": (2,),
+}
+
+ACTIVITY_CLASSES = ("walk", "run", "jump", "turn", "sit_stand", "stairs", "playground", "dance", "other")
+
+#: The README's test takes with their classes, by (source folder, stem).
+README_TEST_TAKES: dict[tuple[str, str], str] = {
+    **{("cmu_bvh", s): "walk" for s in ("07_09", "07_10", "07_11", "02_01")},
+    ("cmu_amc", "35_05"): "walk", ("cmu_amc", "39_03"): "walk",
+    ("cmu_bvh", "09_08"): "run", ("cmu_bvh", "09_09"): "run", ("cmu_amc", "127_12"): "run",
+    ("cmu_bvh", "13_39"): "jump", ("cmu_bvh", "13_40"): "jump",
+    ("cmu_amc", "16_17"): "turn", ("cmu_amc", "16_19"): "turn", ("cmu_bvh_31joint", "06_11"): "turn",
+    ("cmu_amc", "14_27"): "sit_stand", ("cmu_amc", "14_21"): "stairs", ("cmu_bvh_31joint", "01_07"): "playground",
+    **{("cmu_bvh", s): "dance" for s in ("dance_salsa_10", "dance_martial_09", "dance_indian_14")},
+}
+
+#: Classes of the cmu_bvh takes (not in the manifest), by CMU subject or by stem (stem wins). Best effort.
+CMU_BVH_CLASSES: dict[str, str] = {
+    "02": "walk", "02_03": "run", "02_04": "jump", "03": "walk", "05": "walk", "06": "walk", "07": "walk",
+    "09": "run", "10": "walk", "12": "walk", "13": "jump", "14": "other",
+}
+
+# keyword rules on a manifest description, first match wins
+_RULES: tuple[tuple[tuple[str, ...], str], ...] = (
+    (("dance",), "dance"), (("playground",), "playground"), (("sit ", "sit,", "stand up"), "sit_stand"),
+    (("steps", "stair"), "stairs"), (("jumping jacks",), "other"), (("turn",), "turn"),
+    (("jump", "hop", "leap"), "jump"), (("run", "jog"), "run"), (("walk",), "walk"),
+)
+
+
+class CacheError(ValueError):
+    """A cache directory, index or take archive is missing, malformed or inconsistent (message names the file)."""
+
+
+def activity_class(source: str, stem: str, description: str = "") -> str:
+    """Activity class of a take for per-class counts and metrics (see the module docstring)."""
+    if (source, stem) in README_TEST_TAKES:
+        return README_TEST_TAKES[(source, stem)]
+    text = description.lower()
+    if text:
+        for words, cls in _RULES:
+            if any(w in text + " " for w in words):
+                return cls
+        return "other"
+    if stem.startswith("dance"):
+        return "dance"
+    if source == "cmu_bvh":
+        return CMU_BVH_CLASSES.get(stem, CMU_BVH_CLASSES.get(stem.split("_")[0], "other"))
+    return "other"
+
+
+# --- discovery ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TakeSource:
+    """One source take: ``path`` (absolute), ``rel`` (relative to the data root, posix), ``source`` (top folder),
+    ``stem``, ``asf`` (absolute path of the ASF skeleton for AMC, else None), ``description``, ``activity``,
+    ``split``."""
+
+    path: str
+    rel: str
+    source: str
+    stem: str
+    asf: str | None
+    description: str
+    activity: str
+    split: str
+
+    @property
+    def id(self) -> str:
+        return f"{self.source}/{self.stem}"
+
+
+def _stem(name: str) -> str:
+    for ext in (".bvh.gz", ".amc.gz", ".bvh", ".amc"):
+        if name.lower().endswith(ext):
+            return name[: -len(ext)]
+    return name
+
+
+def _read_manifest(root: Path) -> dict[str, tuple[str, str]]:
+    """rel path -> (description, split) from MANIFEST_extra.tsv (empty if absent)."""
+    path = root / MANIFEST_NAME
+    out: dict[str, tuple[str, str]] = {}
+    if not path.is_file():
+        return out
+    lines = path.read_text(encoding="utf-8").splitlines()
+    header = lines[0].split("\t") if lines else []
+    try:
+        i_path, i_act, i_split = header.index("path"), header.index("activity"), header.index("split")
+    except ValueError:
+        raise CacheError(f"{path}: header must have path, activity and split columns, got {header}") from None
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cols = line.split("\t")
+        if len(cols) <= max(i_path, i_act, i_split):
+            raise CacheError(f"{path}:{n}: expected {len(header)} tab-separated columns")
+        split = cols[i_split].strip()
+        if split not in ("train", "test"):
+            raise CacheError(f"{path}:{n}: split must be train or test, got {split!r}")
+        out[cols[i_path].strip()] = (cols[i_act].strip(), split)
+    return out
+
+
+def _find_asf(amc: Path, stem: str) -> Path | None:
+    cands = sorted(p for p in amc.parent.iterdir() if p.name.lower().endswith((".asf", ".asf.gz")))
+    if len(cands) == 1:
+        return cands[0]
+    subject = stem.split("_")[0]
+    for p in cands:
+        if p.name.split(".")[0] == subject:
+            return p
+    return None
+
+
+def discover_takes(data_root: str | os.PathLike) -> list[TakeSource]:
+    """Every BVH/AMC take (plain or .gz) under ``data_root``, sorted, with its split and activity class."""
+    root = Path(data_root).resolve()
+    if not root.is_dir():
+        raise CacheError(f"{root}: data root is not a directory")
+    manifest = _read_manifest(root)
+    takes = []
+    for p in sorted(root.rglob("*")):
+        name = p.name.lower()
+        if not p.is_file() or not name.endswith((".bvh", ".bvh.gz", ".amc", ".amc.gz")):
+            continue
+        rel = p.relative_to(root).as_posix()
+        source = rel.split("/")[0] if "/" in rel else "."
+        stem = _stem(p.name)
+        asf = None
+        if ".amc" in name:
+            found = _find_asf(p, stem)
+            asf = str(found) if found is not None else None
+        description, split = manifest.get(rel, ("", ""))
+        if not split:
+            split = "test" if (source, stem) in README_TEST_TAKES else "train"
+        takes.append(TakeSource(str(p), rel, source, stem, asf, description,
+                                activity_class(source, stem, description), split))
+    return takes
+
+
+# --- one take ---------------------------------------------------------------------------------------
+
+def take_arrays(seq: MotionSequence) -> dict[str, np.ndarray]:
+    """The float32 arrays of one take archive (ARRAY_SHAPES) from a motion sequence."""
+    imu = synthesize_imu(seq)
+    lab = make_labels(seq)
+    arrays = {
+        "orientation": imu.orientation, "free_acceleration": imu.free_acceleration,
+        "local_rot": seq.local_rot, "root_translation": seq.root_translation,
+        "leaf_pos": lab.leaf_pos, "full_pos": lab.full_pos, "reduced_6d": lab.reduced_6d,
+        "velocity": lab.velocity, "contact": lab.contact,
+    }
+    return {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in arrays.items()}
+
+
+def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_take(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
+    """Write one take archive atomically (validated against ARRAY_SHAPES first)."""
+    _validate_arrays(str(path), arrays, None)
+    _atomic_write(Path(path), lambda f: np.savez(f, **{k: arrays[k] for k in ARRAY_SHAPES}))
+
+
+def _validate_arrays(where: str, arrays: dict[str, np.ndarray], frames: int | None) -> int:
+    missing = [k for k in ARRAY_SHAPES if k not in arrays]
+    if missing:
+        raise CacheError(f"{where}: missing arrays {missing}")
+    if frames is not None:
+        n = int(frames)
+    else:
+        n = int(np.shape(arrays["orientation"])[0]) if np.ndim(arrays["orientation"]) else -1
+    for k, tail in ARRAY_SHAPES.items():
+        a = arrays[k]
+        if a.dtype != np.float32:
+            raise CacheError(f"{where}: array {k!r} has dtype {a.dtype}, expected float32")
+        if a.shape != (n,) + tail:
+            raise CacheError(f"{where}: array {k!r} has shape {a.shape}, expected {(n,) + tail}")
+        if not np.all(np.isfinite(a)):
+            raise CacheError(f"{where}: array {k!r} has non-finite values")
+    return n
+
+
+def read_take(path: str | os.PathLike, *, frames: int | None = None) -> dict[str, np.ndarray]:
+    """Load and validate one take archive (no pickles). Raises :class:`CacheError` naming the file and problem."""
+    path = str(path)
+    try:
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise CacheError(f"{path}: not an .npz archive (a bare .npy array)")
+        with z:
+            missing = [k for k in ARRAY_SHAPES if k not in z.files]
+            if missing:
+                raise CacheError(f"{path}: not a take archive: missing arrays {missing}")
+            arrays = {k: z[k] for k in ARRAY_SHAPES}
+    except CacheError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise CacheError(f"{path}: not a readable take archive ({type(exc).__name__}: {exc})") from None
+    _validate_arrays(path, arrays, frames)
+    return arrays
+
+
+# --- index, reading ----------------------------------------------------------------------------------
+
+def _synthesis_params(height_m: float) -> dict[str, Any]:
+    return {
+        "acc_n": ACC_SMOOTHING_N, "contact_threshold_m": CONTACT_THRESHOLD_M, "imu_joints": list(IMU_JOINTS),
+        "imu_mount_offsets": np.round(Skeleton(height_m).imu_mount_offsets, 9).tolist(),
+    }
+
+
+def read_index(cache_dir: str | os.PathLike) -> dict[str, Any]:
+    """The parsed and checked ``index.json`` of a cache directory."""
+    path = Path(cache_dir) / INDEX_NAME
+    if not path.is_file():
+        raise CacheError(f"{path}: no cache index here (build one with pip-build-cache)")
+    try:
+        index = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CacheError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(index, dict) or index.get("format") != CACHE_FORMAT:
+        raise CacheError(f"{path}: not a {CACHE_FORMAT} index")
+    if index.get("version") != CACHE_VERSION:
+        raise CacheError(f"{path}: cache version {index.get('version')} != {CACHE_VERSION}: rebuild it")
+    for key in ("skeleton_height_m", "fps", "takes"):
+        if key not in index:
+            raise CacheError(f"{path}: missing field {key!r}")
+    for i, t in enumerate(index["takes"]):
+        for key in ("id", "name", "npz", "split", "frames", "activity"):
+            if key not in t:
+                raise CacheError(f"{path}: takes[{i}] lacks field {key!r}")
+    return index
+
+
+@dataclass(frozen=True, eq=False)
+class CachedTake:
+    """One cached take: its index ``entry`` (dict), ``arrays`` (ARRAY_SHAPES, float32) and the cache's
+    ``height_m`` and ``fps``. ``take["orientation"]`` etc. index the arrays."""
+
+    entry: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    height_m: float
+    fps: float
+
+    @property
+    def name(self) -> str:
+        return self.entry["name"]
+
+    @property
+    def id(self) -> str:
+        return self.entry["id"]
+
+    @property
+    def split(self) -> str:
+        return self.entry["split"]
+
+    @property
+    def activity(self) -> str:
+        return self.entry["activity"]
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.entry["frames"])
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.arrays[key]
+
+    def motion(self) -> MotionSequence:
+        """The ground-truth motion (float64) on the cache's skeleton."""
+        return MotionSequence(self.name, self.arrays["local_rot"], self.arrays["root_translation"],
+                              Skeleton(self.height_m), self.fps, self.entry.get("source", ""), self.activity)
+
+
+def load_cache(cache_dir: str | os.PathLike, split: str | Iterable[str] | None = "train", *,
+               activity: str | Iterable[str] | None = None, ids: Iterable[str] | None = None) -> list[CachedTake]:
+    """Takes of a cache (index order), filtered by ``split`` ("train", "test", several, or None = all),
+    ``activity`` class(es) and ``ids``. Every archive is validated; a bad one raises :class:`CacheError`."""
+    index = read_index(cache_dir)
+    splits = None if split is None else {split} if isinstance(split, str) else set(split)
+    acts = None if activity is None else {activity} if isinstance(activity, str) else set(activity)
+    wanted = None if ids is None else set(ids)
+    out = []
+    for t in index["takes"]:
+        if (splits is not None and t["split"] not in splits) or (acts is not None and t["activity"] not in acts):
+            continue
+        if wanted is not None and t["id"] not in wanted:
+            continue
+        arrays = read_take(Path(cache_dir) / t["npz"], frames=int(t["frames"]))
+        out.append(CachedTake(dict(t), arrays, float(index["skeleton_height_m"]), float(index["fps"])))
+    return out
+
+
+# --- building ----------------------------------------------------------------------------------------
+
+def _default_loader(path: str, asf: str | None, height_m: float) -> MotionSequence:
+    from .datasets import load_motion  # the readers (bvh.py, asf_amc.py, retarget.py)
+
+    return load_motion(path, asf=asf, height_m=height_m)
+
+
+def _build_one(job: tuple[TakeSource, str, float, Callable | None]) -> tuple[dict | None, str | None]:
+    take, out_dir, height_m, loader = job
+    try:
+        if take.rel.lower().endswith((".amc", ".amc.gz")) and take.asf is None:
+            raise CacheError("no ASF skeleton file next to it")
+        seq = (loader or _default_loader)(take.path, take.asf, height_m)
+        if abs(seq.fps - FPS) > 1e-6:
+            raise CacheError(f"reader returned {seq.fps} Hz, the cache is {FPS} Hz")
+        if seq.num_frames < MIN_FRAMES:
+            raise CacheError(f"too short: {seq.num_frames} frames (< {MIN_FRAMES})")
+        npz = f"{take.source}/{take.stem}.npz"
+        write_take(Path(out_dir) / npz, take_arrays(seq))
+        st = os.stat(take.path)
+        root = Path(take.path[: len(take.path) - len(take.rel)])
+        entry = {
+            "id": take.id, "name": take.stem, "source": take.source, "file": take.rel,
+            "asf": None if take.asf is None else Path(take.asf).relative_to(root).as_posix(),
+            "description": take.description, "activity": take.activity, "split": take.split,
+            "frames": seq.num_frames, "seconds": round(seq.num_frames / FPS, 4), "npz": npz,
+            "source_bytes": st.st_size, "source_mtime_ns": st.st_mtime_ns,
+        }
+        return entry, None
+    except Exception as exc:  # per-take failure: reported and counted, never fatal
+        return None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What :func:`build_cache` did: ``index`` (as written), ids ``built`` and ``reused``, ``failed`` (file, error)."""
+
+    index: dict[str, Any]
+    built: tuple[str, ...]
+    reused: tuple[str, ...]
+    failed: tuple[tuple[str, str], ...]
+
+
+def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
+                split: str | Iterable[str] = ("train", "test"), jobs: int = 1, height_m: float = 1.75,
+                force: bool = False, only: str | None = None, loader: Callable | None = None,
+                progress: bool = True) -> BuildReport:
+    """Convert every take of ``data_root`` in ``split`` into ``out_dir`` (format in the module docstring).
+
+    Up-to-date archives of an existing compatible cache are reused unless ``force`` (same source size and mtime);
+    entries of splits not selected are kept (also with ``force``). ``only`` is a glob on the relative source path
+    (e.g. ``"cmu_bvh/07_*"``).
+    ``loader(path, asf, height_m) -> MotionSequence`` defaults to :func:`pip_kinematics.core.datasets.load_motion`
+    (it must be picklable when ``jobs > 1``). A take that fails is listed in ``failed`` and the build goes on.
+    """
+    from tqdm import tqdm
+
+    Skeleton(height_m)  # validates the height
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    splits = {split} if isinstance(split, str) else set(split)
+    if not splits <= {"train", "test"}:
+        raise ValueError(f"split must be train and/or test, got {sorted(splits)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    takes = [t for t in discover_takes(data_root)
+             if t.split in splits and (only is None or fnmatch.fnmatch(t.rel, only))]
+    params = {"version": CACHE_VERSION, "skeleton_height_m": float(height_m), "fps": FPS,
+              "synthesis": _synthesis_params(height_m)}
+
+    old: dict[str, dict] = {}
+    if (out / INDEX_NAME).is_file():
+        try:
+            prev = read_index(out)
+            if all(prev.get(k) == v for k, v in params.items()):
+                old = {t["id"]: t for t in prev["takes"] if (out / t["npz"]).is_file()}
+        except CacheError:
+            old = {}
+
+    entries: dict[str, dict] = {}
+    reused, todo = [], []
+    for t in takes:
+        e = old.get(t.id)
+        st = os.stat(t.path)
+        fresh = e is not None and e.get("source_bytes") == st.st_size and e.get("source_mtime_ns") == st.st_mtime_ns
+        if fresh and not force and e.get("split") == t.split:
+            entries[t.id] = dict(e, activity=t.activity, description=t.description)
+            reused.append(t.id)
+        else:
+            todo.append(t)
+    selected_ids = {t.id for t in takes}
+    for tid, e in old.items():  # keep the other splits' takes of a compatible cache
+        if e["split"] not in splits and tid not in selected_ids:
+            entries[tid] = e
+
+    built, failed = [], []
+    jobs_args = [(t, str(out), float(height_m), loader) for t in todo]
+    bar = tqdm(total=len(todo), desc="pip-build-cache", unit="take", disable=not progress or not todo)
+    if jobs == 1 or len(todo) <= 1:
+        results: Iterable = ((t, _build_one(a)) for t, a in zip(todo, jobs_args))
+        pool = None
+    else:
+        pool = ProcessPoolExecutor(max_workers=jobs)
+        results = zip(todo, pool.map(_build_one, jobs_args))
+    try:
+        for t, (entry, error) in results:
+            if entry is not None:
+                entries[t.id] = entry
+                built.append(t.id)
+            else:
+                failed.append((t.rel, error))
+                bar.write(f"pip-build-cache: FAILED {t.rel}: {error}")
+            bar.update(1)
+            bar.set_postfix(failed=len(failed))
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.shutdown()
+
+    index = {
+        "format": CACHE_FORMAT, **params,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "data_root": str(Path(data_root).resolve()),
+        "arrays": {k: list(v) for k, v in ARRAY_SHAPES.items()}, "dtype": "float32",
+        "takes": sorted(entries.values(), key=lambda e: e["id"]),
+        "failed": [{"file": f, "error": e} for f, e in failed],
+    }
+    _atomic_write(out / INDEX_NAME, lambda f: f.write(json.dumps(index, indent=1) + "\n"), mode="w")
+    return BuildReport(index, tuple(built), tuple(reused), tuple(failed))
+
+
+# --- reporting and CLI ---------------------------------------------------------------------------------
+
+def summarize(takes: Iterable[dict]) -> dict[str, dict[str, dict[str, float]]]:
+    """Counts per split: ``{split: {"all" | activity: {"takes", "frames", "minutes"}}}`` from index entries."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for t in takes:
+        for key in ("all", t["activity"]):
+            c = out.setdefault(t["split"], {}).setdefault(key, {"takes": 0, "frames": 0, "minutes": 0.0})
+            c["takes"] += 1
+            c["frames"] += int(t["frames"])
+            c["minutes"] += int(t["frames"]) / FPS / 60.0
+    return out
+
+
+def format_summary(summary: dict[str, dict[str, dict[str, float]]]) -> str:
+    lines = [f"{'split':<6} {'class':<11} {'takes':>6} {'frames':>8} {'minutes':>8}"]
+    for split in sorted(summary):
+        rows = summary[split]
+        extra = sorted(set(rows) - set(ACTIVITY_CLASSES) - {"all"})
+        order = ["all"] + [c for c in ACTIVITY_CLASSES if c in rows] + extra
+        for cls in order:
+            c = rows[cls]
+            lines.append(f"{split:<6} {cls:<11} {c['takes']:>6} {c['frames']:>8} {c['minutes']:>8.2f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``pip-build-cache --data DIR --out DIR [--jobs N]``: exit 0 when every take converted, 1 when some failed,
+    2 on a usage error (bad data root, nothing to convert)."""
+    ap = argparse.ArgumentParser(prog="pip-build-cache", description="Build the training dataset cache (virtual "
+                                 "IMUs + labels, one .npz per take) from a mocap folder with the README's split.")
+    ap.add_argument("--data", default=os.environ.get("PIP_MOCAP_DIR", "../shared/data/mocap"),
+                    help="mocap root (default: $PIP_MOCAP_DIR or ../shared/data/mocap)")
+    ap.add_argument("--out", default="cache", help="cache directory (default: cache)")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    ap.add_argument("--height", type=float, default=1.75, help="skeleton height in m (default 1.75)")
+    ap.add_argument("--split", default="train,test", help="comma-separated splits to build (default train,test)")
+    ap.add_argument("--only", default=None, help="glob on the relative source path, e.g. 'cmu_bvh/07_*'")
+    ap.add_argument("--force", action="store_true", help="rebuild archives that look up to date")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    try:
+        report = build_cache(args.data, args.out, split=tuple(s for s in args.split.split(",") if s),
+                             jobs=args.jobs, height_m=args.height, force=args.force, only=args.only,
+                             progress=not args.quiet)
+    except (CacheError, ValueError) as exc:
+        print(f"pip-build-cache: error: {exc}", file=sys.stderr)
+        return 2
+    idx = report.index
+    if not idx["takes"] and not report.failed:
+        print(f"pip-build-cache: error: no takes found under {args.data}", file=sys.stderr)
+        return 2
+    print(f"pip-build-cache: {args.out}: {len(report.built)} built, {len(report.reused)} reused, "
+          f"{len(report.failed)} failed; skeleton {idx['skeleton_height_m']} m, {idx['fps']:g} Hz")
+    print(format_summary(summarize(idx["takes"])))
+    for f, e in report.failed:
+        print(f"FAILED {f}: {e}")
+    return 1 if report.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

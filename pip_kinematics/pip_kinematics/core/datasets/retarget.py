@@ -1,0 +1,505 @@
+"""Retargeting a source take (BVH, ASF/AMC) onto OUR skeleton (ARCHITECTURE.md §3).
+
+Skeleton maps
+-------------
+A :class:`SkeletonMap` names, for each of our joints (and five bone tips: ``left_foot_tip``, ``right_foot_tip``,
+``left_hand_tip``, ``right_hand_tip``, ``head_top``), the source point at the same place: a source joint name, or
+``"Joint@end"`` for that joint's end site. Maps for the four CMU variants are registered here (``cmu_daz_bvh``
+43-joint, ``cmu_motionbuilder_bvh`` 31-joint, ``cmu_3dsmax_bvh``, ``cmu_asf``; HDM05's ASF uses CMU's names, so
+``cmu_asf`` serves it). To add a skeleton::
+
+    from pip_kinematics.core.datasets.retarget import SkeletonMap, register_skeleton_map
+    register_skeleton_map(SkeletonMap(
+        name="my_rig", landmarks={"pelvis": "Hips", "left_hip": "L_Thigh", ...},   # our name -> source name
+        straighten=LEGS + ARMS))                                                    # if its rest is not a T-pose
+
+:func:`find_skeleton_map` picks the registered map whose landmark joints all exist in a file (most specific
+first). Our joints missing from a map get an identity local rotation.
+
+The mapping (directions, not local rotations)
+---------------------------------------------
+Source rest poses are not T-poses (the CMU ASF splays the legs ~20 deg, the 3dsMax rig hangs its arms), so local
+rotations cannot be copied. Instead, for each of our joints j with a source segment (its landmark -> the landmark
+of its child, or its tip), the source segment's global direction a(t) (source world, converted to z-up) and a
+second direction b(t) fixing the twist -- the source's global rotation of that segment applied to a fixed axis
+(knee/elbow flexion axis), or for the pelvis the hip line (primary) with the source pelvis's up axis -- give our
+global rotation G_j(t) = F(a(t), b(t)) F(a_ref, b_ref)^T (F: the orthonormal frame of a vector pair), where
+``ref`` is the source's REFERENCE pose: the pose that corresponds to our T-pose. That is the file's added T-pose
+frame when it has one (both CMU BVH conversions), otherwise the source rest pose with the limbs listed in
+``straighten`` swung onto T-pose directions (legs straight down, arms straight out). A segment of zero length in
+the source (31-joint ``Spine1 -> Neck``) uses the source global rotation alone. Local rotations follow from
+``global_to_local``.
+
+Root translation, heading, floor
+--------------------------------
+Our pelvis is placed so that our hip centre follows the source hip centre scaled by the leg-length ratio (our
+hip-to-ankle length / the source's, from the rest pose segment lengths); the take is then turned about z so that
+the pelvis faces +x at its first frame, moved so that frame 0's pelvis is at x = y = 0, and lifted so that the
+floor (a low percentile of the per-frame lowest sole point: heel corners on the ankle, toe corners on the toe
+segment) is z = 0. Rotations are resampled to 60 Hz (slerp) on the source before the mapping.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+from ..skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics, global_to_local
+from .errors import MotionFileError
+from .motion import FPS, MotionSequence
+from .resample import resample_linear, resample_rotations
+from .source import SourceMotion, axes_to_ros, source_fk
+
+__all__ = ["SkeletonMap", "register_skeleton_map", "unregister_skeleton_map", "find_skeleton_map",
+           "skeleton_maps", "retarget", "reference_pose", "TIP_NAMES", "LEGS", "ARMS", "estimate_floor",
+           "sole_points"]
+
+TIP_NAMES = ("left_foot_tip", "right_foot_tip", "left_hand_tip", "right_hand_tip", "head_top")
+LANDMARK_NAMES = JOINT_NAMES + TIP_NAMES
+
+_DOWN = (0.0, 0.0, -1.0)
+_LEFT = (0.0, 1.0, 0.0)
+_RIGHT = (0.0, -1.0, 0.0)
+#: ``straighten`` entries for a rest pose with splayed/bent legs: thighs and shanks straight down.
+LEGS: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("left_hip", _DOWN), ("left_knee", _DOWN), ("right_hip", _DOWN), ("right_knee", _DOWN))
+#: ``straighten`` entries for arms not straight out sideways in the rest pose.
+ARMS: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("left_shoulder", _LEFT), ("left_elbow", _LEFT), ("left_wrist", _LEFT),
+    ("right_shoulder", _RIGHT), ("right_elbow", _RIGHT), ("right_wrist", _RIGHT))
+
+# our segment of each joint: the first available 'to' landmark
+_SEGMENT_TO: dict[str, tuple[str, ...]] = {
+    "left_hip": ("left_knee",), "right_hip": ("right_knee",), "spine1": ("spine2", "spine3", "neck"),
+    "left_knee": ("left_ankle",), "right_knee": ("right_ankle",), "spine2": ("spine3", "neck"),
+    "left_ankle": ("left_foot", "left_foot_tip"), "right_ankle": ("right_foot", "right_foot_tip"),
+    "spine3": ("neck",), "left_foot": ("left_foot_tip",), "right_foot": ("right_foot_tip",),
+    "neck": ("head", "head_top"), "left_collar": ("left_shoulder",), "right_collar": ("right_shoulder",),
+    "head": ("head_top",), "left_shoulder": ("left_elbow",), "right_shoulder": ("right_elbow",),
+    "left_elbow": ("left_wrist",), "right_elbow": ("right_wrist",),
+    "left_wrist": ("left_hand", "left_hand_tip"), "right_wrist": ("right_hand", "right_hand_tip"),
+    "left_hand": ("left_hand_tip",), "right_hand": ("right_hand_tip",),
+}
+
+
+@dataclass(frozen=True)
+class SkeletonMap:
+    """How one source skeleton maps onto ours (see module docstring).
+
+    ``landmarks``: our joint or tip name -> source joint name or ``"Joint@end"``; ``twist``: our joint -> source
+    joint whose global rotation fixes the twist of our segment (default: the joint at the segment's start);
+    ``straighten``: (our joint, T-pose direction in z-up axes) swings applied in order to the source rest pose to
+    make the reference pose when the file has no T-pose frame; ``use_tpose_frame``: trust a detected added
+    T-pose frame 0 as the reference; ``blend_frames``: frames after that T-pose that are a blend, not motion;
+    ``up_axis``: source up axis; ``required``: source joints that identify the skeleton (default: every landmark
+    joint).
+    """
+
+    name: str
+    landmarks: Mapping[str, str]
+    twist: Mapping[str, str] = field(default_factory=dict)
+    straighten: tuple[tuple[str, tuple[float, float, float]], ...] = ()
+    use_tpose_frame: bool = True
+    blend_frames: int = 0
+    up_axis: str = "y"
+    required: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ValueError("SkeletonMap needs a name")
+        bad = [k for k in self.landmarks if k not in LANDMARK_NAMES]
+        if bad:
+            raise ValueError(f"SkeletonMap {self.name!r}: unknown target names {bad} (use skeleton.JOINT_NAMES or "
+                             f"{TIP_NAMES})")
+        for k in ("pelvis", "left_hip", "right_hip"):
+            if k not in self.landmarks:
+                raise ValueError(f"SkeletonMap {self.name!r}: '{k}' must be mapped (pelvis, hip line, leg length)")
+        for k, v in self.landmarks.items():
+            if not isinstance(v, str) or not v:
+                raise ValueError(f"SkeletonMap {self.name!r}: landmark {k!r} must be a source joint name")
+            if k in JOINT_NAMES and v.endswith("@end") and k not in ("left_foot", "right_foot", "head"):
+                raise ValueError(f"SkeletonMap {self.name!r}: joint {k!r} must map to a source joint, not an end site")
+        bad = [k for k in self.twist if k not in JOINT_NAMES]
+        if bad:
+            raise ValueError(f"SkeletonMap {self.name!r}: twist keys {bad} are not our joints")
+        for k, d in self.straighten:
+            if k not in JOINT_NAMES or len(d) != 3 or not np.isclose(np.linalg.norm(d), 1.0):
+                raise ValueError(f"SkeletonMap {self.name!r}: straighten entry ({k!r}, {d}) needs our joint + unit "
+                                 "vector")
+        if self.blend_frames < 0:
+            raise ValueError("blend_frames must be >= 0")
+        axes_to_ros(self.up_axis)  # validates
+        object.__setattr__(self, "landmarks", MappingProxyType(dict(self.landmarks)))
+        object.__setattr__(self, "twist", MappingProxyType(dict(self.twist)))
+
+    @property
+    def required_joints(self) -> tuple[str, ...]:
+        if self.required:
+            return tuple(self.required)
+        names = {v.split("@", 1)[0] for v in self.landmarks.values()} | set(self.twist.values())
+        return tuple(sorted(names))
+
+    def matches(self, joint_names) -> bool:
+        have = set(joint_names)
+        return all(n in have for n in self.required_joints)
+
+    def hip_to_ankle(self, src: SourceMotion) -> float:
+        """Mean thigh + shank length of the source (source units, rest offsets); 0 when not mapped."""
+        _, pos = source_fk(src, np.broadcast_to(np.eye(3), (1, src.num_joints, 3, 3)), {})
+        total, sides = 0.0, 0
+        for side in ("left", "right"):
+            try:
+                h, k, a = (_landmark_index(src, self.landmarks[f"{side}_{n}"]) for n in ("hip", "knee", "ankle"))
+            except (KeyError, ValueError):
+                continue
+            ph, pk, pa = (_point(src, pos, i) for i in (h, k, a))
+            total += float(np.linalg.norm(pk - ph) + np.linalg.norm(pa - pk))
+            sides += 1
+        return total / sides if sides else 0.0
+
+
+_REGISTRY: dict[str, SkeletonMap] = {}
+
+
+def register_skeleton_map(smap: SkeletonMap, *, replace_existing: bool = False) -> SkeletonMap:
+    """Add a map to the registry (``find_skeleton_map`` tries maps with more required joints first)."""
+    if not isinstance(smap, SkeletonMap):
+        raise TypeError("register_skeleton_map needs a SkeletonMap")
+    if smap.name in _REGISTRY and not replace_existing:
+        raise ValueError(f"a skeleton map named {smap.name!r} is registered already (replace_existing=True)")
+    _REGISTRY[smap.name] = smap
+    return smap
+
+
+def unregister_skeleton_map(name: str) -> None:
+    _REGISTRY.pop(name, None)
+
+
+def skeleton_maps() -> dict[str, SkeletonMap]:
+    """A copy of the registry (name -> map)."""
+    return dict(_REGISTRY)
+
+
+def find_skeleton_map(joint_names) -> SkeletonMap | None:
+    """The registered map whose required joints all exist in ``joint_names`` (the most specific one) or None."""
+    cands = [m for m in _REGISTRY.values() if m.matches(joint_names)]
+    if not cands:
+        return None
+    return max(cands, key=lambda m: len(m.required_joints))
+
+
+# --- small vector helpers ----------------------------------------------------------------------------------
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, 1e-12)
+
+
+def _frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Orthonormal frames (..., 3, 3) with columns a, b orthogonalised, a x b."""
+    a = _normalize(a)
+    b = b - np.sum(a * b, axis=-1, keepdims=True) * a
+    b = _normalize(b)
+    return np.stack([a, b, np.cross(a, b)], axis=-1)
+
+
+def _align(d: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking unit vector d onto unit vector t (3, 3)."""
+    d, t = _normalize(d), _normalize(t)
+    v = np.cross(d, t)
+    c = float(np.dot(d, t))
+    s = np.linalg.norm(v)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        axis = _normalize(np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0]))
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k * ((1 - c) / s**2)
+
+
+def _perp_axis(a: np.ndarray, prefer: tuple[int, ...] = (1, 0, 2)) -> np.ndarray:
+    """The coordinate axis most perpendicular to a (ties broken by ``prefer``), made exactly perpendicular."""
+    a = _normalize(a)
+    k = min(prefer, key=lambda i: (round(abs(a[i]), 6), prefer.index(i)))
+    e = np.zeros(3)
+    e[k] = 1.0
+    return _normalize(e - np.dot(e, a) * a)
+
+
+def _landmark_index(src: SourceMotion, spec: str) -> tuple[int, bool]:
+    """(source joint index, is_end_site) of a landmark spec; ValueError if absent."""
+    end = spec.endswith("@end")
+    name = spec[:-4] if end else spec
+    j = src.joint_names.index(name)
+    if end and j not in src.end_sites:
+        kids = src.children(j)
+        if len(kids) != 1:
+            raise ValueError(f"{name} has no end site")
+    return j, end
+
+
+def _point(src: SourceMotion, pos: np.ndarray, idx: tuple[int, bool], glob: np.ndarray | None = None):
+    j, end = idx
+    if not end:
+        return pos[..., j, :]
+    site = src.end_sites.get(j)
+    if site is None:  # single child: its position is the tip
+        return pos[..., src.children(j)[0], :]
+    if glob is None:
+        return pos[..., j, :] + site
+    return pos[..., j, :] + np.einsum("...ab,b->...a", glob[..., j, :, :], site)
+
+
+# --- reference pose -------------------------------------------------------------------------------------------
+
+def reference_pose(src: SourceMotion, smap: SkeletonMap, *, use_tpose_frame: bool | None = None):
+    """Local rotations (1, J, 3, 3) and translations of the source pose that corresponds to our T-pose.
+
+    The file's T-pose frame (``src.reference_frame``) when there is one and the map trusts it, else the rest pose
+    with ``smap.straighten`` applied (each listed segment swung, at its start joint, onto its T-pose direction).
+    """
+    use = smap.use_tpose_frame if use_tpose_frame is None else use_tpose_frame
+    if use and src.reference_frame is not None:
+        f = src.reference_frame
+        return src.local_rot[f:f + 1].copy(), {j: t[f:f + 1] for j, t in src.translations.items()}
+    local = np.broadcast_to(np.eye(3), (1, src.num_joints, 3, 3)).copy()
+    a = axes_to_ros(smap.up_axis)
+    for ours, target in smap.straighten:
+        seg = _segment(src, smap, ours)
+        if seg is None:
+            continue
+        f_idx, t_idx = seg
+        glob, pos = source_fk(src, local, {})
+        d = a @ (_point(src, pos, t_idx, glob)[0] - _point(src, pos, f_idx, glob)[0])
+        if np.linalg.norm(d) < 1e-9:
+            continue
+        r_s = a.T @ _align(d, np.asarray(target, dtype=np.float64)) @ a
+        f = f_idx[0]
+        p = src.parents[f]
+        g_p = glob[0, p] if p >= 0 else np.eye(3)
+        local[0, f] = g_p.T @ r_s @ glob[0, f]
+    return local, {}
+
+
+def _segment(src: SourceMotion, smap: SkeletonMap, ours: str):
+    """(from landmark index, to landmark index) of our joint's segment in the source, or None."""
+    spec = smap.landmarks.get(ours)
+    if spec is None:
+        return None
+    try:
+        f_idx = _landmark_index(src, spec)
+    except ValueError:
+        return None
+    for to in _SEGMENT_TO.get(ours, ()):
+        if to in smap.landmarks:
+            try:
+                return f_idx, _landmark_index(src, smap.landmarks[to])
+            except ValueError:
+                continue
+    return None
+
+
+# --- floor ---------------------------------------------------------------------------------------------------
+
+def sole_points(skeleton: Skeleton, global_rot: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """World sole points (N, 2, 4, 3) of the left and right foot: heel corners on the ankle, toe corners on the
+    toe segment (so toe flexion does not push ankle-rigid toe points through the floor)."""
+    out = []
+    for ankle, foot in ((7, 10), (8, 11)):
+        pts = skeleton.foot_contact_points[ankle]       # ankle frame: heel, heel, toe, toe
+        heel = positions[:, ankle, None] + np.einsum("nab,kb->nka", global_rot[:, ankle], pts[:2])
+        toe_local = pts[2:] - skeleton.offsets[foot]     # rest frames are aligned: shift to the toe joint
+        toe = positions[:, foot, None] + np.einsum("nab,kb->nka", global_rot[:, foot], toe_local)
+        out.append(np.concatenate([heel, toe], axis=1))
+    return np.stack(out, axis=1)
+
+
+def estimate_floor(skeleton: Skeleton, global_rot: np.ndarray, positions: np.ndarray, *,
+                   percentile: float = 5.0) -> float:
+    """Floor height (m): ``percentile`` of the per-frame lowest sole point (robust to a few bad frames, jumps)."""
+    low = sole_points(skeleton, global_rot, positions)[..., 2].reshape(len(positions), -1).min(axis=1)
+    return float(np.percentile(low, percentile))
+
+
+# --- the mapping ----------------------------------------------------------------------------------------------
+
+def _leg_ratio(skeleton: Skeleton, src: SourceMotion, smap: SkeletonMap) -> float:
+    ours = 0.5 * (np.linalg.norm(skeleton.offsets[4]) + np.linalg.norm(skeleton.offsets[7])
+                  + np.linalg.norm(skeleton.offsets[5]) + np.linalg.norm(skeleton.offsets[8]))
+    theirs = smap.hip_to_ankle(src) * src.length_unit_m
+    if not theirs > 0:
+        raise MotionFileError(src.path, None, "cannot measure the source leg length (hip/knee/ankle not mapped)")
+    return float(ours / theirs)
+
+
+def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: SkeletonMap | None = None,
+             keep_rest_frame: bool = False, fps: float = FPS, floor_percentile: float = 5.0,
+             name: str | None = None) -> MotionSequence:
+    """Map ``src`` onto ``skeleton`` (default: 1.75 m) at ``fps`` (see module docstring).
+
+    ``keep_rest_frame``: keep the source's added rest/blend frames (``src.rest_frames``) instead of dropping them.
+    """
+    skeleton = skeleton or Skeleton()
+    smap = smap or find_skeleton_map(src.joint_names)
+    if smap is None:
+        raise MotionFileError(src.path, None, "unknown skeleton (no registered map matches its joint names: add one "
+                                              "with retarget.register_skeleton_map)")
+    ref_local, ref_trans = reference_pose(src, smap)
+    ratio = _leg_ratio(skeleton, src, smap)
+    take = src if keep_rest_frame or src.rest_frames == 0 else src.frames(src.rest_frames)
+    if take.num_frames == 0:
+        raise MotionFileError(src.path, None, "no motion frames after the rest frames")
+    local_src, trans_src = take.local_rot, take.translations
+    if abs(take.fps - fps) > 1e-9:
+        local_src = resample_rotations(local_src, take.fps, fps)
+        trans_src = {j: resample_linear(t, take.fps, fps) for j, t in trans_src.items()}
+    a = axes_to_ros(smap.up_axis)
+    unit = src.length_unit_m
+
+    glob_s, pos_s = source_fk(src, local_src, trans_src)
+    glob_r, pos_r = source_fk(src, ref_local, ref_trans)
+    glob_s = a @ glob_s @ a.T                       # global rotations relative to the rest, z-up
+    glob_r = a @ glob_r @ a.T
+    pos_s = pos_s @ a.T * unit                       # metres, z-up
+    pos_r = pos_r @ a.T * unit
+    n = local_src.shape[0]
+
+    def point(spec_idx, pos, glob):
+        return _point(src, pos, spec_idx, glob)
+
+    def q_rel(j: int) -> np.ndarray:              # source segment rotation relative to the reference pose
+        return glob_s[:, j] @ glob_r[0, j].T
+
+    g = np.empty((n, NUM_JOINTS, 3, 3))
+    for jj, ours in enumerate(JOINT_NAMES):
+        parent = PARENTS[jj]
+        g_parent = g[:, parent] if parent >= 0 else np.broadcast_to(np.eye(3), (n, 3, 3))
+        spec = smap.landmarks.get(ours)
+        if jj == 0:
+            li = _landmark_index(src, smap.landmarks["left_hip"])
+            ri = _landmark_index(src, smap.landmarks["right_hip"])
+            pj = _landmark_index(src, spec)[0]
+            a_t = point(li, pos_s, glob_s) - point(ri, pos_s, glob_s)
+            a_r = point(li, pos_r, glob_r)[0] - point(ri, pos_r, glob_r)[0]
+            e = _perp_axis(a_r, prefer=(2, 0, 1))
+            b_t = np.einsum("nab,b->na", q_rel(pj), e)
+            g[:, 0] = _frame(a_t, b_t) @ _frame(a_r, e).T
+            continue
+        if spec is None:
+            g[:, jj] = g_parent
+            continue
+        try:
+            f_idx = _landmark_index(src, spec)
+        except ValueError:
+            g[:, jj] = g_parent
+            continue
+        tw_name = smap.twist.get(ours)
+        tw = src.joint_names.index(tw_name) if tw_name else f_idx[0]
+        seg = _segment(src, smap, ours)
+        a_r = None
+        if seg is not None:
+            a_r = point(seg[1], pos_r, glob_r)[0] - point(seg[0], pos_r, glob_r)[0]
+            if np.linalg.norm(a_r) < 1e-6:
+                a_r = None
+        if a_r is None:                             # no usable segment: the source rotation alone
+            g[:, jj] = q_rel(tw)
+            continue
+        a_t = point(seg[1], pos_s, glob_s) - point(seg[0], pos_s, glob_s)
+        e = _perp_axis(a_r)
+        b_t = np.einsum("nab,b->na", q_rel(tw), e)
+        g[:, jj] = _frame(a_t, b_t) @ _frame(a_r, e).T
+
+    # root: our hip centre follows the scaled source hip centre
+    li = _landmark_index(src, smap.landmarks["left_hip"])
+    ri = _landmark_index(src, smap.landmarks["right_hip"])
+    hipc = 0.5 * (point(li, pos_s, glob_s) + point(ri, pos_s, glob_s)) * ratio
+    c_ours = 0.5 * (skeleton.offsets[1] + skeleton.offsets[2])
+    root = hipc - np.einsum("nab,b->na", g[:, 0], c_ours)
+
+    # heading: pelvis forward at frame 0 -> +x; frame 0 pelvis over the origin
+    fwd = g[0, 0][:, 0]
+    yaw = np.arctan2(fwd[1], fwd[0]) if np.hypot(fwd[0], fwd[1]) > 1e-9 else 0.0
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    g = rz @ g
+    root = root @ rz.T
+    root[:, :2] -= root[0, :2]
+
+    local = global_to_local(g)
+    glob_o, pos_o = forward_kinematics(local, skeleton.offsets, root)
+    floor = estimate_floor(skeleton, glob_o, pos_o, percentile=floor_percentile)
+    root[:, 2] -= floor
+    return MotionSequence(name=name or src.name, local_rot=local, root_translation=root, skeleton=skeleton,
+                          fps=fps, source=src.path)
+
+
+# --- the CMU maps ---------------------------------------------------------------------------------------------
+
+def _both_sides(left: dict[str, str], to_right) -> dict[str, str]:
+    out = {}
+    for k, v in left.items():
+        out[k] = v
+        if k.startswith("left_"):
+            out["right_" + k[5:]] = to_right(v)
+    return out
+
+
+def _lr_prefix(lp: str, rp: str):
+    def f(v: str) -> str:
+        return rp + v[len(lp):] if v.startswith(lp) else v
+    return f
+
+
+CMU_DAZ_BVH = SkeletonMap(
+    name="cmu_daz_bvh",
+    landmarks=_both_sides({
+        "pelvis": "hip", "spine1": "abdomen", "spine2": "chest", "neck": "neck", "head": "head",
+        "left_hip": "lThigh", "left_knee": "lShin", "left_ankle": "lFoot", "left_foot_tip": "lFoot@end",
+        "left_collar": "lCollar", "left_shoulder": "lShldr", "left_elbow": "lForeArm", "left_wrist": "lHand",
+        "left_hand": "lMid1", "left_hand_tip": "lMid2",
+    }, _lr_prefix("l", "r")),
+    use_tpose_frame=True, blend_frames=7)
+
+CMU_MOTIONBUILDER_BVH = SkeletonMap(
+    name="cmu_motionbuilder_bvh",
+    landmarks=_both_sides({
+        "pelvis": "Hips", "spine1": "LowerBack", "spine2": "Spine", "spine3": "Spine1", "neck": "Neck",
+        "head": "Head", "head_top": "Head@end",
+        "left_hip": "LeftUpLeg", "left_knee": "LeftLeg", "left_ankle": "LeftFoot", "left_foot": "LeftToeBase",
+        "left_foot_tip": "LeftToeBase@end", "left_collar": "LeftShoulder", "left_shoulder": "LeftArm",
+        "left_elbow": "LeftForeArm", "left_wrist": "LeftHand", "left_hand": "LeftHandIndex1",
+        "left_hand_tip": "LeftHandIndex1@end",
+    }, _lr_prefix("Left", "Right")),
+    twist=_both_sides({"neck": "Neck1", "left_wrist": "LeftFingerBase"}, _lr_prefix("Left", "Right")),
+    straighten=LEGS + ARMS, use_tpose_frame=True)
+
+CMU_3DSMAX_BVH = SkeletonMap(
+    name="cmu_3dsmax_bvh",
+    landmarks={**_both_sides({
+        "pelvis": "Hips", "spine1": "lowerback", "spine2": "Chest", "spine3": "Chest2", "neck": "lowerneck",
+        "head": "Head", "head_top": "Head@end",
+        "left_hip": "LeftHip", "left_knee": "LeftKnee", "left_ankle": "LeftAnkle", "left_foot": "LeftToe",
+        "left_foot_tip": "LeftToe@end", "left_collar": "LeftCollar", "left_shoulder": "LeftShoulder",
+        "left_elbow": "LeftElbow", "left_wrist": "LeftWrist",
+    }, _lr_prefix("Left", "Right")), "left_hand": "LFingers", "right_hand": "RFingers",
+        "left_hand_tip": "LFingers@end", "right_hand_tip": "RFingers@end"},
+    twist={"neck": "Neck", "left_wrist": "lhand", "right_wrist": "rhand"},
+    straighten=LEGS + ARMS, use_tpose_frame=False)
+
+CMU_ASF = SkeletonMap(
+    name="cmu_asf",
+    landmarks=_both_sides({
+        "pelvis": "root", "spine1": "lowerback", "spine2": "upperback", "spine3": "thorax", "neck": "lowerneck",
+        "head": "head", "head_top": "head@end",
+        "left_hip": "lfemur", "left_knee": "ltibia", "left_ankle": "lfoot", "left_foot": "ltoes",
+        "left_foot_tip": "ltoes@end", "left_collar": "lclavicle", "left_shoulder": "lhumerus",
+        "left_elbow": "lradius", "left_wrist": "lwrist", "left_hand": "lhand", "left_hand_tip": "lfingers@end",
+    }, _lr_prefix("l", "r")),
+    twist={"neck": "upperneck"},
+    straighten=LEGS + ARMS, use_tpose_frame=False)
+
+for _m in (CMU_DAZ_BVH, CMU_MOTIONBUILDER_BVH, CMU_3DSMAX_BVH, CMU_ASF):
+    register_skeleton_map(_m)

@@ -1,0 +1,793 @@
+"""``pip-train``: train the five kinematics networks on the dataset cache (PIP_REFERENCE.md §2.4-2.6).
+
+Protocol (PIP supplementary A; TransPose §4.2-4.3 where PIP gives no value):
+
+* every network is trained SEPARATELY with teacher forcing: P_L gets x; P_A gets [ground-truth leaf positions
+  + N(0, 0.04 m), x]; R_A, V_A and C_F get [ground-truth joint positions + N(0, 0.025 m), x] (TransPose's
+  noise values; PIP states none). The nets are therefore independent and can train in parallel processes;
+* 200-frame clips at random offsets (each take contributes ceil(N / 200) clips per epoch; takes shorter than a
+  clip become one padded, masked clip), batch 256, Adam, lr 1e-3;
+* losses: mean squared error on root-frame positions (P_L, P_A) and on the 90 6D values (R_A); BCE-with-logits
+  summed over the two feet (C_F); the TransPose cumulative velocity loss for V_A,
+  L = sum_{n in 1,3,9,27} sum_windows |sum_{t in window} (v_hat(t) - v(t))|^2, normalised by (frames x 72) so
+  that its n = 1 term equals the MSE (windows of n frames, a clip's remainder dropped, as in the paper);
+* the learned initialisers I_PL / I_VA are fed each clip's ground-truth first-frame label (leaf positions;
+  velocity / vel_scale) and trained jointly with their RNN;
+* validation: held-out TRAIN takes (``--val-fraction``, chosen by seed; the test split is never loaded), tiled
+  into clips; early stopping after ``--patience`` epochs without improvement; the best epoch's weights are kept;
+* ``--finetune``: a second dataset cache (e.g. DIP-IMU train), only P_L (with I_PL), P_A and R_A, starting from
+  ``--init-weights``, at a lower learning rate (default 1e-4); V_A and C_F are copied (PIP_REFERENCE.md §2.6).
+
+Determinism: the model of net k is initialised from ``seed``; the clip list and every epoch's noise/dropout RNG
+derive from (seed, net, epoch[, rank]), so a run is reproducible on a given thread count and ``--resume``
+continues exactly where a checkpoint left off.
+
+Data parallel: under ``torchrun`` (or any initialised ``torch.distributed`` process group) each net is wrapped in
+``DistributedDataParallel`` (gloo on CPU, nccl on CUDA); a ``DistributedSampler`` splits each epoch's clip list,
+the per-rank batch is ``batch_size / world_size`` (the global batch stays 256); validation is split and
+all-reduced, so every rank takes the same early-stopping decision; rank 0 writes checkpoints and the weights.
+Example: ``MASTER_ADDR=127.0.0.1 GLOO_SOCKET_IFNAME=lo torchrun --nproc-per-node 2 -m
+pip_kinematics.core.training --cache cache --out weights.pt``.
+
+Parallel processes on one machine (no DDP): ``--jobs N`` trains disjoint groups of nets in N processes with
+``--threads`` threads each (balanced by cost: P_L, P_A, R_A, V_A cost about the same, C_F ~10 %).
+
+Files: ``--checkpoint-dir`` (outside the repository) holds ``<net>.ckpt`` per net (model, optimizer, best
+weights, history; written atomically after every epoch; ``weights_only``-loadable). The final ``--out`` file
+(:func:`networks.save_weights`) is assembled from the finished checkpoints of all five nets (or ``--init-weights``
+for nets not trained) with a metadata dict of the training.
+
+Throughput (measured here, 1 thread per process, fp32, batch 256, 200-frame clips, full-size nets; see the
+report in the issue): about 10 clips/s for P_L / P_A / R_A / V_A and ~90 clips/s for C_F on one core.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .network_io import network_input
+from .networks import (NET_NAMES, PAPER_NAMES, KinematicsStack, RNNBlock, StackConfig, WEIGHTS_VERSION,
+                       load_weights, save_weights)
+
+__all__ = ["TrainConfig", "TrainTake", "prepare_takes", "split_validation", "sample_clips", "tile_clips",
+           "make_batch", "net_loss", "cumulative_velocity_loss", "train_net", "NetResult", "assemble_weights",
+           "load_checkpoint", "CHECKPOINT_FORMAT", "main"]
+
+CHECKPOINT_FORMAT = "pip_ros2.kinematics_checkpoint"
+CHECKPOINT_VERSION = 1
+FINETUNE_NETS = ("pl", "pa", "ra")
+#: Relative training cost per net (full size), for balancing ``--jobs`` groups.
+NET_COST = {"pl": 1.0, "pa": 0.97, "ra": 1.0, "va": 1.03, "cf": 0.12}
+VEL_WINDOWS = (1, 3, 9, 27)
+
+# what each net reads (upstream ground truth, then x), predicts, and seeds its initialiser with
+_NET_UPSTREAM = {"pl": None, "pa": "leaf", "ra": "joints", "va": "joints", "cf": "joints"}
+_NET_TARGET = {"pl": "leaf", "pa": "joints", "ra": "sixd", "va": "vel", "cf": "contact"}
+_NET_INIT = {"pl": "leaf", "va": "vel"}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training hyper-parameters of one net (defaults: PIP / TransPose, see the module docstring)."""
+
+    epochs: int = 40
+    clip_len: int = 200
+    batch_size: int = 256
+    lr: float = 1e-3
+    max_clips: Optional[int] = None       # clips per epoch (None: every take's share)
+    val_fraction: float = 0.1
+    patience: int = 6
+    leaf_noise: float = 0.04              # m, on the leaf positions fed to P_A
+    joint_noise: float = 0.025            # m, on the joint positions fed to R_A, V_A, C_F
+    seed: int = 0
+    min_frames: int = 13                  # shorter takes are skipped (PIP drops <= 12 frames)
+    grad_clip: float = 0.0                # max gradient norm, 0 = off (PIP: none)
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.clip_len < 2 or self.batch_size < 1:
+            raise ValueError("epochs, clip_len and batch_size must be positive (clip_len >= 2)")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+        if self.max_clips is not None and self.max_clips < 1:
+            raise ValueError(f"max_clips must be >= 1, got {self.max_clips}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.patience < 1:
+            raise ValueError(f"patience must be >= 1, got {self.patience}")
+        if self.leaf_noise < 0 or self.joint_noise < 0 or self.grad_clip < 0:
+            raise ValueError("noise levels and grad_clip must be >= 0")
+        if self.min_frames < 2:
+            raise ValueError(f"min_frames must be >= 2, got {self.min_frames}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# --- data ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class TrainTake:
+    """One take as the trainer reads it, float32, N frames: ``x`` (N, 72) network input; ``leaf`` (N, 15) and
+    ``joints`` (N, 69) root-frame positions (m); ``sixd`` (N, 90); ``vel`` (N, 72) root-frame velocity / vel_scale;
+    ``contact`` (N, 2). ``name`` and ``activity`` for reporting."""
+
+    name: str
+    activity: str
+    x: np.ndarray
+    leaf: np.ndarray
+    joints: np.ndarray
+    sixd: np.ndarray
+    vel: np.ndarray
+    contact: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.x.shape[0])
+
+
+def prepare_takes(takes: Iterable, vel_scale: float = 3.0) -> List[TrainTake]:
+    """:class:`TrainTake` list from cached takes (``cache.CachedTake`` or any mapping with the cache's arrays:
+    orientation, free_acceleration, leaf_pos, full_pos, reduced_6d, velocity, contact)."""
+    out = []
+    for k, t in enumerate(takes):
+        get = (lambda key, t=t: np.asarray(t[key]))
+        n = get("orientation").shape[0]
+        name = getattr(t, "id", None) or (t.get("name") if isinstance(t, Mapping) else None) or f"take{k}"
+        activity = getattr(t, "activity", None) or (t.get("activity", "") if isinstance(t, Mapping) else "")
+        f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
+        out.append(TrainTake(
+            name=str(name), activity=str(activity),
+            x=f32(network_input(get("orientation"), get("free_acceleration"))),
+            leaf=f32(get("leaf_pos").reshape(n, 15)), joints=f32(get("full_pos").reshape(n, 69)),
+            sixd=f32(get("reduced_6d").reshape(n, 90)), vel=f32(get("velocity").reshape(n, 72) / vel_scale),
+            contact=f32(get("contact").reshape(n, 2))))
+    return out
+
+
+def split_validation(takes: Sequence[TrainTake], fraction: float, seed: int
+                     ) -> Tuple[List[TrainTake], List[TrainTake]]:
+    """(train, validation): ``ceil(fraction * n)`` whole takes held out, chosen by ``seed`` (none when fewer than
+    2 takes or ``fraction`` = 0; then early stopping watches the training loss)."""
+    n = len(takes)
+    k = 0 if fraction <= 0 or n < 2 else min(n - 1, max(1, math.ceil(fraction * n)))
+    order = sorted(range(n), key=lambda i: takes[i].name)
+    perm = np.random.default_rng([seed, 9176]).permutation(order)
+    val_idx = set(int(i) for i in perm[:k])
+    return [t for i, t in enumerate(takes) if i not in val_idx], [t for i, t in enumerate(takes) if i in val_idx]
+
+
+Clip = Tuple[int, int, int]  # (take index, start frame, length)
+
+
+def sample_clips(lengths: Sequence[int], clip_len: int, rng: np.random.Generator, max_clips: Optional[int] = None,
+                 min_frames: int = 13) -> List[Clip]:
+    """One epoch's clips: ceil(N / clip_len) clips at uniform random offsets per take of N >= clip_len frames,
+    one whole (padded) clip per shorter take of >= ``min_frames`` frames; shuffled; at most ``max_clips``."""
+    clips: List[Clip] = []
+    for i, n in enumerate(lengths):
+        if n < min_frames:
+            continue
+        if n <= clip_len:
+            clips.append((i, 0, n))
+            continue
+        for s in rng.integers(0, n - clip_len + 1, size=math.ceil(n / clip_len)):
+            clips.append((i, int(s), clip_len))
+    order = rng.permutation(len(clips))
+    clips = [clips[j] for j in order]
+    return clips[:max_clips] if max_clips is not None else clips
+
+
+def tile_clips(lengths: Sequence[int], clip_len: int, min_frames: int = 13) -> List[Clip]:
+    """Deterministic non-overlapping clips covering every take (validation); remainders >= min_frames kept."""
+    clips: List[Clip] = []
+    for i, n in enumerate(lengths):
+        for s in range(0, n, clip_len):
+            m = min(clip_len, n - s)
+            if m >= min_frames:
+                clips.append((i, s, m))
+    return clips
+
+
+def make_batch(takes: Sequence[TrainTake], clips: Sequence[Clip], net: str, clip_len: int
+               ) -> Dict[str, np.ndarray]:
+    """Padded arrays of one batch for ``net``: ``upstream`` (B, T, 15|69) ground truth fed upstream (absent for
+    P_L), ``x`` (B, T, 72), ``target`` (B, T, out), ``init`` (B, d) first-frame label (P_L, V_A), ``mask`` (B, T)."""
+    b, tlen = len(clips), max(c[2] for c in clips) if clips else clip_len
+    up_key, tgt_key, init_key = _NET_UPSTREAM[net], _NET_TARGET[net], _NET_INIT.get(net)
+    t0 = takes[clips[0][0]]
+    out = {"x": np.zeros((b, tlen, 72), np.float32), "mask": np.zeros((b, tlen), np.float32),
+           "target": np.zeros((b, tlen, getattr(t0, tgt_key).shape[1]), np.float32)}
+    if up_key:
+        out["upstream"] = np.zeros((b, tlen, getattr(t0, up_key).shape[1]), np.float32)
+    if init_key:
+        out["init"] = np.zeros((b, getattr(t0, init_key).shape[1]), np.float32)
+    for j, (i, s, m) in enumerate(clips):
+        t = takes[i]
+        out["x"][j, :m] = t.x[s:s + m]
+        out["mask"][j, :m] = 1.0
+        out["target"][j, :m] = getattr(t, tgt_key)[s:s + m]
+        if up_key:
+            out["upstream"][j, :m] = getattr(t, up_key)[s:s + m]
+        if init_key:
+            out["init"][j] = getattr(t, init_key)[s]
+    return out
+
+
+# --- losses ---------------------------------------------------------------------------------------------
+
+def masked_mse(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Mean squared error over valid frames and all output values."""
+    err = (pred - target) ** 2 * mask.unsqueeze(-1)
+    return err.sum() / (mask.sum().clamp_min(1.0) * pred.shape[-1])
+
+
+def cumulative_velocity_loss(pred: Tensor, target: Tensor, mask: Tensor,
+                             windows: Sequence[int] = VEL_WINDOWS) -> Tensor:
+    """TransPose cumulative velocity loss sum_n L_vel(n), normalised by (valid frames x values); see module doc."""
+    err = (pred - target) * mask.unsqueeze(-1)
+    b, t, d = err.shape
+    total = err.new_zeros(())
+    for n in windows:
+        m = t // n
+        if m == 0:
+            continue
+        acc = err[:, :m * n].reshape(b, m, n, d).sum(2)
+        total = total + (acc ** 2).sum()
+    return total / (mask.sum().clamp_min(1.0) * d)
+
+
+def masked_bce(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """BCE-with-logits summed over the two feet, mean over valid frames."""
+    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none").sum(-1)
+    return (bce * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def net_loss(net: str, pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """The paper's loss of ``net`` (PIP_REFERENCE.md §2.4)."""
+    if net == "va":
+        return cumulative_velocity_loss(pred, target, mask)
+    if net == "cf":
+        return masked_bce(pred, target, mask)
+    return masked_mse(pred, target, mask)
+
+
+# --- model wrapper (what DDP wraps) ------------------------------------------------------------------------
+
+class _TrainModule(nn.Module):
+    """RNN block + its learned initialiser as one module: (input (B, T, n_in), init (B, d) | None) -> (B, T, out)."""
+
+    def __init__(self, block: RNNBlock):
+        super().__init__()
+        self.block = block
+
+    def forward(self, inp: Tensor, init: Optional[Tensor] = None) -> Tensor:
+        state = self.block.initial_state(init, inp.shape[0], inp) if init is not None else None
+        y, _ = self.block(inp, state)
+        return y
+
+
+def _batch_tensors(batch: Dict[str, np.ndarray], net: str, cfg: TrainConfig, device: torch.device,
+                   noise: bool, gen: Optional[torch.Generator]) -> Tuple[Tensor, Optional[Tensor], Tensor, Tensor]:
+    x = torch.from_numpy(batch["x"]).to(device)
+    if "upstream" in batch:
+        up = torch.from_numpy(batch["upstream"])
+        sigma = cfg.leaf_noise if net == "pa" else cfg.joint_noise
+        if noise and sigma > 0:
+            up = up + sigma * torch.randn(up.shape, generator=gen)
+        inp = torch.cat([up.to(device), x], -1)
+    else:
+        inp = x
+    init = torch.from_numpy(batch["init"]).to(device) if "init" in batch else None
+    return inp, init, torch.from_numpy(batch["target"]).to(device), torch.from_numpy(batch["mask"]).to(device)
+
+
+# --- distributed helpers ------------------------------------------------------------------------------------
+
+def _dist():
+    import torch.distributed as dist
+
+    return dist if dist.is_available() and dist.is_initialized() else None
+
+
+def _rank_world() -> Tuple[int, int]:
+    d = _dist()
+    return (d.get_rank(), d.get_world_size()) if d else (0, 1)
+
+
+class _Indices(torch.utils.data.Dataset):
+    def __init__(self, n: int):
+        self.n = n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> int:
+        return i
+
+
+def _rank_share(n: int, rank: int, world: int, seed: int, epoch: int) -> List[int]:
+    if world == 1:
+        return list(range(n))
+    from torch.utils.data.distributed import DistributedSampler
+
+    sampler = DistributedSampler(_Indices(n), num_replicas=world, rank=rank, shuffle=False, seed=seed)
+    sampler.set_epoch(epoch)
+    return list(sampler)
+
+
+# --- checkpoints -------------------------------------------------------------------------------------------
+
+def _atomic_save(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def checkpoint_path(checkpoint_dir: os.PathLike | str, net: str, prefix: str = "") -> Path:
+    return Path(checkpoint_dir) / f"{prefix}{net}.ckpt"
+
+
+def load_checkpoint(path: os.PathLike | str) -> dict:
+    """Read a net checkpoint (``weights_only``) and check its format; raises ValueError on a foreign file."""
+    ck = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT or ck.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} v{CHECKPOINT_VERSION} file")
+    return ck
+
+
+# --- training one net -----------------------------------------------------------------------------------
+
+@dataclass
+class NetResult:
+    """Outcome of :func:`train_net`: the best ``state_dict`` of the RNN block (keys as in ``RNNBlock``) and
+    ``info`` (plain data: epochs, losses, throughput, wall time) for the weights' metadata."""
+
+    net: str
+    state_dict: Dict[str, Tensor]
+    info: dict
+    history: List[dict]
+
+
+def _seed_for(*parts: int) -> int:
+    return int(np.random.default_rng(list(parts)).integers(0, 2**62))
+
+
+def _evaluate(model: nn.Module, net: str, takes: Sequence[TrainTake], clips: Sequence[Clip], cfg: TrainConfig,
+              device: torch.device, rank: int, world: int) -> float:
+    """Mean validation loss (no noise, eval mode), split over ranks and all-reduced."""
+    model.eval()
+    mine = list(clips[rank::world])
+    total = torch.zeros(2, dtype=torch.float64)
+    with torch.no_grad():
+        for k in range(0, len(mine), cfg.batch_size):
+            batch = make_batch(takes, mine[k:k + cfg.batch_size], net, cfg.clip_len)
+            inp, init, target, mask = _batch_tensors(batch, net, cfg, device, noise=False, gen=None)
+            loss = net_loss(net, model(inp, init), target, mask)
+            frames = float(mask.sum())
+            total += torch.tensor([float(loss) * frames, frames], dtype=torch.float64)
+    d = _dist()
+    if d is not None:
+        d.all_reduce(total)
+    model.train()
+    return float(total[0] / total[1]) if total[1] > 0 else float("nan")
+
+
+def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[TrainTake], cfg: TrainConfig,
+              stack_config: StackConfig = StackConfig(), *, device: str = "cpu",
+              checkpoint_dir: Optional[os.PathLike | str] = None, checkpoint_prefix: str = "",
+              resume: bool = False, init_state: Optional[Dict[str, Tensor]] = None, progress: bool = True,
+              log: Callable[[str], None] = print, position: int = 0) -> NetResult:
+    """Train one net (``pl``, ``pa``, ``ra``, ``va`` or ``cf``) and return its best weights (module docstring).
+
+    ``init_state``: start from these RNN-block weights (fine-tuning). With ``checkpoint_dir`` a checkpoint is
+    written after every epoch (rank 0) and, with ``resume``, an existing one is continued (a finished one is
+    returned as is). Runs data-parallel when a ``torch.distributed`` process group is initialised.
+    """
+    if net not in NET_NAMES:
+        raise ValueError(f"unknown net {net!r}; expected one of {NET_NAMES}")
+    if not train_takes:
+        raise ValueError("no training takes")
+    dev = torch.device(device)
+    rank, world = _rank_world()
+    net_idx = NET_NAMES.index(net)
+    torch.manual_seed(_seed_for(cfg.seed, net_idx))
+    block = RNNBlock(stack_config.specs()[net], stack_config.num_layers, stack_config.dropout,
+                     stack_config.init_widths)
+    if init_state is not None:
+        block.load_state_dict(init_state)
+    model = _TrainModule(block).to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+
+    state = {"epoch": 0, "best_val": float("inf"), "best_epoch": 0, "bad_epochs": 0, "history": [],
+             "wall_s": 0.0, "clips_seen": 0, "done": False, "initial_val": float("nan")}
+    best_state = {k: v.detach().cpu().clone() for k, v in block.state_dict().items()}
+    ck_path = checkpoint_path(checkpoint_dir, net, checkpoint_prefix) if checkpoint_dir is not None else None
+    if resume and ck_path is not None and ck_path.is_file():
+        ck = load_checkpoint(ck_path)
+        if ck["stack_config"] != stack_config.to_dict() or ck["net"] != net:
+            raise ValueError(f"{ck_path}: checkpoint of another configuration ({ck['net']}, {ck['stack_config']})")
+        block.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        best_state = ck["best_state"]
+        state.update({k: ck[k] for k in state})
+        if state["done"] and state["epoch"] < cfg.epochs and state["bad_epochs"] < cfg.patience:
+            state["done"] = False  # more epochs were asked for than the finished run had
+        log(f"[pip-train] {net}: resumed {ck_path} at epoch {state['epoch']} (best val {state['best_val']:.5g} "
+            f"at {state['best_epoch']})")
+    ddp_model: nn.Module = model
+    d = _dist()
+    if d is not None:
+        from torch.nn.parallel import DistributedDataParallel
+
+        ddp_model = DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+
+    lengths = [t.num_frames for t in train_takes]
+    val_src = val_takes if val_takes else train_takes
+    val_clips = tile_clips([t.num_frames for t in val_src], cfg.clip_len, cfg.min_frames)
+    per_rank_batch = max(1, cfg.batch_size // world)
+
+    from tqdm import tqdm
+
+    if state["epoch"] == 0:
+        state["initial_val"] = _evaluate(model, net, val_src, val_clips, cfg, dev, rank, world)
+    while not state["done"] and state["epoch"] < cfg.epochs:
+        epoch = state["epoch"] + 1
+        t_start = time.perf_counter()
+        rng = np.random.default_rng([cfg.seed, net_idx, epoch])
+        clips = sample_clips(lengths, cfg.clip_len, rng, cfg.max_clips, cfg.min_frames)
+        mine = [clips[i] for i in _rank_share(len(clips), rank, world, cfg.seed, epoch)]
+        torch.manual_seed(_seed_for(cfg.seed, net_idx, epoch, rank))
+        gen = torch.Generator().manual_seed(_seed_for(cfg.seed, net_idx, epoch, rank, 1))
+        model.train()
+        run_loss, run_frames = 0.0, 0.0
+        steps = range(0, len(mine), per_rank_batch)
+        bar = tqdm(steps, desc=f"{PAPER_NAMES[net]} epoch {epoch}/{cfg.epochs}", unit="batch", leave=False,
+                   disable=not progress or rank != 0, position=position, dynamic_ncols=True)
+        for k in bar:
+            batch = make_batch(train_takes, mine[k:k + per_rank_batch], net, cfg.clip_len)
+            inp, init, target, mask = _batch_tensors(batch, net, cfg, dev, noise=True, gen=gen)
+            loss = net_loss(net, ddp_model(inp, init), target, mask)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            frames = float(mask.sum())
+            run_loss += float(loss.detach()) * frames
+            run_frames += frames
+            bar.set_postfix(loss=f"{run_loss / max(run_frames, 1.0):.5f}")
+        bar.close()
+        train_loss = run_loss / max(run_frames, 1.0)
+        if d is not None:
+            t = torch.tensor([run_loss, run_frames], dtype=torch.float64)
+            d.all_reduce(t)
+            train_loss = float(t[0] / t[1].clamp_min(1.0))
+        t_train = time.perf_counter() - t_start
+        val_loss = _evaluate(model, net, val_src, val_clips, cfg, dev, rank, world)
+        wall = time.perf_counter() - t_start
+        state["wall_s"] += wall
+        state["clips_seen"] += len(clips)
+        state["epoch"] = epoch
+        improved = val_loss < state["best_val"]
+        if improved:
+            state.update(best_val=val_loss, best_epoch=epoch, bad_epochs=0)
+            best_state = {k: v.detach().cpu().clone() for k, v in block.state_dict().items()}
+        else:
+            state["bad_epochs"] += 1
+        if state["bad_epochs"] >= cfg.patience or epoch >= cfg.epochs:
+            state["done"] = True
+        rec = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "clips": len(clips),
+               "train_s": round(t_train, 3), "wall_s": round(wall, 3),
+               "clips_per_s": round(len(clips) / t_train, 3) if t_train > 0 else 0.0}
+        state["history"] = list(state["history"]) + [rec]
+        if rank == 0:
+            log(f"[pip-train] {PAPER_NAMES[net]} epoch {epoch}: train {train_loss:.5g} val {val_loss:.5g}"
+                f"{' *' if improved else ''}  {len(clips)} clips in {t_train:.1f} s "
+                f"({rec['clips_per_s']:.1f} clips/s x {world} rank(s))")
+            if ck_path is not None:
+                _atomic_save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "net": net,
+                              "stack_config": stack_config.to_dict(), "train_config": cfg.to_dict(),
+                              "model": {k: v.detach().cpu() for k, v in block.state_dict().items()},
+                              "optimizer": opt.state_dict(), "best_state": best_state, **state}, ck_path)
+        if d is not None:
+            d.barrier()
+    info = {"net": PAPER_NAMES[net], "epochs": int(state["epoch"]), "best_epoch": int(state["best_epoch"]),
+            "best_val_loss": float(state["best_val"]), "wall_s": round(float(state["wall_s"]), 1),
+            "clips_seen": int(state["clips_seen"]), "world_size": world, "train_takes": len(train_takes),
+            "val_takes": len(val_takes), "train_frames": int(sum(lengths)), "lr": cfg.lr,
+            "stopped_early": bool(state["bad_epochs"] >= cfg.patience),
+            "initial_val_loss": float(state["initial_val"])}
+    if state["history"]:
+        info["final_train_loss"] = float(state["history"][-1]["train_loss"])
+        info["clips_per_s"] = float(np.median([h["clips_per_s"] for h in state["history"]]))
+    return NetResult(net, best_state, info, list(state["history"]))
+
+
+# --- assembling the weights file ------------------------------------------------------------------------
+
+def assemble_weights(out: os.PathLike | str, stack_config: StackConfig, nets: Mapping[str, Dict[str, Tensor]],
+                     metadata: dict, base: Optional[os.PathLike | str] = None) -> KinematicsStack:
+    """Write ``out`` from per-net block state dicts; nets missing from ``nets`` come from the ``base`` weights.
+
+    Raises ValueError when a net has no source."""
+    stack = KinematicsStack(stack_config)
+    full: Dict[str, Tensor] = {}
+    if base is not None:
+        base_cfg, base_state, _ = load_weights(base)
+        if base_cfg != stack_config:
+            raise ValueError(f"{base}: base weights have config {base_cfg}, expected {stack_config}")
+        full.update(base_state)
+    for n, sd in nets.items():
+        full.update({f"nets.{n}.{k}": v for k, v in sd.items()})
+    missing = [n for n in NET_NAMES if not any(k.startswith(f"nets.{n}.") for k in full)]
+    if missing:
+        raise ValueError(f"no weights for {', '.join(PAPER_NAMES[n] for n in missing)}: train them (--nets) or "
+                         f"give --init-weights")
+    stack.load_state_dict(full, strict=True)
+    save_weights(stack, out, metadata)
+    return stack
+
+
+def _partition(nets: Sequence[str], jobs: int) -> List[List[str]]:
+    """Greedy longest-first split of ``nets`` into ``jobs`` groups of similar total cost."""
+    groups: List[List[str]] = [[] for _ in range(min(jobs, len(nets)))]
+    load = [0.0] * len(groups)
+    for n in sorted(nets, key=lambda n: -NET_COST[n]):
+        g = int(np.argmin(load))
+        groups[g].append(n)
+        load[g] += NET_COST[n]
+    return [sorted(g, key=NET_NAMES.index) for g in groups if g]
+
+
+# --- CLI ------------------------------------------------------------------------------------------------
+
+def _repo_root() -> Optional[Path]:
+    p = Path(__file__).resolve()
+    for parent in p.parents:
+        if (parent / ".git").exists():
+            return parent
+    return None
+
+
+def _parse(argv) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="pip-train", description="Train the PIP kinematics networks on a dataset "
+                                 "cache (pip-build-cache) and write one weights file.")
+    ap.add_argument("--cache", required=True, help="dataset cache directory (its train split is used)")
+    ap.add_argument("--out", default=None, help="final weights file (written when all five nets have weights)")
+    ap.add_argument("--nets", default=None, help="comma-separated subset of pl,pa,ra,va,cf (default: all; "
+                    "finetune: pl,pa,ra)")
+    ap.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    ap.add_argument("--max-clips", type=int, default=None, help="clips per epoch (default: ceil(N/200) per take)")
+    ap.add_argument("--clip-len", type=int, default=TrainConfig.clip_len)
+    ap.add_argument("--batch-size", type=int, default=TrainConfig.batch_size, help="global batch (all ranks)")
+    ap.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3; finetune 1e-4)")
+    ap.add_argument("--patience", type=int, default=TrainConfig.patience, help="early-stopping patience (epochs)")
+    ap.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction,
+                    help="fraction of the TRAIN takes held out for validation")
+    ap.add_argument("--leaf-noise", type=float, default=TrainConfig.leaf_noise)
+    ap.add_argument("--joint-noise", type=float, default=TrainConfig.joint_noise)
+    ap.add_argument("--grad-clip", type=float, default=0.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1)")
+    ap.add_argument("--jobs", type=int, default=1, help="train groups of nets in this many processes")
+    ap.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
+    ap.add_argument("--checkpoint-dir", default=os.path.join(tempfile.gettempdir(), "pip-train-checkpoints"),
+                    help="per-net checkpoints (outside the repository)")
+    ap.add_argument("--resume", action="store_true", help="continue from the checkpoints in --checkpoint-dir")
+    ap.add_argument("--finetune", action="store_true", help="fine-tune P_L, P_A, R_A of --init-weights on --cache")
+    ap.add_argument("--init-weights", default=None, help="weights file to start from / take other nets from")
+    ap.add_argument("--hidden", type=int, default=StackConfig.hidden)
+    ap.add_argument("--contact-hidden", type=int, default=StackConfig.contact_hidden)
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap.parse_args(argv)
+
+
+def _train_group(args_dict: dict, nets: List[str], position: int) -> Dict[str, dict]:
+    """Train ``nets`` one after the other in this process (also the ``--jobs`` worker entry point)."""
+    args = argparse.Namespace(**args_dict)
+    torch.set_num_threads(args.threads)
+    cfg, stack_config = _configs(args)
+    from .cache import load_cache
+
+    takes = prepare_takes(load_cache(args.cache, split="train"), stack_config.vel_scale)
+    train, val = split_validation(takes, cfg.val_fraction, cfg.seed)
+    init_states = _base_states(args.init_weights) if args.init_weights else {}
+    prefix = "finetune_" if args.finetune else ""
+    infos = {}
+    for n in nets:
+        res = train_net(n, train, val, cfg, stack_config, device=args.device, checkpoint_dir=args.checkpoint_dir,
+                        checkpoint_prefix=prefix, resume=args.resume, init_state=init_states.get(n),
+                        progress=not args.no_progress, position=position)
+        infos[n] = res.info
+    return infos
+
+
+def _base_states(path) -> Dict[str, Dict[str, Tensor]]:
+    _, state, _ = load_weights(path)
+    out: Dict[str, Dict[str, Tensor]] = {n: {} for n in NET_NAMES}
+    for k, v in state.items():
+        _, n, rest = k.split(".", 2)
+        out[n][rest] = v
+    return out
+
+
+def _configs(args) -> Tuple[TrainConfig, StackConfig]:
+    lr = args.lr if args.lr is not None else (1e-4 if args.finetune else 1e-3)
+    cfg = TrainConfig(epochs=args.epochs, clip_len=args.clip_len, batch_size=args.batch_size, lr=lr,
+                      max_clips=args.max_clips, val_fraction=args.val_fraction, patience=args.patience,
+                      leaf_noise=args.leaf_noise, joint_noise=args.joint_noise, seed=args.seed,
+                      grad_clip=args.grad_clip)
+    if args.init_weights:
+        stack_config, _, _ = load_weights(args.init_weights)
+    else:
+        stack_config = StackConfig(hidden=args.hidden, contact_hidden=args.contact_hidden)
+    return cfg, stack_config
+
+
+def _worker(args_dict: dict, nets: List[str], position: int, queue) -> None:
+    try:
+        queue.put((position, _train_group(args_dict, nets, position), None))
+    except BaseException as exc:  # reported to the parent, which exits non-zero
+        queue.put((position, {}, f"{type(exc).__name__}: {exc}"))
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """``pip-train``: exit 0 on success, 1 on a training failure, 2 on a usage error."""
+    args = _parse(argv)
+    prog = "pip-train"
+    nets = [n.strip() for n in (args.nets or ",".join(FINETUNE_NETS if args.finetune else NET_NAMES)).split(",")
+            if n.strip()]
+    bad = [n for n in nets if n not in NET_NAMES]
+    if bad or not nets:
+        print(f"{prog}: error: unknown nets {bad}; choose from {','.join(NET_NAMES)}", file=sys.stderr)
+        return 2
+    if args.finetune:
+        if not args.init_weights:
+            print(f"{prog}: error: --finetune needs --init-weights (the pretrained weights)", file=sys.stderr)
+            return 2
+        if set(nets) - set(FINETUNE_NETS):
+            print(f"{prog}: error: --finetune trains only pl,pa,ra (V_A and C_F are not fine-tuned)",
+                  file=sys.stderr)
+            return 2
+    repo = _repo_root()
+    ck_dir = Path(args.checkpoint_dir).resolve()
+    if repo is not None and (ck_dir == repo or repo in ck_dir.parents):
+        print(f"{prog}: error: --checkpoint-dir {ck_dir} is inside the repository {repo}", file=sys.stderr)
+        return 2
+    if args.jobs < 1 or args.threads < 1:
+        print(f"{prog}: error: --jobs and --threads must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        cfg, stack_config = _configs(args)
+    except (ValueError, OSError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed:
+        import torch.distributed as dist
+
+        if args.jobs != 1:
+            print(f"{prog}: error: --jobs is for single-process runs, not under torchrun", file=sys.stderr)
+            return 2
+        backend = "nccl" if args.device.startswith("cuda") else "gloo"
+        if args.device.startswith("cuda"):
+            args.device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+            torch.cuda.set_device(torch.device(args.device))
+        dist.init_process_group(backend=backend)
+    rank = _rank_world()[0]
+    t0 = time.perf_counter()
+    args_dict = vars(args).copy()
+    try:
+        if args.jobs == 1 or len(nets) == 1:
+            infos = _train_group(args_dict, nets, 0)
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            queue = ctx.Queue()
+            groups = _partition(nets, args.jobs)
+            print(f"[{prog}] {len(groups)} processes x {args.threads} thread(s): "
+                  + "; ".join(",".join(g) for g in groups))
+            procs = [ctx.Process(target=_worker, args=(args_dict, g, i, queue)) for i, g in enumerate(groups)]
+            for p in procs:
+                p.start()
+            infos, errors = {}, []
+            for _ in procs:
+                _, inf, err = queue.get()
+                infos.update(inf)
+                if err:
+                    errors.append(err)
+            for p in procs:
+                p.join()
+            if errors:
+                raise RuntimeError("; ".join(errors))
+    except Exception as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    wall = time.perf_counter() - t0
+    code = 0
+    if rank == 0 and args.out:
+        code = _write_out(args, cfg, stack_config, infos, wall)
+    if distributed:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
+    return code
+
+
+def _write_out(args, cfg: TrainConfig, stack_config: StackConfig, infos: Dict[str, dict], wall: float) -> int:
+    prefix = "finetune_" if args.finetune else ""
+    states: Dict[str, Dict[str, Tensor]] = {}
+    training: Dict[str, dict] = {}
+    for n in NET_NAMES:
+        p = checkpoint_path(args.checkpoint_dir, n, prefix)
+        if p.is_file():
+            ck = load_checkpoint(p)
+            if ck["stack_config"] != stack_config.to_dict():
+                continue
+            if not ck["done"]:
+                print(f"pip-train: {PAPER_NAMES[n]}: checkpoint {p} is not finished; using its best epoch so far")
+            states[n] = ck["best_state"]
+            training[n] = infos.get(n, {"net": PAPER_NAMES[n], "epochs": int(ck["epoch"]),
+                                        "best_epoch": int(ck["best_epoch"]), "best_val_loss": float(ck["best_val"]),
+                                        "wall_s": round(float(ck["wall_s"]), 1), "from_checkpoint": True})
+    base_meta: dict = {}
+    if args.init_weights:
+        _, _, base_meta = load_weights(args.init_weights)
+    from .cache import read_index
+
+    index = read_index(args.cache)
+    train_entries = [t for t in index["takes"] if t["split"] == "train"]
+    meta = {
+        "version": WEIGHTS_VERSION,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "hyperparameters": {"stack": stack_config.to_dict(), "train": cfg.to_dict()},
+        "vel_scale": stack_config.vel_scale,
+        "input": "network_io.network_input: root-relative accelerations (m/s^2, unscaled) and orientations",
+        "training": {
+            "mode": "finetune" if args.finetune else "pretrain",
+            "cache": os.path.basename(os.path.abspath(args.cache)),
+            "skeleton_height_m": index.get("skeleton_height_m"),
+            "train_takes": len(train_entries),
+            "train_minutes": round(sum(int(t["frames"]) for t in train_entries) / 60.0 / 60.0, 2),
+            "wall_s": round(wall, 1), "threads": args.threads, "jobs": args.jobs, "device": args.device,
+            "nets": training,
+        },
+    }
+    if args.finetune and base_meta:
+        meta["pretraining"] = base_meta.get("training", {})
+    try:
+        assemble_weights(args.out, stack_config, states, meta, base=args.init_weights)
+    except ValueError as exc:
+        print(f"pip-train: {exc}; {args.out} not written", file=sys.stderr)
+        return 1
+    print(f"[pip-train] wrote {args.out} ({', '.join(PAPER_NAMES[n] for n in states)} trained) in {wall:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

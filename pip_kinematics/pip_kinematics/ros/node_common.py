@@ -1,0 +1,282 @@
+"""What every PIP node shares: readiness, diagnostics, message counts, parameters, and the main-loop idiom.
+
+One module for all three nodes (``pip_physics`` imports it from here):
+
+- :class:`NodeHealth` publishes ``~/ready`` (``std_msgs/Bool``, transient local: late joiners see the state),
+  publishes ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``; ``diagnostic_updater`` is not available as a wheel)
+  with the node's message counts, logs the counts periodically (throttled, info level) and once at shutdown (stdout line
+  ``[<node>] final counts: ...``), and
+  warns (throttled) while no input has arrived.
+- :class:`ParamSpec` / :func:`declare_parameters` declare ROS parameters with a ``ParameterDescriptor``
+  (description, range, read-only) and install ONE on-set validation callback per node.
+- :func:`spin_node` is the Jazzy ``main()`` idiom: init, construct, spin, catch KeyboardInterrupt and
+  ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool
+
+DEFAULT_NAMESPACE = "pip"
+"""Default namespace of every PIP node: relative names resolve to /pip/... (remappable with ``-r __ns:=/x``)."""
+
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""Reliable, transient-local, depth 1: state topics (``~/ready``, ``calibrated``) that late joiners must see.
+Subscribers must use the same profile (a volatile subscriber gets only later samples)."""
+
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Reliable keep-last-10: pipeline stage to stage (the networks' state needs every frame)."""
+
+
+# --------------------------------------------------------------------------------------------------- health
+
+
+class NodeHealth:
+    """Readiness, diagnostics and message counts of one node.
+
+    Counters are keyed by topic as the node names it (e.g. ``"in:imu/pelvis"``, ``"out:imu_frame"``); call
+    :meth:`count` from callbacks. Diagnostics go out every ``period_s`` on ``/diagnostics`` with one
+    ``DiagnosticStatus`` named ``"<fully qualified node name>"`` whose values are the counters plus
+    :meth:`set_value` entries.
+
+    Args:
+        node: the node that owns the publishers and the timer.
+        inputs: counter names of the node's inputs; the "waiting for data" warning names them.
+        period_s: diagnostics period, s.
+        log_period_s: period of the throttled info log of the counts, s.
+        startup_grace_s: how long after start a missing input is not yet warned about, s.
+    """
+
+    def __init__(self, node: Node, inputs: Sequence[str] = (), period_s: float = 1.0,
+                 log_period_s: float = 10.0, startup_grace_s: float = 10.0) -> None:
+        self._node = node
+        self._inputs = tuple(inputs)
+        self._counts: OrderedDict[str, int] = OrderedDict((name, 0) for name in self._inputs)
+        self._values: OrderedDict[str, str] = OrderedDict()
+        self._level = DiagnosticStatus.OK
+        self._message = "starting"
+        self._log_period_s = float(log_period_s)
+        self._startup_grace_s = float(startup_grace_s)
+        self._started = time.monotonic()
+        self._ready = False
+        self._ready_pub = node.create_publisher(Bool, "~/ready", LATCHED_QOS)
+        self._diag_pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._timer = node.create_timer(float(period_s), self._on_timer)
+        self._ready_pub.publish(Bool(data=False))
+
+    # counters -----------------------------------------------------------------------------------------
+    def count(self, name: str, n: int = 1) -> None:
+        """Add ``n`` to the counter ``name`` (created on first use)."""
+        self._counts[name] = self._counts.get(name, 0) + n
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """A copy of all counters."""
+        return dict(self._counts)
+
+    def summary(self) -> str:
+        """One line: ``name=count`` for every counter."""
+        return " ".join(f"{k}={v}" for k, v in self._counts.items()) or "no messages"
+
+    # state --------------------------------------------------------------------------------------------
+    def set_ready(self, ready: bool = True) -> None:
+        """Publish the readiness state on ``~/ready`` (latched)."""
+        self._ready = bool(ready)
+        self._ready_pub.publish(Bool(data=self._ready))
+
+    @property
+    def ready(self) -> bool:
+        return self._ready
+
+    def set_status(self, level: bytes, message: str) -> None:
+        """Set the diagnostic level and message. ``level`` is one of ``DiagnosticStatus.OK/WARN/ERROR/STALE``
+        (the message field is ``byte``: these constants are ``bytes`` such as ``b'\\x01'``, not ints)."""
+        self._level = level
+        self._message = message
+
+    def set_value(self, key: str, value: Any) -> None:
+        """Add or update one extra diagnostic key/value (shown after the counters)."""
+        self._values[key] = str(value)
+
+    # publishing ---------------------------------------------------------------------------------------
+    def build_diagnostics(self) -> DiagnosticArray:
+        """The DiagnosticArray that the timer publishes (exposed for tests and for on-demand publishing)."""
+        status = DiagnosticStatus()
+        status.name = self._node.get_fully_qualified_name()
+        status.hardware_id = ""
+        waiting = [name for name in self._inputs if self._counts.get(name, 0) == 0]
+        level, message = self._level, self._message
+        if waiting and level == DiagnosticStatus.OK:
+            level, message = DiagnosticStatus.WARN, f"waiting for data on {', '.join(waiting)}"
+        status.level = level
+        status.message = message
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in self._counts.items()]
+        status.values += [KeyValue(key=k, value=v) for k, v in self._values.items()]
+        status.values.append(KeyValue(key="ready", value=str(self._ready).lower()))
+        arr = DiagnosticArray()
+        arr.header.stamp = self._node.get_clock().now().to_msg()
+        arr.status = [status]
+        return arr
+
+    def publish_diagnostics(self) -> None:
+        self._diag_pub.publish(self.build_diagnostics())
+
+    def _on_timer(self) -> None:
+        self.publish_diagnostics()
+        logger = self._node.get_logger()
+        waiting = [name for name in self._inputs if self._counts.get(name, 0) == 0]
+        if waiting and time.monotonic() - self._started > self._startup_grace_s:
+            logger.warning(f"still waiting for data on {', '.join(waiting)}", throttle_duration_sec=10.0)
+        logger.info(f"counts: {self.summary()}", throttle_duration_sec=self._log_period_s)
+
+    def log_final(self) -> None:
+        """Log the counts once at shutdown, through the ROS logger while the context is valid, else on stdout.
+
+        After SIGINT rclpy has already shut the context down, and a ROS log call then fails to reach /rosout
+        ("publisher's context is invalid"): stdout is the reliable place.
+        """
+        line = f"final counts: {self.summary()}"
+        if rclpy.ok(context=self._node.context):
+            self._node.get_logger().info(line)
+        print(f"[{self._node.get_name()}] {line}", flush=True)
+
+
+# ----------------------------------------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter: name, default, description and constraints.
+
+    ``min``/``max`` (with optional ``step``) become the descriptor's integer or floating-point range (rclpy then
+    rejects out-of-range values itself); ``choices`` and ``check`` are enforced by the on-set callback that
+    :func:`declare_parameters` installs. ``read_only`` parameters can only be given at startup
+    (``--ros-args -p name:=value`` or a YAML file).
+    """
+
+    name: str
+    default: Any
+    description: str
+    min: float | int | None = None
+    max: float | int | None = None
+    step: float | int = 0
+    read_only: bool = False
+    choices: tuple = ()
+    check: Callable[[Any], str | None] | None = field(default=None, compare=False)
+    """Returns an error text for an invalid value, None when valid."""
+
+    def descriptor(self) -> ParameterDescriptor:
+        desc = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.choices:
+            desc.additional_constraints = "one of: " + ", ".join(map(str, self.choices))
+        if self.min is not None or self.max is not None:
+            if isinstance(self.default, bool):
+                raise ValueError(f"parameter {self.name}: a bool cannot have a range")
+            if isinstance(self.default, int):
+                desc.integer_range = [IntegerRange(
+                    from_value=int(self.min if self.min is not None else -(2 ** 63)),
+                    to_value=int(self.max if self.max is not None else 2 ** 63 - 1),
+                    step=int(self.step))]
+            else:
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.min if self.min is not None else -float("inf")),
+                    to_value=float(self.max if self.max is not None else float("inf")),
+                    step=float(self.step))]
+        return desc
+
+    def validate(self, value: Any) -> str | None:
+        if self.choices and value not in self.choices:
+            return f"{self.name}={value!r} is not one of {list(self.choices)}"
+        if self.check is not None:
+            return self.check(value)
+        return None
+
+
+def declare_parameters(node: Node, specs: Iterable[ParamSpec],
+                       cross_check: Callable[[dict[str, Any]], str | None] | None = None) -> dict[str, Any]:
+    """Declare every spec on ``node``, validate the startup values, and install the on-set validation callback.
+
+    ``cross_check`` receives the full would-be parameter dict (current values with the proposed changes applied)
+    and returns an error text or None: the hook for rules that involve several parameters, e.g. rebuilding a
+    frozen config dataclass (catch its ValueError and return the text).
+
+    Returns the current values by name. Raises ValueError if a value given at startup is invalid.
+    """
+    specs = list(specs)
+    by_name = {s.name: s for s in specs}
+    for s in specs:
+        node.declare_parameter(s.name, s.default, s.descriptor())
+    values = {s.name: node.get_parameter(s.name).value for s in specs}
+    errors = [e for s in specs if (e := s.validate(values[s.name]))]
+    if not errors and cross_check is not None and (e := cross_check(dict(values))):
+        errors.append(e)
+    if errors:
+        raise ValueError(f"{node.get_name()}: invalid parameters: {'; '.join(errors)}")
+
+    def on_set(params) -> SetParametersResult:
+        proposed = {s.name: node.get_parameter(s.name).value for s in specs}
+        for p in params:
+            spec = by_name.get(p.name)
+            if spec is None:
+                continue
+            if (err := spec.validate(p.value)):
+                return SetParametersResult(successful=False, reason=err)
+            proposed[p.name] = p.value
+        if cross_check is not None and (err := cross_check(proposed)):
+            return SetParametersResult(successful=False, reason=err)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+    return values
+
+
+# ------------------------------------------------------------------------------------------------ main loop
+
+
+def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """The Jazzy ``main()`` idiom. Returns the process exit code (0 on SIGINT / external shutdown).
+
+    ``with rclpy.init()`` does not exist in Jazzy; on SIGINT rclpy's own handler shuts the context down and
+    ``spin`` raises ``ExternalShutdownException`` (or KeyboardInterrupt, depending on timing): both are a clean stop.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_factory()
+        except ValueError as exc:  # invalid configuration: say so in one line, exit non-zero
+            print(f"error: {exc}", file=sys.stderr, flush=True)
+            return 2
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            health = getattr(node, "health", None)
+            if isinstance(health, NodeHealth):
+                health.log_final()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,22 @@
+cmake_minimum_required(VERSION 3.8)
+project(pip_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+find_package(geometry_msgs REQUIRED)
+find_package(std_msgs REQUIRED)
+
+# Every interface listed explicitly (no globbing): adding a file is a reviewed change.
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/ImuFrame.msg"
+  "msg/BodyKinematics.msg"
+  "msg/BodyPose.msg"
+  "msg/ContactPoint.msg"
+  "msg/ContactForces.msg"
+  "srv/Calibrate.srv"
+  DEPENDENCIES builtin_interfaces geometry_msgs std_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

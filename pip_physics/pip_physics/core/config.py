@@ -1,0 +1,142 @@
+"""Configuration of the physics optimizer: one frozen dataclass per concern, validated in ``__post_init__``.
+
+All fields are plain numbers/strings/bools so the node can declare one ROS parameter per field
+(``<group>.<field>``, e.g. ``weights.root_residual``).
+
+Cost weights (``QPWeights``) are the EFFECTIVE quadratic weights of a sum of squared residuals
+(cost = 1/2 sum_i w_i ||r_i||^2). PIP multiplies its coefficients INSIDE the norms (PIP_REFERENCE.md §3.7), so its
+effective weights are the squares of its parameters; ``QPWeights.pip_original()`` gives them:
+
+===================  ==========================  ===========  ==============  ====================================
+term                 residual (units)            PIP (eff.)   ours (default)  why
+===================  ==========================  ===========  ==============  ====================================
+rotation             ddq_ang - dw_des (rad/s^2)  1            1               unchanged
+position             J ddq + dJ v - a_des (m/s2) 1            1               unchanged
+force                max(d, d_min) lambda (N*m)  100          100             unchanged (d_min 5 mm)
+root_residual        tau_root (N, N*m)           0.01         1.0             see below
+joint_torque         tau (N*m)                   1e-4         1e-4            unchanged
+===================  ==========================  ===========  ==============  ====================================
+
+Why the root residual weight is raised: at rest the optimum splits the weight m*g between the root residual r and
+n contact points as r = m g / (1 + n w_res / (w_force d_min^2)). With PIP's weights and our 8 sole points this is
+m g / 33 = 3.0 % of m*g carried by the non-physical root force. w_res = 1.0 gives m g / 3201 = 0.03 % (measured:
+see the quiet-standing test), while a residual of ~1 N still costs as much as a 1 rad/s^2 rotation tracking error,
+so the reference is still followed when the contacts cannot explain it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .contact import ContactConfig
+from .friction import FrictionConeConfig
+from .humanoid import HumanoidConfig
+from .pd import PDGains
+
+__all__ = ["QPWeights", "VelocityBounds", "SolverConfig", "FallbackConfig", "PhysicsConfig"]
+
+
+def _positive(obj, names, allow_zero=False):
+    for n in names:
+        v = getattr(obj, n)
+        if not np.isfinite(v) or (v < 0.0 if allow_zero else v <= 0.0):
+            raise ValueError(f"{type(obj).__name__}.{n} must be {'>= 0' if allow_zero else '> 0'}, got {v}")
+
+
+@dataclass(frozen=True)
+class QPWeights:
+    rotation: float = 1.0
+    position: float = 1.0
+    force: float = 100.0              # 1/m^2: cost w * max(height, force_min_height)^2 * |lambda|^2
+    force_min_height: float = 0.005   # m
+    root_residual: float = 1.0
+    joint_torque: float = 1e-4
+    acceleration_regulariser: float = 1e-8  # on all of ddq: keeps P positive definite with the position PD off
+
+    def __post_init__(self) -> None:
+        _positive(self, ("rotation", "force", "force_min_height", "root_residual", "joint_torque",
+                         "acceleration_regulariser"))
+        _positive(self, ("position",), allow_zero=True)
+
+    @classmethod
+    def pip_original(cls) -> "QPWeights":
+        """PIP's released weights as effective quadratic weights (coefficients squared)."""
+        return cls(rotation=1.0, position=1.0, force=100.0, force_min_height=0.005, root_residual=0.01,
+                   joint_torque=1e-4)
+
+
+@dataclass(frozen=True)
+class VelocityBounds:
+    """PIP's next-step velocity boxes (PIP_REFERENCE.md §3.7)."""
+
+    foot_probability_cap: float = 0.85   # th(c) = -ln(min(c, cap-) / cap) m/s
+    foot_probability_floor: float = 1e-4  # c below this is treated as this (th <= 9 m/s)
+    nonfoot_sliding_speed: float = 0.1   # m/s, horizontal bound of non-foot contacting joints (PIP code)
+    max_vertical_speed: float = 100.0    # m/s, upper vertical bound of non-foot contacts
+    slack: float = 1e-6                  # m/s added to upper foot bounds (PIP's 1e-6)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.foot_probability_cap <= 1.0:
+            raise ValueError("foot_probability_cap must be in (0, 1]")
+        if not 0.0 < self.foot_probability_floor < self.foot_probability_cap:
+            raise ValueError("foot_probability_floor must be in (0, foot_probability_cap)")
+        _positive(self, ("nonfoot_sliding_speed", "max_vertical_speed"))
+        _positive(self, ("slack",), allow_zero=True)
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """``name``: 'daqp' (default, chosen by measurement: bench_physics), 'osqp' or 'quadprog'."""
+
+    name: str = "daqp"
+    osqp_eps: float = 1e-6
+    daqp_primal_tol: float = 1e-6
+    fallback_solver: str | None = "quadprog"  # tried once on a failed primary solve (None: skip)
+
+    def __post_init__(self) -> None:
+        _positive(self, ("osqp_eps", "daqp_primal_tol"))
+
+    def options(self, name: str | None = None) -> dict:
+        name = self.name if name is None else name
+        if name == "osqp":
+            return {"eps_abs": self.osqp_eps, "eps_rel": self.osqp_eps}
+        if name == "daqp":
+            return {"primal_tol": self.daqp_primal_tol}
+        return {}
+
+
+@dataclass(frozen=True)
+class FallbackConfig:
+    """Acceptance tests of a QP solution and input validation limits."""
+
+    max_solution_norm: float = 1e5          # |x|_inf above this is rejected (PIP: |x| > 1e4)
+    max_equality_residual: float = 1e-2     # N (or N*m), equation of motion
+    max_friction_violation: float = 1e-2    # N
+    max_velocity_violation: float = 1e-3    # m/s, velocity boxes
+    max_bound_violation: float = 1e-3       # N, inactive contact forces
+    max_reference_speed: float = 50.0       # m/s: joint_velocity_world above this is invalid input
+    rotation_tolerance: float = 1e-3        # |R^T R - I|_max above this is invalid input
+
+    def __post_init__(self) -> None:
+        _positive(self, ("max_solution_norm", "max_equality_residual", "max_friction_violation",
+                         "max_velocity_violation", "max_bound_violation", "max_reference_speed",
+                         "rotation_tolerance"))
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    dt: float = 1.0 / 60.0                # s (60 Hz)
+    humanoid: HumanoidConfig = field(default_factory=HumanoidConfig)
+    gains: PDGains = field(default_factory=PDGains)
+    weights: QPWeights = field(default_factory=QPWeights)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    friction: FrictionConeConfig = field(default_factory=FrictionConeConfig)
+    velocity: VelocityBounds = field(default_factory=VelocityBounds)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
+    compute_zmp: bool = True
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.dt) or not 1e-4 <= self.dt <= 0.1:
+            raise ValueError(f"dt must be in [1e-4, 0.1] s, got {self.dt}")

@@ -1,0 +1,72 @@
+"""Contact selection from contact probabilities and heights (PIP_REFERENCE.md §3.5, z-up, with hysteresis).
+
+Feet (the 4 sole points of each ankle body) and 14 non-foot candidate joints (PIP's list: hips, spine1-3, knees,
+shoulders, head, elbows, hand ends; NOT the pelvis, ankles, neck, collars, wrists, toe bases) can take ground
+reaction forces. A foot is IN contact when
+
+    its lowest sole point is at or below ``penetration_height`` (default 0 m: touching or below the floor), or
+    its contact probability > ``foot_prob_on`` and its lowest sole point <= ``foot_height_on`` (3 cm, PIP),
+
+and, once in contact, it stays in contact until its probability drops below ``foot_prob_off`` or its lowest point
+rises above ``foot_height_off`` (a Schmitt trigger; the paper has one threshold 0.5, i.e. on = off = 0.5).
+A non-foot joint is in contact while its origin height <= ``joint_height_on`` (PIP code: 0 m; paper 0.5 cm) and
+leaves at > ``joint_height_off``. In-contact feet enable all 4 point forces; the QP's height-weighted force
+penalty (soft Signorini term) keeps points that are off the floor (a lifted heel) nearly force-free.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ContactConfig", "ContactSelector", "NONFOOT_CANDIDATES"]
+
+#: Non-foot joints that may touch the floor (PIP_REFERENCE.md §3.5), SMPL indices.
+NONFOOT_CANDIDATES: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 9, 15, 16, 17, 18, 19, 22, 23)
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    foot_prob_on: float = 0.55
+    foot_prob_off: float = 0.45
+    foot_height_on: float = 0.03     # m
+    foot_height_off: float = 0.04    # m
+    penetration_height: float = 0.0  # m: a foot point at/below this is always in contact
+    joint_height_on: float = 0.0     # m
+    joint_height_off: float = 0.01   # m
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.foot_prob_off <= self.foot_prob_on <= 1.0:
+            raise ValueError("need 0 <= foot_prob_off <= foot_prob_on <= 1, got "
+                             f"{self.foot_prob_off}, {self.foot_prob_on}")
+        if not self.penetration_height <= self.foot_height_on <= self.foot_height_off:
+            raise ValueError("need penetration_height <= foot_height_on <= foot_height_off (m)")
+        if not self.joint_height_on <= self.joint_height_off:
+            raise ValueError("need joint_height_on <= joint_height_off (m)")
+
+
+class ContactSelector:
+    """Stateful (hysteresis) contact decision; ``reset()`` between sequences."""
+
+    def __init__(self, config: ContactConfig | None = None, num_nonfoot: int = len(NONFOOT_CANDIDATES)):
+        self.config = config or ContactConfig()
+        self.feet = np.zeros(2, dtype=bool)
+        self.joints = np.zeros(num_nonfoot, dtype=bool)
+
+    def reset(self) -> None:
+        self.feet[:] = False
+        self.joints[:] = False
+
+    def update(self, contact_probability: np.ndarray, foot_min_height: np.ndarray,
+               joint_height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One frame: probabilities (2,) left/right in [0, 1]; lowest sole point height per foot (2,) m;
+        non-foot candidate heights (k,) m. Returns (feet (2,) bool, joints (k,) bool) (copies)."""
+        c = self.config
+        p = np.asarray(contact_probability, dtype=float)
+        h = np.asarray(foot_min_height, dtype=float)
+        on = (p > c.foot_prob_on) & (h <= c.foot_height_on)
+        stay = self.feet & (p >= c.foot_prob_off) & (h <= c.foot_height_off)
+        self.feet = on | stay | (h <= c.penetration_height)
+        hj = np.asarray(joint_height, dtype=float)
+        self.joints = (hj <= c.joint_height_on) | (self.joints & (hj <= c.joint_height_off))
+        return self.feet.copy(), self.joints.copy()

@@ -1,0 +1,65 @@
+"""Dual PD controller on SO(3) (PIP_REFERENCE.md §3.6, paper Eqs. 3-6), singularity-free.
+
+Rotation PD (all 24 joints, the root orientation included):
+
+    dw_des_j = kp_rot * log(R_j^T R_ref_j) - kd_rot * w_j            (rad/s^2)
+
+where R_j is joint j's LOCAL rotation (root: pelvis in world), ``log`` the SO(3) logarithm (a rotation vector in
+joint j's own frame) and w_j the joint's angular velocity in Pinocchio's convention (spherical joint: relative to
+the parent, in the child frame; free-flyer: pelvis angular velocity in the pelvis frame). These are exactly the
+angular components of ``pinocchio.difference(q, q_ref)`` and of v, so the desired accelerations are in the same
+coordinates as the QP's ddq. PIP's wrapped Euler-angle error is replaced by the log map: no gimbal lock.
+
+Position PD (joints 0..21 except the toe bases 10/11: 20 joints; PIP_REFERENCE.md §3.6):
+
+    r_ddot_des_j = kp_lin * (r_ref_j - r_j) - kd_lin * r_dot_j = kp_lin * dt * v_ref_j - kd_lin * r_dot_j   (m/s^2)
+
+with r_ref = r + v_ref dt (paper Eq. 4), v_ref the estimated WORLD joint velocity (m/s) and r_dot the model's
+joint-origin velocity (world). Gains: kp_rot 2400 (1/s^2), kd_rot 60 (1/s), kp_lin 3600, kd_lin 60 (supp. A:
+kp = 1/dt^2, kd = 1/dt at 60 Hz; kp_rot lowered for smoother angular accelerations).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+__all__ = ["PDGains", "POSITION_PD_JOINTS", "rotation_pd", "position_pd"]
+
+#: SMPL joints driven by the position PD (0..21 without the toe bases 10, 11).
+POSITION_PD_JOINTS: tuple[int, ...] = tuple(j for j in range(22) if j not in (10, 11))
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Dual PD gains (PIP defaults). ``dual=False`` switches the position PD off (the paper's single-PD ablation)."""
+
+    kp_rot: float = 2400.0   # 1/s^2
+    kd_rot: float = 60.0     # 1/s
+    kp_lin: float = 3600.0   # 1/s^2
+    kd_lin: float = 60.0     # 1/s
+    dual: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("kp_rot", "kd_rot", "kp_lin", "kd_lin"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val < 0.0:
+                raise ValueError(f"{name} must be finite and >= 0, got {val}")
+
+
+def rotation_pd(model: pin.Model, q: np.ndarray, v: np.ndarray, q_ref: np.ndarray, ang_v_index: np.ndarray,
+                gains: PDGains) -> np.ndarray:
+    """Desired angular accelerations (24, 3) in ddq coordinates (see module docstring).
+
+    ``ang_v_index`` (24, 3): positions of each joint's angular velocity in v (``Humanoid.ang_v_index``).
+    Only the rotational parts of ``q_ref`` matter (its translation is ignored).
+    """
+    err = pin.difference(model, q, q_ref)[ang_v_index]
+    return gains.kp_rot * err - gains.kd_rot * v[ang_v_index]
+
+
+def position_pd(joint_velocity: np.ndarray, reference_velocity: np.ndarray, dt: float,
+                gains: PDGains) -> np.ndarray:
+    """Desired joint-origin accelerations (k, 3) m/s^2, world, from model velocities and reference velocities."""
+    return gains.kp_lin * dt * reference_velocity - gains.kd_lin * joint_velocity

@@ -1,0 +1,1 @@
+"""ROS 2 node shell of pip_physics."""

@@ -1,0 +1,30 @@
+"""ament_python package pip_physics (see package.xml)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "pip_physics"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
+        (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="PIP ROS 2 maintainers",
+    maintainer_email="pip-ros2@example.org",
+    description="Humanoid model, dual PD controller and QP physics optimizer of the PIP ROS 2 suite.",
+    license="BSD-3-Clause",
+    extras_require={"test": ["pytest"]},
+    entry_points={
+        "console_scripts": [
+            "physics = pip_physics.ros.physics_node:main",
+        ],
+    },
+)
