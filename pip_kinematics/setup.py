@@ -27,6 +27,7 @@ setup(
             "imu_ingest = pip_kinematics.ros.imu_ingest_node:main",
             "kinematics = pip_kinematics.ros.kinematics_node:main",
             "pip-train = pip_kinematics.core.training:main",
+            "pip-build-cache = pip_kinematics.core.cache:main",
         ],
     },
 )

@@ -27,7 +27,8 @@ The calibration is stored in the bag, so ``ingest(R_IS, f_S, calibration)`` give
 2. T-POSE phase (S seconds): every sensor on its bone, all bones identity (T-pose), standing still: zero free
    acceleration; ``ingest.solve_tpose`` gives R_SB.
 3. BLEND (``--blend-seconds``, default 1 s): every joint slerps from identity to the take's first frame and the
-   pelvis moves linearly to its first position, with quintic smootherstep timing (no velocity or acceleration step); then the take follows.
+   pelvis moves linearly to its first position, with quintic smootherstep timing (no velocity or acceleration
+   step); then the take follows.
 
 The ground truth covers the prefix too (the T-pose, then the blend). The IMU readings of the prefix are
 synthesised (also for measured takes, whose real data start at the take's first frame). Phase boundaries are
@@ -45,7 +46,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 

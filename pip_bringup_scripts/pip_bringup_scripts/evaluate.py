@@ -50,7 +50,8 @@ from typing import Any
 import numpy as np
 
 from pip_kinematics.core import metrics
-from pip_kinematics.core.skeleton import FOOT_JOINTS, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
+from pip_kinematics.core.rotations import matrix_to_quat
+from pip_kinematics.core.skeleton import NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
 
 from . import bag_io
 
@@ -139,7 +140,7 @@ def read_side_topics(bag: str | Path, topics: dict[str, tuple[str, int]], pose: 
     return {"contact": contact, "forces": forces, "receive": rec}
 
 
-def infer_height_m(positions: np.ndarray, local_rot: np.ndarray) -> float | None:
+def infer_height_m(positions: np.ndarray) -> float | None:
     """Standing height (m) of OUR skeleton whose bone lengths best fit the reference joint positions (N, 24, 3).
 
     Scale = sum of measured bone lengths / sum of the 1.75 m skeleton's (least squares on lengths); None if the
@@ -221,7 +222,10 @@ def recompute_zmp(local_rot: np.ndarray, root_translation: np.ndarray, skeleton:
     if zmp is None or len(local_rot) < 3:
         return None
     h = _humanoid(float(skeleton.height_m), float(mass_kg), mass_model)
-    q = np.stack([h.pose_to_q(r, t) for r, t in zip(local_rot, root_translation)])
+    n = len(local_rot)
+    q = np.empty((n, h.nq))  # Humanoid.pose_to_q, vectorised over frames
+    q[:, 0:3] = root_translation
+    q[:, h.quat_q_index.ravel()] = matrix_to_quat(np.asarray(local_rot)).reshape(n, -1)
     return np.asarray(zmp.zmp_from_trajectory(h.model, h.data, q, 1.0 / fps), dtype=np.float64)
 
 
@@ -299,7 +303,7 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
         height_m = info.get("height_m")
         source = "bag metadata"
         if height_m is None:
-            height_m, source = infer_height_m(ref.positions, ref.local_rot), "fitted to the reference bones"
+            height_m, source = infer_height_m(ref.positions), "fitted to the reference bones"
         if height_m is None:
             height_m, source = DEFAULT_HEIGHT_M, "default"
             notes.append(f"skeleton height unknown: using {DEFAULT_HEIGHT_M} m")

@@ -1,6 +1,5 @@
 """pip-evaluate end to end on small bags written here: reference vs perturbed estimates, JSON, error paths."""
 import json
-import math
 import subprocess
 import sys
 
@@ -182,8 +181,8 @@ def test_match_stamps():
 def test_height_fitted_to_reference_bones():
     rot, trans = _motion()
     pos = forward_kinematics(rot, SK.offsets, trans)[1]
-    assert evaluate.infer_height_m(pos, rot) == pytest.approx(HEIGHT)
-    assert evaluate.infer_height_m(np.zeros((3, 24, 3)), rot[:3]) is None
+    assert evaluate.infer_height_m(pos) == pytest.approx(HEIGHT)
+    assert evaluate.infer_height_m(np.zeros((3, 24, 3))) is None
 
 
 @pytest.mark.parametrize("case", ["missing", "no_gt", "no_pose", "garbage"])
@@ -247,3 +246,16 @@ def test_calibration_prefix_frames_are_left_out(bags):
 def test_foot_point_names():
     assert [evaluate._foot_of(n) for n in ("left_heel", "right_toe_2", "l_sole", "r_sole", "left_knee",
                                             "right_hand", "head")] == [0, 1, 0, 1, None, None, None]
+
+
+def test_vectorised_configurations_equal_pose_to_q(monkeypatch):
+    pytest.importorskip("pinocchio")
+    from pip_physics.core import zmp as zmp_mod
+
+    rot, trans = _motion()
+    rot[:, 0] = rot_x(np.linspace(0.0, 1.0, N))
+    seen = {}
+    monkeypatch.setattr(zmp_mod, "zmp_from_trajectory", lambda model, data, q, dt: seen.setdefault("q", q))
+    evaluate.recompute_zmp(rot[:5], trans[:5], SK, 60.0)
+    h = evaluate._humanoid(SK.height_m, evaluate.DEFAULT_MASS_KG, "de_leva")
+    assert np.allclose(seen["q"], np.stack([h.pose_to_q(r, t) for r, t in zip(rot[:5], trans[:5])]))

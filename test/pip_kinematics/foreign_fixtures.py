@@ -26,7 +26,7 @@ import scipy.sparse
 
 from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.datasets.motion import MotionSequence
-from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, Skeleton, tpose
+from pip_kinematics.core.skeleton import NUM_JOINTS, PARENTS, Skeleton, tpose
 
 C = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
@@ -224,7 +224,7 @@ def write_gt_skel(path, seq: MotionSequence, offset_in=(10.0, 35.0, -20.0), sep=
 def fake_smpl_arrays(height_m: float = 1.6, num_betas: int = 10, seed: int = 0) -> dict[str, np.ndarray]:
     """A tiny SMPL-like model: 2 vertices around each joint of our skeleton at ``height_m`` (SMPL axes, pelvis at
     y = -0.2 like SMPL), two sole vertices under the feet, a dense J_regressor averaging the joint's vertex pair,
-    random shape directions that leave the joints' y span (leg length) unchanged."""
+    random shape directions without a vertical component."""
     rng = np.random.default_rng(seed)
     sk = Skeleton(height_m)
     joints = (sk.rest_positions - sk.rest_positions[0]) @ C + np.array([0.0, -0.2, 0.0])   # C^T p, row vectors
@@ -238,9 +238,7 @@ def fake_smpl_arrays(height_m: float = 1.6, num_betas: int = 10, seed: int = 0) 
     v = np.array(verts)
     shapedirs = rng.normal(scale=0.01, size=(len(v), 3, num_betas))
     shapedirs[:, 1] = 0.0   # no vertical change: the leg length does not depend on betas
-    kintree = np.array([[4294967295] + [0] * 23, list(range(24))], dtype=np.int64)
-    from pip_kinematics.core.skeleton import PARENTS
-    kintree[0, 1:] = PARENTS[1:]
+    kintree = np.array([[4294967295] + list(PARENTS[1:]), list(range(24))], dtype=np.int64)
     return {"v_template": v, "shapedirs": shapedirs, "J_regressor": jreg, "kintree_table": kintree,
             "weights": np.full((len(v), 24), 1 / 24), "f": np.array([[0, 1, 2]], dtype=np.int64),
             "posedirs": np.zeros((len(v), 3, 207))}
@@ -273,10 +271,10 @@ def motion_to_amass(seq: MotionSequence, smpl_arrays: dict, betas: np.ndarray, f
                     yaw: float = 0.7, shift=(1.5, -2.0, 0.0)) -> dict[str, np.ndarray]:
     """AMASS arrays of ``seq`` (60 Hz) at ``fps`` (120: frames duplicated by linear interpolation), turned by
     ``yaw`` about z and shifted, on the fake SMPL model: pelvis = (trans + J_0) scaled by 1/ratio."""
-    from pip_kinematics.core.datasets.smpl import SmplModel
+    from pip_kinematics.core.datasets.smpl import SmplModel, hip_to_ankle
 
     model = SmplModel(smpl_arrays["v_template"], smpl_arrays["shapedirs"], smpl_arrays["J_regressor"])
-    ratio = seq.skeleton.leg_length / model.leg_length(betas)
+    ratio = hip_to_ankle(seq.skeleton.rest_positions) / model.hip_to_ankle(betas)
     rz = rot.rot_z(yaw)
     local = seq.local_rot.copy()
     local[:, 0] = rz @ local[:, 0]
@@ -303,5 +301,3 @@ def motion_to_amass(seq: MotionSequence, smpl_arrays: dict, betas: np.ndarray, f
     return {"poses": poses.reshape(n2, 156), "trans": trans, "betas": np.asarray(betas, dtype=np.float64),
             "mocap_framerate": np.array(fps), "gender": np.array("male"), "dmpls": np.zeros((n2, 8))}
 
-
-__all__ = [n for n in dir() if not n.startswith("_") and n not in ("annotations",)] + ["JOINT_NAMES"]

@@ -71,7 +71,7 @@ def ddp_worker(rank: int, world: int, port: int, cache_dir: str, out_dir: str) -
         cfg = TrainConfig(epochs=2, clip_len=40, batch_size=8, patience=5, seed=3)
         res = train_net("pl", train, val, cfg, TINY, progress=False, log=lambda s: None)
         # the trained module's live parameters (not only the best copy) must agree across ranks
-        torch.save({"best": res.state_dict, "info": res.info, "history": res.history},
+        torch.save({"final": res.final_state, "best": res.state_dict, "info": res.info, "history": res.history},
                    os.path.join(out_dir, f"rank{rank}.pt"))
     finally:
         dist.destroy_process_group()

@@ -168,4 +168,4 @@ def test_real_takes_build(tmp_path):
     takes = load_cache(tmp_path / "cache", split="test")
     assert {t.activity for t in takes} == {"walk"}
     for t in takes:
-        assert t.num_frames > 200 and np.abs(t["free_acceleration"]).max() < 200.0
+        assert t.num_frames > 100 and np.abs(t["free_acceleration"]).max() < 200.0

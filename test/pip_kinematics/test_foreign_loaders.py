@@ -131,12 +131,14 @@ def test_gzip_pickle(tmp_path):
 
 def test_fill_nan_four_passes_forward_and_backward():
     x = np.arange(30.0)
-    x[10:13] = np.nan          # interior gap: filled
-    x[0:10] = np.nan           # leading gap of 10: backward fill reaches 4 frames only
+    x[15:18] = np.nan          # interior gap: forward pass 1 fills 15, backward pass 1 fills 17, pass 2 fills 16
+    x[0:10] = np.nan           # leading gap of 10: the backward steps reach 4 frames only
+    x[25:] = np.nan            # trailing gap of 5: forward steps fill 4 frames
     y = dip.fill_nan(x)
     np.testing.assert_array_equal(y[6:10], [10.0] * 4)
-    assert np.all(np.isnan(y[:6]))
-    assert np.all(np.isfinite(y[10:]))
+    assert np.all(np.isnan(y[:6])) and np.isnan(y[29])
+    np.testing.assert_array_equal(y[15:18], [14.0, 14.0, 18.0])
+    np.testing.assert_array_equal(y[25:29], [24.0] * 4)
 
 
 @pytest.fixture(scope="module")
@@ -165,9 +167,9 @@ def test_dip_loader(tmp_path, dip_source):
     np.testing.assert_allclose(m.local_rot[:, 0], h @ seq.local_rot[6:-6, 0], atol=1e-12)
     np.testing.assert_allclose(rot.geodesic_angle(m.local_rot[0, 0], np.eye(3)) < np.pi, True)
     assert abs(np.arctan2(m.local_rot[0, 0][1, 0], m.local_rot[0, 0][0, 0])) < 1e-12   # faces +x at frame 0
-    # no translation: constant pelvis, lowest sole of the take on the floor
+    # no translation: constant pelvis, the floor estimate at z = 0
     assert np.ptp(m.root_translation, axis=0).max() == 0.0
-    assert abs(smpl.sole_heights(m.local_rot, m.root_translation, m.skeleton).min()) < 1e-12
+    assert abs(smpl.floor_height(m)) < 1e-12
     # IMUs: our order, world converted, heading applied; the NaN frames were filled from neighbours
     exp_ori = h @ imu.orientation[6:-6]
     exp_acc = imu.free_acceleration[6:-6] @ h.T
@@ -241,7 +243,7 @@ def test_totalcapture_take_and_bias_recalibration(tmp_path, tc_source):
     np.testing.assert_allclose(m.local_rot, seq.local_rot, atol=1e-12)       # faces +x at frame 0 already
     np.testing.assert_allclose(m.root_translation - m.root_translation[0],
                                seq.root_translation - seq.root_translation[0], atol=1e-9)
-    assert abs(smpl.sole_heights(m.local_rot, m.root_translation, m.skeleton).min()) < 1e-12
+    assert abs(smpl.floor_height(m)) < 1e-12
     np.testing.assert_allclose(take.orientation, imu.orientation, atol=1e-12)   # reordered [2, 3, 0, 1, 4, 5]
     np.testing.assert_allclose(raw.free_acceleration, imu.free_acceleration + bias, atol=1e-12)
     # the constant bias is removed exactly (up to the 1e-10 in text precision of the translation file)
@@ -283,7 +285,7 @@ def test_smpl_model_npz_and_pkl_agree(smpl_files):
     np.testing.assert_allclose(a.rest_joints(), arrays["J_regressor"] @ arrays["v_template"])
     from pip_kinematics.core.skeleton import Skeleton
 
-    assert abs(a.leg_length(betas) - Skeleton(1.6).leg_length) < 1e-2
+    assert abs(a.hip_to_ankle() - smpl.hip_to_ankle(Skeleton(1.6).rest_positions)) < 2e-2
 
 
 @pytest.mark.parametrize("which", ["npz", "pkl"])
@@ -298,7 +300,7 @@ def test_amass_120hz_retargeted(tmp_path, smpl_files, which):
     np.testing.assert_allclose(out.local_rot, seq.local_rot, atol=1e-12)   # hands from SMPL-H joints 22 / 37
     np.testing.assert_allclose(out.root_translation - out.root_translation[0],
                                seq.root_translation - seq.root_translation[0], atol=1e-12)
-    assert abs(smpl.sole_heights(out.local_rot, out.root_translation, out.skeleton).min()) < 1e-12
+    assert abs(smpl.floor_height(out)) < 1e-12
 
 
 def test_amass_other_rates_and_short_takes(tmp_path, smpl_files):
@@ -346,3 +348,24 @@ def test_amass_malformed(tmp_path, smpl_files):
     np.savez(tmp_path / "bad_model.npz", **bad_model)
     with pytest.raises(MotionFileError, match=r"bad_model.npz:J_regressor: missing"):
         amass.load_amass(good, tmp_path / "bad_model.npz")
+
+
+# --- fuzzing -------------------------------------------------------------------------------------------
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+_VALID = ff.py2_pickle_bytes({"imu_acc": np.zeros((3, 2)), "gt": [1, 2.0, "x"], "s": {1}})
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(
+    st.binary(max_size=200),
+    st.tuples(st.integers(0, len(_VALID) - 1), st.binary(min_size=1, max_size=8)).map(
+        lambda t: _VALID[:t[0]] + t[1] + _VALID[t[0] + len(t[1]):]),
+    st.integers(0, len(_VALID)).map(lambda k: _VALID[:k]),
+))
+def test_fuzzed_pickles_load_or_raise_motion_file_error(data):
+    try:
+        safe_pickle.loads(data, path="fuzz.pkl")
+    except MotionFileError as exc:
+        assert str(exc).startswith("fuzz.pkl:") and "\n" not in str(exc)

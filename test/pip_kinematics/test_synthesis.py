@@ -23,14 +23,25 @@ MOCAP = os.environ.get("PIP_MOCAP_DIR", os.path.join(os.path.dirname(__file__), 
                                                      "data", "mocap"))
 
 
-def integrate_twice(acc: np.ndarray, x: np.ndarray, start: int, frames: int) -> np.ndarray:
-    """Leapfrog double integral of ``acc`` from x[start] with the ground-truth initial velocity (x1 - x0)/dt."""
+def integrate_twice(acc: np.ndarray, x: np.ndarray, start: int, frames: int, v0=None) -> np.ndarray:
+    """Leapfrog double integral of ``acc`` from x[start]; ``v0`` = velocity over [start, start+1] (default: the
+    ground-truth frame difference (x[start+1] - x[start]) / dt). Exact for the n = 1 second difference."""
     out = [x[start]]
-    v = (x[start + 1] - x[start]) / DT
+    v = (x[start + 1] - x[start]) / DT if v0 is None else v0
     for k in range(1, frames + 1):
         out.append(out[-1] + v * DT)
         v = v + acc[start + k] * DT
     return np.array(out)
+
+
+def smoothed_velocity(x: np.ndarray, start: int, n: int = 4) -> np.ndarray:
+    """Ground-truth velocity over [start, start+1] seen through the n = 4 stencil: the n = 4 second difference is
+    the n = 1 one averaged with triangle weights (n - |k|) / n^2, k = -(n-1)..n-1, so the consistent initial
+    velocity is the same weighted average of the frame differences."""
+    k = np.arange(-(n - 1), n)
+    w = (n - np.abs(k)) / n**2
+    v = (x[start + 1 + k] - x[start + k]) / DT
+    return (w[:, None] * v).sum(axis=0)
 
 
 # --- accelerations ------------------------------------------------------------------------------
@@ -66,9 +77,12 @@ def test_double_integral_of_pelvis_acceleration_follows_mount_path(start):
     seq = walking_motion(180, seed=3)
     imu = synthesize_imu(seq)
     x = imu.mount_position[:, PELVIS]
-    path = integrate_twice(imu.free_acceleration[:, PELVIS], x, start, 60)   # 1 s
+    path = integrate_twice(imu.free_acceleration[:, PELVIS], x, start, 60)   # 1 s, raw initial velocity
     err = np.linalg.norm(path - x[start:start + 61], axis=-1).max()
     assert err < 0.05, f"max deviation {err:.4f} m over 1 s from frame {start}"
+    if start >= 3:
+        smooth = integrate_twice(imu.free_acceleration[:, PELVIS], x, start, 60, smoothed_velocity(x, start))
+        assert np.linalg.norm(smooth - x[start:start + 61], axis=-1).max() < 0.02
 
 
 def test_orientation_and_mount_points():
@@ -225,14 +239,27 @@ def _real_take(name: str):
     return load_motion(path)
 
 
-def test_real_take_double_integral_and_quiet_frames():
+def test_real_take_double_integral_follows_mount_path():
     seq = _real_take("cmu_bvh/07_10.bvh.gz")
     imu = synthesize_imu(seq)
     x = imu.mount_position[:, PELVIS]
+    a = imu.free_acceleration[:, PELVIS]
+    # CMU mocap has frame-level jitter (n = 1 pelvis acceleration ~11 m/s^2 rms in this walk, ~4.4 with n = 4), so
+    # the raw frame difference is a noisy initial velocity: start from the velocity smoothed like the acceleration.
     errs = []
-    for start in range(0, seq.num_frames - 61, 30):
-        path = integrate_twice(imu.free_acceleration[:, PELVIS], x, start, 60)
+    for start in range(3, seq.num_frames - 61 - 4, 5):
+        path = integrate_twice(a, x, start, 60, smoothed_velocity(x, start))
         errs.append(np.linalg.norm(path - x[start:start + 61], axis=-1).max())
-    assert max(errs) < 0.05, f"max deviation {max(errs):.4f} m over 1 s windows"
+    assert len(errs) >= 10 and max(errs) < 0.05, f"max deviation {max(errs):.4f} m over 1 s windows"
     lab = make_labels(seq)
     assert lab.contact.any(axis=1).mean() > 0.5        # walking: mostly at least one foot down
+
+
+def test_real_quiet_standing_has_no_acceleration_bias():
+    seq = _real_take("cmu_amc/127/127_04.amc.gz")      # "walk to run": starts standing still
+    imu = synthesize_imu(seq.slice(0, 60))
+    x, a = imu.mount_position[:, PELVIS], imu.free_acceleration[:, PELVIS]
+    assert np.linalg.norm(np.diff(x, axis=0), axis=-1).mean() * 60 < 0.02     # quiet: < 2 cm/s
+    # the 1 s mean (what would integrate to drift) is ~0; per-frame values are real sway + mocap jitter (~0.15 rms)
+    assert np.linalg.norm(a.mean(axis=0)) < 0.05
+    assert np.sqrt(np.mean(np.sum(a**2, axis=-1))) < 0.5

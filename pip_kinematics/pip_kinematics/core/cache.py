@@ -15,7 +15,8 @@ A directory::
 * ``synthesis``: ``acc_n`` (4), ``contact_threshold_m`` (0.008 per 60 Hz frame), ``imu_joints``,
   ``imu_mount_offsets`` (6 x 3, m, bone frames);
 * ``arrays``: for each array name its per-frame shape (the full shape is (frames, ...)), all ``float32``;
-* ``data_root``: absolute path of the source data when built;
+* ``data_root``: absolute path of the source data when built; ``code_digest``: hash of the reader, skeleton and
+  synthesis code that made the arrays (an archive is reused only by the same code, same source size and mtime);
 * ``takes``: list of ``{id, name, source, file, asf, description, activity, split, frames, seconds, npz,
   source_bytes, source_mtime_ns}``: ``id`` = ``"<source>/<stem>"``; ``file``/``asf`` relative to ``data_root``;
   ``activity`` a class in ``ACTIVITY_CLASSES``; ``split`` "train" or "test"; ``npz`` relative to the cache;
@@ -67,7 +68,7 @@ from .synthesis import ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, make_labels, synthe
 __all__ = [
     "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
     "TakeSource", "CachedTake", "BuildReport", "discover_takes", "activity_class", "take_arrays", "write_take",
-    "read_take", "read_index", "build_cache", "load_cache", "summarize", "main",
+    "read_take", "read_index", "code_digest", "build_cache", "load_cache", "summarize", "format_summary", "main",
 ]
 
 CACHE_FORMAT = "pip_ros2.dataset_cache"
@@ -296,6 +297,21 @@ def read_take(path: str | os.PathLike, *, frames: int | None = None) -> dict[str
 
 # --- index, reading ----------------------------------------------------------------------------------
 
+def code_digest() -> str:
+    """sha256 (16 hex) of the code that determines the arrays: the readers (``datasets/*.py``), ``skeleton.py``,
+    ``rotations.py`` and ``synthesis.py``. A cache built by other code is rebuilt rather than reused."""
+    import hashlib
+
+    core = Path(__file__).resolve().parent
+    files = sorted((core / "datasets").glob("*.py")) + [core / n for n in ("skeleton.py", "rotations.py",
+                                                                           "synthesis.py")]
+    h = hashlib.sha256()
+    for f in files:
+        if f.is_file():
+            h.update(f.relative_to(core).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def _synthesis_params(height_m: float) -> dict[str, Any]:
     return {
         "acc_n": ACC_SMOOTHING_N, "contact_threshold_m": CONTACT_THRESHOLD_M, "imu_joints": list(IMU_JOINTS),
@@ -434,9 +450,9 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
                 progress: bool = True) -> BuildReport:
     """Convert every take of ``data_root`` in ``split`` into ``out_dir`` (format in the module docstring).
 
-    Up-to-date archives of an existing compatible cache are reused unless ``force`` (same source size and mtime);
-    entries of splits not selected are kept (also with ``force``). ``only`` is a glob on the relative source path
-    (e.g. ``"cmu_bvh/07_*"``).
+    Up-to-date archives of an existing compatible cache are reused unless ``force`` (same parameters and
+    ``code_digest``, same source size and mtime); entries of splits not selected are kept (also with ``force``).
+    ``only`` is a glob on the relative source path (e.g. ``"cmu_bvh/07_*"``).
     ``loader(path, asf, height_m) -> MotionSequence`` defaults to :func:`pip_kinematics.core.datasets.load_motion`
     (it must be picklable when ``jobs > 1``). A take that fails is listed in ``failed`` and the build goes on.
     """
@@ -453,7 +469,7 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
     takes = [t for t in discover_takes(data_root)
              if t.split in splits and (only is None or fnmatch.fnmatch(t.rel, only))]
     params = {"version": CACHE_VERSION, "skeleton_height_m": float(height_m), "fps": FPS,
-              "synthesis": _synthesis_params(height_m)}
+              "synthesis": _synthesis_params(height_m), "code_digest": code_digest()}
 
     old: dict[str, dict] = {}
     if (out / INDEX_NAME).is_file():

@@ -43,8 +43,8 @@ reference ``nn.LSTM`` stack per frame (oneDNN disabled around it, which is faste
 from __future__ import annotations
 
 import os
-import statistics
 import time
+import warnings
 from dataclasses import dataclass, fields
 from typing import Dict, List, Optional, Tuple, Union
 
@@ -246,7 +246,12 @@ class KinematicsEstimator:
             p.requires_grad_(False)
         self.config: StackConfig = self.stack.config
         kernel = StepKernel(self.stack).to(device=self.device, dtype=dtype).eval()
-        self._kernel = torch.jit.script(kernel) if backend == "script" else kernel
+        if backend == "script":
+            with warnings.catch_warnings():  # torch 2.13 marks TorchScript deprecated; it is still the fastest here
+                warnings.simplefilter("ignore", DeprecationWarning)
+                self._kernel = torch.jit.script(kernel)
+        else:
+            self._kernel = kernel
         self._states: Optional[List[Tensor]] = None
         self._pending_leaf: Optional[np.ndarray] = None
         self._pending_vel: Optional[np.ndarray] = None
@@ -321,8 +326,10 @@ class KinematicsEstimator:
 
     def _step_module(self, ori: Tensor, acc: Tensor) -> List[Tensor]:
         x = network_input(ori, acc).reshape(1, 1, INPUT_DIM)
-        with torch.backends.mkldnn.flags(enabled=False):
-            raw, st = self.stack.forward_sequence(x, state=_list_to_states(self._states))
+        with warnings.catch_warnings():  # flags() warns about TF32 on Intel GPUs, irrelevant here
+            warnings.simplefilter("ignore", UserWarning)
+            with torch.backends.mkldnn.flags(enabled=False):
+                raw, st = self.stack.forward_sequence(x, state=_list_to_states(self._states))
         self._states = _states_to_list(st)
         return [raw[n][0, 0] for n in _OUTPUT_FIELDS]
 

@@ -361,13 +361,15 @@ def load_checkpoint(path: os.PathLike | str) -> dict:
 
 @dataclass
 class NetResult:
-    """Outcome of :func:`train_net`: the best ``state_dict`` of the RNN block (keys as in ``RNNBlock``) and
-    ``info`` (plain data: epochs, losses, throughput, wall time) for the weights' metadata."""
+    """Outcome of :func:`train_net`: the best ``state_dict`` of the RNN block (keys as in ``RNNBlock``),
+    ``info`` (plain data: epochs, losses, throughput, wall time) for the weights' metadata, the per-epoch
+    ``history`` and the last epoch's weights ``final_state``."""
 
     net: str
     state_dict: Dict[str, Tensor]
     info: dict
     history: List[dict]
+    final_state: Dict[str, Tensor] = dataclasses.field(default_factory=dict)
 
 
 def _seed_for(*parts: int) -> int:
@@ -505,7 +507,7 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
         if rank == 0:
             log(f"[pip-train] {PAPER_NAMES[net]} epoch {epoch}: train {train_loss:.5g} val {val_loss:.5g}"
                 f"{' *' if improved else ''}  {len(clips)} clips in {t_train:.1f} s "
-                f"({rec['clips_per_s']:.1f} clips/s x {world} rank(s))")
+                f"({rec['clips_per_s']:.1f} clips/s, {world} rank(s))")
             if ck_path is not None:
                 _atomic_save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "net": net,
                               "stack_config": stack_config.to_dict(), "train_config": cfg.to_dict(),
@@ -522,7 +524,8 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
     if state["history"]:
         info["final_train_loss"] = float(state["history"][-1]["train_loss"])
         info["clips_per_s"] = float(np.median([h["clips_per_s"] for h in state["history"]]))
-    return NetResult(net, best_state, info, list(state["history"]))
+    final = {k: v.detach().cpu().clone() for k, v in block.state_dict().items()}
+    return NetResult(net, best_state, info, list(state["history"]), final)
 
 
 # --- assembling the weights file ------------------------------------------------------------------------
@@ -604,10 +607,25 @@ def _parse(argv) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _keep_freed_memory() -> None:
+    """glibc: serve every allocation from the heap and never trim it, so the ~200 MB activation buffers of a
+    256-clip LSTM batch are reused instead of mmap-ed and page-faulted anew each step (measured: ~1.3 s of system
+    time per step without it, ~0 with it; ~10 % faster). No-op elsewhere."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-4, 0)          # M_MMAP_MAX = 0
+        libc.mallopt(-1, 2 ** 30)    # M_TRIM_THRESHOLD = 1 GiB
+    except (OSError, AttributeError):
+        pass
+
+
 def _train_group(args_dict: dict, nets: List[str], position: int) -> Dict[str, dict]:
     """Train ``nets`` one after the other in this process (also the ``--jobs`` worker entry point)."""
     args = argparse.Namespace(**args_dict)
     torch.set_num_threads(args.threads)
+    _keep_freed_memory()
     cfg, stack_config = _configs(args)
     from .cache import load_cache
 

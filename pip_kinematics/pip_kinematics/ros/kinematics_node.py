@@ -1,24 +1,55 @@
-"""kinematics node: ``pip_msgs/ImuFrame`` -> ``pip_msgs/BodyKinematics`` (SHELL).
+"""kinematics node: ``pip_msgs/ImuFrame`` -> ``pip_msgs/BodyKinematics`` + ``pip_msgs/BodyPose`` (the PIP RNN stack).
 
 Topics (relative names, default namespace ``/pip``):
 
 - subscribes ``imu_frame`` (``pip_msgs/ImuFrame``, reliable keep-last 10)
-- publishes ``body_kinematics`` (``pip_msgs/BodyKinematics``), ``kinematics_pose`` (``pip_msgs/BodyPose``),
+- publishes ``body_kinematics`` (``pip_msgs/BodyKinematics``: 24 local rotations, world joint velocities,
+  root-relative joint positions, left/right foot contact probabilities), ``kinematics_pose`` (``pip_msgs/BodyPose``:
+  the networks' pose with the root translation integrated from the estimated root velocity, the paper's "without
+  physics" output), both with the header (stamp and frame_id) of the ImuFrame they came from,
   ``kinematics/ready`` (``std_msgs/Bool``, transient local) and ``/diagnostics``
 
-THIS IS A SHELL: no network runs. For every ImuFrame it publishes one BodyKinematics that carries only the input
-header and the joint names; ``local_rotation``, ``joint_velocity``, ``joint_position`` and ``contact_probability``
-are EMPTY (no estimate is computed, none is faked). Nothing is published on ``kinematics_pose`` yet (a pose needs
-an estimate). The estimator (``pip_kinematics.core.estimator``) replaces this in a later issue.
+Per frame it runs :meth:`pip_kinematics.core.estimator.KinematicsEstimator.step` (one frame in, one frame out,
+LSTM state carried). Behaviour, in order of the stream:
+
+- **Start-up**: the weights are loaded (``weights``; empty = the shipped weights, :func:`resolve_weights_path`),
+  the kernel runs ``warmup_frames`` dummy frames (TorchScript specialises on the first calls) and the estimator is
+  reset; only then ``kinematics/ready`` turns true. A missing or malformed weights file logs one clear error and
+  the process exits with status 2 (no crash loop: a supervisor sees a configuration error, not a crash).
+- **Learned initialisation** (live protocol, ARCHITECTURE.md §4b): the first frame seeds I_PL with the leaf joint
+  positions of the calibration T-pose and I_VA with zero velocity. The integrated root translation starts at
+  ``initial_root_translation`` (NaN components: x = y = 0, z = the T-pose pelvis height of ``height_m``).
+- **Gaps**: a stamp gap longer than ``reseed_after_gap_s`` re-seeds the networks from the LAST ESTIMATED pose (not
+  from a T-pose) and the translation is not integrated across the gap (one frame's step is used). A stamp going
+  backwards (a replay restarted) is treated the same way (``reseed:gap``, ``reseed:stamp_backwards`` in the
+  diagnostics); a frame with the previous frame's stamp is a duplicate and dropped (``drop:duplicate``).
+- **Uncalibrated frames** (``ImuFrame.calibrated`` false: raw sensor orientations): with
+  ``process_uncalibrated`` true (default) they are processed anyway, so that every input frame has an output
+  (stamps line up, downstream stays alive, the runner's drop count stays meaningful), with a throttled warning;
+  their estimates are meaningless. On the FIRST calibrated frame after uncalibrated ones the estimator and the
+  translation are reset as at start-up (the subject has just held the calibration T-pose, which is exactly the
+  seed). With ``process_uncalibrated`` false such frames are dropped and counted (``drop:uncalibrated``).
+- **Invalid frames** (wrong sensor set, non-finite values, missing free accelerations) are dropped, counted
+  (``drop:invalid``) and warned about (throttled); the sensor order of a valid frame may differ from
+  ``IMU_SITES``: it is reordered by name.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import Point, Quaternion
 from pip_msgs.msg import BodyKinematics, BodyPose, ImuFrame
 from rclpy.node import Node
 
-from pip_kinematics.core.skeleton import JOINT_NAMES
+from pip_kinematics.core import rotations as rot
+from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, NUM_JOINTS, Skeleton, forward_kinematics
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
@@ -28,33 +59,381 @@ from pip_kinematics.ros.node_common import (
     spin_node,
 )
 
+DT = 1.0 / 60.0
+"""Nominal frame period of the networks, s (60 Hz)."""
+
+WEIGHTS_FILE_NAMES = ("pip_kinematics.pt", "kinematics.pt", "weights.pt")
+"""Names of the shipped weights file, first match wins, in ``pip_kinematics/weights/`` (source tree or install)."""
+
+
+# --------------------------------------------------------------------------------------------- weights path
+
+
+def _package_weights_dirs() -> list[Path]:
+    here = Path(__file__).resolve().parents[1]  # .../pip_kinematics (the Python package)
+    dirs = [here / "weights"]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        dirs.append(Path(get_package_share_directory("pip_kinematics")) / "weights")
+    except Exception:  # noqa: BLE001 - not installed in an ament prefix: the package folder is enough
+        pass
+    return dirs
+
+
+def default_weights_path() -> Path:
+    """The shipped weights file.
+
+    ``pip_kinematics.core.estimator.default_weights_path()`` when the core provides it, else the first of
+    :data:`WEIGHTS_FILE_NAMES` in ``pip_kinematics/weights/`` (the package folder, then the ament share folder),
+    else the only ``*.pt`` file there. Raises FileNotFoundError naming the places searched.
+    """
+    try:
+        from pip_kinematics.core import estimator as _est
+
+        core_default = getattr(_est, "default_weights_path", None)
+        if core_default is not None:
+            return Path(core_default())
+    except ImportError:  # pragma: no cover - the estimator is part of this package
+        pass
+    dirs = _package_weights_dirs()
+    for d in dirs:
+        for name in WEIGHTS_FILE_NAMES:
+            if (d / name).is_file():
+                return d / name
+    for d in dirs:
+        found = sorted(d.glob("*.pt")) if d.is_dir() else []
+        if len(found) == 1:
+            return found[0]
+    raise FileNotFoundError("no shipped kinematics weights found (looked for "
+                            f"{', '.join(WEIGHTS_FILE_NAMES)} in {', '.join(map(str, dirs))}); "
+                            "train them with pip-train or pass -p weights:=/path/to/weights.pt")
+
+
+def resolve_weights_path(value: str | os.PathLike | None) -> Path:
+    """``value`` (``~`` expanded) when given, else :func:`default_weights_path`."""
+    if value:
+        return Path(os.path.expanduser(os.fspath(value)))
+    return default_weights_path()
+
+
+def load_estimator(weights: str | os.PathLike | None, *, device: str = "cpu", threads: int | None = 1,
+                   backend: str = "script", height_m: float = 1.75, reseed_after_gap_s: float = 0.5):
+    """A :class:`~pip_kinematics.core.estimator.KinematicsEstimator` or ValueError with one clear sentence.
+
+    Missing file, unreadable/malformed file and wrong shapes all become ValueError (so that the node's main exits
+    with status 2 instead of crashing). ``device="cuda"`` without CUDA falls back to CPU (the caller warns:
+    compare ``estimator.device``)."""
+    import torch
+
+    from pip_kinematics.core.estimator import KinematicsEstimator
+
+    try:
+        path = resolve_weights_path(weights)
+    except FileNotFoundError as exc:
+        raise ValueError(str(exc)) from None
+    if not path.is_file():
+        raise ValueError(f"weights file not found: {path}")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        device = "cpu"
+    try:
+        return KinematicsEstimator(path, device=device, threads=threads, backend=backend,
+                                   skeleton=Skeleton(height_m), reseed_after_gap_s=reseed_after_gap_s)
+    except FileNotFoundError:
+        raise ValueError(f"weights file not found: {path}") from None
+    except (ValueError, TypeError, KeyError, RuntimeError, OSError) as exc:  # WeightsFileError is a ValueError
+        raise ValueError(f"cannot load kinematics weights {path}: {exc}") from None
+
+
+# ----------------------------------------------------------------------------------------- root translation
+
+
+def frame_dt(prev_ns: int | None, cur_ns: int, max_gap_s: float) -> float:
+    """Time step (s) used to integrate the root velocity into frame ``cur_ns``: the stamp difference when it is in
+    (0, ``max_gap_s``], else one nominal frame :data:`DT` (first frame after a gap or a restart)."""
+    if prev_ns is None:
+        return 0.0
+    dt = (int(cur_ns) - int(prev_ns)) * 1e-9
+    return dt if 0.0 < dt <= max_gap_s else DT
+
+
+def integrate_root_translation(stamps_ns: np.ndarray, root_velocity: np.ndarray, start: np.ndarray,
+                               max_gap_s: float) -> np.ndarray:
+    """Root translation track (N, 3) m: ``p[0] = start``, ``p[k] = p[k-1] + v[k] * dt_k`` with ``v`` the estimated
+    WORLD root velocity (N, 3) m/s and ``dt_k`` = :func:`frame_dt` of consecutive stamps (ns). The same rule as the
+    node's per-frame integration, vectorised (pip-process)."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    v = np.asarray(root_velocity, dtype=np.float64)
+    dt = np.zeros(len(stamps))
+    if len(stamps) > 1:
+        d = np.diff(stamps) * 1e-9
+        dt[1:] = np.where((d > 0.0) & (d <= max_gap_s), d, DT)
+    return np.asarray(start, dtype=np.float64) + np.cumsum(v * dt[:, None], axis=0)
+
+
+def default_root_translation(skeleton: Skeleton, value=None) -> np.ndarray:
+    """``value`` (3,) with NaN components replaced by the T-pose default (0, 0, pelvis height), m."""
+    base = np.array([0.0, 0.0, skeleton.pelvis_height])
+    if value is None:
+        return base
+    v = np.asarray(list(value), dtype=np.float64)
+    if v.shape != (3,):
+        raise ValueError(f"initial_root_translation must have 3 values, got {v.size}")
+    return np.where(np.isfinite(v), v, base)
+
+
+# ------------------------------------------------------------------------------------------------- stage
+
+
+@dataclass(frozen=True)
+class KinematicsResult:
+    """One processed frame: the estimator output, the integrated root translation (3,) and the global joint
+    positions (24, 3) of ``kinematics_pose`` (world, m)."""
+
+    output: object  # pip_kinematics.core.estimator.KinematicsOutput
+    root_translation: np.ndarray
+    joint_positions: np.ndarray
+
+
+class KinematicsStage:
+    """The node's per-frame logic without ROS: estimator step + root translation integration (also used by
+    pip-bench's pipeline figure).
+
+    ``initial_root_translation`` (3,) m: where the integrated pelvis starts (after :meth:`reset`).
+    """
+
+    def __init__(self, estimator, initial_root_translation: np.ndarray | None = None) -> None:
+        self.estimator = estimator
+        self.skeleton: Skeleton = estimator.skeleton
+        self.initial_root_translation = default_root_translation(self.skeleton, initial_root_translation)
+        self.root_translation = self.initial_root_translation.copy()
+        self._last_ns: int | None = None
+        self.backwards = 0
+        self.gaps = 0
+
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """Stamp (ns) of the last processed frame (None after a reset)."""
+        return self._last_ns
+
+    def reset(self, init_pose_local_rot: np.ndarray | None = None, root_translation: np.ndarray | None = None
+              ) -> None:
+        """Next frame seeds from ``init_pose_local_rot`` (default: T-pose) with zero velocity; translation restarts
+        at ``root_translation`` (default: the initial one)."""
+        self.estimator.reset(init_pose_local_rot)
+        self.root_translation = (self.initial_root_translation if root_translation is None
+                                 else np.asarray(root_translation, dtype=np.float64)).copy()
+        self._last_ns = None
+
+    def step(self, orientation: np.ndarray, free_acceleration: np.ndarray, stamp_ns: int) -> KinematicsResult:
+        """One calibrated frame (bone orientations (6, 3, 3), free accelerations (6, 3) m/s^2, world, IMU_SITES
+        order) stamped ``stamp_ns`` (ns). A gap longer than ``reseed_after_gap_s`` or a stamp going backwards
+        re-seeds the estimator from its last estimate first (counted in :attr:`gaps` / :attr:`backwards`)."""
+        est = self.estimator
+        stamp_ns = int(stamp_ns)
+        if self._last_ns is not None:
+            if stamp_ns < self._last_ns:
+                self.backwards += 1
+                est.reseed()
+            elif stamp_ns - self._last_ns > est.reseed_after_gap_s * 1e9:
+                self.gaps += 1
+                est.reseed()
+        out = est.step(orientation, free_acceleration)
+        dt = frame_dt(self._last_ns, stamp_ns, est.reseed_after_gap_s)
+        self.root_translation = self.root_translation + out.joint_velocity[0] * dt
+        self._last_ns = stamp_ns
+        _, pos = forward_kinematics(out.local_rot, self.skeleton.offsets, self.root_translation)
+        return KinematicsResult(out, self.root_translation.copy(), pos)
+
+
+# ----------------------------------------------------------------------------------------- conversions
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def imu_frame_arrays(msg: ImuFrame, sites: tuple[str, ...] = IMU_SITES):
+    """(orientation (6, 3, 3), free_acceleration (6, 3)) of an ImuFrame in ``sites`` order, or (None, reason)."""
+    names = list(msg.sensor_names)
+    if sorted(names) != sorted(sites):
+        return None, f"sensor_names {names} are not the sites {list(sites)}"
+    if len(msg.orientation) != len(names) or len(msg.free_acceleration) != len(names):
+        return None, (f"{len(msg.orientation)} orientations and {len(msg.free_acceleration)} free accelerations "
+                      f"for {len(names)} sensors")
+    order = [names.index(s) for s in sites]
+    q = np.array([[o.x, o.y, o.z, o.w] for o in msg.orientation], dtype=np.float64)[order]
+    a = np.array([[v.x, v.y, v.z] for v in msg.free_acceleration], dtype=np.float64)[order]
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(a))):
+        return None, "non-finite orientation or free acceleration"
+    n = np.linalg.norm(q, axis=1)
+    if np.any(np.abs(n - 1.0) > 1e-3):
+        return None, f"orientation quaternion norms {np.round(n, 4).tolist()} are not 1"
+    return (rot.quat_to_matrix(q / n[:, None]), a), ""
+
+
+def _quats(local_rot: np.ndarray) -> list[Quaternion]:
+    return [Quaternion(x=x, y=y, z=z, w=w) for x, y, z, w in rot.matrix_to_quat(local_rot).tolist()]
+
+
+def _points(p: np.ndarray) -> list[Point]:
+    return [Point(x=x, y=y, z=z) for x, y, z in np.asarray(p, dtype=np.float64).tolist()]
+
+
+def body_kinematics_msg(header, output) -> BodyKinematics:
+    """BodyKinematics of one estimator output (``KinematicsOutput``) with ``header`` (copied)."""
+    from geometry_msgs.msg import Vector3
+
+    msg = BodyKinematics()
+    msg.header = header
+    msg.joint_names = list(JOINT_NAMES)
+    msg.local_rotation = _quats(output.local_rot)
+    msg.joint_velocity = [Vector3(x=x, y=y, z=z) for x, y, z in output.joint_velocity.tolist()]
+    msg.joint_position = _points(output.joint_position)
+    msg.contact_probability = [float(c) for c in np.clip(output.contact_probability, 0.0, 1.0)]
+    return msg
+
+
+def body_pose_msg(header, local_rot: np.ndarray, root_translation: np.ndarray, joint_positions: np.ndarray
+                  ) -> BodyPose:
+    """BodyPose: local rotations (24, 3, 3), root translation (3,) m, global joint positions (24, 3) m."""
+    msg = BodyPose()
+    msg.header = header
+    msg.joint_names = list(JOINT_NAMES)
+    msg.local_rotation = _quats(local_rot)
+    x, y, z = np.asarray(root_translation, dtype=np.float64).tolist()
+    msg.root_translation = Point(x=x, y=y, z=z)
+    msg.joint_position = _points(joint_positions)
+    return msg
+
+
+# ---------------------------------------------------------------------------------------------- the node
+
+
+def _check_translation(v) -> str | None:
+    return None if len(list(v)) == 3 else "initial_root_translation must have 3 values (NaN = default)"
+
+
 PARAMETERS = (
+    ParamSpec("weights", "", "kinematics weights file (.pt, weights_only loadable); empty: the shipped weights",
+              read_only=True),
+    ParamSpec("device", "cpu", "torch device: cpu, or cuda (falls back to cpu with a warning when unavailable)",
+              choices=("cpu", "cuda"), read_only=True),
+    ParamSpec("threads", 1, "torch intra-op threads (process-wide)", min=1, max=256, read_only=True),
+    ParamSpec("backend", "script", "inference kernel: script (TorchScript, fastest), eager, module (nn.LSTM)",
+              choices=("script", "eager", "module"), read_only=True),
+    ParamSpec("height_m", 1.75, "subject height, m: skeleton of the T-pose seed and of kinematics_pose",
+              min=1.0, max=2.5, read_only=True),
+    ParamSpec("reseed_after_gap_s", 0.5, "a stamp gap longer than this re-seeds the networks from the last "
+              "estimated pose, s", min=0.001, max=3600.0, read_only=True),
+    ParamSpec("initial_root_translation", [math.nan, math.nan, math.nan],
+              "start of the integrated root translation (x, y, z), m, world; NaN: x = y = 0, z = T-pose pelvis "
+              "height", read_only=True, check=_check_translation),
+    ParamSpec("process_uncalibrated", True, "process ImuFrames with calibrated=false (warns) instead of dropping "
+              "them; the first calibrated frame resets the estimator", read_only=True),
+    ParamSpec("warmup_frames", 10, "dummy frames run through the kernel before ready", min=0, max=10000,
+              read_only=True),
     ParamSpec("diagnostics_period", 1.0, "period of /diagnostics messages, s", min=0.05, max=60.0,
               read_only=True),
 )
 
 
 class KinematicsNode(Node):
-    """Shell of the kinematics node (see the module docstring for what it does NOT do yet)."""
+    """The kinematics node (see the module docstring)."""
 
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
         super().__init__("kinematics", **kwargs)
-        self.params = declare_parameters(self, PARAMETERS)
-        self.health = NodeHealth(self, inputs=["in:imu_frame"], period_s=self.params["diagnostics_period"])
+        self.params = p = declare_parameters(self, PARAMETERS)
+        log = self.get_logger()
+        self.health = NodeHealth(self, inputs=["in:imu_frame"], period_s=p["diagnostics_period"])
+        self.health.set_status(DiagnosticStatus.WARN, "loading weights")
+        t0 = time.perf_counter()
+        try:
+            est = load_estimator(p["weights"] or None, device=p["device"], threads=p["threads"],
+                                 backend=p["backend"], height_m=p["height_m"],
+                                 reseed_after_gap_s=p["reseed_after_gap_s"])
+        except ValueError as exc:
+            log.error(str(exc))
+            raise
+        if p["device"] != "cpu" and est.device.type == "cpu":
+            log.warning(f"device {p['device']!r} is not available: running on cpu")
+        self.stage = KinematicsStage(est, default_root_translation(est.skeleton, p["initial_root_translation"]))
+        self._warm_up(int(p["warmup_frames"]))
+        self.weights_path = str(resolve_weights_path(p["weights"] or None))
+        self._was_calibrated: bool | None = None
+        self._step_ms: list[float] = []
+        self.health.set_value("weights", self.weights_path)
+        self.health.set_value("device", str(est.device))
+        self.health.set_value("backend", est.backend)
         self.kinematics_pub = self.create_publisher(BodyKinematics, "body_kinematics", STREAM_QOS)
         self.pose_pub = self.create_publisher(BodyPose, "kinematics_pose", STREAM_QOS)
         self.frame_sub = self.create_subscription(ImuFrame, "imu_frame", self._on_frame, STREAM_QOS)
-        self.health.set_status(DiagnosticStatus.OK, "node shell: headers forwarded, no estimate computed")
+        log.info(f"weights {self.weights_path} loaded and warmed up in {time.perf_counter() - t0:.2f} s "
+                 f"(device {est.device}, backend {est.backend}, {p['threads']} thread(s))")
+        self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
+
+    def _warm_up(self, frames: int) -> None:
+        """Run dummy frames (a resting T-pose) through the kernel, then reset to the live T-pose seed."""
+        ori = np.tile(np.eye(3), (len(IMU_SITES), 1, 1))
+        acc = np.zeros((len(IMU_SITES), 3))
+        for _ in range(frames):
+            self.stage.estimator.step(ori, acc)
+        self.stage.reset()
 
     def _on_frame(self, frame: ImuFrame) -> None:
         self.health.count("in:imu_frame")
-        out = BodyKinematics()
-        out.header = frame.header
-        out.joint_names = list(JOINT_NAMES)
-        self.kinematics_pub.publish(out)
+        log = self.get_logger()
+        if not frame.calibrated:
+            if not self.params["process_uncalibrated"]:
+                self.health.count("drop:uncalibrated")
+                log.warning("dropping ImuFrames with calibrated=false (process_uncalibrated is false)",
+                            throttle_duration_sec=10.0)
+                return
+            log.warning("ImuFrame not calibrated yet: processing raw orientations (estimates are meaningless "
+                        "until calibration)", throttle_duration_sec=10.0)
+            self.health.count("uncalibrated")
+        elif self._was_calibrated is False:
+            log.info("first calibrated frame: estimator reset to the calibration T-pose")
+            self.stage.reset()
+            self.health.count("reset:calibrated")
+        arrays, why = imu_frame_arrays(frame)
+        if arrays is None:
+            self.health.count("drop:invalid")
+            log.warning(f"dropping invalid ImuFrame: {why}", throttle_duration_sec=5.0)
+            return
+        stamp_ns = _stamp_ns(frame.header)
+        if stamp_ns == self.stage.last_stamp_ns:
+            self.health.count("drop:duplicate")
+            log.warning("dropping an ImuFrame with the same stamp as the previous one", throttle_duration_sec=5.0)
+            return
+        self._was_calibrated = bool(frame.calibrated)
+        t0 = time.perf_counter()
+        res = self._step(arrays, stamp_ns)
+        self._step_ms.append((time.perf_counter() - t0) * 1e3)
+        self.kinematics_pub.publish(body_kinematics_msg(frame.header, res.output))
         self.health.count("out:body_kinematics")
+        self.pose_pub.publish(body_pose_msg(frame.header, res.output.local_rot, res.root_translation,
+                                            res.joint_positions))
+        self.health.count("out:kinematics_pose")
+        if len(self._step_ms) >= 120:
+            ms = np.array(self._step_ms)
+            self.health.set_value("step_ms_median", f"{np.median(ms):.3f}")
+            self.health.set_value("step_ms_max", f"{ms.max():.3f}")
+            self._step_ms.clear()
+
+    def _step(self, arrays, stamp_ns: int) -> KinematicsResult:
+        stage = self.stage
+        gaps, backwards = stage.gaps, stage.backwards
+        res = stage.step(arrays[0], arrays[1], stamp_ns)
+        if stage.gaps != gaps:
+            self.health.count("reseed:gap")
+        if stage.backwards != backwards:
+            self.health.count("reseed:stamp_backwards")
+            self.get_logger().warning("stamp went backwards: re-seeded from the last estimate",
+                                      throttle_duration_sec=5.0)
+        return res
 
 
 def main(args: list[str] | None = None) -> int:

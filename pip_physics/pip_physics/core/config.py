@@ -49,8 +49,8 @@ class QPWeights:
     rotation: float = 1.0
     position: float = 1.0
     force: float = 100.0              # 1/m^2: cost w * max(height, force_min_height)^2 * |lambda|^2
-    force_min_height: float = 0.005   # m
-    root_residual: float = 1.0
+    force_min_height: float = 0.001   # m (PIP: 0.005)
+    root_residual: float = 0.1
     joint_torque: float = 1e-4
     acceleration_regulariser: float = 1e-8  # on all of ddq: keeps P positive definite with the position PD off
 
@@ -72,6 +72,7 @@ class VelocityBounds:
 
     foot_probability_cap: float = 0.85   # th(c) = -ln(min(c, cap-) / cap) m/s
     foot_probability_floor: float = 1e-4  # c below this is treated as this (th <= 9 m/s)
+    foot_lock_speed: float = 1e-6        # m/s added to th(c): the bound at c >= cap (PIP's cap- gives 1.2e-5)
     nonfoot_sliding_speed: float = 0.1   # m/s, horizontal bound of non-foot contacting joints (PIP code)
     max_vertical_speed: float = 100.0    # m/s, upper vertical bound of non-foot contacts
     slack: float = 1e-6                  # m/s added to upper foot bounds (PIP's 1e-6)
@@ -83,6 +84,7 @@ class VelocityBounds:
             raise ValueError("foot_probability_floor must be in (0, foot_probability_cap)")
         _positive(self, ("nonfoot_sliding_speed", "max_vertical_speed"))
         _positive(self, ("slack",), allow_zero=True)
+        _positive(self, ("foot_lock_speed",))
 
 
 @dataclass(frozen=True)

@@ -44,15 +44,15 @@ from enum import IntEnum
 import numpy as np
 import pinocchio as pin
 
-from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS
+from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .config import PhysicsConfig
 from .contact import NONFOOT_CANDIDATES, ContactSelector
 from .friction import LinearizedFrictionCone
 from .humanoid import FOOT_ANKLES, Humanoid
 from .pd import POSITION_PD_JOINTS, position_pd, rotation_pd
-from .qp_layout import BlockLayout, QPProblem
-from .solvers import QPSolver, make_solver, reduce_dense
+from .qp_layout import BlockLayout, ContactQP
+from .solvers import QPSolver, make_solver, solve_equality_only
 from .zmp import centre_of_pressure, zmp_from_state
 
 __all__ = ["SolverStatus", "PhysicsOutput", "PhysicsOptimizer", "run_reference", "stack_outputs"]
@@ -114,6 +114,31 @@ class PhysicsOutput:
 _CORNER_NAMES = ("heel_right_edge", "heel_left_edge", "toe_right_edge", "toe_left_edge")
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k, 3) arrays (np.cross has a large per-call overhead)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def joint_frames_from_jacobian(J: np.ndarray, ang_v_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations (24, 3, 3) and positions (24, 3) of the joint frames from the WORLD joint Jacobian.
+
+    For a spherical joint (and the free-flyer's angular part) the WORLD Jacobian columns are
+    [p x R; R] (R: the joint frame's world rotation, p: its origin), so R = J_ang[:, cols] and
+    [p]x = J_lin[:, cols] R^T. One vectorised read instead of 24 Python accesses to ``data.oMi``.
+    """
+    R = J[3:][:, ang_v_index].transpose(1, 0, 2)
+    S = J[:3][:, ang_v_index].transpose(1, 0, 2)
+    pos = np.empty((R.shape[0], 3))
+    pos[:, 0] = (S[:, 2] * R[:, 1]).sum(-1)
+    pos[:, 1] = (S[:, 0] * R[:, 2]).sum(-1)
+    pos[:, 2] = (S[:, 1] * R[:, 0]).sum(-1)
+    return R, pos
+
+
 class PhysicsOptimizer:
     """``reset(first_pose)`` then ``step(local_rot, joint_velocity_world, contact_probability)`` per frame."""
 
@@ -123,7 +148,7 @@ class PhysicsOptimizer:
         self.humanoid = humanoid or Humanoid(self.config.humanoid)
         h = self.humanoid
         self.model, self.data = h.model, h.data
-        self.nv = nv = h.nv
+        self.nv = h.nv
         self.dt = self.config.dt
         self.cone = LinearizedFrictionCone(self.config.friction)
         self.selector = ContactSelector(self.config.contact)
@@ -132,20 +157,21 @@ class PhysicsOptimizer:
         self.fallback_solver = (make_solver(fb, **self.config.solver.options(fb))
                                 if fb is not None and fb != self.solver.name else None)
         self._build_points()
-        self._build_problem()
+        self._build_qp()
         self.counters = {"frames": 0, "ok": 0, "fallback": 0, "failed": 0, "invalid_input": 0,
                          "fallback_solver": 0, "equality_only": 0, "kinematic": 0}
         self.q = h.neutral()
-        self.v = np.zeros(nv)
+        self.v = np.zeros(self.nv)
         self._last_input = None
 
     # --- static structure ---------------------------------------------------------------------------
 
     def _build_points(self) -> None:
+        """Tracked points: 0..23 joint origins, then 8 sole corners, 2 sole centres, 2 heel mid-points."""
         h = self.humanoid
-        bodies, local = list(range(NUM_JOINTS)), [np.zeros(3)] * NUM_JOINTS   # 0..23: joint origins
+        bodies, local = list(range(NUM_JOINTS)), [np.zeros(3)] * NUM_JOINTS
         names = []
-        self.foot_corner_points = []     # point indices per foot (4)
+        self.foot_corner_points = []
         for side, a in zip(("left", "right"), FOOT_ANKLES):
             idx = []
             for k, p in enumerate(h.foot_points[a]):
@@ -154,117 +180,103 @@ class PhysicsOptimizer:
                 local.append(p)
                 names.append(f"{side}_{_CORNER_NAMES[k]}")
             self.foot_corner_points.append(idx)
-        self.sole_centre_points = []
+        self.foot_corner_points = np.array(self.foot_corner_points)               # (2, 4)
+        self.sole_centre_points = np.arange(len(bodies), len(bodies) + 2)
         for a in FOOT_ANKLES:
-            self.sole_centre_points.append(len(bodies))
             bodies.append(a)
             local.append(h.foot_points[a].mean(axis=0))
-        self.heel_mid_points = []
+        self.heel_mid_points = np.arange(len(bodies), len(bodies) + 2)
         for a in FOOT_ANKLES:
-            self.heel_mid_points.append(len(bodies))
             bodies.append(a)
             local.append(h.foot_points[a][:2].mean(axis=0))
         self.point_body = np.array(bodies)
         self.point_local = np.array(local)
-        self.point_mask = h.support_mask[self.point_body].astype(float)      # (k, nv)
-        self.body_mask = h.support_mask.astype(float)                        # (24, nv)
+        self.point_mask = h.support_mask[self.point_body].astype(float)           # (k, nv)
+        self.body_mask = h.support_mask.astype(float)                             # (24, nv)
         # contact slots: 8 sole corners, then the non-foot candidates' joint origins
-        self.slot_point = np.array(sum(self.foot_corner_points, []) + list(NONFOOT_CANDIDATES))
+        self.nonfoot = np.array(NONFOOT_CANDIDATES)
+        self.slot_point = np.concatenate([self.foot_corner_points.ravel(), self.nonfoot])
         self.contact_names = tuple(names + [JOINT_NAMES[j] for j in NONFOOT_CANDIDATES])
         self.num_slots = len(self.slot_point)
-        self.num_foot_slots = 8
-        # foot velocity rows: for each foot, sole centre x, y; yaw; z at heel-mid, toe corner (idx 2), (idx 3)
+        # foot velocity rows, 6 per foot: sole centre x, y; yaw; z at heel-mid, toe corners 2 and 3
         corner = h.foot_points[FOOT_ANKLES[0]]
         centre = corner.mean(axis=0)
         self.yaw_radius = float(np.max(np.linalg.norm(corner[:, :2] - centre[:2], axis=1)))
-        self.foot_vertical_points = [(self.heel_mid_points[f], self.foot_corner_points[f][2],
-                                      self.foot_corner_points[f][3]) for f in range(2)]
+        row_pt, row_ax, self.yaw_rows, self.vertical_rows = [], [], [], []
+        self.point_rows = []
+        for f in range(2):
+            base = 6 * f
+            sc = self.sole_centre_points[f]
+            verts = (self.heel_mid_points[f], self.foot_corner_points[f, 2], self.foot_corner_points[f, 3])
+            row_pt += [sc, sc, *verts]
+            row_ax += [0, 1, 2, 2, 2]
+            self.point_rows += [base, base + 1, base + 3, base + 4, base + 5]
+            self.yaw_rows.append(base + 2)
+            self.vertical_rows += [base + 3, base + 4, base + 5]
+        self.row_point, self.row_axis = np.array(row_pt), np.array(row_ax)
+        self.point_rows = np.array(self.point_rows)
+        self.yaw_rows = np.array(self.yaw_rows)
+        self.vertical_rows = np.array(self.vertical_rows)
+        self.vertical_points = self.row_point[np.isin(self.point_rows, self.vertical_rows)]
+        self.horizontal_rows = np.array([0, 1, 6, 7])
         self.pd_joints = np.array(POSITION_PD_JOINTS)
-        # rotation PD selection: angular components of v (root angular + every spherical joint)
         self.rot_idx = h.ang_v_index.ravel()
         self.rot_mask = np.zeros(self.nv)
         self.rot_mask[self.rot_idx] = 1.0
+        self.foot_ankles = np.array(FOOT_ANKLES)
+        self._parents = np.array(PARENTS[1:])
 
-    def _build_problem(self) -> None:
+    def _build_qp(self) -> None:
         nv, ns = self.nv, self.num_slots
-        self.vars = BlockLayout([("ddq", nv), ("lambda", 3 * ns), ("tau", nv - 6), ("tau_root", 6)])
-        nf = self.cone.num_rows
-        self.eq_rows = BlockLayout([("dynamics", nv)])
-        self.ineq_rows = BlockLayout([("friction", nf * ns), ("foot_velocity", 12),
-                                      ("contact_velocity", 3 * len(NONFOOT_CANDIDATES))])
-        pb = QPProblem.allocate(self.vars, self.eq_rows, self.ineq_rows)
-        V, E, I = self.vars, self.eq_rows, self.ineq_rows
+        rows = BlockLayout([("foot_velocity", 12), ("contact_velocity", 3 * len(self.nonfoot))])
+        qp = ContactQP(nv, ns, self.cone.A, rows)
         w = self.config.weights
-        # constant parts
-        pb.P[V["tau"], V["tau"]] = np.eye(nv - 6) * w.joint_torque
-        pb.P[V["tau_root"], V["tau_root"]] = np.eye(6) * w.root_residual
-        pb.A_eq[6:, V["tau"]] = -np.eye(nv - 6)
-        pb.A_eq[:6, V["tau_root"]] = -np.eye(6)
-        slack = np.empty(nv, dtype=int)
-        slack[:6] = V.indices("tau_root")
-        slack[6:] = V.indices("tau")
-        pb.slack_of_eq_row = slack
-        pb.G[I["friction"], V["lambda"]] = self.cone.block(ns)
-        pb.u[I["friction"]] = 0.0
-        self.lam_diag = V.indices("lambda")
-        # structural patterns (for sparse solvers' fixed sparsity)
-        n = V.size
-        Ppat = np.zeros((n, n), bool)
-        pd_masks = self.humanoid.support_mask[self.pd_joints]
-        for m in pd_masks:
-            Ppat[:nv, :nv] |= np.outer(m, m)
-        Ppat |= np.eye(n, dtype=bool)
-        m_rows = E.size + I.size + n
-        Apat = np.zeros((m_rows, n), bool)
+        qp.w_tau[:] = w.joint_torque
+        qp.w_root[:] = w.root_residual
         sm = self.humanoid.support_mask
+        Ppat = np.eye(nv, dtype=bool)
+        for m in sm[self.pd_joints]:
+            Ppat |= np.outer(m, m)
+        Mpat = np.zeros((nv, nv), bool)
         for m in sm:
-            Apat[:nv, :nv] |= np.outer(m, m)
-        lam = V.indices("lambda").reshape(ns, 3)
-        for s, pidx in enumerate(self.slot_point):
-            Apat[:nv, lam[s]] |= self.point_mask[pidx].astype(bool)[:, None]
-        Apat[:nv, V["tau"]] |= pb.A_eq[:, V["tau"]] != 0
-        Apat[:nv, V["tau_root"]] |= pb.A_eq[:, V["tau_root"]] != 0
-        off = E.size
-        fr = I["friction"]
-        Apat[off + fr.start: off + fr.stop, V["lambda"]] = np.kron(np.eye(ns), np.ones((nf, 3))) > 0
-        fv = I["foot_velocity"]
-        for f, a in enumerate(FOOT_ANKLES):
-            Apat[off + fv.start + 6 * f: off + fv.start + 6 * f + 6, :nv] = sm[a]
-        cv = I["contact_velocity"]
-        for k, j in enumerate(NONFOOT_CANDIDATES):
-            Apat[off + cv.start + 3 * k: off + cv.start + 3 * k + 3, :nv] = sm[j]
-        Apat[E.size + I.size:, :] = np.eye(n, dtype=bool)
-        pb.P_pattern, pb.A_pattern = Ppat, Apat
-        self.problem = pb
-        self._tril = np.tril_indices(nv, -1)
+            Mpat |= np.outer(m, m)
+        Gpat = np.zeros((rows.size, nv), bool)
+        fv, cv = rows["foot_velocity"], rows["contact_velocity"]
+        Gpat[fv] = np.repeat(sm[self.foot_ankles], 6, axis=0)
+        Gpat[cv] = np.repeat(sm[self.nonfoot], 3, axis=0)
+        qp.P_pattern, qp.M_pattern, qp.G_pattern = Ppat, Mpat, Gpat
+        qp.Jc_pattern = sm[self.point_body[self.slot_point]]
+        self.qp = qp
+        self._diag = np.diag_indices(nv)
 
     # --- per-frame terms ------------------------------------------------------------------------------
 
     def _terms(self, q: np.ndarray, v: np.ndarray) -> dict:
-        model, data = self.model, self.data
+        """Kinematics and dynamics at (q, v, ddq = 0); see the module docstring (step 1)."""
+        model, data, h = self.model, self.data, self.humanoid
         pin.computeJointJacobiansTimeVariation(model, data, q, v)
         Jw = np.array(data.J)
         dJ = np.array(data.dJ)
-        homog = np.array([M.homogeneous for M in data.oMi])[self.humanoid.joint_id]   # (24, 4, 4), SMPL order
-        R, pos = homog[:, :3, :3], homog[:, :3, 3]
-        M = pin.crba(model, data, q)
-        M = np.array(M)
-        M[self._tril] = M.T[self._tril]
+        R, pos = joint_frames_from_jacobian(Jw, h.ang_v_index)
+        M = np.array(pin.crba(model, data, q))      # Pinocchio >= 3 fills both triangles (tested)
         hvec = np.array(pin.nonLinearEffects(model, data, q, v))
         b = self.point_body
         P = pos[b] + np.einsum("kij,kj->ki", R[b], self.point_local)
-        mv = self.body_mask * v                         # (24, nv)
+        mv = self.body_mask * v
         Vb = mv @ Jw.T                                  # (24, 6) WORLD spatial velocities
         Ab = mv @ dJ.T                                  # (24, 6) WORLD spatial acceleration bias (ddq = 0)
         w = Vb[b, 3:]
-        Vp = Vb[b, :3] + np.cross(w, P)
-        Ap = Ab[b, :3] + np.cross(Ab[b, 3:], P) + np.cross(w, Vp)
+        Vp = Vb[b, :3] + _cross(w, P)
+        Ap = Ab[b, :3] + _cross(Ab[b, 3:], P) + _cross(w, Vp)
         Jlin, Jang = Jw[:3], Jw[3:]
-        # J_p = J_lin - [p]x J_ang, masked to the point's support
-        Jp = Jlin[None] - np.cross(P[:, :, None], Jang[None], axis=1)
+        Jp = np.empty((len(b), 3, self.nv))
+        px, py, pz = P[:, 0:1], P[:, 1:2], P[:, 2:3]
+        Jp[:, 0] = Jlin[0] - (py * Jang[2] - pz * Jang[1])
+        Jp[:, 1] = Jlin[1] - (pz * Jang[0] - px * Jang[2])
+        Jp[:, 2] = Jlin[2] - (px * Jang[1] - py * Jang[0])
         Jp *= self.point_mask[:, None, :]
-        return {"M": M, "h": hvec, "R": R, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp,
-                "Vb": Vb, "Jang": Jang}
+        return {"M": M, "h": hvec, "R": R, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp, "Vb": Vb,
+                "Jang": Jang}
 
     # --- public API ---------------------------------------------------------------------------------
 
@@ -278,12 +290,10 @@ class PhysicsOptimizer:
         h = self.humanoid
         q = h.pose_to_q(first_pose, np.zeros(3))
         if root_translation is None:
-            pin.forwardKinematics(self.model, self.data, q)
-            corners = np.array([self.data.oMi[int(h.joint_id[a])].act(p)
-                                for a in FOOT_ANKLES for p in h.foot_points[a]])
-            q[2] = -corners[:, 2].min()
+            T = self._terms(q, np.zeros(self.nv))
+            q[2] = -T["P"][self.foot_corner_points.ravel(), 2].min()
         else:
-            q[0:3] = root_translation
+            q[0:3] = np.asarray(root_translation, dtype=float)
         self.q = q
         self.v = np.zeros(self.nv)
         self.selector.reset()
@@ -291,12 +301,11 @@ class PhysicsOptimizer:
         if self.fallback_solver is not None:
             self.fallback_solver.reset()
         self._last_input = None
-        self._x_prev = None
         for k in self.counters:
             self.counters[k] = 0
-        terms = self._terms(self.q, self.v)
-        return self._output(terms, np.zeros(self.vars.size), np.zeros(self.num_slots, bool), np.zeros(2, bool),
-                            SolverStatus.OK, "reset", "none", 0.0, t0, np.zeros(self.nv))
+        T = self._terms(self.q, self.v)
+        return self._output(T, np.zeros(self.qp.n), np.zeros(self.num_slots, bool), np.zeros(2, bool),
+                            SolverStatus.OK, "reset", "none", 0.0, t0, self.q, self.v, self.q, self.v)
 
     def _validate(self, local_rot, joint_velocity_world, contact_probability):
         fb = self.config.fallback
@@ -308,14 +317,16 @@ class PhysicsOptimizer:
             return None, "input not numeric"
         if R.shape != (NUM_JOINTS, 3, 3) or vel.shape != (NUM_JOINTS, 3) or c.shape != (2,):
             return None, f"input shapes {R.shape}, {vel.shape}, {c.shape}"
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(c))):
+        if not (np.isfinite(R).all() and np.isfinite(vel).all() and np.isfinite(c).all()):
             return None, "non-finite input"
         orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max()
-        if orth > fb.rotation_tolerance or np.any(np.linalg.det(R) <= 0.0):
+        det = (R[:, :, 0] * _cross(R[:, :, 1], R[:, :, 2])).sum(-1)
+        if orth > fb.rotation_tolerance or (det <= 0.0).any():
             return None, f"not rotation matrices (|R^T R - I| = {orth:.2g})"
-        if np.abs(vel).max() > fb.max_reference_speed:
-            return None, f"reference speed {np.abs(vel).max():.3g} m/s above {fb.max_reference_speed}"
-        if np.any(c < -1e-6) or np.any(c > 1.0 + 1e-6):
+        vmax = np.abs(vel).max()
+        if vmax > fb.max_reference_speed:
+            return None, f"reference speed {vmax:.3g} m/s above {fb.max_reference_speed}"
+        if (c < -1e-6).any() or (c > 1.0 + 1e-6).any():
             return None, "contact probability outside [0, 1]"
         return (R, vel, np.clip(c, 0.0, 1.0)), ""
 
@@ -325,28 +336,26 @@ class PhysicsOptimizer:
         ``joint_velocity_world`` (24, 3) reference joint velocities (world, m/s), ``contact_probability`` (2,)
         left/right foot in [0, 1]."""
         t0 = time.perf_counter()
-        cfg = self.config
         self.counters["frames"] += 1
-        notes = []
+        notes: list[str] = []
         inp, why = self._validate(local_rot, joint_velocity_world, contact_probability)
         input_fallback = False
         if inp is None:
             self.counters["invalid_input"] += 1
             notes.append(f"invalid input ({why})")
             if self._last_input is None:
-                return self._kinematic_step(None, t0, notes, count=True)
+                return self._kinematic_step(None, t0, notes)
             inp = self._last_input
             input_fallback = True
         else:
             self._last_input = inp
         R_ref, vel_ref, prob = inp
         q, v = self.q, self.v
-        terms = self._terms(q, v)
-        slot_active, feet = self._fill_problem(terms, q, v, R_ref, vel_ref, prob)
-        pb = self.problem
-        solve_time = 0.0
-        x, sstat = self.solver.solve(pb)
-        solve_time += self.solver.last_info.get("wall_time", 0.0)
+        T = self._terms(q, v)
+        feet = self._fill_qp(T, q, v, R_ref, vel_ref, prob)
+        qp = self.qp
+        x, sstat = self.solver.solve(qp)
+        solve_time = self.solver.last_info.get("wall_time", 0.0)
         ok, why = self._check(x, sstat)
         status = SolverStatus.OK
         solver_status = f"{self.solver.name}:{sstat}"
@@ -356,174 +365,153 @@ class PhysicsOptimizer:
             x = None
             if self.fallback_solver is not None:
                 self.counters["fallback_solver"] += 1
-                x, fstat = self.fallback_solver.solve(pb)
+                x, fstat = self.fallback_solver.solve(qp)
                 solve_time += self.fallback_solver.last_info.get("wall_time", 0.0)
                 ok, why = self._check(x, fstat)
                 solver_status += f",{self.fallback_solver.name}:{fstat}"
-                if not ok:
+                if ok:
+                    notes.append(f"solved by fallback solver {self.fallback_solver.name}")
+                else:
                     notes.append(f"{self.fallback_solver.name} rejected ({why})")
                     x = None
             if x is None:
                 self.counters["equality_only"] += 1
                 ts = time.perf_counter()
-                x, why = self._solve_equality_only()
+                x, why = self._equality_only()
                 solve_time += time.perf_counter() - ts
                 solver_status += ",equality_only"
                 if x is None:
-                    notes.append(f"equality-only rejected ({why})")
-                    return self._kinematic_step(inp, t0, notes, count=True, solve_time=solve_time)
-                notes.append("equality-only solve (inequalities dropped)")
+                    notes.append(f"equality-only solve rejected ({why})")
+                    return self._kinematic_step(inp, t0, notes, solve_time=solve_time)
+                notes.append("equality-only solve (friction and velocity bounds dropped)")
         if input_fallback:
-            status = max(status, SolverStatus.FALLBACK)
-        ddq = x[self.vars["ddq"]]
+            status = SolverStatus.FALLBACK
+        ddq = x[:self.nv]
         v_new = v + self.dt * ddq
         q_new = pin.integrate(self.model, q, v_new * self.dt)
-        if not (np.all(np.isfinite(q_new)) and np.all(np.isfinite(v_new))):
+        if not (np.isfinite(q_new).all() and np.isfinite(v_new).all()):
             notes.append("non-finite state after integration")
-            return self._kinematic_step(inp, t0, notes, count=True, solve_time=solve_time)
+            return self._kinematic_step(inp, t0, notes, solve_time=solve_time)
         self._count(status)
-        out = self._output(terms, x, slot_active, feet, status, "; ".join(notes) or "ok", solver_status,
-                           solve_time, t0, ddq, q_prev=q, v_prev=v, q_new=q_new, v_new=v_new)
+        out = self._output(T, x, qp.slot_active.copy(), feet, status, "; ".join(notes) or "ok", solver_status,
+                           solve_time, t0, q, v, q_new, v_new)
         self.q, self.v = q_new, v_new
         return out
 
     # --- QP assembly ----------------------------------------------------------------------------------
 
-    def _fill_problem(self, T, q, v, R_ref, vel_ref, prob):
-        cfg, h, pb = self.config, self.humanoid, self.problem
-        V, I = self.vars, self.ineq_rows
+    def _fill_qp(self, T, q, v, R_ref, vel_ref, prob) -> np.ndarray:
+        cfg, h, qp = self.config, self.humanoid, self.qp
         w, gains, vb, dt, nv = cfg.weights, cfg.gains, cfg.velocity, self.dt, self.nv
-        # --- targets
-        q_ref = h.pose_to_q(R_ref, q[0:3])
-        rot_des = rotation_pd(self.model, q, v, q_ref, h.ang_v_index, gains)       # (24, 3)
-        target = np.zeros(nv)
-        target[self.rot_idx] = rot_des.ravel()
-        P_ddq = np.diag(w.rotation * self.rot_mask + w.acceleration_regulariser)
-        g_ddq = -w.rotation * target
+        # targets (pd.py) and the tracking cost on ddq
+        R = T["R"]
+        R_local = np.empty_like(R)
+        R_local[0] = R[0]
+        R_local[1:] = np.swapaxes(R[self._parents], -1, -2) @ R[1:]
+        rot_des = rotation_pd(R_local, v[h.ang_v_index], R_ref, gains)
+        g = np.zeros(nv)
+        g[self.rot_idx] = -w.rotation * rot_des.ravel()
         if gains.dual and w.position > 0.0:
             pj = self.pd_joints
             Jpd = T["Jp"][pj].reshape(-1, nv)
             a_des = position_pd(T["Vp"][pj], vel_ref[pj], dt, gains)
             rhs = (a_des - T["Ap"][pj]).ravel()
-            P_ddq += w.position * (Jpd.T @ Jpd)
-            g_ddq -= w.position * (Jpd.T @ rhs)
-        pb.P[:nv, :nv] = P_ddq
-        pb.g[:nv] = g_ddq
-        # --- contacts
-        P = T["P"]
-        corner_z = P[np.array(self.foot_corner_points), 2]                        # (2, 4)
-        cand_z = P[np.array(NONFOOT_CANDIDATES), 2]
+            P = Jpd.T @ Jpd
+            P *= w.position
+            g -= w.position * (Jpd.T @ rhs)
+        else:
+            P = np.zeros((nv, nv))
+        P[self._diag] += w.rotation * self.rot_mask + w.acceleration_regulariser
+        qp.P_ddq = P
+        qp.g_ddq = g
+        # contacts
+        Pw = T["P"]
+        corner_z = Pw[self.foot_corner_points, 2]                                 # (2, 4)
+        cand_z = Pw[self.nonfoot, 2]
         feet, joints = self.selector.update(prob, corner_z.min(axis=1), cand_z)
-        slot_active = np.concatenate([np.repeat(feet, 4), joints])
-        slot_z = P[self.slot_point, 2]
-        d = np.maximum(slot_z, w.force_min_height)
-        lam_w = np.repeat(w.force * d * d, 3)
-        pb.P[self.lam_diag, self.lam_diag] = lam_w
-        act3 = np.repeat(slot_active, 3)
-        pb.lb[V["lambda"]] = np.where(act3, -np.inf, 0.0)
-        pb.ub[V["lambda"]] = np.where(act3, np.inf, 0.0)
-        # --- equation of motion
-        Jc = T["Jp"][self.slot_point].reshape(-1, nv)                              # (66, nv)
-        pb.A_eq[:, :nv] = T["M"]
-        pb.A_eq[:, V["lambda"]] = -Jc.T
-        pb.b_eq[:] = -T["h"]
-        # --- foot velocity boxes (always)
-        c = np.clip(prob, vb.foot_probability_floor, vb.foot_probability_cap * (1.0 - 1e-5))
-        th = -np.log(c / vb.foot_probability_cap)
-        fv = I["foot_velocity"]
-        rows = np.empty((12, nv))
-        cur = np.empty(12)
-        lo = np.empty(12)
-        hi = np.empty(12)
+        qp.slot_active = np.concatenate([np.repeat(feet, 4), joints])
+        d = np.maximum(Pw[self.slot_point, 2], w.force_min_height)
+        qp.w_lambda = w.force * d * d
+        # equation of motion
+        qp.M = T["M"]
+        qp.h = T["h"]
+        qp.Jc = T["Jp"][self.slot_point]
+        # foot velocity boxes (always, both feet): next-step velocity v+ = v + dt J ddq within [lo, hi]
         Jp, Vp = T["Jp"], T["Vp"]
-        Jang, Vb = T["Jang"], T["Vb"]
-        for f, a in enumerate(FOOT_ANKLES):
-            r = 6 * f
-            sc = self.sole_centre_points[f]
-            rows[r:r + 2] = Jp[sc, :2]
-            cur[r:r + 2] = Vp[sc, :2]
-            lo[r:r + 2], hi[r:r + 2] = -th[f], th[f]
-            rows[r + 2] = Jang[2] * self.body_mask[a]
-            cur[r + 2] = Vb[a, 5]
-            lo[r + 2], hi[r + 2] = -th[f] / self.yaw_radius, th[f] / self.yaw_radius
-            vp = list(self.foot_vertical_points[f])
-            rows[r + 3:r + 6] = Jp[vp, 2]
-            cur[r + 3:r + 6] = Vp[vp, 2]
-            thz = -P[vp, 2] / dt
-            lo[r + 3:r + 6] = thz
-            hi[r + 3:r + 6] = np.maximum(th[f], thz) + vb.slack
-        pb.G[fv, :nv] = dt * rows
-        pb.l[fv] = lo - cur
-        pb.u[fv] = hi - cur
-        # --- non-foot contact velocity boxes
-        cv = I["contact_velocity"]
-        cand = np.array(NONFOOT_CANDIDATES)
-        pb.G[cv, :nv] = dt * Jp[cand].reshape(-1, nv)
-        vcur = Vp[cand]                                                            # (14, 3)
+        c = np.clip(prob, vb.foot_probability_floor, vb.foot_probability_cap)
+        th = -np.log(c / vb.foot_probability_cap) + vb.foot_lock_speed              # (2,) m/s
+        G, lo, hi = qp.G, qp.l, qp.u
+        G[self.point_rows] = dt * Jp[self.row_point, self.row_axis]
+        cur = np.empty(12)
+        cur[self.point_rows] = Vp[self.row_point, self.row_axis]
+        G[self.yaw_rows] = dt * (T["Jang"][2] * self.body_mask[self.foot_ankles])
+        cur[self.yaw_rows] = T["Vb"][self.foot_ankles, 5]
+        th6 = np.repeat(th, 6)
+        lo12 = -th6
+        hi12 = th6.copy()
+        lo12[self.yaw_rows] /= self.yaw_radius
+        hi12[self.yaw_rows] /= self.yaw_radius
+        thz = -Pw[self.vertical_points, 2] / dt
+        lo12[self.vertical_rows] = thz
+        hi12[self.vertical_rows] = np.maximum(th6[self.vertical_rows], thz) + vb.slack
+        lo[:12] = lo12 - cur
+        hi[:12] = hi12 - cur
+        # non-foot contact velocity boxes (in-contact joints only)
+        k = len(self.nonfoot)
+        G[12:] = dt * Jp[self.nonfoot].reshape(-1, nv)
+        vcur = Vp[self.nonfoot]
         s = vb.nonfoot_sliding_speed
-        lo_c = np.column_stack([np.full(len(cand), -s), np.full(len(cand), -s), -cand_z / dt]) - vcur
-        hi_c = np.column_stack([np.full(len(cand), s), np.full(len(cand), s),
-                                np.full(len(cand), vb.max_vertical_speed)]) - vcur
+        lo_c = np.empty((k, 3))
+        hi_c = np.empty((k, 3))
+        lo_c[:, :2], hi_c[:, :2] = -s, s
+        lo_c[:, 2], hi_c[:, 2] = -cand_z / dt, vb.max_vertical_speed
         act = np.repeat(joints, 3)
-        pb.l[cv] = np.where(act, lo_c.ravel(), -np.inf)
-        pb.u[cv] = np.where(act, hi_c.ravel(), np.inf)
-        return slot_active, feet
+        lo[12:] = np.where(act, (lo_c - vcur).ravel(), -np.inf)
+        hi[12:] = np.where(act, (hi_c - vcur).ravel(), np.inf)
+        return feet
 
     def _check(self, x, status: str) -> tuple[bool, str]:
         fb = self.config.fallback
         if x is None or status not in ("solved", "inaccurate"):
             return False, f"status {status}"
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             return False, "non-finite solution"
         nrm = np.abs(x).max()
         if nrm > fb.max_solution_norm:
             return False, f"|x| = {nrm:.3g}"
-        pb = self.problem
-        eq = pb.equality_residual(x)
-        if eq > fb.max_equality_residual:
-            return False, f"equation-of-motion residual {eq:.3g}"
-        viol = pb.inequality_violation(x)
-        lim = {"friction": fb.max_friction_violation, "foot_velocity": fb.max_velocity_violation,
-               "contact_velocity": fb.max_velocity_violation, "bounds": fb.max_bound_violation}
-        for k, val in viol.items():
-            if val > lim[k]:
-                return False, f"{k} violated by {val:.3g}"
+        viol = self.qp.violations(x)
+        lim = {"dynamics": fb.max_equality_residual, "friction": fb.max_friction_violation,
+               "foot_velocity": fb.max_velocity_violation, "contact_velocity": fb.max_velocity_violation,
+               "bounds": fb.max_bound_violation}
+        for key, val in viol.items():
+            if val > lim[key]:
+                return False, f"{key} violated by {val:.3g}"
         return True, ""
 
-    def _solve_equality_only(self) -> tuple[np.ndarray | None, str]:
-        pb = self.problem
-        saved = pb.l.copy(), pb.u.copy()
+    def _equality_only(self) -> tuple[np.ndarray | None, str]:
         try:
-            pb.l[:] = -np.inf
-            pb.u[:] = np.inf
-            red = reduce_dense(pb, condense=True)
-            y = np.linalg.solve(red.H, -red.f)
-            x = red.expand(y)
+            x = solve_equality_only(self.qp)
         except np.linalg.LinAlgError as exc:
             return None, str(exc)
-        finally:
-            pb.l[:], pb.u[:] = saved
-        if not np.all(np.isfinite(x)) or np.abs(x).max() > self.config.fallback.max_solution_norm:
-            return None, "non-finite or huge"
+        if not np.isfinite(x).all() or np.abs(x).max() > self.config.fallback.max_solution_norm:
+            return None, "non-finite or huge solution"
         return x, ""
 
-    def _kinematic_step(self, inp, t0, notes, count=True, solve_time=0.0) -> PhysicsOutput:
+    def _kinematic_step(self, inp, t0, notes, solve_time=0.0) -> PhysicsOutput:
         """FAILED: hold the root position, take the reference rotations (if any), zero velocity and forces."""
         h = self.humanoid
-        q = self.q.copy()
-        if inp is not None:
-            q_ref = h.pose_to_q(inp[0], q[0:3])
-            q = q_ref
-        if not np.all(np.isfinite(q)):
+        q_prev, v_prev = self.q, self.v
+        q = h.pose_to_q(inp[0], q_prev[0:3]) if inp is not None else q_prev.copy()
+        if not np.isfinite(q).all():
             q = h.neutral()
-        self.q, self.v = q, np.zeros(self.nv)
         self.counters["kinematic"] += 1
-        if count:
-            self._count(SolverStatus.FAILED)
-        notes.append("kinematic step (reference rotations, root held, zero forces)")
-        terms = self._terms(self.q, self.v)
-        return self._output(terms, np.zeros(self.vars.size), np.zeros(self.num_slots, bool), np.zeros(2, bool),
-                            SolverStatus.FAILED, "; ".join(notes), "none", solve_time, t0, np.zeros(self.nv))
+        self._count(SolverStatus.FAILED)
+        notes.append("kinematic step (reference rotations, root held, zero velocity and forces)")
+        T = self._terms(q_prev if np.isfinite(q_prev).all() else q, np.zeros(self.nv))
+        self.q, self.v = q, np.zeros(self.nv)
+        return self._output(T, np.zeros(self.qp.n), np.zeros(self.num_slots, bool), np.zeros(2, bool),
+                            SolverStatus.FAILED, "; ".join(notes), "none", solve_time, t0, q_prev, v_prev,
+                            self.q, self.v)
 
     def _count(self, status: SolverStatus) -> None:
         key = {SolverStatus.OK: "ok", SolverStatus.FALLBACK: "fallback", SolverStatus.FAILED: "failed"}[status]
@@ -531,55 +519,52 @@ class PhysicsOptimizer:
 
     # --- outputs ------------------------------------------------------------------------------------
 
-    def _output(self, T, x, slot_active, feet, status, detail, solver_status, solve_time, t0, ddq,
-                q_prev=None, v_prev=None, q_new=None, v_new=None) -> PhysicsOutput:
-        h, V, nv = self.humanoid, self.vars, self.nv
-        q_prev = self.q if q_prev is None else q_prev
-        v_prev = self.v if v_prev is None else v_prev
-        q_new = q_prev if q_new is None else q_new
-        v_new = v_prev if v_new is None else v_new
+    def _output(self, T, x, slot_active, feet, status, detail, solver_status, solve_time, t0, q_prev, v_prev,
+                q_new, v_new) -> PhysicsOutput:
+        h, V, nv = self.humanoid, self.qp.variables, self.nv
         lam = x[V["lambda"]].reshape(self.num_slots, 3)
+        ddq = x[V["ddq"]]
         tau_v = np.zeros(nv)
         tau_v[6:] = x[V["tau"]]
         joint_torque = tau_v[h.ang_v_index]
         tau_root = np.array(x[V["tau_root"]])
-        R_root_prev = T["R"][0]
-        residual_world = np.concatenate([R_root_prev @ tau_root[:3], R_root_prev @ tau_root[3:]])
-        pts = T["P"][self.slot_point]
-        foot_force = np.zeros((2, 3))
-        wrench = np.zeros((2, 6))
+        R_prev = T["R"]
+        residual_world = np.concatenate([R_prev[0] @ tau_root[:3], R_prev[0] @ tau_root[3:]])
+        Pw = T["P"]
+        pts = Pw[self.slot_point]
+        # per-foot force and wrench in the sole frame (origin: sole centre, axes: ankle body)
+        lf = lam[:8].reshape(2, 4, 3)
+        F = lf.sum(axis=1)
+        arm = pts[:8].reshape(2, 4, 3) - Pw[self.sole_centre_points][:, None, :]
+        tq = _cross(arm.reshape(-1, 3), lf.reshape(-1, 3)).reshape(2, 4, 3).sum(axis=1)
+        Rs = R_prev[self.foot_ankles]
+        wrench = np.concatenate([np.einsum("fji,fj->fi", Rs, F), np.einsum("fji,fj->fi", Rs, tq)], axis=1)
         sole_pose = np.zeros((2, 4, 4))
-        for f, a in enumerate(FOOT_ANKLES):
-            Rs = T["R"][a]
-            ps = T["P"][self.sole_centre_points[f]]
-            sl = slice(4 * f, 4 * f + 4)
-            F = lam[sl].sum(axis=0)
-            tq = np.cross(pts[sl] - ps, lam[sl]).sum(axis=0)
-            foot_force[f] = F
-            wrench[f, :3] = Rs.T @ F
-            wrench[f, 3:] = Rs.T @ tq
-            sole_pose[f, :3, :3] = Rs
-            sole_pose[f, :3, 3] = ps
-            sole_pose[f, 3, 3] = 1.0
+        sole_pose[:, :3, :3] = Rs
+        sole_pose[:, :3, 3] = Pw[self.sole_centre_points]
+        sole_pose[:, 3, 3] = 1.0
         grf = lam.sum(axis=0)
         cop = centre_of_pressure(pts, lam)
         if self.config.compute_zmp and status != SolverStatus.FAILED:
             zmp = zmp_from_state(self.model, self.data, q_prev, v_prev, ddq, h.total_mass)
         else:
             zmp = np.full(3, np.nan)
-        local_rot, trans = h.q_to_pose(q_new)
-        lin_w, ang = h.v_to_velocity(q_new, v_new)
-        pin.forwardKinematics(self.model, self.data, q_new)
-        joints = h.joint_positions()
+        # new state: pose, velocities and joint positions (one Jacobian pass)
+        pin.computeJointJacobians(self.model, self.data, q_new)
+        R_new, pos_new = joint_frames_from_jacobian(self.data.J, h.ang_v_index)
+        local_rot = np.empty_like(R_new)
+        local_rot[0] = R_new[0]
+        local_rot[1:] = np.swapaxes(R_new[self._parents], -1, -2) @ R_new[1:]
         return PhysicsOutput(
-            local_rotation=local_rot, root_translation=trans, root_linear_velocity=lin_w, angular_velocity=ang,
-            joint_positions=joints, joint_torque=joint_torque, root_residual=tau_root,
+            local_rotation=local_rot, root_translation=np.array(q_new[0:3]),
+            root_linear_velocity=R_new[0] @ v_new[0:3], angular_velocity=v_new[h.ang_v_index],
+            joint_positions=pos_new, joint_torque=joint_torque, root_residual=tau_root,
             root_residual_world=residual_world, contact_names=self.contact_names, contact_points=pts,
-            contact_forces=lam.copy(), in_contact=slot_active.copy(), foot_in_contact=feet.copy(),
-            foot_force=foot_force, foot_wrench_sole=wrench, sole_pose=sole_pose, ground_reaction_force=grf,
+            contact_forces=lam.copy(), in_contact=np.asarray(slot_active, bool), foot_in_contact=feet.copy(),
+            foot_force=F, foot_wrench_sole=wrench, sole_pose=sole_pose, ground_reaction_force=grf,
             centre_of_pressure=cop, zmp=zmp, status=SolverStatus(status), status_detail=detail,
             solver_status=solver_status, solve_time=float(solve_time), step_time=time.perf_counter() - t0,
-            q=q_new.copy(), v=v_new.copy(), joint_acceleration=np.array(ddq))
+            q=np.array(q_new), v=np.array(v_new), joint_acceleration=np.array(ddq))
 
 
 def run_reference(local_rot: np.ndarray, joint_velocity_world: np.ndarray, contact: np.ndarray,
@@ -589,6 +574,8 @@ def run_reference(local_rot: np.ndarray, joint_velocity_world: np.ndarray, conta
     contact (N, 2) probabilities (or 0/1 labels). Frame 0 resets (state = reference, zero velocity); frames
     1..N-1 step. Returns N outputs."""
     local_rot = np.asarray(local_rot, float)
+    joint_velocity_world = np.asarray(joint_velocity_world, float)
+    contact = np.asarray(contact, float)
     n = local_rot.shape[0]
     if joint_velocity_world.shape[0] != n or contact.shape[0] != n:
         raise ValueError("local_rot, joint_velocity_world and contact must have the same length")

@@ -25,7 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["PDGains", "POSITION_PD_JOINTS", "rotation_pd", "position_pd"]
+from pip_kinematics.core import rotations
+
+__all__ = ["PDGains", "POSITION_PD_JOINTS", "rotation_error", "rotation_pd", "rotation_pd_pinocchio", "position_pd"]
 
 #: SMPL joints driven by the position PD (0..21 without the toe bases 10, 11).
 POSITION_PD_JOINTS: tuple[int, ...] = tuple(j for j in range(22) if j not in (10, 11))
@@ -48,13 +50,45 @@ class PDGains:
                 raise ValueError(f"{name} must be finite and >= 0, got {val}")
 
 
-def rotation_pd(model: pin.Model, q: np.ndarray, v: np.ndarray, q_ref: np.ndarray, ang_v_index: np.ndarray,
-                gains: PDGains) -> np.ndarray:
-    """Desired angular accelerations (24, 3) in ddq coordinates (see module docstring).
+_NEAR_PI = np.pi - 1e-3
 
-    ``ang_v_index`` (24, 3): positions of each joint's angular velocity in v (``Humanoid.ang_v_index``).
-    Only the rotational parts of ``q_ref`` matter (its translation is ignored).
+
+def rotation_error(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """log(R^T R_ref) (k, 3): the rotation vector taking R to R_ref, in R's own frame (rad), batched.
+
+    Closed form theta = arccos((tr E - 1) / 2), axis * theta = theta / (2 sin theta) * vee(E - E^T), with the
+    series limit near 0; the (rare) rows within 1e-3 rad of pi go through ``rotations.so3_log`` (robust there).
+    Equals the angular part of ``pinocchio.difference`` (tested).
     """
+    E = np.swapaxes(R, -1, -2) @ R_ref
+    tr = E[:, 0, 0] + E[:, 1, 1] + E[:, 2, 2]
+    theta = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+    vee = np.empty((E.shape[0], 3))
+    vee[:, 0] = E[:, 2, 1] - E[:, 1, 2]
+    vee[:, 1] = E[:, 0, 2] - E[:, 2, 0]
+    vee[:, 2] = E[:, 1, 0] - E[:, 0, 1]
+    small = theta < 1e-4
+    s = np.sin(np.where(small, 1.0, theta))
+    factor = np.where(small, 0.5 + theta * theta / 12.0, theta / (2.0 * s))
+    out = factor[:, None] * vee
+    near = theta > _NEAR_PI
+    if near.any():
+        out[near] = rotations.so3_log(E[near])
+    return out
+
+
+def rotation_pd(R_local: np.ndarray, omega: np.ndarray, R_ref: np.ndarray, gains: PDGains) -> np.ndarray:
+    """Desired angular accelerations (24, 3) rad/s^2 in ddq coordinates (see module docstring).
+
+    ``R_local`` (24, 3, 3) current local rotations (root: pelvis in world), ``omega`` (24, 3) Pinocchio angular
+    velocities (``v[Humanoid.ang_v_index]``), ``R_ref`` (24, 3, 3) reference local rotations.
+    """
+    return gains.kp_rot * rotation_error(R_local, R_ref) - gains.kd_rot * omega
+
+
+def rotation_pd_pinocchio(model: pin.Model, q: np.ndarray, v: np.ndarray, q_ref: np.ndarray,
+                          ang_v_index: np.ndarray, gains: PDGains) -> np.ndarray:
+    """The same law through ``pinocchio.difference(q, q_ref)`` (reference implementation for tests)."""
     err = pin.difference(model, q, q_ref)[ang_v_index]
     return gains.kp_rot * err - gains.kd_rot * v[ang_v_index]
 

@@ -1,24 +1,28 @@
 """Named blocks of the physics QP: variables and constraint rows by NAME, never by hand-computed offsets.
 
-The physics QP (PIP_REFERENCE.md §3.7, our variant in optimizer.py) is
+The physics QP (optimizer.py; PIP_REFERENCE.md §3.7) over x = [ddq (nv) | lambda (3 * slots) | tau (nv - 6) |
+tau_root (6)]:
 
-    minimise    1/2 x^T P x + g^T x
-    subject to  A_eq x = b_eq                 (rows: layout ``eq_rows``)
-                l <= G x <= u                 (rows: layout ``ineq_rows``)
-                lb <= x <= ub                 (variables: layout ``variables``)
+    minimise   1/2 ddq^T P_ddq ddq + g_ddq^T ddq + 1/2 sum_c w_lambda_c |lambda_c|^2
+               + 1/2 tau^T diag(w_tau) tau + 1/2 tau_root^T diag(w_root) tau_root
+    subject to M ddq + h = S^T tau + [tau_root; 0] + sum_c Jc_c^T lambda_c      (eq rows "dynamics", nv)
+               cone_A lambda_c <= 0                  for active slots c          (rows "friction", nf per slot)
+               lambda_c = 0                          for inactive slots c        (variable bounds)
+               l <= G ddq <= u                                                   (rows "foot_velocity",
+                                                                                  "contact_velocity")
 
-with x = [ddq (nv) | lambda (3 * contact slots) | tau (nv - 6) | tau_root (6)]. Every array has a FIXED shape
-for a given model (contact slots are reserved up front; inactive ones are fixed to zero by lb = ub = 0 and their
-rows get infinite bounds), so sparse solvers keep one sparsity pattern and can be warm-started.
+:class:`ContactQP` holds exactly these BLOCKS with fixed shapes (contact slots are reserved up front, so sparse
+solvers keep one sparsity pattern); solvers build their own form from them (condensed dense for DAQP, fixed
+sparse pattern for OSQP). :meth:`ContactQP.to_dense` gives the generic dense :class:`QPProblem` (quadprog, tests).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
-__all__ = ["BlockLayout", "QPProblem"]
+__all__ = ["BlockLayout", "QPProblem", "ContactQP"]
 
 
 class BlockLayout:
@@ -78,12 +82,10 @@ class BlockLayout:
 
 @dataclass
 class QPProblem:
-    """Dense, fixed-shape QP data (see module docstring). Arrays are owned by the builder and refilled in place.
+    """Generic dense QP: min 1/2 x^T P x + g^T x s.t. A_eq x = b_eq, l <= G x <= u, lb <= x <= ub.
 
-    ``slack_of_eq_row[i]`` is the column of the free variable that enters equality row i with coefficient -1
-    and appears nowhere else (tau / tau_root); it lets dense solvers eliminate those blocks exactly (condense).
-    ``P_pattern`` / ``A_pattern`` are the structural non-zeros (bool masks) of P (upper triangle) and of the
-    stacked constraint matrix [A_eq; G; I]; sparse solvers build their fixed pattern from them.
+    ``slack_of_eq_row[i]`` (optional) is the column of a free variable that enters equality row i with
+    coefficient -1 and appears nowhere else; dense solvers may eliminate it exactly (condensing).
     """
 
     variables: BlockLayout
@@ -99,17 +101,6 @@ class QPProblem:
     lb: np.ndarray
     ub: np.ndarray
     slack_of_eq_row: np.ndarray | None = None
-    P_pattern: np.ndarray | None = None
-    A_pattern: np.ndarray | None = None
-    x_scale: float = 1.0
-    meta: dict = field(default_factory=dict)
-
-    @classmethod
-    def allocate(cls, variables: BlockLayout, eq_rows: BlockLayout, ineq_rows: BlockLayout) -> "QPProblem":
-        n, me, mi = variables.size, eq_rows.size, ineq_rows.size
-        return cls(variables, eq_rows, ineq_rows, P=np.zeros((n, n)), g=np.zeros(n), A_eq=np.zeros((me, n)),
-                   b_eq=np.zeros(me), G=np.zeros((mi, n)), l=np.full(mi, -np.inf), u=np.full(mi, np.inf),
-                   lb=np.full(n, -np.inf), ub=np.full(n, np.inf))
 
     @property
     def n(self) -> int:
@@ -119,7 +110,6 @@ class QPProblem:
         return float(0.5 * x @ self.P @ x + self.g @ x)
 
     def equality_residual(self, x: np.ndarray) -> float:
-        """max |A_eq x - b_eq| (units of the rows: N or N*m for the equation of motion)."""
         if self.A_eq.shape[0] == 0:
             return 0.0
         return float(np.max(np.abs(self.A_eq @ x - self.b_eq)))
@@ -136,16 +126,130 @@ class QPProblem:
         out["bounds"] = float(vb.max()) if vb.size else 0.0
         return out
 
-    def stacked_constraints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """[A_eq; G; I] with bounds [b_eq; l; lb] and [b_eq; u; ub] (the OSQP form l <= C x <= u)."""
-        C = np.vstack([self.A_eq, self.G, np.eye(self.n)])
-        lo = np.concatenate([self.b_eq, self.l, self.lb])
-        hi = np.concatenate([self.b_eq, self.u, self.ub])
-        return C, lo, hi
 
+@dataclass
+class ContactQP:
+    """The physics QP as named blocks (see the module docstring). Shapes are fixed at construction; the builder
+    refills the arrays in place every frame. Forces are world-frame (N), Jc rows are LOCAL_WORLD_ALIGNED point
+    Jacobians, G rows are next-step velocity rows (dt * J, m/s per unit ddq)."""
 
-def union_pattern(masks: Iterable[np.ndarray]) -> np.ndarray:
-    out = None
-    for m in masks:
-        out = m.copy() if out is None else (out | m)
-    return out
+    nv: int
+    num_slots: int
+    cone_A: np.ndarray                       # (nf, 3) friction pyramid, A f <= 0
+    velocity_rows: BlockLayout               # rows of G
+    P_ddq: np.ndarray = field(init=False)
+    g_ddq: np.ndarray = field(init=False)
+    w_lambda: np.ndarray = field(init=False)  # (slots,) isotropic weight per slot
+    w_tau: np.ndarray = field(init=False)     # (nv - 6,)
+    w_root: np.ndarray = field(init=False)    # (6,)
+    M: np.ndarray = field(init=False)
+    h: np.ndarray = field(init=False)
+    Jc: np.ndarray = field(init=False)        # (slots, 3, nv)
+    G: np.ndarray = field(init=False)
+    l: np.ndarray = field(init=False)
+    u: np.ndarray = field(init=False)
+    slot_active: np.ndarray = field(init=False)
+    # structural non-zeros (bool) for fixed-pattern sparse solvers
+    P_pattern: np.ndarray | None = None       # (nv, nv) of P_ddq
+    M_pattern: np.ndarray | None = None       # (nv, nv)
+    Jc_pattern: np.ndarray | None = None      # (slots, nv): columns each slot's Jacobian may use
+    G_pattern: np.ndarray | None = None       # (rows, nv)
+
+    def __post_init__(self) -> None:
+        nv, ns, mv = self.nv, self.num_slots, self.velocity_rows.size
+        self.variables = BlockLayout([("ddq", nv), ("lambda", 3 * ns), ("tau", nv - 6), ("tau_root", 6)])
+        self.P_ddq = np.zeros((nv, nv))
+        self.g_ddq = np.zeros(nv)
+        self.w_lambda = np.ones(ns)
+        self.w_tau = np.ones(nv - 6)
+        self.w_root = np.ones(6)
+        self.M = np.eye(nv)
+        self.h = np.zeros(nv)
+        self.Jc = np.zeros((ns, 3, nv))
+        self.G = np.zeros((mv, nv))
+        self.l = np.full(mv, -np.inf)
+        self.u = np.full(mv, np.inf)
+        self.slot_active = np.zeros(ns, dtype=bool)
+
+    @property
+    def n(self) -> int:
+        return self.variables.size
+
+    @property
+    def num_facets(self) -> int:
+        return self.cone_A.shape[0]
+
+    # --- checks ---------------------------------------------------------------------------------------
+
+    def dynamics_residual(self, x: np.ndarray) -> np.ndarray:
+        """M ddq + h - S^T tau - [tau_root; 0] - Jc^T lambda (nv,), N or N*m."""
+        V = self.variables
+        ddq, lam = x[V["ddq"]], x[V["lambda"]]
+        r = self.M @ ddq + self.h - self.Jc.reshape(-1, self.nv).T @ lam
+        r[:6] -= x[V["tau_root"]]
+        r[6:] -= x[V["tau"]]
+        return r
+
+    def violations(self, x: np.ndarray) -> dict[str, float]:
+        """Largest violation: 'dynamics' (|residual|), 'friction' (N), each velocity row block (m/s), 'bounds'
+        (|lambda| of inactive slots, N)."""
+        V = self.variables
+        lam = x[V["lambda"]].reshape(self.num_slots, 3)
+        out = {"dynamics": float(np.abs(self.dynamics_residual(x)).max())}
+        act = self.slot_active
+        out["friction"] = float(max(0.0, (lam[act] @ self.cone_A.T).max())) if act.any() else 0.0
+        gx = self.G @ x[V["ddq"]]
+        viol = np.maximum(np.maximum(self.l - gx, gx - self.u), 0.0)
+        for name in self.velocity_rows.names:
+            s = self.velocity_rows[name]
+            out[name] = float(viol[s].max()) if s.stop > s.start else 0.0
+        out["bounds"] = float(np.abs(lam[~act]).max()) if (~act).any() else 0.0
+        return out
+
+    def objective(self, x: np.ndarray) -> float:
+        V = self.variables
+        ddq, lam = x[V["ddq"]], x[V["lambda"]].reshape(self.num_slots, 3)
+        return float(0.5 * ddq @ self.P_ddq @ ddq + self.g_ddq @ ddq
+                     + 0.5 * (self.w_lambda * (lam * lam).sum(1)).sum()
+                     + 0.5 * (self.w_tau * x[V["tau"]] ** 2).sum() + 0.5 * (self.w_root * x[V["tau_root"]] ** 2).sum())
+
+    # --- generic dense form ------------------------------------------------------------------------------
+
+    def to_dense(self) -> QPProblem:
+        """The same QP as a generic dense :class:`QPProblem` (all slots; inactive ones fixed by bounds)."""
+        nv, ns, nf = self.nv, self.num_slots, self.num_facets
+        V = self.variables
+        eq_rows = BlockLayout([("dynamics", nv)])
+        ineq = BlockLayout([("friction", nf * ns)] + [(n, self.velocity_rows.block_size(n))
+                                                       for n in self.velocity_rows.names])
+        n = V.size
+        P = np.zeros((n, n))
+        P[V["ddq"], V["ddq"]] = self.P_ddq
+        lam_idx = V.indices("lambda")
+        P[lam_idx, lam_idx] = np.repeat(self.w_lambda, 3)
+        ti, ri = V.indices("tau"), V.indices("tau_root")
+        P[ti, ti] = self.w_tau
+        P[ri, ri] = self.w_root
+        g = np.zeros(n)
+        g[V["ddq"]] = self.g_ddq
+        A_eq = np.zeros((nv, n))
+        A_eq[:, V["ddq"]] = self.M
+        A_eq[:, V["lambda"]] = -self.Jc.reshape(-1, nv).T
+        A_eq[6:, V["tau"]] = -np.eye(nv - 6)
+        A_eq[:6, V["tau_root"]] = -np.eye(6)
+        G = np.zeros((ineq.size, n))
+        G[ineq["friction"], V["lambda"]] = np.kron(np.eye(ns), self.cone_A)
+        l = np.full(ineq.size, -np.inf)
+        u = np.full(ineq.size, np.inf)
+        u[ineq["friction"]] = 0.0
+        for name in self.velocity_rows.names:
+            G[ineq[name], V["ddq"]] = self.G[self.velocity_rows[name]]
+            l[ineq[name]] = self.l[self.velocity_rows[name]]
+            u[ineq[name]] = self.u[self.velocity_rows[name]]
+        act3 = np.repeat(self.slot_active, 3)
+        lb = np.full(n, -np.inf)
+        ub = np.full(n, np.inf)
+        lb[V["lambda"]] = np.where(act3, -np.inf, 0.0)
+        ub[V["lambda"]] = np.where(act3, np.inf, 0.0)
+        slack = np.concatenate([ri, ti])
+        return QPProblem(V, eq_rows, ineq, P, g, A_eq, -self.h.copy(), G, l, u, lb, ub, slack)

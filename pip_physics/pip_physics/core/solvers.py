@@ -1,21 +1,27 @@
-"""QP solvers behind one small interface: ``solver.solve(problem) -> (x or None, status)``, picked by name.
+"""QP solvers behind one small interface: ``solver.solve(qp) -> (x or None, status)``, picked by name.
 
-Status strings: ``"solved"``, ``"inaccurate"`` (solver says solved to a lower accuracy), ``"infeasible"``,
-``"max_iter"``, ``"failed"`` (anything else, incl. exceptions). ``solver.last_info`` holds iterations and the
-solver's own time. Backends:
+``qp`` is a :class:`~pip_physics.core.qp_layout.ContactQP` (named blocks); ``x`` is the full variable vector in
+``qp.variables`` order ([ddq | lambda | tau | tau_root]). Status strings: ``"solved"``, ``"inaccurate"``
+(solved to a lower accuracy), ``"infeasible"``, ``"max_iter"``, ``"failed"`` (anything else, exceptions
+included: a solver never raises into the control loop). ``solver.last_info`` has iterations and times.
 
-* ``daqp``     -- DAQP dual active-set (dense). The problem is first CONDENSED: tau and tau_root enter only the
-  equation of motion, each with coefficient -1 and a diagonal cost, so they are eliminated exactly
-  (tau = M ddq + h - J^T lambda); variables fixed by lb = ub (inactive contact slots) and rows with no finite
-  bound are dropped. What remains is [ddq; active lambda] with inequalities only. Warm start: the previous
-  active set is not reusable across changing reduced shapes, so every frame is a cold (but small) solve.
-* ``osqp``     -- OSQP ADMM through its own API on the FULL problem with a FIXED sparsity pattern (from the
-  problem's structural masks): ``setup()`` once, then ``update(q, l, u, Px, Ax)`` and a warm-started ``solve()``
-  every frame. Tolerances eps_abs = eps_rel (default 1e-6, polishing on); see the benchmark for the trade-off.
-* ``quadprog`` -- Goldfarb-Idnani (dense), the original PIP's solver, as the reference: full problem (tau kept),
-  fixed variables and free rows dropped.
+Backends (the default is chosen by measurement: ``pip_physics.core.benchmark.bench_physics``):
 
-Register another backend with :func:`register_solver` (tests use this to inject failures).
+* ``daqp``     -- DAQP (dual active set) on the CONDENSED problem. tau and tau_root enter only the equation of
+  motion, each with coefficient -1 and a diagonal cost, so they are eliminated exactly
+  (tau_full = M ddq + h - Jc^T lambda); inactive contact slots are dropped. The remaining dense QP in
+  y = [ddq; active lambda] (min 1/2 y^T H y + f^T y, lo <= A y <= hi) is turned into a least-distance problem with
+  LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, and w = Q z from the QR factorisation L^-1 A^T = Q R, so
+  DAQP solves min 1/2 |z|^2 s.t. lo - A y0 <= R^T z <= hi - A y0 in only as many variables as there are
+  constraint rows (DAQP's own dense factorisation of the 100-variable H costs ~0.3 ms; this costs ~0.05 ms).
+  If y0 already satisfies every row, DAQP is not called.
+* ``osqp``     -- OSQP (ADMM) through its own API on the FULL problem with a FIXED sparsity pattern (from the
+  ContactQP's structural masks): ``setup()`` once, then ``update(q, l, u, Px, Ax)`` and a warm-started ``solve()``
+  every frame. eps_abs = eps_rel = 1e-6 by default, polishing on.
+* ``quadprog`` -- Goldfarb-Idnani (dense), the original PIP's solver, as the REFERENCE: the full dense problem
+  (tau kept as variables), inactive slots dropped.
+
+Register another backend with :func:`register_solver` (the tests inject failing solvers this way).
 """
 from __future__ import annotations
 
@@ -24,12 +30,13 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 
-from .qp_layout import QPProblem
+from .qp_layout import ContactQP, QPProblem
 
 __all__ = ["QPSolver", "DaqpSolver", "OsqpSolver", "QuadprogSolver", "make_solver", "register_solver",
-           "available_solvers", "DenseReduction", "reduce_dense"]
+           "available_solvers", "CondensedQP", "condense", "reduce_dense", "solve_equality_only"]
 
 _BIG = 1e30  # DAQP's infinity
 
@@ -43,30 +50,168 @@ class QPSolver:
         self.options = options
         self.last_info: dict = {}
 
-    def solve(self, problem: QPProblem) -> tuple[np.ndarray | None, str]:
+    def solve(self, qp: ContactQP) -> tuple[np.ndarray | None, str]:
         t0 = time.perf_counter()
+        self.last_info = {}
         try:
-            x, status = self._solve(problem)
+            x, status = self._solve(qp)
         except Exception as exc:  # a solver exception is a failed solve, reported, never raised into the loop
             x, status = None, "failed"
-            self.last_info = {"error": f"{type(exc).__name__}: {exc}"}
+            self.last_info["error"] = f"{type(exc).__name__}: {exc}"
         self.last_info["wall_time"] = time.perf_counter() - t0
         if x is not None and not np.all(np.isfinite(x)):
-            status = "failed"
+            x, status = None, "failed"
         return x, status
 
     def reset(self) -> None:
         """Forget warm-start data (new sequence)."""
 
-    def _solve(self, problem: QPProblem) -> tuple[np.ndarray | None, str]:  # pragma: no cover - abstract
+    def _solve(self, qp: ContactQP) -> tuple[np.ndarray | None, str]:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
-# --- dense reduction (condensing + fixed variables + free rows) --------------------------------------------
+# --- condensed dense form -------------------------------------------------------------------------------
+
+@dataclass
+class CondensedQP:
+    """min 1/2 y^T H y + f^T y s.t. lo <= A y <= hi, y = [ddq; lambda of active slots]; ``expand(y)`` -> x."""
+
+    H: np.ndarray
+    f: np.ndarray
+    A: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    active: np.ndarray
+    qp: ContactQP
+
+    def expand(self, y: np.ndarray) -> np.ndarray:
+        qp, nv = self.qp, self.qp.nv
+        V = qp.variables
+        x = np.zeros(V.size)
+        ddq = y[:nv]
+        lam_a = y[nv:]
+        x[V["ddq"]] = ddq
+        lam = x[V["lambda"]].reshape(qp.num_slots, 3)
+        lam[self.active] = lam_a.reshape(-1, 3)
+        tau_full = qp.M @ ddq + qp.h - qp.Jc[self.active].reshape(-1, nv).T @ lam_a
+        x[V["tau_root"]] = tau_full[:6]
+        x[V["tau"]] = tau_full[6:]
+        return x
+
+
+_KRON_CACHE: dict = {}
+
+
+def _friction_block(cone_A: np.ndarray, na: int) -> np.ndarray:
+    key = (cone_A.tobytes(), na)
+    blk = _KRON_CACHE.get(key)
+    if blk is None:
+        blk = np.kron(np.eye(na), cone_A)
+        if len(_KRON_CACHE) > 64:
+            _KRON_CACHE.clear()
+        _KRON_CACHE[key] = blk
+    return blk
+
+
+def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
+    """Eliminate tau, tau_root and inactive slots exactly (see the module docstring)."""
+    nv = qp.nv
+    act = np.flatnonzero(qp.slot_active)
+    na = act.size
+    Jca = qp.Jc[act].reshape(-1, nv)                      # (3 na, nv)
+    W = np.concatenate([qp.w_root, qp.w_tau])             # per equation-of-motion row
+    WM = W[:, None] * qp.M
+    WJt = W[:, None] * Jca.T                              # (nv, 3 na)
+    ny = nv + 3 * na
+    H = np.empty((ny, ny))
+    H[:nv, :nv] = qp.P_ddq + qp.M.T @ WM
+    H12 = -(qp.M.T @ WJt)
+    H[:nv, nv:] = H12
+    H[nv:, :nv] = H12.T
+    H22 = Jca @ WJt
+    H22[np.diag_indices(3 * na)] += np.repeat(qp.w_lambda[act], 3)
+    H[nv:, nv:] = H22
+    Wh = W * qp.h
+    f = np.concatenate([qp.g_ddq + qp.M.T @ Wh, -(Jca @ Wh)])
+    if inequalities:
+        rows = np.isfinite(qp.l) | np.isfinite(qp.u)
+        nf = qp.num_facets
+        A = np.zeros((int(rows.sum()) + nf * na, ny))
+        mg = int(rows.sum())
+        A[:mg, :nv] = qp.G[rows]
+        if na:
+            A[mg:, nv:] = _friction_block(qp.cone_A, na)
+        lo = np.concatenate([qp.l[rows], np.full(nf * na, -np.inf)])
+        hi = np.concatenate([qp.u[rows], np.zeros(nf * na)])
+    else:
+        A, lo, hi = np.zeros((0, ny)), np.zeros(0), np.zeros(0)
+    return CondensedQP(H, f, A, lo, hi, act, qp)
+
+
+def solve_equality_only(qp: ContactQP) -> np.ndarray:
+    """Minimiser of the QP with the equation of motion only (no friction, velocity boxes): a linear solve.
+    Raises numpy.linalg.LinAlgError if H is not positive definite."""
+    cq = condense(qp, inequalities=False)
+    L = np.linalg.cholesky(cq.H)
+    y = sla.cho_solve((L, True), -cq.f, check_finite=False)
+    return cq.expand(y)
+
+
+# --- DAQP ----------------------------------------------------------------------------------------------------
+
+class DaqpSolver(QPSolver):
+    """Options: ``primal_tol`` (1e-6), ``iter_limit`` (1000). See the module docstring."""
+
+    name = "daqp"
+
+    def __init__(self, primal_tol: float = 1e-6, iter_limit: int = 1000, **options):
+        super().__init__(**options)
+        import daqp  # noqa: F401  (fail early if missing)
+
+        self.primal_tol = primal_tol
+        self.iter_limit = iter_limit
+
+    def _solve(self, qp):
+        import daqp
+
+        cq = condense(qp)
+        L = np.linalg.cholesky(cq.H)
+        y0 = sla.cho_solve((L, True), -cq.f, check_finite=False)
+        m = cq.A.shape[0]
+        info = {"iterations": 0, "rows": m}
+        if m == 0:
+            self.last_info.update(info)
+            return cq.expand(y0), "solved"
+        Ay0 = cq.A @ y0
+        lo, hi = cq.lo - Ay0, cq.hi - Ay0
+        if np.all(lo <= self.primal_tol) and np.all(hi >= -self.primal_tol):
+            self.last_info.update(info)
+            return cq.expand(y0), "solved"
+        Bt = sla.solve_triangular(L, cq.A.T, lower=True, check_finite=False)      # L^-1 A^T (ny, m)
+        if m < Bt.shape[0]:
+            Q, R = np.linalg.qr(Bt)                                                # (ny, m), (m, m)
+            C = np.ascontiguousarray(R.T)
+        else:
+            Q, C = None, np.ascontiguousarray(Bt.T)
+        k = C.shape[1]
+        z, _fval, flag, dinfo = daqp.solve(np.eye(k), np.zeros(k), C, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
+                                           np.zeros(m, dtype=np.int32), primal_tol=self.primal_tol,
+                                           iter_limit=self.iter_limit)
+        info.update(iterations=int(dinfo.get("iterations", -1)), exitflag=int(flag))
+        self.last_info.update(info)
+        if flag not in (1, 2):
+            return None, {-1: "infeasible", -4: "max_iter"}.get(int(flag), "failed")
+        z = np.asarray(z)
+        w = Q @ z if Q is not None else z
+        y = y0 + sla.solve_triangular(L.T, w, lower=False, check_finite=False)
+        return cq.expand(y), "solved" if flag == 1 else "inaccurate"
+
+
+# --- quadprog (reference) ----------------------------------------------------------------------------------
 
 @dataclass
 class DenseReduction:
-    """Reduced dense QP  min 1/2 y^T H y + f^T y  s.t.  lo <= A y <= hi (first ``n_eq`` rows equalities)."""
+    """Dense QP  min 1/2 y^T H y + f^T y  s.t.  A[:n_eq] y = lo[:n_eq],  lo <= A y <= hi  (rest)."""
 
     H: np.ndarray
     f: np.ndarray
@@ -74,156 +219,81 @@ class DenseReduction:
     lo: np.ndarray
     hi: np.ndarray
     n_eq: int
-    keep: np.ndarray          # columns of x that y holds
-    fixed: np.ndarray         # columns fixed by lb == ub
+    keep: np.ndarray
+    fixed: np.ndarray
     x_fixed: np.ndarray
-    slack: np.ndarray | None  # eliminated slack columns (condensed) or None
     problem: QPProblem
     trivially_infeasible: bool = False
 
     def expand(self, y: np.ndarray) -> np.ndarray:
-        p = self.problem
-        x = np.zeros(p.n)
+        x = np.zeros(self.problem.n)
         x[self.keep] = y
         x[self.fixed] = self.x_fixed
-        if self.slack is not None:
-            x[self.slack] = 0.0
-            x[self.slack] = p.A_eq @ x - p.b_eq  # slack enters with coefficient -1
         return x
 
 
-def reduce_dense(problem: QPProblem, condense: bool) -> DenseReduction:
-    p = problem
+def reduce_dense(p: QPProblem) -> DenseReduction:
+    """Drop variables fixed by lb == ub and rows without a finite bound (generic dense reduction)."""
     fixed_mask = np.isfinite(p.lb) & (p.lb == p.ub)
     fixed = np.flatnonzero(fixed_mask)
+    keep = np.flatnonzero(~fixed_mask)
     x_fixed = p.lb[fixed]
-    slack = None
-    keep_mask = ~fixed_mask
-    if condense:
-        if p.slack_of_eq_row is None:
-            raise ValueError("problem has no slack_of_eq_row: cannot condense")
-        slack = np.asarray(p.slack_of_eq_row)
-        keep_mask[slack] = False
-    keep = np.flatnonzero(keep_mask)
-    Pk = p.P[np.ix_(keep, keep)]
-    f = p.g[keep] + (p.P[np.ix_(keep, fixed)] @ x_fixed if fixed.size else 0.0)
-    if condense:
-        w = p.P[slack, slack]
-        A_y = p.A_eq[:, keep]
-        c_eq = p.b_eq - (p.A_eq[:, fixed] @ x_fixed if fixed.size else 0.0)
-        WA = w[:, None] * A_y
-        H = Pk + A_y.T @ WA
-        f = f - WA.T @ c_eq
-        A_rows, lo_rows, hi_rows, n_eq = [], [], [], 0
-    else:
-        H = Pk
-        c_eq = p.b_eq - (p.A_eq[:, fixed] @ x_fixed if fixed.size else 0.0)
-        A_rows, lo_rows, hi_rows, n_eq = [p.A_eq[:, keep]], [c_eq], [c_eq], p.A_eq.shape[0]
-    shift = p.G[:, fixed] @ x_fixed if fixed.size else 0.0
-    lo = p.l - shift
-    hi = p.u - shift
+    H = p.P[np.ix_(keep, keep)]
+    f = p.g[keep] + p.P[np.ix_(keep, fixed)] @ x_fixed
+    c_eq = p.b_eq - p.A_eq[:, fixed] @ x_fixed
+    shift = p.G[:, fixed] @ x_fixed
+    lo, hi = p.l - shift, p.u - shift
     Gk = p.G[:, keep]
     bounded = np.isfinite(lo) | np.isfinite(hi)
     nonzero = np.any(Gk != 0.0, axis=1)
     zero_rows = bounded & ~nonzero
     infeasible = bool(np.any((lo[zero_rows] > 1e-9) | (hi[zero_rows] < -1e-9)))
     rows = bounded & nonzero
-    A_rows.append(Gk[rows])
-    lo_rows.append(lo[rows])
-    hi_rows.append(hi[rows])
-    # variable bounds that are finite but not fixed
     lbk, ubk = p.lb[keep], p.ub[keep]
     vb = np.isfinite(lbk) | np.isfinite(ubk)
-    if np.any(vb):
-        A_rows.append(np.eye(keep.size)[vb])
-        lo_rows.append(lbk[vb])
-        hi_rows.append(ubk[vb])
-    H = 0.5 * (H + H.T)
-    return DenseReduction(H, f, np.vstack(A_rows), np.concatenate(lo_rows), np.concatenate(hi_rows), n_eq, keep,
-                          fixed, x_fixed, slack, p, infeasible)
+    A = np.vstack([p.A_eq[:, keep], Gk[rows], np.eye(keep.size)[vb]])
+    lo_all = np.concatenate([c_eq, lo[rows], lbk[vb]])
+    hi_all = np.concatenate([c_eq, hi[rows], ubk[vb]])
+    return DenseReduction(0.5 * (H + H.T), f, A, lo_all, hi_all, p.A_eq.shape[0], keep, fixed, x_fixed, p, infeasible)
 
-
-# --- DAQP ------------------------------------------------------------------------------------------------
-
-class DaqpSolver(QPSolver):
-    """Options: ``primal_tol`` (1e-6), ``iter_limit`` (1000), ``condense`` (True)."""
-
-    name = "daqp"
-
-    def __init__(self, primal_tol: float = 1e-6, iter_limit: int = 1000, condense: bool = True, **options):
-        super().__init__(**options)
-        import daqp  # noqa: F401  (fail early if missing)
-
-        self.primal_tol = primal_tol
-        self.iter_limit = iter_limit
-        self.condense = condense
-
-    def _solve(self, problem):
-        import daqp
-
-        red = reduce_dense(problem, self.condense)
-        if red.trivially_infeasible:
-            self.last_info = {"iterations": 0}
-            return None, "infeasible"
-        sense = np.zeros(red.A.shape[0], dtype=np.int32)
-        sense[:red.n_eq] = 5
-        hi = np.minimum(red.hi, _BIG)
-        lo = np.maximum(red.lo, -_BIG)
-        x, _fval, flag, info = daqp.solve(red.H, red.f, red.A, hi, lo, sense, primal_tol=self.primal_tol,
-                                          iter_limit=self.iter_limit)
-        self.last_info = {"iterations": int(info.get("iterations", -1)), "exitflag": int(flag),
-                          "solver_time": float(info.get("solve_time", np.nan)) + float(info.get("setup_time", 0.0))}
-        if flag == 1:
-            return red.expand(np.asarray(x)), "solved"
-        if flag == 2:
-            return red.expand(np.asarray(x)), "inaccurate"
-        if flag == -1:
-            return None, "infeasible"
-        if flag == -4:
-            return None, "max_iter"
-        return None, "failed"
-
-
-# --- quadprog -------------------------------------------------------------------------------------------
 
 class QuadprogSolver(QPSolver):
-    """Dense Goldfarb-Idnani (PIP's solver). Options: ``condense`` (False: the reference solves the full QP)."""
+    """Dense Goldfarb-Idnani on the full problem (PIP's solver): the reference."""
 
     name = "quadprog"
 
-    def __init__(self, condense: bool = False, **options):
+    def __init__(self, **options):
         super().__init__(**options)
         import quadprog  # noqa: F401
 
-        self.condense = condense
-
-    def _solve(self, problem):
+    def _solve(self, qp):
         import quadprog
 
-        red = reduce_dense(problem, self.condense)
+        red = reduce_dense(qp.to_dense())
         if red.trivially_infeasible:
             return None, "infeasible"
         A, lo, hi, ne = red.A, red.lo, red.hi, red.n_eq
-        ineq_lo = np.isfinite(lo[ne:])
-        ineq_hi = np.isfinite(hi[ne:])
+        has_lo, has_hi = np.isfinite(lo[ne:]), np.isfinite(hi[ne:])
         Ai = A[ne:]
-        C = np.vstack([A[:ne], Ai[ineq_lo], -Ai[ineq_hi]])
-        b = np.concatenate([lo[:ne], lo[ne:][ineq_lo], -hi[ne:][ineq_hi]])
+        C = np.vstack([A[:ne], Ai[has_lo], -Ai[has_hi]])
+        b = np.concatenate([lo[:ne], lo[ne:][has_lo], -hi[ne:][has_hi]])
         try:
-            sol = quadprog.solve_qp(red.H, -red.f, C.T.copy(), b, ne)
+            sol = quadprog.solve_qp(red.H, -red.f, np.ascontiguousarray(C.T), b, ne)
         except ValueError as exc:
             msg = str(exc)
-            self.last_info = {"error": msg}
-            return None, "infeasible" if "constraints are inconsistent" in msg else "failed"
-        self.last_info = {"iterations": int(sol[3][0])}
+            self.last_info["error"] = msg
+            return None, "infeasible" if "inconsistent" in msg else "failed"
+        self.last_info["iterations"] = int(sol[3][0])
         return red.expand(sol[0]), "solved"
 
 
-# --- OSQP -----------------------------------------------------------------------------------------------
+# --- OSQP ------------------------------------------------------------------------------------------------------
 
 class OsqpSolver(QPSolver):
     """OSQP direct API, fixed pattern, warm start. Options: ``eps_abs``, ``eps_rel`` (1e-6), ``polish`` (True),
-    ``max_iter`` (4000), ``rho`` (0.1), ``adaptive_rho`` (True)."""
+    ``max_iter`` (4000), ``rho`` (0.1), ``adaptive_rho`` (True).
+
+    Rows of the OSQP matrix: [dynamics (nv); friction (nf per slot); velocity rows; lambda bounds (3 per slot)]."""
 
     name = "osqp"
 
@@ -235,62 +305,111 @@ class OsqpSolver(QPSolver):
         self.settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, polishing=polish, max_iter=max_iter, rho=rho,
                              adaptive_rho=adaptive_rho, verbose=False, warm_starting=True)
         self._solver = None
-        self._key = None
 
     def reset(self) -> None:
         self._solver = None
-        self._key = None
 
-    def _setup(self, problem: QPProblem):
+    @staticmethod
+    def _csc_order(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, cols, indptr) of a bool mask's non-zeros in CSC (column-major, rows ascending) order."""
+        cols, rows = np.nonzero(mask.T)
+        indptr = np.concatenate([[0], np.cumsum(mask.sum(axis=0))])
+        return rows, cols, indptr
+
+    def _setup(self, qp: ContactQP) -> None:
         import osqp
 
-        n = problem.n
-        Ppat = problem.P_pattern if problem.P_pattern is not None else np.ones((n, n), bool)
-        Ppat = np.triu(Ppat | np.eye(n, dtype=bool))
-        m = problem.A_eq.shape[0] + problem.G.shape[0] + n
-        Apat = problem.A_pattern if problem.A_pattern is not None else np.ones((m, n), bool)
-        # CSC order: column-major traversal of the masks
-        pr, pc = np.nonzero(Ppat.T)   # (col, row) pairs in column-major order
-        self._P_rows, self._P_cols = pc, pr
-        ar, ac = np.nonzero(Apat.T)
-        self._A_rows, self._A_cols = ac, ar
-        P0 = sp.csc_matrix((np.ones(pr.size), (self._P_rows, self._P_cols)), shape=(n, n))
-        A0 = sp.csc_matrix((np.ones(ar.size), (self._A_rows, self._A_cols)), shape=(m, n))
-        # csc_matrix from COO sorts by (col, row), the same order as our column-major nonzero() traversal
+        nv, ns, nf = qp.nv, qp.num_slots, qp.num_facets
+        V = qp.variables
+        n = V.size
+        mv = qp.G.shape[0]
+        r_dyn, r_fr = slice(0, nv), slice(nv, nv + nf * ns)
+        r_vel = slice(r_fr.stop, r_fr.stop + mv)
+        r_bnd = slice(r_vel.stop, r_vel.stop + 3 * ns)
+        m = r_bnd.stop
+        self._rows = (r_dyn, r_fr, r_vel, r_bnd)
+        # structural patterns
+        Pp = np.zeros((n, n), bool)
+        Pp[V["ddq"], V["ddq"]] = qp.P_pattern if qp.P_pattern is not None else True
+        Pp |= np.eye(n, dtype=bool)
+        Pp = np.triu(Pp)
+        Ap = np.zeros((m, n), bool)
+        Ap[r_dyn, V["ddq"]] = qp.M_pattern if qp.M_pattern is not None else True
+        jcp = qp.Jc_pattern if qp.Jc_pattern is not None else np.ones((ns, nv), bool)
+        Ap[r_dyn, V["lambda"]] = np.repeat(jcp, 3, axis=0).T
+        Ap[6:nv, V["tau"]] = np.eye(nv - 6, dtype=bool)
+        Ap[0:6, V["tau_root"]] = np.eye(6, dtype=bool)
+        Ap[r_fr, V["lambda"]] = np.kron(np.eye(ns), np.ones((nf, 3))) > 0
+        Ap[r_vel, V["ddq"]] = qp.G_pattern if qp.G_pattern is not None else True
+        Ap[r_bnd, V["lambda"]] = np.eye(3 * ns, dtype=bool)
+        # dense scratch with the constant blocks
+        self._C = np.zeros((m, n))
+        self._C[6:nv, V["tau"]] = -np.eye(nv - 6)
+        self._C[0:6, V["tau_root"]] = -np.eye(6)
+        self._C[r_fr, V["lambda"]] = np.kron(np.eye(ns), qp.cone_A)
+        self._C[r_bnd, V["lambda"]] = np.eye(3 * ns)
+        self._Pd = np.zeros((n, n))
+        pr, pc, pptr = self._csc_order(Pp)
+        ar, ac, aptr = self._csc_order(Ap)
+        self._P_flat = pr * n + pc
+        self._A_flat = ar * n + ac
+        self._lo = np.empty(m)
+        self._hi = np.empty(m)
+        self._lo[r_fr], self._hi[r_fr] = -_BIG, 0.0
+        self._fill(qp)
+        P0 = sp.csc_matrix((self._Pd.ravel()[self._P_flat], pr, pptr), shape=(n, n))
+        A0 = sp.csc_matrix((self._C.ravel()[self._A_flat], ar, aptr), shape=(m, n))
+        self._q = np.zeros(n)
+        self._q[V["ddq"]] = qp.g_ddq
         self._solver = osqp.OSQP()
-        C, lo, hi = problem.stacked_constraints()
-        P0.data[:] = problem.P[self._P_rows, self._P_cols]
-        A0.data[:] = C[self._A_rows, self._A_cols]
-        self._solver.setup(P=P0, q=problem.g, A=A0, l=np.maximum(lo, -1e30), u=np.minimum(hi, 1e30),
-                           **self.settings)
+        self._solver.setup(P=P0, q=self._q, A=A0, l=self._lo, u=self._hi, **self.settings)
         self._key = (n, m)
 
-    def _solve(self, problem):
-        n = problem.n
-        m = problem.A_eq.shape[0] + problem.G.shape[0] + n
-        if self._solver is None or self._key != (n, m):
-            self._setup(problem)
+    def _fill(self, qp: ContactQP) -> None:
+        V, nv = qp.variables, qp.nv
+        r_dyn, r_fr, r_vel, r_bnd = self._rows
+        C, Pd = self._C, self._Pd
+        C[r_dyn, V["ddq"]] = qp.M
+        C[r_dyn, V["lambda"]] = -qp.Jc.reshape(-1, nv).T
+        C[r_vel, V["ddq"]] = qp.G
+        Pd[V["ddq"], V["ddq"]] = qp.P_ddq
+        li = V.indices("lambda")
+        Pd[li, li] = np.repeat(qp.w_lambda, 3)
+        ti, ri = V.indices("tau"), V.indices("tau_root")
+        Pd[ti, ti] = qp.w_tau
+        Pd[ri, ri] = qp.w_root
+        self._lo[r_dyn] = self._hi[r_dyn] = -qp.h
+        self._lo[r_vel] = np.maximum(qp.l, -_BIG)
+        self._hi[r_vel] = np.minimum(qp.u, _BIG)
+        act3 = np.repeat(qp.slot_active, 3)
+        self._lo[r_bnd] = np.where(act3, -_BIG, 0.0)
+        self._hi[r_bnd] = np.where(act3, _BIG, 0.0)
+
+    def _solve(self, qp):
+        n = qp.variables.size
+        if self._solver is None or self._key[0] != n:
+            self._setup(qp)
         else:
-            C, lo, hi = problem.stacked_constraints()
-            self._solver.update(q=problem.g, l=np.maximum(lo, -1e30), u=np.minimum(hi, 1e30),
-                                Px=problem.P[self._P_rows, self._P_cols], Ax=C[self._A_rows, self._A_cols])
+            self._fill(qp)
+            self._q[qp.variables["ddq"]] = qp.g_ddq
+            self._solver.update(q=self._q, l=self._lo, u=self._hi, Px=self._Pd.ravel()[self._P_flat],
+                                Ax=self._C.ravel()[self._A_flat])
         res = self._solver.solve()
         info = res.info
         st = str(info.status).lower()
-        self.last_info = {"iterations": int(info.iter), "status": info.status,
-                          "solver_time": float(info.run_time)}
+        self.last_info.update(iterations=int(info.iter), status=str(info.status), solver_time=float(info.run_time))
         if st == "solved":
             return np.array(res.x), "solved"
-        if "inaccurate" in st and "infeasible" not in st:
-            return np.array(res.x), "inaccurate"
         if "infeasible" in st:
             return None, "infeasible"
-        if "maximum iterations" in st or "max_iter" in st:
+        if "inaccurate" in st:
+            return np.array(res.x), "inaccurate"
+        if "maximum iterations" in st:
             return None, "max_iter"
         return None, "failed"
 
 
-# --- registry -------------------------------------------------------------------------------------------
+# --- registry ------------------------------------------------------------------------------------------------
 
 _REGISTRY: dict[str, Callable[..., QPSolver]] = {
     "daqp": DaqpSolver,
@@ -300,6 +419,7 @@ _REGISTRY: dict[str, Callable[..., QPSolver]] = {
 
 
 def register_solver(name: str, factory: Callable[..., QPSolver]) -> None:
+    """Make ``factory(**options)`` available as solver ``name``."""
     _REGISTRY[name] = factory
 
 

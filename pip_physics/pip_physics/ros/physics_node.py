@@ -1,28 +1,53 @@
-"""physics node: ``pip_msgs/BodyKinematics`` -> joint states, odometry, ground reaction forces (SHELL).
+"""physics node: ``pip_msgs/BodyKinematics`` -> joint states, odometry, ground reaction forces, contacts, pose.
 
 Topics (relative names, default namespace ``/pip``):
 
 - subscribes ``body_kinematics`` (``pip_msgs/BodyKinematics``, reliable keep-last 10)
-- publishes ``joint_states`` (``sensor_msgs/JointState``), ``odom`` (``nav_msgs/Odometry``, ``odom`` -> ``pelvis``),
-  ``grf/left`` and ``grf/right`` (``geometry_msgs/WrenchStamped`` in ``l_sole`` / ``r_sole``),
-  ``contact_forces`` (``pip_msgs/ContactForces``), ``body_pose`` (``pip_msgs/BodyPose``),
-  ``physics/ready`` (``std_msgs/Bool``, transient local) and ``/diagnostics``
+- publishes, every output with the header STAMP of the BodyKinematics (= of the IMU frame) it came from:
 
-THIS IS A SHELL: no optimizer runs. For every BodyKinematics it publishes one JointState that carries only the
-input header, with EMPTY name/position/velocity/effort arrays (no joint state is computed, none is faked).
-The other publishers exist so that the topology is in place, but nothing is published on them: an Odometry,
-wrench, contact or pose message would need computed values. The optimizer (``pip_physics.core``) replaces this.
+  * ``joint_states`` (``sensor_msgs/JointState``): the 69 revolute joints of the URDF (23 spherical joints x 3,
+    URDF order): positions (rad), velocities (rad/s), efforts = joint torques (N*m);
+  * ``odom`` (``nav_msgs/Odometry``): ``odom_frame`` -> ``base_frame`` (pelvis) pose; twist = body velocities in
+    the pelvis frame (linear m/s, angular rad/s); covariances zero (unknown);
+  * ``grf/left``, ``grf/right`` (``geometry_msgs/WrenchStamped``): the ground reaction wrench on each foot, in
+    ``l_sole`` / ``r_sole`` about the sole frame's origin (N, N*m);
+  * ``contact_forces`` (``pip_msgs/ContactForces``): every contact slot (8 sole corners named
+    ``left_heel_right_edge`` ... ``right_toe_left_edge``, then the 14 non-foot joints by joint name), total force,
+    centre of pressure, ZMP (centroidal momentum), solver status (OK / FALLBACK / FAILED), solve time, cumulative
+    count of non-OK frames;
+  * ``body_pose`` (``pip_msgs/BodyPose``): the simulated pose, root translation and global joint positions;
+- ``physics/ready`` (``std_msgs/Bool``, transient local) once the model is built and warmed up; ``/diagnostics``.
+
+Per frame it runs :meth:`pip_physics.core.optimizer.PhysicsOptimizer.step`. The first frame (and the first after a
+stamp gap longer than ``reset_after_gap_s`` or a stamp going backwards) resets the simulation to the received pose
+with zero velocity, the pelvis at its x, y (0, 0 at start) and at the height where the lowest sole point touches the
+floor. Invalid input values (NaN, non-rotations, ...) reach the optimizer, which answers FALLBACK/FAILED with a safe
+state (never silently: ``solver_status`` and the diagnostics say so); a message with the wrong array lengths
+cannot be converted and is dropped (``drop:invalid``).
+
+Parameters: one per field of :class:`pip_physics.core.config.PhysicsConfig`, named ``<group>.<field>``
+(``humanoid.mass_kg``, ``humanoid.height_m``, ``gains.kp_rot``, ``friction.mu``, ``solver.name``, ...; see
+``config/physics.yaml``), validated by the config dataclasses themselves; plus the frames and node settings below.
+All are read-only (the model is built once at start).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import time
+from typing import Any
+
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import Point, Quaternion, Vector3, WrenchStamped
 from nav_msgs.msg import Odometry
-from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces
+from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ContactPoint
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from pip_kinematics.core import rotations as rot
+from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
@@ -31,42 +56,442 @@ from pip_kinematics.ros.node_common import (
     declare_parameters,
     spin_node,
 )
+from pip_physics.core.config import PhysicsConfig
+from pip_physics.core.humanoid import SOLE_FRAMES
+from pip_physics.core.optimizer import PhysicsOptimizer, PhysicsOutput, SolverStatus
 
-PARAMETERS = (
+# ------------------------------------------------------------------------------ config <-> ROS parameters
+
+#: Descriptions of the PhysicsConfig fields (units as in the dataclasses' docstrings).
+CONFIG_DESCRIPTIONS: dict[str, str] = {
+    "dt": "time step of the simulation, s (the networks run at 60 Hz)",
+    "compute_zmp": "compute the ZMP from the centroidal momentum rate every frame",
+    "humanoid.height_m": "subject height, m (builds the skeleton)",
+    "humanoid.mass_kg": "subject mass, kg (scales de Leva's segment masses)",
+    "humanoid.mass_model": "body mass distribution: de_leva (1996 segments) or pip (the original's point masses)",
+    "humanoid.sex": "de Leva table: male or female",
+    "humanoid.regularising_inertia": "isotropic inertia of massless bodies, kg*m^2",
+    "humanoid.anthropometry_csv": "de Leva CSV file; empty: the shared data's table",
+    "gains.kp_rot": "rotation PD stiffness, 1/s^2",
+    "gains.kd_rot": "rotation PD damping, 1/s",
+    "gains.kp_lin": "position PD stiffness, 1/s^2",
+    "gains.kd_lin": "position PD damping, 1/s",
+    "gains.dual": "dual PD (rotation + position); false: rotation PD only (the paper's single-PD ablation)",
+    "weights.rotation": "QP weight of the rotation tracking term",
+    "weights.position": "QP weight of the joint-position tracking term",
+    "weights.force": "QP weight of the height-weighted contact force penalty, 1/m^2",
+    "weights.force_min_height": "smallest height used in the force penalty, m",
+    "weights.root_residual": "QP weight of the non-physical root residual force/torque",
+    "weights.joint_torque": "QP weight of the joint torques",
+    "weights.acceleration_regulariser": "small weight on all joint accelerations (keeps the QP convex)",
+    "contact.foot_prob_on": "contact probability above which a low foot enters contact",
+    "contact.foot_prob_off": "contact probability below which a foot leaves contact",
+    "contact.foot_height_on": "lowest sole point height below which a foot may enter contact, m",
+    "contact.foot_height_off": "lowest sole point height above which a foot leaves contact, m",
+    "contact.penetration_height": "a sole point at or below this height is always in contact, m",
+    "contact.joint_height_on": "non-foot joint height at or below which it touches the floor, m",
+    "contact.joint_height_off": "non-foot joint height above which it leaves the floor, m",
+    "friction.mu": "Coulomb friction coefficient",
+    "friction.num_facets": "facets of the linearised friction cone (>= 3)",
+    "friction.inner": "inscribed (true) or circumscribed (false) friction pyramid",
+    "friction.normal": "contact normal (x, y, z) of the floor",
+    "friction.facet_offset": "rotation of the friction pyramid about the normal, rad",
+    "velocity.foot_probability_cap": "contact probability at which a foot's velocity bound is smallest",
+    "velocity.foot_probability_floor": "smallest contact probability used in the foot velocity bound",
+    "velocity.foot_lock_speed": "foot velocity bound at full contact probability, m/s",
+    "velocity.nonfoot_sliding_speed": "horizontal speed bound of non-foot contacts, m/s",
+    "velocity.max_vertical_speed": "upper vertical speed bound of non-foot contacts, m/s",
+    "velocity.slack": "slack added to the upper foot velocity bounds, m/s",
+    "solver.name": "QP solver: daqp, osqp or quadprog",
+    "solver.osqp_eps": "OSQP absolute and relative tolerance",
+    "solver.daqp_primal_tol": "DAQP primal feasibility tolerance",
+    "solver.fallback_solver": "solver tried once when the primary fails; empty: none",
+    "fallback.max_solution_norm": "a QP solution with |x|_inf above this is rejected",
+    "fallback.max_equality_residual": "largest accepted equation-of-motion residual, N or N*m",
+    "fallback.max_friction_violation": "largest accepted friction cone violation, N",
+    "fallback.max_velocity_violation": "largest accepted velocity bound violation, m/s",
+    "fallback.max_bound_violation": "largest accepted force on an inactive contact, N",
+    "fallback.max_reference_speed": "reference joint speeds above this are invalid input, m/s",
+    "fallback.rotation_tolerance": "|R^T R - I| above this makes an input rotation invalid",
+}
+
+CONFIG_CHOICES: dict[str, tuple] = {
+    "humanoid.mass_model": ("de_leva", "pip"),
+    "humanoid.sex": ("male", "female"),
+    "solver.name": ("daqp", "osqp", "quadprog"),
+    "solver.fallback_solver": ("", "daqp", "osqp", "quadprog"),
+}
+
+
+def _leaf_fields(config, prefix: str = ""):
+    """(dotted name, value, field) of every non-dataclass field of ``config``, recursively."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _leaf_fields(value, f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}", value, f
+
+
+def _to_param_value(value: Any) -> Any:
+    if value is None:
+        return ""          # optional strings/paths: empty = None
+    if isinstance(value, tuple):
+        return [float(v) for v in value]
+    return value
+
+
+def config_param_specs(config: PhysicsConfig | None = None) -> list[ParamSpec]:
+    """One read-only :class:`ParamSpec` per PhysicsConfig field (defaults: ``config``'s values)."""
+    config = config or PhysicsConfig()
+    specs = []
+    for name, value, _ in _leaf_fields(config):
+        specs.append(ParamSpec(name, _to_param_value(value),
+                               CONFIG_DESCRIPTIONS.get(name, f"PhysicsConfig.{name}"),
+                               choices=CONFIG_CHOICES.get(name, ()), read_only=True))
+    return specs
+
+
+def config_from_params(values: dict[str, Any], base: PhysicsConfig | None = None) -> PhysicsConfig:
+    """A PhysicsConfig from ``<group>.<field>`` values (missing names keep ``base``'s values). Raises ValueError
+    (the dataclasses' own validation) for invalid values."""
+    base = base or PhysicsConfig()
+
+    def build(obj, prefix: str):
+        changes = {}
+        for f in dataclasses.fields(obj):
+            cur = getattr(obj, f.name)
+            name = f"{prefix}{f.name}"
+            if dataclasses.is_dataclass(cur):
+                changes[f.name] = build(cur, name + ".")
+            elif name in values:
+                v = values[name]
+                if cur is None or (isinstance(v, str) and v == "" and "None" in str(f.type)):
+                    v = None if v in ("", None) else v
+                elif isinstance(cur, tuple):
+                    v = tuple(float(x) for x in v)
+                elif isinstance(cur, bool):
+                    v = bool(v)
+                elif isinstance(cur, float) and isinstance(v, int):
+                    v = float(v)
+                changes[f.name] = v
+        try:
+            return dataclasses.replace(obj, **changes)
+        except TypeError as exc:
+            raise ValueError(f"{prefix.rstrip('.') or 'config'}: {exc}") from None
+
+    return build(base, "")
+
+
+# ------------------------------------------------------------------------------------------- JointState
+
+
+def _euler_xyz_joint_state(out: PhysicsOutput) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """PROVISIONAL stand-in for the URDF conversion (``pip_physics.core.urdf``) while that module is missing:
+    every non-root joint as intrinsic XYZ Euler angles ``<joint>_{a,b,c}`` (R = Rx(a) Ry(b) Rz(c)), rates and
+    generalised forces mapped through the Euler Jacobian (omega = E(angles) rates, effort = E^T tau)."""
+    names = [f"{JOINT_NAMES[j]}_{c}" for j in range(1, NUM_JOINTS) for c in "abc"]
+    local = out.local_rotation[1:]
+    ang = rot.matrix_to_euler(local, "XYZ")                       # (23, 3)
+    a, b, c = ang[:, 0], ang[:, 1], ang[:, 2]
+    ex = np.stack([np.cos(b) * np.cos(c), -np.cos(b) * np.sin(c), np.sin(b)], -1)  # Rz^T Ry^T e_x
+    ey = np.stack([np.sin(c), np.cos(c), np.zeros_like(c)], -1)                     # Rz^T e_y
+    ez = np.broadcast_to([0.0, 0.0, 1.0], ex.shape)
+    E = np.stack([ex, ey, ez], -1)                                  # (23, 3, 3): omega = E @ rates
+    with np.errstate(all="ignore"):
+        rates = np.linalg.solve(E, out.angular_velocity[1:][..., None])[..., 0]
+    effort = np.einsum("kji,kj->ki", E, out.joint_torque[1:])
+    return names, ang.ravel(), rates.ravel(), effort.ravel()
+
+
+def joint_state_arrays(out: PhysicsOutput) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """(69 revolute joint names in URDF order, positions rad, velocities rad/s, efforts N*m) of one output."""
+    try:
+        from pip_physics.core import urdf
+    except ImportError:
+        return _euler_xyz_joint_state(out)
+    fn = getattr(urdf, "joint_state_from_output", None)
+    if fn is None:
+        return _euler_xyz_joint_state(out)
+    names, pos, vel, eff = fn(out)
+    return list(names), np.asarray(pos, float), np.asarray(vel, float), np.asarray(eff, float)
+
+
+# ------------------------------------------------------------------------------------------ conversions
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def _quat(r: np.ndarray) -> Quaternion:
+    x, y, z, w = rot.matrix_to_quat(r).tolist()
+    return Quaternion(x=x, y=y, z=z, w=w)
+
+
+def _vec(v) -> Vector3:
+    x, y, z = np.asarray(v, dtype=np.float64).tolist()
+    return Vector3(x=x, y=y, z=z)
+
+
+def _pt(v) -> Point:
+    x, y, z = np.asarray(v, dtype=np.float64).tolist()
+    return Point(x=x, y=y, z=z)
+
+
+def _safe_matrices(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices of quaternions (n, 4) xyzw; rows that are not finite or have zero norm become NaN
+    matrices (the optimizer then reports the frame as invalid input instead of this conversion crashing)."""
+    out = np.full((len(q), 3, 3), np.nan)
+    n = np.linalg.norm(q, axis=1)
+    ok = np.all(np.isfinite(q), axis=1) & (n > 1e-9)
+    if np.any(ok):
+        out[ok] = rot.quat_to_matrix(q[ok] / n[ok, None])
+    return out
+
+
+def body_kinematics_arrays(msg: BodyKinematics):
+    """(local_rot (24, 3, 3), joint_velocity (24, 3) m/s world, contact_probability (2,)) in JOINT_NAMES order,
+    or (None, reason) when the arrays cannot be read (wrong names or lengths)."""
+    names = list(msg.joint_names) or list(JOINT_NAMES)
+    if sorted(names) != sorted(JOINT_NAMES):
+        return None, f"joint_names are not the {NUM_JOINTS} skeleton joints ({len(names)} names)"
+    if len(msg.local_rotation) != NUM_JOINTS or len(msg.joint_velocity) != NUM_JOINTS:
+        return None, (f"{len(msg.local_rotation)} rotations and {len(msg.joint_velocity)} velocities, expected "
+                      f"{NUM_JOINTS}")
+    if len(msg.contact_probability) != 2:
+        return None, f"{len(msg.contact_probability)} contact probabilities, expected 2"
+    order = [names.index(j) for j in JOINT_NAMES]
+    q = np.array([[o.x, o.y, o.z, o.w] for o in msg.local_rotation], dtype=np.float64)[order]
+    v = np.array([[o.x, o.y, o.z] for o in msg.joint_velocity], dtype=np.float64)[order]
+    c = np.asarray(msg.contact_probability, dtype=np.float64)
+    return (_safe_matrices(q), v, c), ""
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsFrames:
+    """frame_ids of the physics outputs."""
+
+    odom: str = "odom"
+    base: str = "pelvis"
+    soles: tuple[str, str] = SOLE_FRAMES
+
+
+def physics_messages(header, out: PhysicsOutput, fallback_count: int, frames: PhysicsFrames = PhysicsFrames()
+                     ) -> dict[str, Any]:
+    """The node's output messages of one PhysicsOutput, keyed by relative topic name; every header has the stamp
+    of ``header`` (frame_ids per :class:`PhysicsFrames`; JointState's frame_id is empty)."""
+    from builtin_interfaces.msg import Time
+    from std_msgs.msg import Header
+
+    def hdr(frame_id: str) -> Header:
+        return Header(stamp=Time(sec=header.stamp.sec, nanosec=header.stamp.nanosec), frame_id=frame_id)
+
+    msgs: dict[str, Any] = {}
+    names, pos, vel, eff = joint_state_arrays(out)
+    js = JointState(header=hdr(""), name=names)
+    js.position, js.velocity, js.effort = pos.tolist(), vel.tolist(), eff.tolist()
+    msgs["joint_states"] = js
+
+    odom = Odometry(header=hdr(frames.odom), child_frame_id=frames.base)
+    odom.pose.pose.position = _pt(out.root_translation)
+    odom.pose.pose.orientation = _quat(out.local_rotation[0])
+    odom.twist.twist.linear = _vec(out.v[0:3])    # free-flyer velocity: pelvis frame
+    odom.twist.twist.angular = _vec(out.v[3:6])
+    msgs["odom"] = odom
+
+    for side, frame_id, w in zip(("left", "right"), frames.soles, out.foot_wrench_sole):
+        ws = WrenchStamped(header=hdr(frame_id))
+        ws.wrench.force = _vec(w[:3])
+        ws.wrench.torque = _vec(w[3:])
+        msgs[f"grf/{side}"] = ws
+
+    cf = ContactForces(header=hdr(frames.odom))
+    cf.contacts = [ContactPoint(name=n, position=_pt(p), force=_vec(f), in_contact=bool(c))
+                   for n, p, f, c in zip(out.contact_names, out.contact_points, out.contact_forces,
+                                         out.in_contact)]
+    cf.total_force = _vec(out.ground_reaction_force)
+    cf.center_of_pressure = _pt(out.centre_of_pressure)
+    cf.zero_moment_point = _pt(out.zmp)
+    cf.solver_status = int(out.status)
+    cf.solve_time = float(out.solve_time)
+    cf.fallback_count = int(fallback_count)
+    msgs["contact_forces"] = cf
+
+    pose = BodyPose(header=hdr(frames.odom), joint_names=list(JOINT_NAMES))
+    pose.local_rotation = [_quat(r) for r in out.local_rotation]
+    pose.root_translation = _pt(out.root_translation)
+    pose.joint_position = [_pt(p) for p in out.joint_positions]
+    msgs["body_pose"] = pose
+    return msgs
+
+
+#: Message type of each output topic (relative names).
+OUTPUT_TYPES = {"joint_states": JointState, "odom": Odometry, "grf/left": WrenchStamped,
+                "grf/right": WrenchStamped, "contact_forces": ContactForces, "body_pose": BodyPose}
+
+
+# ------------------------------------------------------------------------------------------------- stage
+
+
+class PhysicsStage:
+    """The node's per-frame logic without ROS: reset on the first frame (and after gaps / restarts), then
+    :meth:`PhysicsOptimizer.step`; counts non-OK frames (the ContactForces ``fallback_count``).
+
+    ``reset_after_gap_s``: a stamp gap longer than this (s) restarts the simulation from the received pose at the
+    current x, y. ``initial_root_xy`` (2,) m: where the pelvis starts (z: feet on the floor).
+    """
+
+    def __init__(self, optimizer: PhysicsOptimizer, reset_after_gap_s: float = 0.5,
+                 initial_root_xy=(0.0, 0.0)) -> None:
+        self.optimizer = optimizer
+        self.reset_after_gap_s = float(reset_after_gap_s)
+        self.initial_root_xy = np.asarray(initial_root_xy, dtype=np.float64).reshape(2)
+        self.not_ok = 0
+        self.resets = 0
+        self._last_ns: int | None = None
+        self._xy = self.initial_root_xy.copy()
+
+    def restart(self) -> None:
+        """Forget the stream: the next frame resets the simulation at ``initial_root_xy``."""
+        self._last_ns = None
+        self._xy = self.initial_root_xy.copy()
+
+    def _reset(self, local_rot: np.ndarray, xy: np.ndarray) -> PhysicsOutput:
+        opt = self.optimizer
+        out = opt.reset(local_rot)        # pelvis height: lowest sole point on the floor
+        if np.any(xy != 0.0):
+            out = opt.reset(local_rot, np.array([xy[0], xy[1], out.root_translation[2]]))
+        self.resets += 1
+        return out
+
+    def step(self, local_rot: np.ndarray, joint_velocity: np.ndarray, contact_probability: np.ndarray,
+             stamp_ns: int) -> PhysicsOutput:
+        """One frame; raises ValueError only when a (re)set is due and ``local_rot`` is not a finite pose."""
+        stamp_ns = int(stamp_ns)
+        last = self._last_ns
+        due = last is None or stamp_ns < last or stamp_ns - last > self.reset_after_gap_s * 1e9
+        if due:
+            xy = self._xy if last is not None else self.initial_root_xy
+            out = self._reset(local_rot, xy)
+        else:
+            out = self.optimizer.step(local_rot, joint_velocity, contact_probability)
+        if out.status != SolverStatus.OK:
+            self.not_ok += 1
+        self._xy = np.array(out.root_translation[:2])
+        self._last_ns = stamp_ns
+        return out
+
+
+# ---------------------------------------------------------------------------------------------- the node
+
+
+def _non_empty(name: str):
+    return lambda v: None if v else f"{name} must not be empty"
+
+
+NODE_PARAMETERS = (
+    ParamSpec("odom_frame", "odom", "world frame: header.frame_id of odom, contact_forces and body_pose",
+              read_only=True, check=_non_empty("odom_frame")),
+    ParamSpec("base_frame", "pelvis", "child_frame_id of odom (the root body)", read_only=True,
+              check=_non_empty("base_frame")),
+    ParamSpec("left_sole_frame", SOLE_FRAMES[0], "frame_id of grf/left", read_only=True,
+              check=_non_empty("left_sole_frame")),
+    ParamSpec("right_sole_frame", SOLE_FRAMES[1], "frame_id of grf/right", read_only=True,
+              check=_non_empty("right_sole_frame")),
+    ParamSpec("reset_after_gap_s", 0.5, "a stamp gap longer than this restarts the simulation from the received "
+              "pose, s", min=0.001, max=3600.0, read_only=True),
+    ParamSpec("warmup_frames", 10, "quiet-standing frames simulated before ready", min=0, max=10000,
+              read_only=True),
     ParamSpec("diagnostics_period", 1.0, "period of /diagnostics messages, s", min=0.05, max=60.0,
               read_only=True),
-    ParamSpec("odom_frame", "odom", "world frame: header.frame_id of odom, contact_forces and body_pose",
-              read_only=True, check=lambda v: None if v else "odom_frame must not be empty"),
-    ParamSpec("base_frame", "pelvis", "child_frame_id of odom (the root body)", read_only=True,
-              check=lambda v: None if v else "base_frame must not be empty"),
 )
 
 
+def _config_cross_check(values: dict[str, Any]) -> str | None:
+    try:
+        config_from_params(values)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 class PhysicsNode(Node):
-    """Shell of the physics node (see the module docstring for what it does NOT do yet)."""
+    """The physics node (see the module docstring)."""
 
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
         super().__init__("physics", **kwargs)
-        self.params = declare_parameters(self, PARAMETERS)
-        self.health = NodeHealth(self, inputs=["in:body_kinematics"], period_s=self.params["diagnostics_period"])
-        self.joint_state_pub = self.create_publisher(JointState, "joint_states", 10)
-        self.odom_pub = self.create_publisher(Odometry, "odom", 10)
-        self.grf_left_pub = self.create_publisher(WrenchStamped, "grf/left", 10)
-        self.grf_right_pub = self.create_publisher(WrenchStamped, "grf/right", 10)
-        self.contact_pub = self.create_publisher(ContactForces, "contact_forces", 10)
-        self.pose_pub = self.create_publisher(BodyPose, "body_pose", 10)
+        specs = list(NODE_PARAMETERS) + config_param_specs()
+        self.params = p = declare_parameters(self, specs, cross_check=_config_cross_check)
+        self.health = NodeHealth(self, inputs=["in:body_kinematics"], period_s=p["diagnostics_period"])
+        self.health.set_status(DiagnosticStatus.WARN, "building the model")
+        t0 = time.perf_counter()
+        self.config = config_from_params(p)
+        try:
+            optimizer = PhysicsOptimizer(self.config)
+        except (ValueError, FileNotFoundError, OSError) as exc:   # e.g. the anthropometry table is missing
+            self.get_logger().error(f"cannot build the physics model: {exc}")
+            raise ValueError(f"cannot build the physics model: {exc}") from None
+        self.stage = PhysicsStage(optimizer, reset_after_gap_s=p["reset_after_gap_s"])
+        self.frames = PhysicsFrames(p["odom_frame"], p["base_frame"], (p["left_sole_frame"], p["right_sole_frame"]))
+        self._warm_up(int(p["warmup_frames"]))
+        self._step_ms: list[float] = []
+        self.pubs = {topic: self.create_publisher(t, topic, STREAM_QOS) for topic, t in OUTPUT_TYPES.items()}
         self.kinematics_sub = self.create_subscription(BodyKinematics, "body_kinematics", self._on_kinematics,
                                                        STREAM_QOS)
-        self.health.set_status(DiagnosticStatus.OK, "node shell: headers forwarded, no physics computed")
+        h = optimizer.humanoid
+        self.health.set_value("mass_kg", f"{h.total_mass:.2f}")
+        self.health.set_value("solver", optimizer.solver.name)
+        self.get_logger().info(f"model built and warmed up in {time.perf_counter() - t0:.2f} s "
+                               f"({h.total_mass:.1f} kg, {self.config.humanoid.height_m:.2f} m, "
+                               f"solver {optimizer.solver.name})")
+        self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
+
+    def _warm_up(self, frames: int) -> None:
+        """Quiet standing for ``frames`` frames (solver set-up, caches), then forget the stream."""
+        if frames <= 0:
+            return
+        opt = self.stage.optimizer
+        pose = opt.humanoid.standing_pose()
+        opt.reset(pose)
+        for _ in range(frames):
+            opt.step(pose, np.zeros((NUM_JOINTS, 3)), np.ones(2))
+        self.stage.restart()
 
     def _on_kinematics(self, msg: BodyKinematics) -> None:
         self.health.count("in:body_kinematics")
-        out = JointState()
-        out.header = msg.header
-        self.joint_state_pub.publish(out)
-        self.health.count("out:joint_states")
+        log = self.get_logger()
+        arrays, why = body_kinematics_arrays(msg)
+        if arrays is None:
+            self.health.count("drop:invalid")
+            log.warning(f"dropping BodyKinematics: {why}", throttle_duration_sec=5.0)
+            return
+        stage = self.stage
+        resets = stage.resets
+        t0 = time.perf_counter()
+        try:
+            out = stage.step(*arrays, _stamp_ns(msg.header))
+        except ValueError as exc:  # a reset was due but the pose is not usable: wait for a good frame
+            self.health.count("drop:invalid")
+            log.warning(f"cannot start the simulation from this frame: {exc}", throttle_duration_sec=5.0)
+            return
+        self._step_ms.append((time.perf_counter() - t0) * 1e3)
+        if stage.resets != resets:
+            self.health.count("reset")
+        if out.status != SolverStatus.OK:
+            self.health.count(f"status:{out.status.name}")
+            log.warning(f"solver status {out.status.name}: {out.status_detail}", throttle_duration_sec=5.0)
+        for topic, m in physics_messages(msg.header, out, stage.not_ok, self.frames).items():
+            self.pubs[topic].publish(m)
+            self.health.count(f"out:{topic}")
+        if len(self._step_ms) >= 120:
+            ms = np.array(self._step_ms)
+            self.health.set_value("step_ms_median", f"{np.median(ms):.3f}")
+            self.health.set_value("step_ms_max", f"{ms.max():.3f}")
+            self.health.set_value("not_ok_frames", stage.not_ok)
+            self._step_ms.clear()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -10,9 +10,9 @@ Steps (PIP_REFERENCE.md §2.5, ARCHITECTURE.md §3):
    SMPL-H joint 37 (right index 0).
 2. Local rotations ``C R C^T``, root ``W R_root C^T`` (:mod:`smpl`).
 3. Pelvis position = ``trans + J_0`` (SMPL adds the rest pelvis joint unrotated), scaled by the leg-length ratio
-   ``our leg_length / SMPL rest-pose leg length`` (hip height above the lowest vertex of
-   ``v_template + shapedirs @ betas``, from the model file), so the ground truth does not skate on our shorter or
-   longer legs.
+   ``our hip-to-ankle length / the SMPL subject's`` (thigh + shank of the rest joints
+   ``J_regressor @ (v_template + shapedirs @ betas)``, the same measure the BVH/AMC retargeting uses), so the
+   ground truth does not skate on our shorter or longer legs.
 4. Resampling to 60 Hz: integer multiples of 60 Hz (120, 240, ...) are subsampled, 60 Hz is kept, any other rate is
    resampled by slerp (rotations) and linear interpolation (translation) on the 60 Hz grid (PIP discards
    100 Hz takes; we keep them).
@@ -30,7 +30,7 @@ from .dip import DiscardedSequence
 from .errors import MotionFileError
 from .motion import FPS, MotionSequence
 from .resample import resample_linear, resample_rotations
-from .smpl import W_Z_UP, SmplModel, load_smpl_model, normalize_take, read_npz, smpl_pose_to_local_rot
+from .smpl import W_Z_UP, SmplModel, hip_to_ankle, load_smpl_model, normalize_take, read_npz, smpl_pose_to_local_rot
 
 __all__ = ["SMPLH_TO_SMPL", "MIN_FRAMES", "smplh_to_smpl_pose", "resample_to_60", "load_amass"]
 
@@ -91,7 +91,7 @@ def load_amass(path: str | Path, smpl: SmplModel | str | Path, *, height_m: floa
     local = smpl_pose_to_local_rot(smplh_to_smpl_pose(poses), W_Z_UP)
     joints = model.rest_joints(betas)
     pelvis = (trans.astype(np.float64) + joints[0]) @ W_Z_UP.T
-    pelvis *= skeleton.leg_length / model.leg_length(betas)
+    pelvis *= hip_to_ankle(skeleton.rest_positions) / hip_to_ankle(joints)
     local, pelvis = resample_to_60(local, pelvis, fps)
     if len(local) <= MIN_FRAMES:
         raise DiscardedSequence(p, None, f"{len(local)} frames at 60 Hz (<= {MIN_FRAMES}): discarded",

@@ -250,11 +250,19 @@ def read_bvh(path: str | os.PathLike, *, length_unit_m: float | None = None, up_
     """
     p = os.fspath(path)
     src = parse_bvh(read_text(p), p, length_unit_m=length_unit_m, up_axis=up_axis)
-    if detect_rest:
-        from dataclasses import replace
+    from dataclasses import replace
 
+    from .retarget import find_skeleton_map
+
+    smap = find_skeleton_map(src.joint_names)
+    if smap is not None:
+        src = replace(src, kind=smap.name)
+    if detect_rest:
         rest, ref = detect_rest_frames(src)
-        src = replace(src, rest_frames=rest, reference_frame=ref)
+        if ref is not None and smap is not None and smap.blend_frames:
+            # the run of fast frames ends at the blend's peak; the blend settles over a fixed number of frames
+            rest = max(rest, 1 + smap.blend_frames)
+        src = replace(src, rest_frames=min(rest, src.num_frames - 1), reference_frame=ref)
     return src
 
 

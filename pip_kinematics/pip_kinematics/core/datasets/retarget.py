@@ -53,7 +53,8 @@ from .resample import resample_linear, resample_rotations
 from .source import SourceMotion, axes_to_ros, source_fk
 
 __all__ = ["SkeletonMap", "register_skeleton_map", "unregister_skeleton_map", "find_skeleton_map",
-           "skeleton_maps", "retarget", "reference_pose", "TIP_NAMES", "LEGS", "ARMS", "estimate_floor",
+           "skeleton_maps", "retarget", "RetargetInfo", "translation_scale",
+           "foot_plant_shift", "contact_weights", "reference_pose", "TIP_NAMES", "LEGS", "ARMS", "estimate_floor",
            "sole_points"]
 
 TIP_NAMES = ("left_foot_tip", "right_foot_tip", "left_hand_tip", "right_hand_tip", "head_top")
@@ -119,8 +120,9 @@ class SkeletonMap:
         for k, v in self.landmarks.items():
             if not isinstance(v, str) or not v:
                 raise ValueError(f"SkeletonMap {self.name!r}: landmark {k!r} must be a source joint name")
-            if k in JOINT_NAMES and v.endswith("@end") and k not in ("left_foot", "right_foot", "head"):
-                raise ValueError(f"SkeletonMap {self.name!r}: joint {k!r} must map to a source joint, not an end site")
+            if k in JOINT_NAMES and v.endswith("@end"):
+                raise ValueError(f"SkeletonMap {self.name!r}: joint {k!r} must map to a source joint (end sites "
+                                 f"only for the tips {TIP_NAMES})")
         bad = [k for k in self.twist if k not in JOINT_NAMES]
         if bad:
             raise ValueError(f"SkeletonMap {self.name!r}: twist keys {bad} are not our joints")
@@ -241,11 +243,13 @@ def _landmark_index(src: SourceMotion, spec: str) -> tuple[int, bool]:
     return j, end
 
 
-def _point(src: SourceMotion, pos: np.ndarray, idx: tuple[int, bool], glob: np.ndarray | None = None):
+def _point(src: SourceMotion, pos: np.ndarray, idx: tuple[int, bool], glob: np.ndarray | None = None,
+           sites: dict[int, np.ndarray] | None = None):
+    """Position of a landmark. ``sites``: end-site offsets in the axes/units of ``pos`` (default: the source's)."""
     j, end = idx
     if not end:
         return pos[..., j, :]
-    site = src.end_sites.get(j)
+    site = (src.end_sites if sites is None else sites).get(j)
     if site is None:  # single child: its position is the tip
         return pos[..., src.children(j)[0], :]
     if glob is None:
@@ -337,10 +341,15 @@ def _leg_ratio(skeleton: Skeleton, src: SourceMotion, smap: SkeletonMap) -> floa
 
 def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: SkeletonMap | None = None,
              keep_rest_frame: bool = False, fps: float = FPS, floor_percentile: float = 5.0,
-             name: str | None = None) -> MotionSequence:
+             fit_translation_scale: bool = True, plant_feet: bool = True, flat_feet: bool | None = None,
+             root_anchor: str = "hips",
+             name: str | None = None,
+             return_info: bool = False):
     """Map ``src`` onto ``skeleton`` (default: 1.75 m) at ``fps`` (see module docstring).
 
-    ``keep_rest_frame``: keep the source's added rest/blend frames (``src.rest_frames``) instead of dropping them.
+    ``keep_rest_frame``: keep the source's added rest/blend frames (``src.rest_frames``) instead of dropping them;
+    ``fit_translation_scale``: refine the leg-length ratio with :func:`translation_scale`; ``return_info``:
+    return ``(sequence, RetargetInfo)``.
     """
     skeleton = skeleton or Skeleton()
     smap = smap or find_skeleton_map(src.joint_names)
@@ -367,12 +376,17 @@ def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: Skele
     pos_r = pos_r @ a.T * unit
     n = local_src.shape[0]
 
+    sites = {j: a @ v * unit for j, v in src.end_sites.items()}   # end sites in z-up metres
+
     def point(spec_idx, pos, glob):
-        return _point(src, pos, spec_idx, glob)
+        return _point(src, pos, spec_idx, glob, sites)
 
     def q_rel(j: int) -> np.ndarray:              # source segment rotation relative to the reference pose
         return glob_s[:, j] @ glob_r[0, j].T
 
+    tpose_ref = smap.use_tpose_frame and src.reference_frame is not None
+    calibrate_feet = (not tpose_ref) if flat_feet is None else bool(flat_feet)
+    flat_feet_info: dict[str, float] = {}
     g = np.empty((n, NUM_JOINTS, 3, 3))
     for jj, ours in enumerate(JOINT_NAMES):
         parent = PARENTS[jj]
@@ -408,6 +422,9 @@ def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: Skele
             g[:, jj] = q_rel(tw)
             continue
         a_t = point(seg[1], pos_s, glob_s) - point(seg[0], pos_s, glob_s)
+        if ours in ("left_ankle", "right_ankle") and calibrate_feet:
+            a_r = _flat_foot_reference(a_r, point(seg[0], pos_s, glob_s), point(seg[1], pos_s, glob_s),
+                                       flat_feet_info, ours)
         e = _perp_axis(a_r)
         b_t = np.einsum("nab,b->na", q_rel(tw), e)
         g[:, jj] = _frame(a_t, b_t) @ _frame(a_r, e).T
@@ -417,23 +434,184 @@ def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: Skele
     ri = _landmark_index(src, smap.landmarks["right_hip"])
     hipc = 0.5 * (point(li, pos_s, glob_s) + point(ri, pos_s, glob_s)) * ratio
     c_ours = 0.5 * (skeleton.offsets[1] + skeleton.offsets[2])
-    root = hipc - np.einsum("nab,b->na", g[:, 0], c_ours)
+    local = global_to_local(g)
+    _, chain = forward_kinematics(local, skeleton.offsets)          # joint positions relative to the pelvis
+    if root_anchor == "hips":
+        anchor = hipc
+        off = -np.einsum("nab,b->na", g[:, 0], c_ours)     # pelvis relative to the anchor
+    else:
+        anchor = point(_landmark_index(src, smap.landmarks["pelvis"]), pos_s, glob_s) * ratio
+        off = np.zeros_like(anchor)
+    body = chain + off[:, None]
+    scale = translation_scale(anchor, body, fps) if fit_translation_scale else 1.0
+    root = anchor + off
+    root[:, :2] = scale * anchor[:, :2] + off[:, :2]   # horizontal only: heights stay consistent with the legs
 
     # heading: pelvis forward at frame 0 -> +x; frame 0 pelvis over the origin
     fwd = g[0, 0][:, 0]
     yaw = np.arctan2(fwd[1], fwd[0]) if np.hypot(fwd[0], fwd[1]) > 1e-9 else 0.0
     c, s = np.cos(-yaw), np.sin(-yaw)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    g = rz @ g
+    local[:, 0] = rz @ local[:, 0]
     root = root @ rz.T
     root[:, :2] -= root[0, :2]
 
-    local = global_to_local(g)
     glob_o, pos_o = forward_kinematics(local, skeleton.offsets, root)
+    if plant_feet:
+        shift = foot_plant_shift(pos_o, fps)
+        root[:, :2] += shift
+        pos_o[..., :2] += shift[:, None]
     floor = estimate_floor(skeleton, glob_o, pos_o, percentile=floor_percentile)
     root[:, 2] -= floor
-    return MotionSequence(name=name or src.name, local_rot=local, root_translation=root, skeleton=skeleton,
-                          fps=fps, source=src.path)
+    seq = MotionSequence(name=name or src.name, local_rot=local, root_translation=root, skeleton=skeleton,
+                         fps=fps, source=src.path)
+    if not return_info:
+        return seq
+    info = RetargetInfo(skeleton_map=smap.name, leg_ratio=ratio, translation_scale=scale, floor_m=floor,
+                        heading_rad=float(yaw), dropped_frames=src.num_frames - take.num_frames,
+                        reference="tpose_frame" if (smap.use_tpose_frame and src.reference_frame is not None)
+                        else "rest" + ("+straighten" if smap.straighten else ""),
+                        foot_pitch_correction_deg=dict(flat_feet_info))
+    return seq, info
+
+
+def _pitch(v: np.ndarray) -> np.ndarray:
+    """Downward pitch (rad) of vectors (..., 3) below the horizontal."""
+    return np.arctan2(-v[..., 2], np.linalg.norm(v[..., :2], axis=-1))
+
+
+def _flat_foot_reference(a_ref: np.ndarray, ankle: np.ndarray, toe: np.ndarray, info: dict, key: str, *,
+                         band: float = 0.01, min_frames: int = 10, max_change_deg: float = 15.0) -> np.ndarray:
+    """The ankle segment's reference direction re-pitched to the source's FLAT-stance pitch.
+
+    Flat stance = frames where the ankle and the toe point are both within ``band`` (m) of their lowest heights in
+    the take (heel strike and toe-off have one of them high). Their median ankle -> toe pitch replaces the
+    reference pose's pitch (its heading is kept), so that a foot standing flat in the source stands flat on our
+    skeleton (whose rest foot is flat). Fewer than ``min_frames`` such frames, or a change above
+    ``max_change_deg``: the reference is kept.
+    """
+    za, zt = ankle[:, 2], toe[:, 2]
+    low = (za < np.percentile(za, 3) + band) & (zt < np.percentile(zt, 3) + band)
+    if low.sum() < min_frames:
+        return a_ref
+    flat = float(np.median(_pitch(toe[low] - ankle[low])))
+    cur = float(_pitch(a_ref))
+    if abs(np.degrees(flat - cur)) > max_change_deg:
+        return a_ref
+    info[key] = float(np.degrees(flat - cur))
+    h = a_ref[:2] / max(np.linalg.norm(a_ref[:2]), 1e-12)
+    return np.linalg.norm(a_ref) * np.array([np.cos(flat) * h[0], np.cos(flat) * h[1], -np.sin(flat)])
+
+
+def _smooth(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0 (edge-padded), sigma in frames."""
+    if sigma <= 0 or len(x) < 2:
+        return x
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.concatenate([np.repeat(x[:1], r, axis=0), x, np.repeat(x[-1:], r, axis=0)], axis=0)
+    out = np.empty_like(x)
+    for c in range(x.shape[1]):
+        out[:, c] = np.convolve(pad[:, c], k, mode="valid")
+    return out
+
+
+def contact_weights(positions: np.ndarray, fps: float, *, joints=(10, 11), max_speed: float = 0.5,
+                    height_band: float = 0.03, ramp_sigma: float = 1.5) -> np.ndarray:
+    """Soft contact weights (N, len(joints)) in [0, 1]: the joint is slow (< ``max_speed`` m/s) and within
+    ``height_band`` of its low level (5th percentile height), smoothed so contacts ramp in and out."""
+    n = len(positions)
+    w = np.zeros((n, len(joints)))
+    for k, j in enumerate(joints):
+        x = _smooth(positions[:, j], 1.5)   # speed of the smoothed path: marker jitter is not motion
+        v = np.zeros(n)
+        v[1:] = np.linalg.norm(np.diff(x, axis=0), axis=1) * fps
+        v[0] = v[1] if n > 1 else 0.0
+        z = x[:, 2]
+        w[:, k] = ((v < max_speed) & (z < np.percentile(z, 5) + height_band)).astype(float)
+    return np.clip(_smooth(w, ramp_sigma), 0.0, 1.0)
+
+
+def foot_plant_shift(positions: np.ndarray, fps: float, *, joints=(10, 11), passes: int = 2,
+                     sigma: float = 3.0) -> np.ndarray:
+    """Horizontal root shift (N, 2) that removes the slow drift of planted feet (the ground truth must not skate).
+
+    Per frame, the contact-weighted mean horizontal velocity of the planted ankle/toe joints (see
+    :func:`contact_weights`) is low-pass filtered (Gaussian, ``sigma`` frames: only drift, not the source's
+    marker jitter, is removed, so no acceleration noise is added to the pelvis), negated and integrated into a
+    shift of the whole body. Residual sliding that differs between two planted feet stays. Returns zeros for
+    takes with no contacts.
+    """
+    n = len(positions)
+    shift = np.zeros((n, 2))
+    if n < 3:
+        return shift
+    pos = positions.copy()
+    for _ in range(passes):
+        w = contact_weights(pos, fps, joints=joints)
+        v = np.diff(pos[:, joints, :2], axis=0)                     # (N-1, J, 2)
+        ww = 0.5 * (w[1:] + w[:-1])[..., None]
+        num = np.sum(ww * v, axis=1)
+        den = np.maximum(np.sum(ww, axis=1), 1.0)
+        corr = -_smooth(num / den, sigma)
+        step = np.concatenate([np.zeros((1, 2)), np.cumsum(corr, axis=0)], axis=0)
+        shift += step
+        pos[..., :2] += step[:, None]
+    return shift
+
+
+@dataclass(frozen=True)
+class RetargetInfo:
+    """What :func:`retarget` did: map used, leg-length ratio (ours / source bone lengths), the fitted
+    translation scale (the effective ratio is their product), floor height removed (m), heading turned (rad),
+    leading frames dropped (source rate), reference pose used."""
+
+    skeleton_map: str
+    leg_ratio: float
+    translation_scale: float
+    floor_m: float
+    heading_rad: float
+    dropped_frames: int
+    reference: str
+    foot_pitch_correction_deg: dict = field(default_factory=dict)
+
+    @property
+    def effective_ratio(self) -> float:
+        return self.leg_ratio * self.translation_scale
+
+
+def translation_scale(hip_centre: np.ndarray, body: np.ndarray, fps: float, *, max_speed: float = 0.5,
+                      height_band: float = 0.03, bounds: tuple[float, float] = (0.85, 1.15),
+                      prior_weight: float = 0.01) -> float:
+    """Scale s of the HORIZONTAL (ratio-scaled) source hip-centre path that keeps planted feet still.
+
+    In marker-fitted mocap (CMU's, all three conversions alike) the root travels a few per cent farther than the
+    fitted legs' joint angles explain, so scaling by the bone leg-length ratio alone leaves the feet sliding in
+    stance (CMU walks: 2-5 cm per step; best horizontal scale 0.90-0.98), while heights agree with the legs (the
+    feet reach the floor). Our foot positions are s * hip_centre + body horizontally (``body``: (N, 24, 3) joint
+    positions relative to our hip centre); over the frames where an ankle or toe joint is slow (< ``max_speed``
+    m/s at s = 1) and within ``height_band`` of its lowest height, their horizontal velocity is minimised in
+    least squares,
+    with a weak prior towards 1 (``prior_weight``, m^2: takes with little root motion keep s ~ 1), clipped to
+    ``bounds``.
+    """
+    if len(hip_centre) < 3:
+        return 1.0
+    dh = np.diff(hip_centre[:, :2], axis=0)                # (N-1, 2) horizontal
+    num, den = 0.0, 0.0
+    for j in (7, 8, 10, 11):
+        x = hip_centre + body[:, j]
+        v = np.linalg.norm(np.diff(x, axis=0), axis=1) * fps
+        z = x[1:, 2]
+        mask = (v < max_speed) & (z < np.percentile(z, 5) + height_band)
+        if not np.any(mask):
+            continue
+        dw = np.diff(body[:, j, :2], axis=0)[mask]
+        num += -float(np.sum(dh[mask] * dw))
+        den += float(np.sum(dh[mask] ** 2))
+    s = (num + prior_weight) / (den + prior_weight)
+    return float(np.clip(s, *bounds))
 
 
 # --- the CMU maps ---------------------------------------------------------------------------------------------

@@ -8,10 +8,10 @@
   ``R_root' = W R_root C^T``, world vectors ``v' = W v``, world orientations of bones (DIP IMU data)
   ``R' = W R C^T``.
 * :class:`SmplModel`: the parts of a user-supplied SMPL model file the loaders need (rest joints from
-  ``J_regressor @ (v_template + shapedirs @ betas)``, rest-pose leg length for the translation scale), read from
-  ``.npz`` or from the original ``.pkl`` (chumpy arrays, sparse J_regressor) through :mod:`safe_pickle`.
-* :func:`normalize_take`: the converters' common finishing step: turn the take about z so the subject faces +x at
-  its first frame (horizontal start at the origin) and put the floor at z = 0.
+  ``J_regressor @ (v_template + shapedirs @ betas)``, rest-pose hip-to-ankle length for the translation scale),
+  read from ``.npz`` or from the original ``.pkl`` (chumpy arrays, sparse J_regressor) through :mod:`safe_pickle`.
+* :func:`normalize_take`: the loaders' common finishing step, the same as the BVH/AMC retargeting's: turn the take
+  about z so the pelvis faces +x at its first frame (horizontal start at the origin) and put the floor at z = 0.
 """
 from __future__ import annotations
 
@@ -22,12 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from .. import rotations as rot
-from ..skeleton import ANKLE_HEIGHT, NUM_JOINTS, TOE_BASE_HEIGHT, Skeleton, forward_kinematics
+from ..skeleton import NUM_JOINTS, Skeleton, forward_kinematics
 from . import safe_pickle
 from .errors import MotionFileError
 
 __all__ = ["C_SMPL", "W_Y_UP", "W_Z_UP", "SmplModel", "load_smpl_model", "smpl_pose_to_local_rot",
-           "world_orientation_to_ros", "heading_correction", "normalize_take", "sole_heights", "read_npz"]
+           "world_orientation_to_ros", "heading_correction", "normalize_take", "floor_height", "hip_to_ankle",
+           "read_npz"]
 
 C_SMPL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 #: World matrix of y-up datasets (DIP-IMU, TotalCapture): same axes as SMPL's body frame.
@@ -72,11 +73,16 @@ class SmplModel:
         """Rest joint positions (24, 3), SMPL axes, m: ``J_regressor @ (v_template + shapedirs @ betas)``."""
         return self.J_regressor @ self.rest_vertices(betas)
 
-    def leg_length(self, betas: np.ndarray | None = None) -> float:
-        """Hip-to-sole vertical span of the rest pose (m): mean hip joint height above the lowest vertex."""
-        v = self.rest_vertices(betas)
-        j = self.J_regressor @ v
-        return float(0.5 * (j[1, 1] + j[2, 1]) - v[:, 1].min())
+    def hip_to_ankle(self, betas: np.ndarray | None = None) -> float:
+        """Rest-pose thigh + shank length (m), mean of both sides (the leg length of the translation scale)."""
+        return hip_to_ankle(self.rest_joints(betas))
+
+
+def hip_to_ankle(joints: np.ndarray) -> float:
+    """Thigh + shank length (m) of 24 joint positions (SMPL order), mean of both sides."""
+    j = np.asarray(joints, dtype=np.float64)
+    return float(0.5 * sum(np.linalg.norm(j[k] - j[h]) + np.linalg.norm(j[a] - j[k])
+                           for h, k, a in ((1, 4, 7), (2, 5, 8))))
 
 
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -142,30 +148,33 @@ def heading_correction(root_rot0: np.ndarray) -> np.ndarray:
     return rot.rot_z(-np.arctan2(r[1, 0], r[0, 0]))
 
 
-def sole_heights(local_rot: np.ndarray, root_translation: np.ndarray, skeleton: Skeleton) -> np.ndarray:
-    """(N,) lowest estimated sole point per frame (m): min over the ankles (minus ankle height) and the toe-base
-    joints (minus their height above the sole)."""
-    _, pos = forward_kinematics(local_rot, skeleton.offsets, root_translation)
-    s = skeleton.scale
-    cands = np.concatenate([pos[:, [7, 8], 2] - ANKLE_HEIGHT * s, pos[:, [10, 11], 2] - TOE_BASE_HEIGHT * s], axis=1)
-    return cands.min(axis=1)
-
-
 def normalize_take(local_rot: np.ndarray, root_translation: np.ndarray, skeleton: Skeleton,
-                   *, world_vectors: tuple[np.ndarray, ...] = (), world_rotations: tuple[np.ndarray, ...] = ()):
-    """Face +x at frame 0 and floor at z = 0.
+                   *, world_vectors: tuple[np.ndarray, ...] = (), world_rotations: tuple[np.ndarray, ...] = (),
+                   floor_percentile: float = 5.0):
+    """Face +x at frame 0 and floor at z = 0, as :func:`retarget.retarget` does for BVH/AMC takes.
 
     Rotates the take about z by H (:func:`heading_correction` of frame 0's root) about the frame-0 pelvis, moves
-    the frame-0 pelvis to x = y = 0 and shifts z so the lowest sole point of the whole take is at z = 0.
-    ``world_vectors`` (..., 3) and ``world_rotations`` (..., 3, 3) (e.g. measured IMU data in the same world) are
-    rotated by H too. Returns ``(local_rot, root_translation, vectors, rotations, H)``.
+    the frame-0 pelvis to x = y = 0 and shifts z so the floor (:func:`retarget.estimate_floor`: a low percentile
+    of the per-frame lowest sole point) is z = 0. ``world_vectors`` (..., 3) and ``world_rotations``
+    (..., 3, 3) (e.g. measured IMU data in the same world) are rotated by H too. Returns
+    ``(local_rot, root_translation, vectors, rotations, H)``.
     """
+    from .retarget import estimate_floor
+
     local = np.array(local_rot, dtype=np.float64)
     h = heading_correction(local[0, 0])
     local[:, 0] = h @ local[:, 0]
     tr = np.asarray(root_translation, dtype=np.float64)
     tr = (tr - tr[0] * np.array([1.0, 1.0, 0.0])) @ h.T
-    tr[:, 2] -= sole_heights(local, tr, skeleton).min()
+    glob, pos = forward_kinematics(local, skeleton.offsets, tr)
+    tr[:, 2] -= estimate_floor(skeleton, glob, pos, percentile=floor_percentile)
     vecs = tuple(np.asarray(v, dtype=np.float64) @ h.T for v in world_vectors)
     rots = tuple(h @ np.asarray(r, dtype=np.float64) for r in world_rotations)
     return local, tr, vecs, rots, h
+
+
+def floor_height(seq) -> float:
+    """The floor estimate of a :class:`MotionSequence` (0 after :func:`normalize_take`)."""
+    from .retarget import estimate_floor
+
+    return estimate_floor(seq.skeleton, seq.global_rot, seq.positions)

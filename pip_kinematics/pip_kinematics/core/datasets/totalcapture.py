@@ -18,8 +18,8 @@ Acceleration bias re-calibration (PIP, applied first to the world-frame free acc
 synthesised from the ground-truth poses and translation (:func:`synthesis.synthesize_imu`, on OUR skeleton and
 mount points: PIP uses the SMPL mean shape and vertices), and per sequence, IMU and axis the constant
 ``mean(synthetic) - mean(measured)`` is added (computed after the fixed rotation into our world, which commutes
-with the means, so it equals PIP's correction in the dataset world). World conventions as in :mod:`dip` (W = C); floor at z = 0;
-facing +x at frame 0.
+with the means, so it equals PIP's correction in the dataset world). World conventions as in :mod:`dip`
+(W = C); floor at z = 0; facing +x at frame 0.
 """
 from __future__ import annotations
 

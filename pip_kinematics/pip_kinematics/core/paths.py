@@ -1,0 +1,32 @@
+"""Where the shared, read-only data lives (never copied into the repository).
+
+Order: the ``PIP_SHARED_DIR`` environment variable; else a ``shared/`` folder beside the repository checkout
+(``<checkout>/../shared``, the layout of developer machines and CI); else ``./shared``.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+_REPO = Path(__file__).resolve().parents[3]
+
+
+def shared_dir() -> Path:
+    """Root of the shared material (``design/``, ``data/``)."""
+    env = os.environ.get("PIP_SHARED_DIR")
+    if env:
+        return Path(env)
+    for cand in (_REPO.parent / "shared", Path.cwd().parent / "shared", Path.cwd() / "shared"):
+        if (cand / "data").is_dir():
+            return cand
+    return _REPO.parent / "shared"
+
+
+def mocap_dir() -> Path:
+    """The CMU motion-capture folder (``cmu_bvh``, ``cmu_amc``, ``cmu_bvh_31joint``, ``cmu_bvh_3dsmax``)."""
+    return shared_dir() / "data" / "mocap"
+
+
+def anthropometry_csv() -> Path:
+    """de Leva (1996) segment parameters."""
+    return shared_dir() / "data" / "anthropometry" / "de_leva_1996.csv"
