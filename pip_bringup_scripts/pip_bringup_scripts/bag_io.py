@@ -56,7 +56,8 @@ __all__ = [
     "BagError", "BagWriter", "PoseArrays", "STAMP0_NS", "FPS", "GROUND_TRUTH_TOPIC", "IMU_TOPIC_PREFIX",
     "WORLD_FRAME", "SIDECAR_NAME", "typestore", "imu_topic", "imu_frame_id", "grid_stamps",
     "imu_message", "body_pose_message", "body_rates", "read_bag", "read_imu_arrays", "read_pose_topic",
-    "read_calibration", "read_take_info", "read_custom_data", "bag_topics",
+    "read_calibration", "read_take_info", "read_custom_data", "bag_topics", "read_imu_frame_topic",
+    "read_body_kinematics_topic",
 ]
 
 STAMP0_NS = 1_000_000_000
@@ -195,7 +196,8 @@ class BagWriter:
     """Context manager writing one rosbag2 bag at ``path`` atomically (see the module docstring).
 
     ``storage``: "mcap" (default) or "sqlite3". ``overwrite``: replace an existing bag at ``path`` (only on
-    success). Use :meth:`write` for messages, :meth:`set_metadata` / :meth:`set_calibration` for the metadata.
+    success). Use :meth:`write` for messages (:meth:`write_raw` for serialised bytes), :meth:`set_metadata` /
+    :meth:`set_calibration` for the metadata.
     """
 
     def __init__(self, path: str | Path, *, storage: str = "mcap", overwrite: bool = False) -> None:
@@ -224,6 +226,10 @@ class BagWriter:
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: Any) -> None:
         """Serialise ``message`` (a rosbags message object of ``msgtype``) and store it at ``stamp_ns`` (ns)."""
+        self.write_raw(topic, msgtype, stamp_ns, typestore().serialize_cdr(message, msgtype))
+
+    def write_raw(self, topic: str, msgtype: str, stamp_ns: int, data: bytes | memoryview) -> None:
+        """Store already CDR-serialised ``data`` of ``msgtype`` (a type :func:`typestore` knows) at ``stamp_ns``."""
         if self._writer is None:
             raise BagError(f"{self.path}: writer is not open (use it as a context manager)")
         key = (topic, msgtype)
@@ -231,7 +237,7 @@ class BagWriter:
         if conn is None:
             conn = self._writer.add_connection(topic, msgtype, typestore=typestore())
             self._connections[key] = conn
-        self._writer.write(conn, int(stamp_ns), typestore().serialize_cdr(message, msgtype))
+        self._writer.write(conn, int(stamp_ns), data)
         self.message_count += 1
 
     def set_metadata(self, key: str, value: Any) -> None:
@@ -412,6 +418,59 @@ def read_pose_topic(bag: str | Path, topic: str = GROUND_TRUTH_TOPIC) -> PoseArr
         raise BagError(f"{path}: {topic}: non-finite rotations")
     return PoseArrays(np.array(stamps, dtype=np.int64), rot.quat_to_matrix(quats_a), np.array(roots),
                       np.array(pos)[:, order], JOINT_NAMES)
+
+
+def _read_typed(path: Path, topic: str, msgtype: str) -> list:
+    msgs = []
+    for _, t, _, msg in read_bag(path, [topic]):
+        if t != msgtype:
+            raise BagError(f"{path}: {topic} has type {t}, expected {msgtype}")
+        msgs.append(msg)
+    if not msgs:
+        raise BagError(f"{path}: no messages on {topic}")
+    return msgs
+
+
+def read_imu_frame_topic(bag: str | Path, topic: str = "/pip/imu_frame") -> dict[str, np.ndarray]:
+    """A ``pip_msgs/ImuFrame`` topic as arrays: ``stamps`` (N,) ns, ``orientation`` (N, S, 3, 3),
+    ``free_acceleration`` (N, S, 3) (NaN where a frame has none), ``calibrated`` / ``resampled`` (N,) bool,
+    ``sensor_names`` (S,) of the first message."""
+    path = Path(bag)
+    msgs = _read_typed(path, topic, "pip_msgs/msg/ImuFrame")
+    names = tuple(msgs[0].sensor_names)
+    s = len(names)
+    quats = np.array([[_q(q) for q in m.orientation] for m in msgs if len(m.orientation) == s])
+    if len(quats) != len(msgs):
+        raise BagError(f"{path}: {topic}: the number of orientations changes between messages")
+    acc = np.full((len(msgs), s, 3), np.nan)
+    for k, m in enumerate(msgs):
+        if len(m.free_acceleration) == s:
+            acc[k] = [_v(v) for v in m.free_acceleration]
+    return {"stamps": np.array([_stamp_ns(m) for m in msgs], dtype=np.int64),
+            "orientation": rot.quat_to_matrix(quats), "free_acceleration": acc,
+            "calibrated": np.array([bool(m.calibrated) for m in msgs]),
+            "resampled": np.array([bool(m.resampled) for m in msgs]), "sensor_names": names}
+
+
+def read_body_kinematics_topic(bag: str | Path, topic: str = "/pip/body_kinematics") -> dict[str, np.ndarray]:
+    """A ``pip_msgs/BodyKinematics`` topic as arrays: ``stamps`` (N,) ns, ``local_rot`` (N, 24, 3, 3),
+    ``joint_velocity`` (N, 24, 3) m/s (world), ``joint_position`` (N, 24, 3) m (root-relative, world axes),
+    ``contact_probability`` (N, 2); joints reordered to ``skeleton.JOINT_NAMES``."""
+    path = Path(bag)
+    msgs = _read_typed(path, topic, "pip_msgs/msg/BodyKinematics")
+    names = tuple(msgs[0].joint_names)
+    if sorted(names) != sorted(JOINT_NAMES):
+        raise BagError(f"{path}: {topic}: expected the 24 skeleton joints, got {len(names)} names")
+    order = [names.index(j) for j in JOINT_NAMES]
+    try:
+        quats = np.array([[_q(q) for q in m.local_rotation] for m in msgs])[:, order]
+        vel = np.array([[_v(v) for v in m.joint_velocity] for m in msgs])[:, order]
+        pos = np.array([[_v(v) for v in m.joint_position] for m in msgs])[:, order]
+        contact = np.array([np.asarray(m.contact_probability, dtype=np.float64) for m in msgs])
+    except (IndexError, ValueError) as exc:
+        raise BagError(f"{path}: {topic}: inconsistent per-joint arrays ({exc})") from None
+    return {"stamps": np.array([_stamp_ns(m) for m in msgs], dtype=np.int64), "local_rot": rot.quat_to_matrix(quats),
+            "joint_velocity": vel, "joint_position": pos, "contact_probability": contact}
 
 
 def read_custom_data(bag: str | Path) -> dict[str, str]:

@@ -169,3 +169,33 @@ def test_rclpy_reads_our_bytes(tmp_path):
     raw = bytes(ts.serialize_cdr(bag_io.imu_message(7, "head", r_is[0, 0], f_s[0, 0]), bag_io.IMU_TYPE))
     imu = serialization.deserialize_message(raw, sensor.Imu)
     assert imu.linear_acceleration.y == f_s[0, 0, 1] and imu.header.frame_id == "imu_head"
+
+
+def test_imu_frame_and_body_kinematics_decoders(tmp_path):
+    t = bag_io.typestore().types
+    r_is, f_s, local, root, pos, cal = _arrays()
+    path = tmp_path / "out"
+    names = list(reversed(JOINT_NAMES))          # any order on the wire: decoded into JOINT_NAMES order
+    perm = [JOINT_NAMES.index(n) for n in names]
+    with bag_io.BagWriter(path) as w:
+        for k in range(3):
+            hdr = bag_io._header(k, "odom")
+            w.write("/pip/imu_frame", "pip_msgs/msg/ImuFrame", k, t["pip_msgs/msg/ImuFrame"](
+                header=hdr, sensor_names=list(IMU_SITES), orientation=[bag_io._quat(q) for q in
+                                                                        rot.matrix_to_quat(r_is[k])],
+                free_acceleration=[bag_io._vec3(v) for v in f_s[k]] if k else [], calibrated=bool(k),
+                resampled=False))
+            w.write("/pip/body_kinematics", "pip_msgs/msg/BodyKinematics", k, t["pip_msgs/msg/BodyKinematics"](
+                header=hdr, joint_names=names, local_rotation=[bag_io._quat(q) for q in
+                                                               rot.matrix_to_quat(local[k][perm])],
+                joint_velocity=[bag_io._vec3(v) for v in pos[k][perm]],
+                joint_position=[bag_io._point(v) for v in (pos[k] - pos[k, 0])[perm]],
+                contact_probability=np.array([0.2, 0.9], dtype=np.float32)))
+    f = bag_io.read_imu_frame_topic(path)
+    np.testing.assert_allclose(f["orientation"], r_is[:3], atol=1e-15)
+    assert np.all(np.isnan(f["free_acceleration"][0])) and np.array_equal(f["free_acceleration"][1:], f_s[1:3])
+    assert f["calibrated"].tolist() == [False, True, True] and f["sensor_names"] == IMU_SITES
+    b = bag_io.read_body_kinematics_topic(path)
+    np.testing.assert_allclose(b["local_rot"], local[:3], atol=1e-15)
+    np.testing.assert_array_equal(b["joint_velocity"], pos[:3])
+    np.testing.assert_allclose(b["contact_probability"], [[0.2, 0.9]] * 3, atol=1e-7)

@@ -156,3 +156,18 @@ def test_weights_file_source_and_bench(tmp_path):
     r = bench_kinematics(str(path), frames=30, warmup=5)
     assert set(r) >= {"median_ms", "p99_ms", "threads", "backend"} and r["threads"] == 1
     assert 0 < r["median_ms"] <= r["p99_ms"]
+
+
+def test_int8_backend_is_close_to_fp32():
+    ori, acc, seq = _imu_stream(60)
+    stack = tiny_stack(SMALL, seed=2)
+    outs = {}
+    for backend in ("script", "int8"):
+        est = KinematicsEstimator(stack, backend=backend)
+        est.reset(seq.local_rot[0])
+        outs[backend] = _stack_outputs([est.step(ori[k], acc[k]) for k in range(60)])
+    for f in ("local_rot", "joint_position", "contact_probability"):
+        np.testing.assert_allclose(outs["int8"][f], outs["script"][f], atol=0.05, err_msg=f)
+    assert np.abs(outs["int8"]["local_rot"] - outs["script"]["local_rot"]).max() > 0     # really quantised
+    with pytest.raises(ValueError):
+        KinematicsEstimator(stack, backend="int8", dtype=torch.float64)

@@ -369,3 +369,11 @@ def test_fuzzed_pickles_load_or_raise_motion_file_error(data):
         safe_pickle.loads(data, path="fuzz.pkl")
     except MotionFileError as exc:
         assert str(exc).startswith("fuzz.pkl:") and "\n" not in str(exc)
+
+
+def test_build_cannot_patch_allowed_classes():
+    """BUILD with a slot-state dict on an allowed global would set class attributes: refused."""
+    data = (b"\x80\x02cnumpy\ndtype\n" + b"N}U\x07resolveK\x01s\x86b." )
+    with pytest.raises(MotionFileError, match="refused: setting the state of a type"):
+        safe_pickle.loads(data)
+    assert callable(safe_pickle._DTypeSpec.resolve)

@@ -95,6 +95,21 @@ def test_one_epoch_lowers_the_loss_fast_and_is_deterministic(tiny_takes):
         assert torch.equal(v, again.final_state[k]), k
 
 
+def test_time_budget_stops_between_epochs_and_resume_continues(tiny_takes, tmp_path):
+    cfg = TrainConfig(epochs=3, clip_len=40, batch_size=8, seed=1)
+    r = train_net("cf", tiny_takes, tiny_takes[:1], cfg, TINY, progress=False, log=lambda s: None,
+                  checkpoint_dir=tmp_path, deadline=time.time())           # already over: one epoch only
+    assert r.info["epochs"] == 1 and r.info["stopped_by_time_budget"]
+    ck = load_checkpoint(tmp_path / "cf.ckpt")
+    assert not ck["done"] and ck["epoch"] == 1
+    r2 = train_net("cf", tiny_takes, tiny_takes[:1], cfg, TINY, progress=False, log=lambda s: None,
+                   checkpoint_dir=tmp_path, resume=True)
+    assert r2.info["epochs"] == 3 and load_checkpoint(tmp_path / "cf.ckpt")["done"]
+    full = train_net("cf", tiny_takes, tiny_takes[:1], cfg, TINY, progress=False, log=lambda s: None)
+    for k, v in full.final_state.items():                 # resume is exact: same as an uninterrupted run
+        assert torch.equal(v, r2.final_state[k]), k
+
+
 def test_cli_train_resume_finetune(tiny_cache, tmp_path, capsys):
     ck = tmp_path / "ck"
     out = tmp_path / "w.pt"

@@ -63,7 +63,7 @@ import numpy as np
 
 from .datasets.motion import FPS, MotionSequence
 from .skeleton import IMU_JOINTS, Skeleton
-from .synthesis import ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, make_labels, synthesize_imu
+from .synthesis import ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, make_labels, mirror, synthesize_imu
 
 __all__ = [
     "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
@@ -74,6 +74,7 @@ __all__ = [
 CACHE_FORMAT = "pip_ros2.dataset_cache"
 CACHE_VERSION = 1
 INDEX_NAME = "index.json"
+MIRROR_SUFFIX = "~mirror"  # id/name suffix of a mirrored train take (build_cache(mirror_train=True))
 MANIFEST_NAME = "MANIFEST_extra.tsv"
 MIN_FRAMES = 13  # PIP discards sequences of <= 12 frames
 
@@ -408,8 +409,8 @@ def _default_loader(path: str, asf: str | None, height_m: float) -> MotionSequen
     return load_motion(path, asf=asf, height_m=height_m)
 
 
-def _build_one(job: tuple[TakeSource, str, float, Callable | None]) -> tuple[dict | None, str | None]:
-    take, out_dir, height_m, loader = job
+def _build_one(job: tuple[TakeSource, str, float, Callable | None, bool]) -> tuple[list[dict], str | None]:
+    take, out_dir, height_m, loader, mirror_train = job
     try:
         if take.rel.lower().endswith((".amc", ".amc.gz")) and take.asf is None:
             raise CacheError("no ASF skeleton file next to it")
@@ -429,9 +430,15 @@ def _build_one(job: tuple[TakeSource, str, float, Callable | None]) -> tuple[dic
             "frames": seq.num_frames, "seconds": round(seq.num_frames / FPS, 4), "npz": npz,
             "source_bytes": st.st_size, "source_mtime_ns": st.st_mtime_ns,
         }
-        return entry, None
+        entries = [entry]
+        if mirror_train and take.split == "train":  # left/right mirrored copy: an extra TRAIN take
+            npz_m = f"{take.source}/{take.stem}{MIRROR_SUFFIX}.npz"
+            write_take(Path(out_dir) / npz_m, take_arrays(mirror(seq)))
+            entries.append(dict(entry, id=take.id + MIRROR_SUFFIX, name=take.stem + MIRROR_SUFFIX, npz=npz_m,
+                                augmentation="mirror", mirror_of=take.id))
+        return entries, None
     except Exception as exc:  # per-take failure: reported and counted, never fatal
-        return None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+        return [], f"{type(exc).__name__}: {exc}".splitlines()[0]
 
 
 @dataclass(frozen=True)
@@ -447,7 +454,7 @@ class BuildReport:
 def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
                 split: str | Iterable[str] = ("train", "test"), jobs: int = 1, height_m: float = 1.75,
                 force: bool = False, only: str | None = None, loader: Callable | None = None,
-                progress: bool = True) -> BuildReport:
+                progress: bool = True, mirror_train: bool = False) -> BuildReport:
     """Convert every take of ``data_root`` in ``split`` into ``out_dir`` (format in the module docstring).
 
     Up-to-date archives of an existing compatible cache are reused unless ``force`` (same parameters and
@@ -455,6 +462,8 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
     ``only`` is a glob on the relative source path (e.g. ``"cmu_bvh/07_*"``).
     ``loader(path, asf, height_m) -> MotionSequence`` defaults to :func:`pip_kinematics.core.datasets.load_motion`
     (it must be picklable when ``jobs > 1``). A take that fails is listed in ``failed`` and the build goes on.
+    ``mirror_train`` adds a left/right mirrored copy of every TRAIN take (id ``<id>~mirror``, ``mirror_of`` in its
+    index entry): augmentation that doubles the training data; test takes are never mirrored.
     """
     from tqdm import tqdm
 
@@ -469,7 +478,8 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
     takes = [t for t in discover_takes(data_root)
              if t.split in splits and (only is None or fnmatch.fnmatch(t.rel, only))]
     params = {"version": CACHE_VERSION, "skeleton_height_m": float(height_m), "fps": FPS,
-              "synthesis": _synthesis_params(height_m), "code_digest": code_digest()}
+              "synthesis": _synthesis_params(height_m), "code_digest": code_digest(),
+              "mirror_train": bool(mirror_train)}
 
     old: dict[str, dict] = {}
     if (out / INDEX_NAME).is_file():
@@ -486,8 +496,13 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
         e = old.get(t.id)
         st = os.stat(t.path)
         fresh = e is not None and e.get("source_bytes") == st.st_size and e.get("source_mtime_ns") == st.st_mtime_ns
+        mirrored = old.get(t.id + MIRROR_SUFFIX)
+        if mirror_train and t.split == "train" and mirrored is None:
+            fresh = False
         if fresh and not force and e.get("split") == t.split:
             entries[t.id] = dict(e, activity=t.activity, description=t.description)
+            if mirror_train and t.split == "train":
+                entries[mirrored["id"]] = dict(mirrored, activity=t.activity, description=t.description)
             reused.append(t.id)
         else:
             todo.append(t)
@@ -497,7 +512,7 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
             entries[tid] = e
 
     built, failed = [], []
-    jobs_args = [(t, str(out), float(height_m), loader) for t in todo]
+    jobs_args = [(t, str(out), float(height_m), loader, bool(mirror_train)) for t in todo]
     bar = tqdm(total=len(todo), desc="pip-build-cache", unit="take", disable=not progress or not todo)
     if jobs == 1 or len(todo) <= 1:
         results: Iterable = ((t, _build_one(a)) for t, a in zip(todo, jobs_args))
@@ -506,9 +521,9 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
         pool = ProcessPoolExecutor(max_workers=jobs)
         results = zip(todo, pool.map(_build_one, jobs_args))
     try:
-        for t, (entry, error) in results:
-            if entry is not None:
-                entries[t.id] = entry
+        for t, (new_entries, error) in results:
+            if new_entries:
+                entries.update({e["id"]: e for e in new_entries})
                 built.append(t.id)
             else:
                 failed.append((t.rel, error))
@@ -571,12 +586,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", default="train,test", help="comma-separated splits to build (default train,test)")
     ap.add_argument("--only", default=None, help="glob on the relative source path, e.g. 'cmu_bvh/07_*'")
     ap.add_argument("--force", action="store_true", help="rebuild archives that look up to date")
+    ap.add_argument("--mirror", action="store_true",
+                    help="also store a left/right mirrored copy of every train take (augmentation)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     try:
         report = build_cache(args.data, args.out, split=tuple(s for s in args.split.split(",") if s),
                              jobs=args.jobs, height_m=args.height, force=args.force, only=args.only,
-                             progress=not args.quiet)
+                             progress=not args.quiet, mirror_train=args.mirror)
     except (CacheError, ValueError) as exc:
         print(f"pip-build-cache: error: {exc}", file=sys.stderr)
         return 2

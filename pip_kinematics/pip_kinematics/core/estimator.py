@@ -15,30 +15,44 @@ carrying the five networks' LSTM states. Initialisation (the paper's learned ini
 :meth:`KinematicsEstimator.run_sequence` processes a whole take at once (``KinematicsStack.forward_sequence``
 with ``nn.LSTM``) and equals frame-by-frame stepping (tested in float64 on 600 frames to 1e-6).
 
-Inference backend (per-frame latency, 1 thread, this machine: 2-core Xeon (Sapphire Rapids, KVM), torch 2.13 CPU,
-fp32, the full 5.8 M-parameter stack, median / p99 ms per frame, measured with other jobs on the machine):
+Inference backends (``backend=``), measured on this machine: 2-core Xeon (Sapphire Rapids, KVM, 480 MB L3 shared
+with the other tenants), torch 2.13 CPU, 1 thread, full 5.8 M-parameter stack, fp32 unless noted, median / p99
+ms per frame. The load average was 1.5-2.7 on the 2 cores during these runs (other jobs), so an idle machine
+is somewhat faster; figures vary by +-15 % between runs.
 
-==============================================================  ============
-network part of a frame (5 nets, one LSTM step each)            median / p99
-==============================================================  ============
-eager ``nn.LSTM`` (seq len 1), oneDNN (mkldnn) enabled          3.6-6.9 / 5.0-8.6
-eager ``nn.LSTM``, ``torch.backends.mkldnn.enabled = False``    1.44 / 1.98
-``torch.jit.trace`` of the ``nn.LSTM`` stack, oneDNN enabled    3.08 / 4.08
-``torch.jit.trace`` of the ``nn.LSTM`` stack, oneDNN disabled   1.08 / 1.37
-per-step kernel with ``torch.lstm_cell``, TorchScript           1.03-1.06 / 1.31
-fused kernel (one GEMV per LSTM layer, eager)                   0.97 / 1.25
-fused kernel, ``torch.jit.script`` (**chosen**, "script")       0.86-0.88 / 1.12
-int8 dynamic quantisation of ``nn.LSTM`` (not used: accuracy)   0.84
-==============================================================  ============
+Network part only (5 nets, one LSTM step each, no post-processing):
 
-The step is memory-bound: eight 512x1024 fp32 GEMVs (16 MB of weights, read once per frame from L3) alone take
-0.65 ms here (~25 GB/s; the same matrix repeated from L2 runs 4x faster), and bf16/fp16 GEMVs are no faster on
-this torch build. The chosen kernel therefore (1) fuses each LSTM layer's input and recurrent weights into one
-GEMV with both biases summed, (2) evaluates all four gates with one sigmoid (the cell gate's rows are scaled by
-2 so that tanh(z) = 2 sigmoid(2z) - 1), (3) runs input vector, networks and post-processing in one TorchScript
-graph without ``nn.LSTM``'s per-call overhead. The whole ``step`` (numpy in, numpy out, post-processing
-included) is what :func:`bench_kinematics` times; see the report figures there. ``backend="module"`` runs the
-reference ``nn.LSTM`` stack per frame (oneDNN disabled around it, which is faster for seq len 1).
+=================================================================  ==============
+eager ``nn.LSTM`` (seq len 1), oneDNN (mkldnn) enabled (default)  3.6-6.9 / 5-8.6
+eager ``nn.LSTM``, ``torch.backends.mkldnn.enabled = False``       1.44 / 1.98
+``torch.jit.trace`` of the ``nn.LSTM`` stack, oneDNN enabled       3.08 / 4.08
+``torch.jit.trace`` of the ``nn.LSTM`` stack, oneDNN disabled      1.08 / 1.37
+per-step kernel with ``torch.lstm_cell``, TorchScript              1.03-1.06 / 1.31
+fused kernel (one GEMV per LSTM layer), eager                      0.97 / 1.25
+fused kernel, ``torch.jit.script``                                 0.86-0.88 / 1.12
+=================================================================  ==============
+
+Whole :meth:`KinematicsEstimator.step` (numpy in, numpy out, post-processing included; :func:`bench_kinematics`):
+
+==========================================================================  ===================
+``"script"`` (**default**): fused kernel + post-processing, TorchScript      1.09-1.15 / 1.5-5.9
+``"int8"``: the same with int8 LSTM matrices (opt-in, see below)             0.60-0.63 / 1.0-4.9
+``"eager"``: the fused kernel without TorchScript                            1.30-1.34 / 1.8-2.0
+``"module"``: reference ``nn.LSTM`` stack per frame, oneDNN disabled         1.97-2.20 / 2.9-10
+==========================================================================  ===================
+
+(The p99 tails are preemptions by the other jobs on the two cores.) The step is memory-bound: eight 512x1024 fp32
+GEMVs (16 MB of weights, streamed from L3 once per frame) alone take 0.65 ms here (~25 GB/s; the same matrix
+repeated from L2 runs 4x faster) and bf16/fp16 GEMVs are no faster on this torch build. Hence the default kernel
+(1) fuses each LSTM layer's input and recurrent weights into one GEMV with both biases summed, (2) evaluates all
+four gates with one sigmoid (the cell gate's rows are scaled by 2 so that tanh(z) = 2 sigmoid(2z) - 1), and (3)
+runs input vector, networks and post-processing in one TorchScript graph without ``nn.LSTM``'s per-call
+overhead. It is exact (online == offline to 1e-12 in float64). ``"int8"`` quantises the two LSTM matrices of
+each net per row (fbgemm dynamic quantisation; 4x fewer bytes): on a test take it changed joint rotations by
+0.02 deg mean / 0.11 deg max, positions by 0.4 mm mean and velocities by 3 mm/s mean against fp32, far below
+the model's error, but it is not bit-comparable with offline processing and uses quantised-tensor APIs torch
+marks deprecated; it is therefore opt-in. TorchScript itself is marked deprecated in torch 2.13 (still the
+fastest here; no LLVM fuser in this build; ONNX Runtime is not installed).
 """
 from __future__ import annotations
 
@@ -60,7 +74,7 @@ from .skeleton import IGNORED_JOINTS, LEAF_JOINTS, NUM_JOINTS, PARENTS, REDUCED_
 __all__ = ["KinematicsOutput", "KinematicsEstimator", "StepKernel", "bench_kinematics", "BACKENDS",
            "leaf_positions_of_pose"]
 
-BACKENDS = ("script", "eager", "module")
+BACKENDS = ("script", "eager", "module", "int8")
 
 
 @dataclass(frozen=True)
@@ -137,18 +151,54 @@ class _Cell(nn.Module):
         return torch.addmm(self.b_out, h1, self.w_out), h0, c0, h1, c1
 
 
+class _Int8Cell(nn.Module):
+    """:class:`_Cell` with the two fused LSTM matrices in int8 (per-row scales, fbgemm dynamic quantisation of
+    the activations): 4x fewer weight bytes per frame. Input/output layers stay fp32."""
+
+    def __init__(self, block: nn.Module):
+        super().__init__()
+        fp = _Cell(block)
+        self.w_in, self.b_in, self.w_out, self.b_out = fp.w_in, fp.b_in, fp.w_out, fp.b_out
+        self.p0 = self._pack(fp.w0, fp.b0)
+        self.p1 = self._pack(fp.w1, fp.b1)
+
+    @staticmethod
+    def _pack(w_t: Tensor, b: Tensor):
+        w = w_t.detach().t().contiguous().float()                       # (4H, 2H)
+        scale = (w.abs().amax(1) / 127.0).clamp_min(1e-12).double()
+        with warnings.catch_warnings():  # quantised tensors are marked deprecated in torch 2.13 (still supported)
+            warnings.simplefilter("ignore", UserWarning)
+            qw = torch.quantize_per_channel(w, scale, torch.zeros(w.shape[0], dtype=torch.long), 0, torch.qint8)
+            return torch.ops.quantized.linear_prepack(qw, b.detach().float().contiguous())
+
+    def forward(self, x: Tensor, h0: Tensor, c0: Tensor, h1: Tensor, c1: Tensor
+                ) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        z = torch.relu(torch.addmm(self.b_in, x, self.w_in))
+        g = torch.sigmoid(torch.ops.quantized.linear_dynamic(torch.cat([z, h0], 1), self.p0))
+        i, f, gg, o = g.chunk(4, 1)
+        c0 = torch.addcmul(f * c0, i, gg, value=2.0) - i
+        h0 = o * torch.tanh(c0)
+        g = torch.sigmoid(torch.ops.quantized.linear_dynamic(torch.cat([h0, h1], 1), self.p1))
+        i, f, gg, o = g.chunk(4, 1)
+        c1 = torch.addcmul(f * c1, i, gg, value=2.0) - i
+        h1 = o * torch.tanh(c1)
+        return torch.addmm(self.b_out, h1, self.w_out), h0, c0, h1, c1
+
+
 class StepKernel(nn.Module):
     """One frame through the whole stack: (orientation (6, 3, 3), free_acceleration (6, 3), 20 state tensors)
     -> (8 outputs in ``KinematicsOutput`` order, 20 new states). States: per net (P_L, P_A, R_A, V_A, C_F)
-    h0, c0, h1, c1, each (1, H). TorchScript-able; weights copied from a :class:`KinematicsStack`."""
+    h0, c0, h1, c1, each (1, H). TorchScript-able; weights copied from a :class:`KinematicsStack`
+    (``int8``: LSTM matrices quantised, float32 only)."""
 
-    def __init__(self, stack: KinematicsStack):
+    def __init__(self, stack: KinematicsStack, int8: bool = False):
         super().__init__()
-        self.pl = _Cell(stack.nets["pl"])
-        self.pa = _Cell(stack.nets["pa"])
-        self.ra = _Cell(stack.nets["ra"])
-        self.va = _Cell(stack.nets["va"])
-        self.cf = _Cell(stack.nets["cf"])
+        cell = _Int8Cell if int8 else _Cell
+        self.pl = cell(stack.nets["pl"])
+        self.pa = cell(stack.nets["pa"])
+        self.ra = cell(stack.nets["ra"])
+        self.va = cell(stack.nets["va"])
+        self.cf = cell(stack.nets["cf"])
         self.vel_scale = float(stack.config.vel_scale)
         self.register_buffer("parent_index", torch.tensor([max(p, 0) for p in PARENTS], dtype=torch.long))
         self.register_buffer("reduced_index", torch.tensor(REDUCED_JOINTS, dtype=torch.long))
@@ -224,6 +274,8 @@ class KinematicsEstimator:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+        if backend == "int8" and (dtype != torch.float32 or torch.device(device).type != "cpu"):
+            raise ValueError("backend 'int8' runs in float32 on the CPU only")
         if not reseed_after_gap_s > 0:
             raise ValueError(f"reseed_after_gap_s must be positive, got {reseed_after_gap_s}")
         if threads is not None:
@@ -245,8 +297,11 @@ class KinematicsEstimator:
         for p in self.stack.parameters():
             p.requires_grad_(False)
         self.config: StackConfig = self.stack.config
-        kernel = StepKernel(self.stack).to(device=self.device, dtype=dtype).eval()
-        if backend == "script":
+        if backend == "int8":
+            kernel = StepKernel(self.stack.float(), int8=True).eval()
+        else:
+            kernel = StepKernel(self.stack).to(device=self.device, dtype=dtype).eval()
+        if backend in ("script", "int8"):
             with warnings.catch_warnings():  # torch 2.13 marks TorchScript deprecated; it is still the fastest here
                 warnings.simplefilter("ignore", DeprecationWarning)
                 self._kernel = torch.jit.script(kernel)

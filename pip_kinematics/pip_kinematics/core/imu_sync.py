@@ -30,8 +30,9 @@ Pipeline of one sample (every rejection is counted by cause in :attr:`ImuSynchro
    ``sensor_resumed``); samples that waited less than the timeout still match late-arriving data.
 4. **Rate**: the input frame rate is estimated from the median of the last ``rate_window`` frame intervals (or
    fixed by ``input_rate_hz``). Until ``rate_min_intervals`` intervals are known the first frames are HELD (a
-   startup delay of ~3 frames, once). Within ``rate_tolerance`` (relative) of ``output_rate_hz`` frames pass
-   through unchanged (``resampled = False``, stamp = input stamp). Otherwise the stream is RESAMPLED onto a grid
+   startup delay of 8 frames, once); later the decision changes only on a full window (no flapping on jitter).
+   Within ``rate_tolerance`` (relative) of ``output_rate_hz`` frames pass through unchanged
+   (``resampled = False``, stamp = input stamp). Otherwise the stream is RESAMPLED onto a grid
    ``t_k = t_0 + round(k * 1e9 / output_rate_hz)`` anchored at the first resampled frame: orientations are
    slerped and specific forces linearly interpolated between the two input frames that bracket ``t_k``; each
    resampled frame carries its grid time and ``resampled = True``. Grid points inside a gap longer than
@@ -86,7 +87,8 @@ class ImuSyncConfig:
         stamp_sensor: index of the sensor whose stamp a (non-resampled) frame carries.
         gap_factor: a stamp step over this many nominal periods is a gap.
         rate_window: frame intervals in the rate estimate (median).
-        rate_min_intervals: intervals needed before the first frame is emitted (auto rate only).
+        rate_min_intervals: intervals needed before the first frame is emitted (auto rate only); after that the
+            mode changes only when the median over a full ``rate_window`` says so.
         time_reset_s / time_reset_count: a backward jump of more than ``time_reset_s`` on this many consecutive
             samples of one sensor resets the synchroniser (clock restart).
         max_queue: samples kept per sensor while waiting for the others (oldest dropped as ``overflow``).
@@ -103,7 +105,7 @@ class ImuSyncConfig:
     stamp_sensor: int = ROOT_SITE
     gap_factor: float = 2.5
     rate_window: int = 15
-    rate_min_intervals: int = 3
+    rate_min_intervals: int = 8
     time_reset_s: float = 1.0
     time_reset_count: int = 3
     max_queue: int = 1000
@@ -435,12 +437,15 @@ class ImuSynchronizer:
 
     def _decide_mode(self) -> str | None:
         cfg = self.config
+        n = len(self._intervals)
         if cfg.input_rate_hz > 0.0:
             rate = cfg.input_rate_hz
-        elif len(self._intervals) >= cfg.rate_min_intervals:
+        elif self._mode is None and n >= cfg.rate_min_intervals:
+            rate = 1e9 / float(np.median(self._intervals))
+        elif self._mode is not None and n >= cfg.rate_window:     # re-check only on a full window (hysteresis)
             rate = 1e9 / float(np.median(self._intervals))
         else:
-            return None
+            return self._mode
         self.input_rate_hz = rate
         mode = "resample" if abs(rate - cfg.output_rate_hz) > cfg.rate_tolerance * cfg.output_rate_hz \
             else "passthrough"

@@ -74,6 +74,7 @@ FINETUNE_NETS = ("pl", "pa", "ra")
 #: Relative training cost per net (full size), for balancing ``--jobs`` groups.
 NET_COST = {"pl": 1.0, "pa": 0.97, "ra": 1.0, "va": 1.03, "cf": 0.12}
 VEL_WINDOWS = (1, 3, 9, 27)
+_ASSEMBLY_MARGIN_S = 15.0  # kept free of the --time-budget for writing the weights
 
 # what each net reads (upstream ground truth, then x), predicts, and seeds its initialiser with
 _NET_UPSTREAM = {"pl": None, "pa": "leaf", "ra": "joints", "va": "joints", "cf": "joints"}
@@ -400,12 +401,16 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
               stack_config: StackConfig = StackConfig(), *, device: str = "cpu",
               checkpoint_dir: Optional[os.PathLike | str] = None, checkpoint_prefix: str = "",
               resume: bool = False, init_state: Optional[Dict[str, Tensor]] = None, progress: bool = True,
-              log: Callable[[str], None] = print, position: int = 0) -> NetResult:
+              log: Callable[[str], None] = print, position: int = 0,
+              deadline: Optional[float] = None) -> NetResult:
     """Train one net (``pl``, ``pa``, ``ra``, ``va`` or ``cf``) and return its best weights (module docstring).
 
     ``init_state``: start from these RNN-block weights (fine-tuning). With ``checkpoint_dir`` a checkpoint is
     written after every epoch (rank 0) and, with ``resume``, an existing one is continued (a finished one is
     returned as is). Runs data-parallel when a ``torch.distributed`` process group is initialised.
+    ``deadline`` (``time.time()`` seconds): no epoch is started that would end after it (judged by the last
+    epoch's duration; at least one epoch always runs); the checkpoint then stays unfinished, so ``resume``
+    can continue it later.
     """
     if net not in NET_NAMES:
         raise ValueError(f"unknown net {net!r}; expected one of {NET_NAMES}")
@@ -454,7 +459,18 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
 
     if state["epoch"] == 0:
         state["initial_val"] = _evaluate(model, net, val_src, val_clips, cfg, dev, rank, world)
+    last_wall, out_of_time = 0.0, False
     while not state["done"] and state["epoch"] < cfg.epochs:
+        if deadline is not None and state["epoch"] >= 1:
+            flag = torch.tensor([1.0 if time.time() + last_wall > deadline else 0.0])
+            if d is not None:
+                d.all_reduce(flag, op=d.ReduceOp.MAX)   # every rank stops at the same epoch
+            if flag.item() > 0:
+                out_of_time = True
+                if rank == 0:
+                    log(f"[pip-train] {PAPER_NAMES[net]}: time budget reached after epoch {state['epoch']} "
+                        f"(best val {state['best_val']:.5g} at epoch {state['best_epoch']}); --resume continues")
+                break
         epoch = state["epoch"] + 1
         t_start = time.perf_counter()
         rng = np.random.default_rng([cfg.seed, net_idx, epoch])
@@ -489,6 +505,7 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
         t_train = time.perf_counter() - t_start
         val_loss = _evaluate(model, net, val_src, val_clips, cfg, dev, rank, world)
         wall = time.perf_counter() - t_start
+        last_wall = wall
         state["wall_s"] += wall
         state["clips_seen"] += len(clips)
         state["epoch"] = epoch
@@ -520,6 +537,7 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
             "clips_seen": int(state["clips_seen"]), "world_size": world, "train_takes": len(train_takes),
             "val_takes": len(val_takes), "train_frames": int(sum(lengths)), "lr": cfg.lr,
             "stopped_early": bool(state["bad_epochs"] >= cfg.patience),
+            "stopped_by_time_budget": out_of_time,
             "initial_val_loss": float(state["initial_val"])}
     if state["history"]:
         info["final_train_loss"] = float(state["history"][-1]["train_loss"])
@@ -599,6 +617,9 @@ def _parse(argv) -> argparse.Namespace:
     ap.add_argument("--checkpoint-dir", default=os.path.join(tempfile.gettempdir(), "pip-train-checkpoints"),
                     help="per-net checkpoints (outside the repository)")
     ap.add_argument("--resume", action="store_true", help="continue from the checkpoints in --checkpoint-dir")
+    ap.add_argument("--time-budget", type=float, default=None, metavar="MIN",
+                    help="wall-clock minutes for the whole run: each process shares them among its nets by cost "
+                    "and starts no epoch it cannot finish (unfinished nets can be --resume-d)")
     ap.add_argument("--finetune", action="store_true", help="fine-tune P_L, P_A, R_A of --init-weights on --cache")
     ap.add_argument("--init-weights", default=None, help="weights file to start from / take other nets from")
     ap.add_argument("--hidden", type=int, default=StackConfig.hidden)
@@ -634,10 +655,14 @@ def _train_group(args_dict: dict, nets: List[str], position: int) -> Dict[str, d
     init_states = _base_states(args.init_weights) if args.init_weights else {}
     prefix = "finetune_" if args.finetune else ""
     infos = {}
-    for n in nets:
+    for i, n in enumerate(nets):
+        deadline = None
+        if getattr(args, "deadline", None) is not None:   # share what is left by cost; early stops hand time on
+            left = args.deadline - time.time()
+            deadline = time.time() + left * NET_COST[n] / sum(NET_COST[m] for m in nets[i:])
         res = train_net(n, train, val, cfg, stack_config, device=args.device, checkpoint_dir=args.checkpoint_dir,
                         checkpoint_prefix=prefix, resume=args.resume, init_state=init_states.get(n),
-                        progress=not args.no_progress, position=position)
+                        progress=not args.no_progress, position=position, deadline=deadline)
         infos[n] = res.info
     return infos
 
@@ -717,6 +742,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         dist.init_process_group(backend=backend)
     rank = _rank_world()[0]
     t0 = time.perf_counter()
+    if args.time_budget is not None:
+        if not args.time_budget > 0:
+            print(f"{prog}: error: --time-budget must be positive", file=sys.stderr)
+            return 2
+        args.deadline = time.time() + 60.0 * args.time_budget - _ASSEMBLY_MARGIN_S
     args_dict = vars(args).copy()
     try:
         if args.jobs == 1 or len(nets) == 1:
@@ -768,7 +798,8 @@ def _write_out(args, cfg: TrainConfig, stack_config: StackConfig, infos: Dict[st
             if ck["stack_config"] != stack_config.to_dict():
                 continue
             if not ck["done"]:
-                print(f"pip-train: {PAPER_NAMES[n]}: checkpoint {p} is not finished; using its best epoch so far")
+                print(f"[pip-train] {PAPER_NAMES[n]}: {p} is unfinished (epoch {ck['epoch']}); using its best "
+                      f"epoch so far ({ck['best_epoch']})")
             states[n] = ck["best_state"]
             training[n] = infos.get(n, {"net": PAPER_NAMES[n], "epochs": int(ck["epoch"]),
                                         "best_epoch": int(ck["best_epoch"]), "best_val_loss": float(ck["best_val"]),

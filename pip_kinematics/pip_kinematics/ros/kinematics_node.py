@@ -44,9 +44,10 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import Point, Quaternion
 from pip_msgs.msg import BodyKinematics, BodyPose, ImuFrame
 from rclpy.node import Node
+
+from pip_kinematics.ros import msg_conversions as mc
 
 from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, NUM_JOINTS, Skeleton, forward_kinematics
@@ -247,23 +248,21 @@ class KinematicsStage:
 
 
 # ----------------------------------------------------------------------------------------- conversions
-
-
-def _stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+# Messages are built and read with pip_kinematics.ros.msg_conversions (the one numpy <-> rclpy mapping).
 
 
 def imu_frame_arrays(msg: ImuFrame, sites: tuple[str, ...] = IMU_SITES):
-    """(orientation (6, 3, 3), free_acceleration (6, 3)) of an ImuFrame in ``sites`` order, or (None, reason)."""
-    names = list(msg.sensor_names)
+    """((orientation (6, 3, 3), free_acceleration (6, 3)) in ``sites`` order, "") of an ImuFrame, or
+    (None, reason) when it cannot be used (other sensors, missing accelerations, non-finite or non-unit values)."""
+    f = mc.imu_frame_to_arrays(msg)
+    names = list(f.sensor_names)
     if sorted(names) != sorted(sites):
         return None, f"sensor_names {names} are not the sites {list(sites)}"
-    if len(msg.orientation) != len(names) or len(msg.free_acceleration) != len(names):
-        return None, (f"{len(msg.orientation)} orientations and {len(msg.free_acceleration)} free accelerations "
+    if len(f.orientation) != len(names) or len(f.free_acceleration) != len(names):
+        return None, (f"{len(f.orientation)} orientations and {len(f.free_acceleration)} free accelerations "
                       f"for {len(names)} sensors")
     order = [names.index(s) for s in sites]
-    q = np.array([[o.x, o.y, o.z, o.w] for o in msg.orientation], dtype=np.float64)[order]
-    a = np.array([[v.x, v.y, v.z] for v in msg.free_acceleration], dtype=np.float64)[order]
+    q, a = f.orientation[order], f.free_acceleration[order]
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(a))):
         return None, "non-finite orientation or free acceleration"
     n = np.linalg.norm(q, axis=1)
@@ -272,39 +271,17 @@ def imu_frame_arrays(msg: ImuFrame, sites: tuple[str, ...] = IMU_SITES):
     return (rot.quat_to_matrix(q / n[:, None]), a), ""
 
 
-def _quats(local_rot: np.ndarray) -> list[Quaternion]:
-    return [Quaternion(x=x, y=y, z=z, w=w) for x, y, z, w in rot.matrix_to_quat(local_rot).tolist()]
-
-
-def _points(p: np.ndarray) -> list[Point]:
-    return [Point(x=x, y=y, z=z) for x, y, z in np.asarray(p, dtype=np.float64).tolist()]
-
-
-def body_kinematics_msg(header, output) -> BodyKinematics:
-    """BodyKinematics of one estimator output (``KinematicsOutput``) with ``header`` (copied)."""
-    from geometry_msgs.msg import Vector3
-
-    msg = BodyKinematics()
-    msg.header = header
-    msg.joint_names = list(JOINT_NAMES)
-    msg.local_rotation = _quats(output.local_rot)
-    msg.joint_velocity = [Vector3(x=x, y=y, z=z) for x, y, z in output.joint_velocity.tolist()]
-    msg.joint_position = _points(output.joint_position)
-    msg.contact_probability = [float(c) for c in np.clip(output.contact_probability, 0.0, 1.0)]
-    return msg
-
-
-def body_pose_msg(header, local_rot: np.ndarray, root_translation: np.ndarray, joint_positions: np.ndarray
-                  ) -> BodyPose:
-    """BodyPose: local rotations (24, 3, 3), root translation (3,) m, global joint positions (24, 3) m."""
-    msg = BodyPose()
-    msg.header = header
-    msg.joint_names = list(JOINT_NAMES)
-    msg.local_rotation = _quats(local_rot)
-    x, y, z = np.asarray(root_translation, dtype=np.float64).tolist()
-    msg.root_translation = Point(x=x, y=y, z=z)
-    msg.joint_position = _points(joint_positions)
-    return msg
+def kinematics_messages(stamp: int, frame_id: str, output, root_translation: np.ndarray,
+                        joint_positions: np.ndarray, local_quat: np.ndarray | None = None
+                        ) -> tuple[BodyKinematics, BodyPose]:
+    """(``body_kinematics``, ``kinematics_pose``) of one estimator output (``KinematicsOutput``), stamped ``stamp``
+    (ns) in ``frame_id``. ``local_quat`` (24, 4) xyzw: the local rotations as quaternions when already converted
+    (pip-process converts whole takes at once), else from ``output.local_rot``."""
+    q = rot.matrix_to_quat(output.local_rot) if local_quat is None else local_quat
+    kin = mc.body_kinematics_from_arrays(stamp, JOINT_NAMES, q, output.joint_velocity, output.joint_position,
+                                         np.clip(output.contact_probability, 0.0, 1.0), frame_id=frame_id)
+    pose = mc.body_pose_from_arrays(stamp, JOINT_NAMES, q, root_translation, joint_positions, frame_id=frame_id)
+    return kin, pose
 
 
 # ---------------------------------------------------------------------------------------------- the node
@@ -403,7 +380,7 @@ class KinematicsNode(Node):
             self.health.count("drop:invalid")
             log.warning(f"dropping invalid ImuFrame: {why}", throttle_duration_sec=5.0)
             return
-        stamp_ns = _stamp_ns(frame.header)
+        stamp_ns = mc.stamp_ns(frame)
         if stamp_ns == self.stage.last_stamp_ns:
             self.health.count("drop:duplicate")
             log.warning("dropping an ImuFrame with the same stamp as the previous one", throttle_duration_sec=5.0)
@@ -412,10 +389,11 @@ class KinematicsNode(Node):
         t0 = time.perf_counter()
         res = self._step(arrays, stamp_ns)
         self._step_ms.append((time.perf_counter() - t0) * 1e3)
-        self.kinematics_pub.publish(body_kinematics_msg(frame.header, res.output))
+        kin, pose = kinematics_messages(stamp_ns, frame.header.frame_id, res.output, res.root_translation,
+                                        res.joint_positions)
+        self.kinematics_pub.publish(kin)
         self.health.count("out:body_kinematics")
-        self.pose_pub.publish(body_pose_msg(frame.header, res.output.local_rot, res.root_translation,
-                                            res.joint_positions))
+        self.pose_pub.publish(pose)
         self.health.count("out:kinematics_pose")
         if len(self._step_ms) >= 120:
             ms = np.array(self._step_ms)

@@ -81,6 +81,7 @@ class Humanoid:
         self.model.name = "pip_humanoid"
         self.model.gravity = pin.Motion(GRAVITY.copy(), np.zeros(3))
         self.body_inertia: list[pin.Inertia] = self._body_inertias()
+        self._total_mass = float(sum(i.mass for i in self.body_inertia))
         joint_id = np.zeros(NUM_JOINTS, dtype=int)
         for j in DEPTH_FIRST_ORDER:
             parent = 0 if PARENTS[j] < 0 else int(joint_id[PARENTS[j]])
@@ -145,7 +146,7 @@ class Humanoid:
     @property
     def total_mass(self) -> float:
         """Sum of the body masses (kg)."""
-        return float(sum(i.mass for i in self.body_inertia))
+        return self._total_mass
 
     def anthropometric_com_tpose(self) -> np.ndarray:
         """Mass-weighted mean of the segment CoMs in the T-pose (world, m): the model's CoM must equal this."""

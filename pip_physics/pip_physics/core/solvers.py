@@ -11,10 +11,10 @@ Backends (the default is chosen by measurement: ``pip_physics.core.benchmark.ben
   motion, each with coefficient -1 and a diagonal cost, so they are eliminated exactly
   (tau_full = M ddq + h - Jc^T lambda); inactive contact slots are dropped. The remaining dense QP in
   y = [ddq; active lambda] (min 1/2 y^T H y + f^T y, lo <= A y <= hi) is turned into a least-distance problem with
-  LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, and w = Q z from the QR factorisation L^-1 A^T = Q R, so
-  DAQP solves min 1/2 |z|^2 s.t. lo - A y0 <= R^T z <= hi - A y0 in only as many variables as there are
-  constraint rows (DAQP's own dense factorisation of the 100-variable H costs ~0.3 ms; this costs ~0.05 ms).
-  If y0 already satisfies every row, DAQP is not called.
+  LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, so DAQP solves min 1/2 |w|^2 s.t.
+  lo - A y0 <= (A L^-T) w <= hi - A y0 with an identity Hessian (measured: DAQP's own factorisation of the dense
+  ~100-variable H costs ~0.3 ms per frame, the identity-Hessian problem ~0.03 ms). If y0 already satisfies every
+  row, DAQP is not called.
 * ``osqp``     -- OSQP (ADMM) through its own API on the FULL problem with a FIXED sparsity pattern (from the
   ContactQP's structural masks): ``setup()`` once, then ``update(q, l, u, Px, Ax)`` and a warm-started ``solve()``
   every frame. eps_abs = eps_rel = 1e-6 by default, polishing on.
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
+from scipy.linalg import lapack
 
 from .qp_layout import ContactQP, QPProblem
 
@@ -148,12 +148,19 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
     return CondensedQP(H, f, A, lo, hi, act, qp)
 
 
+def _cholesky(H: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor (LAPACK dpotrf; the upper triangle is left as is). LinAlgError if not PD."""
+    L, info = lapack.dpotrf(H, lower=1, clean=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"Hessian not positive definite (dpotrf info {info})")
+    return L
+
+
 def solve_equality_only(qp: ContactQP) -> np.ndarray:
     """Minimiser of the QP with the equation of motion only (no friction, velocity boxes): a linear solve.
     Raises numpy.linalg.LinAlgError if H is not positive definite."""
     cq = condense(qp, inequalities=False)
-    L = np.linalg.cholesky(cq.H)
-    y = sla.cho_solve((L, True), -cq.f, check_finite=False)
+    y, _ = lapack.dpotrs(_cholesky(cq.H), -cq.f, lower=1)
     return cq.expand(y)
 
 
@@ -175,8 +182,8 @@ class DaqpSolver(QPSolver):
         import daqp
 
         cq = condense(qp)
-        L = np.linalg.cholesky(cq.H)
-        y0 = sla.cho_solve((L, True), -cq.f, check_finite=False)
+        L = _cholesky(cq.H)
+        y0, _ = lapack.dpotrs(L, -cq.f, lower=1)
         m = cq.A.shape[0]
         info = {"iterations": 0, "rows": m}
         if m == 0:
@@ -187,23 +194,18 @@ class DaqpSolver(QPSolver):
         if np.all(lo <= self.primal_tol) and np.all(hi >= -self.primal_tol):
             self.last_info.update(info)
             return cq.expand(y0), "solved"
-        Bt = sla.solve_triangular(L, cq.A.T, lower=True, check_finite=False)      # L^-1 A^T (ny, m)
-        if m < Bt.shape[0]:
-            Q, R = np.linalg.qr(Bt)                                                # (ny, m), (m, m)
-            C = np.ascontiguousarray(R.T)
-        else:
-            Q, C = None, np.ascontiguousarray(Bt.T)
-        k = C.shape[1]
-        z, _fval, flag, dinfo = daqp.solve(np.eye(k), np.zeros(k), C, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
+        Bt, _ = lapack.dtrtrs(L, cq.A.T, lower=1)                                    # L^-1 A^T
+        B = np.ascontiguousarray(Bt.T)                                                # A L^-T
+        k = B.shape[1]
+        w, _fval, flag, dinfo = daqp.solve(np.eye(k), np.zeros(k), B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
                                            np.zeros(m, dtype=np.int32), primal_tol=self.primal_tol,
                                            iter_limit=self.iter_limit)
         info.update(iterations=int(dinfo.get("iterations", -1)), exitflag=int(flag))
         self.last_info.update(info)
         if flag not in (1, 2):
             return None, {-1: "infeasible", -4: "max_iter"}.get(int(flag), "failed")
-        z = np.asarray(z)
-        w = Q @ z if Q is not None else z
-        y = y0 + sla.solve_triangular(L.T, w, lower=False, check_finite=False)
+        dy, _ = lapack.dtrtrs(L, np.asarray(w), lower=1, trans=1)                     # L^-T w
+        y = y0 + dy
         return cq.expand(y), "solved" if flag == 1 else "inaccurate"
 
 
@@ -394,7 +396,7 @@ class OsqpSolver(QPSolver):
             self._q[qp.variables["ddq"]] = qp.g_ddq
             self._solver.update(q=self._q, l=self._lo, u=self._hi, Px=self._Pd.ravel()[self._P_flat],
                                 Ax=self._C.ravel()[self._A_flat])
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         info = res.info
         st = str(info.status).lower()
         self.last_info.update(iterations=int(info.iter), status=str(info.status), solver_time=float(info.run_time))

@@ -34,20 +34,20 @@ All are read-only (the model is built once at start).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import Point, Quaternion, Vector3, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ContactPoint
+from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS
+from pip_kinematics.ros import msg_conversions as mc
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
@@ -56,6 +56,7 @@ from pip_kinematics.ros.node_common import (
     declare_parameters,
     spin_node,
 )
+from pip_physics.core import urdf
 from pip_physics.core.config import PhysicsConfig
 from pip_physics.core.humanoid import SOLE_FRAMES
 from pip_physics.core.optimizer import PhysicsOptimizer, PhysicsOutput, SolverStatus
@@ -183,60 +184,9 @@ def config_from_params(values: dict[str, Any], base: PhysicsConfig | None = None
     return build(base, "")
 
 
-# ------------------------------------------------------------------------------------------- JointState
-
-
-def _euler_xyz_joint_state(out: PhysicsOutput) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
-    """PROVISIONAL stand-in for the URDF conversion (``pip_physics.core.urdf``) while that module is missing:
-    every non-root joint as intrinsic XYZ Euler angles ``<joint>_{a,b,c}`` (R = Rx(a) Ry(b) Rz(c)), rates and
-    generalised forces mapped through the Euler Jacobian (omega = E(angles) rates, effort = E^T tau)."""
-    names = [f"{JOINT_NAMES[j]}_{c}" for j in range(1, NUM_JOINTS) for c in "abc"]
-    local = out.local_rotation[1:]
-    ang = rot.matrix_to_euler(local, "XYZ")                       # (23, 3)
-    a, b, c = ang[:, 0], ang[:, 1], ang[:, 2]
-    ex = np.stack([np.cos(b) * np.cos(c), -np.cos(b) * np.sin(c), np.sin(b)], -1)  # Rz^T Ry^T e_x
-    ey = np.stack([np.sin(c), np.cos(c), np.zeros_like(c)], -1)                     # Rz^T e_y
-    ez = np.broadcast_to([0.0, 0.0, 1.0], ex.shape)
-    E = np.stack([ex, ey, ez], -1)                                  # (23, 3, 3): omega = E @ rates
-    with np.errstate(all="ignore"):
-        rates = np.linalg.solve(E, out.angular_velocity[1:][..., None])[..., 0]
-    effort = np.einsum("kji,kj->ki", E, out.joint_torque[1:])
-    return names, ang.ravel(), rates.ravel(), effort.ravel()
-
-
-def joint_state_arrays(out: PhysicsOutput) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
-    """(69 revolute joint names in URDF order, positions rad, velocities rad/s, efforts N*m) of one output."""
-    try:
-        from pip_physics.core import urdf
-    except ImportError:
-        return _euler_xyz_joint_state(out)
-    fn = getattr(urdf, "joint_state_from_output", None)
-    if fn is None:
-        return _euler_xyz_joint_state(out)
-    names, pos, vel, eff = fn(out)
-    return list(names), np.asarray(pos, float), np.asarray(vel, float), np.asarray(eff, float)
-
-
 # ------------------------------------------------------------------------------------------ conversions
-
-
-def _stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
-def _quat(r: np.ndarray) -> Quaternion:
-    x, y, z, w = rot.matrix_to_quat(r).tolist()
-    return Quaternion(x=x, y=y, z=z, w=w)
-
-
-def _vec(v) -> Vector3:
-    x, y, z = np.asarray(v, dtype=np.float64).tolist()
-    return Vector3(x=x, y=y, z=z)
-
-
-def _pt(v) -> Point:
-    x, y, z = np.asarray(v, dtype=np.float64).tolist()
-    return Point(x=x, y=y, z=z)
+# Messages are built and read with pip_kinematics.ros.msg_conversions (the one numpy <-> rclpy mapping); the
+# JointState values come from pip_physics.core.urdf (the URDF's revolute layout).
 
 
 def _safe_matrices(q: np.ndarray) -> np.ndarray:
@@ -251,21 +201,20 @@ def _safe_matrices(q: np.ndarray) -> np.ndarray:
 
 
 def body_kinematics_arrays(msg: BodyKinematics):
-    """(local_rot (24, 3, 3), joint_velocity (24, 3) m/s world, contact_probability (2,)) in JOINT_NAMES order,
-    or (None, reason) when the arrays cannot be read (wrong names or lengths)."""
-    names = list(msg.joint_names) or list(JOINT_NAMES)
+    """((local_rot (24, 3, 3), joint_velocity (24, 3) m/s world, contact_probability (2,)) in JOINT_NAMES order,
+    "") or (None, reason) when the arrays cannot be read (wrong names or lengths). Non-finite VALUES pass through:
+    the optimizer's own validation answers them with a FALLBACK/FAILED status."""
+    k = mc.body_kinematics_to_arrays(msg)
+    names = list(k.joint_names) or list(JOINT_NAMES)
     if sorted(names) != sorted(JOINT_NAMES):
         return None, f"joint_names are not the {NUM_JOINTS} skeleton joints ({len(names)} names)"
-    if len(msg.local_rotation) != NUM_JOINTS or len(msg.joint_velocity) != NUM_JOINTS:
-        return None, (f"{len(msg.local_rotation)} rotations and {len(msg.joint_velocity)} velocities, expected "
+    if len(k.local_rotation) != NUM_JOINTS or len(k.joint_velocity) != NUM_JOINTS:
+        return None, (f"{len(k.local_rotation)} rotations and {len(k.joint_velocity)} velocities, expected "
                       f"{NUM_JOINTS}")
-    if len(msg.contact_probability) != 2:
-        return None, f"{len(msg.contact_probability)} contact probabilities, expected 2"
+    if len(k.contact_probability) != 2:
+        return None, f"{len(k.contact_probability)} contact probabilities, expected 2"
     order = [names.index(j) for j in JOINT_NAMES]
-    q = np.array([[o.x, o.y, o.z, o.w] for o in msg.local_rotation], dtype=np.float64)[order]
-    v = np.array([[o.x, o.y, o.z] for o in msg.joint_velocity], dtype=np.float64)[order]
-    c = np.asarray(msg.contact_probability, dtype=np.float64)
-    return (_safe_matrices(q), v, c), ""
+    return (_safe_matrices(k.local_rotation[order]), k.joint_velocity[order], k.contact_probability), ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -277,52 +226,27 @@ class PhysicsFrames:
     soles: tuple[str, str] = SOLE_FRAMES
 
 
-def physics_messages(header, out: PhysicsOutput, fallback_count: int, frames: PhysicsFrames = PhysicsFrames()
+def physics_messages(stamp: int, out: PhysicsOutput, fallback_count: int, frames: PhysicsFrames = PhysicsFrames()
                      ) -> dict[str, Any]:
-    """The node's output messages of one PhysicsOutput, keyed by relative topic name; every header has the stamp
-    of ``header`` (frame_ids per :class:`PhysicsFrames`; JointState's frame_id is empty)."""
-    from builtin_interfaces.msg import Time
-    from std_msgs.msg import Header
-
-    def hdr(frame_id: str) -> Header:
-        return Header(stamp=Time(sec=header.stamp.sec, nanosec=header.stamp.nanosec), frame_id=frame_id)
-
-    msgs: dict[str, Any] = {}
-    names, pos, vel, eff = joint_state_arrays(out)
-    js = JointState(header=hdr(""), name=names)
-    js.position, js.velocity, js.effort = pos.tolist(), vel.tolist(), eff.tolist()
-    msgs["joint_states"] = js
-
-    odom = Odometry(header=hdr(frames.odom), child_frame_id=frames.base)
-    odom.pose.pose.position = _pt(out.root_translation)
-    odom.pose.pose.orientation = _quat(out.local_rotation[0])
-    odom.twist.twist.linear = _vec(out.v[0:3])    # free-flyer velocity: pelvis frame
-    odom.twist.twist.angular = _vec(out.v[3:6])
-    msgs["odom"] = odom
-
+    """The node's output messages of one PhysicsOutput keyed by relative topic name, every header stamped
+    ``stamp`` (ns; frame_ids per :class:`PhysicsFrames`, JointState's empty)."""
+    local_q = rot.matrix_to_quat(out.local_rotation)
+    js = urdf.to_joint_state(out.local_rotation, out.angular_velocity, out.joint_torque)
+    msgs: dict[str, Any] = {
+        "joint_states": mc.joint_state_from_arrays(stamp, js.name, js.position, js.velocity, js.effort),
+        # free-flyer velocity v[0:6] = (linear, angular) of the pelvis in the PELVIS frame: the odometry twist
+        "odom": mc.odometry_from_arrays(stamp, out.root_translation, local_q[0], out.v[0:3], out.v[3:6],
+                                        frame_id=frames.odom, child_frame_id=frames.base),
+    }
     for side, frame_id, w in zip(("left", "right"), frames.soles, out.foot_wrench_sole):
-        ws = WrenchStamped(header=hdr(frame_id))
-        ws.wrench.force = _vec(w[:3])
-        ws.wrench.torque = _vec(w[3:])
-        msgs[f"grf/{side}"] = ws
-
-    cf = ContactForces(header=hdr(frames.odom))
-    cf.contacts = [ContactPoint(name=n, position=_pt(p), force=_vec(f), in_contact=bool(c))
-                   for n, p, f, c in zip(out.contact_names, out.contact_points, out.contact_forces,
-                                         out.in_contact)]
-    cf.total_force = _vec(out.ground_reaction_force)
-    cf.center_of_pressure = _pt(out.centre_of_pressure)
-    cf.zero_moment_point = _pt(out.zmp)
-    cf.solver_status = int(out.status)
-    cf.solve_time = float(out.solve_time)
-    cf.fallback_count = int(fallback_count)
-    msgs["contact_forces"] = cf
-
-    pose = BodyPose(header=hdr(frames.odom), joint_names=list(JOINT_NAMES))
-    pose.local_rotation = [_quat(r) for r in out.local_rotation]
-    pose.root_translation = _pt(out.root_translation)
-    pose.joint_position = [_pt(p) for p in out.joint_positions]
-    msgs["body_pose"] = pose
+        msgs[f"grf/{side}"] = mc.wrench_from_arrays(stamp, w[:3], w[3:], frame_id=frame_id)
+    msgs["contact_forces"] = mc.contact_forces_from_arrays(
+        stamp, out.contact_names, out.contact_points, out.contact_forces, out.in_contact,
+        total_force=out.ground_reaction_force, center_of_pressure=out.centre_of_pressure,
+        zero_moment_point=out.zmp, solver_status=int(out.status), solve_time=float(out.solve_time),
+        fallback_count=int(fallback_count), frame_id=frames.odom)
+    msgs["body_pose"] = mc.body_pose_from_arrays(stamp, JOINT_NAMES, local_q, out.root_translation,
+                                                 out.joint_positions, frame_id=frames.odom)
     return msgs
 
 
@@ -472,7 +396,8 @@ class PhysicsNode(Node):
         resets = stage.resets
         t0 = time.perf_counter()
         try:
-            out = stage.step(*arrays, _stamp_ns(msg.header))
+            stamp = mc.stamp_ns(msg)
+            out = stage.step(*arrays, stamp)
         except ValueError as exc:  # a reset was due but the pose is not usable: wait for a good frame
             self.health.count("drop:invalid")
             log.warning(f"cannot start the simulation from this frame: {exc}", throttle_duration_sec=5.0)
@@ -483,7 +408,7 @@ class PhysicsNode(Node):
         if out.status != SolverStatus.OK:
             self.health.count(f"status:{out.status.name}")
             log.warning(f"solver status {out.status.name}: {out.status_detail}", throttle_duration_sec=5.0)
-        for topic, m in physics_messages(msg.header, out, stage.not_ok, self.frames).items():
+        for topic, m in physics_messages(stamp, out, stage.not_ok, self.frames).items():
             self.pubs[topic].publish(m)
             self.health.count(f"out:{topic}")
         if len(self._step_ms) >= 120:

@@ -17,12 +17,13 @@ start + length * (global rotation) direction. :func:`asf_amc_to_source` expresse
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .errors import MotionFileError
+from .retarget import find_skeleton_map
 from .source import INCH_M, SourceMotion, open_text_for_write, read_text
 
 __all__ = ["AsfBone", "AsfSkeleton", "AmcMotion", "read_asf", "parse_asf", "read_amc", "parse_amc",
@@ -465,7 +466,9 @@ def read_asf_amc(amc_path: str | os.PathLike, asf: AsfSkeleton | str | os.PathLi
         asf = default_asf_path(p)
     if not isinstance(asf, AsfSkeleton):
         asf = read_asf(asf)
-    return asf_amc_to_source(asf, read_amc(p, asf), fps=fps)
+    src = asf_amc_to_source(asf, read_amc(p, asf), fps=fps)
+    smap = find_skeleton_map(src.joint_names)
+    return replace(src, kind=smap.name) if smap is not None else src
 
 
 def default_asf_path(amc_path: str) -> str:

@@ -14,15 +14,17 @@ from __future__ import annotations
 
 import os
 import warnings
+from dataclasses import replace
 from itertools import chain
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .errors import MotionFileError
-from .source import SourceMotion, detect_length_unit, open_text_for_write, read_text, source_fk
+from .retarget import find_skeleton_map
+from .source import SourceMotion, detect_length_unit, open_text_for_write, read_text
 
-__all__ = ["read_bvh", "parse_bvh", "write_bvh", "detect_rest_frames", "CHANNEL_NAMES"]
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "detect_rest_frames", "euler_intrinsic_deg", "CHANNEL_NAMES"]
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CHANNEL_CANON = {c.lower(): c for c in CHANNEL_NAMES}
@@ -37,7 +39,7 @@ class _Tokens:
             self.items.extend((t, k + 1) for t in line.split())
         self.pos = 0
         self.path = path
-        self.last_line = stop_line
+        self.last_line = stop_line + 1  # the MOTION line: where a cut-short hierarchy ends
 
     def error(self, problem: str, line: int | None = None) -> MotionFileError:
         if line is None:
@@ -236,8 +238,6 @@ def parse_bvh(text: str, path: str = "<bvh>", *, name: str | None = None, length
         offsets=offsets, local_rot=local_rot, translations=translations, frame_time=frame_time,
         length_unit_m=1.0, end_sites=end_sites, channels=tuple(channels), up_axis=up_axis, format="bvh")
     unit = length_unit_m if length_unit_m is not None else _infer_unit(src)
-    from dataclasses import replace
-
     return replace(src, length_unit_m=float(unit))
 
 
@@ -250,10 +250,6 @@ def read_bvh(path: str | os.PathLike, *, length_unit_m: float | None = None, up_
     """
     p = os.fspath(path)
     src = parse_bvh(read_text(p), p, length_unit_m=length_unit_m, up_axis=up_axis)
-    from dataclasses import replace
-
-    from .retarget import find_skeleton_map
-
     smap = find_skeleton_map(src.joint_names)
     if smap is not None:
         src = replace(src, kind=smap.name)
@@ -303,15 +299,35 @@ def _channels_to_motion(data: np.ndarray, channels, offsets: np.ndarray):
         joints = [m[0] for m in members]
         cols = np.array([m[1] for m in members])  # (k, len(seq))
         ang = data[:, cols]                        # (N, k, len(seq))
-        mats = Rotation.from_euler(seq, ang.reshape(-1, len(seq)), degrees=True).as_matrix()
-        local[:, joints] = mats.reshape(n, len(joints), 3, 3)
+        local[:, joints] = euler_intrinsic_deg(seq, ang)
     return local, translations
+
+
+def _axis_matrices(axis: str, rad: np.ndarray) -> np.ndarray:
+    c, s = np.cos(rad), np.sin(rad)
+    out = np.zeros(rad.shape + (3, 3))
+    i = "XYZ".index(axis)
+    j, k = (i + 1) % 3, (i + 2) % 3
+    out[..., i, i] = 1.0
+    out[..., j, j] = c
+    out[..., k, k] = c
+    out[..., j, k] = -s
+    out[..., k, j] = s
+    return out
+
+
+def euler_intrinsic_deg(seq: str, angles: np.ndarray) -> np.ndarray:
+    """Intrinsic Euler angles (..., len(seq)) in degrees -> matrices (..., 3, 3): ``"ZXY"`` -> Rz Rx Ry
+    (scipy's ``from_euler("ZXY")``, computed directly in numpy: ~20x faster on a whole take)."""
+    rad = np.radians(np.asarray(angles, dtype=np.float64))
+    out = _axis_matrices(seq[0].upper(), rad[..., 0])
+    for k in range(1, len(seq)):
+        out = out @ _axis_matrices(seq[k].upper(), rad[..., k])
+    return out
 
 
 def _infer_unit(src: SourceMotion) -> float:
     """Length unit from the longest root-to-leaf chain below the hips (thigh + shank ~ the two longest links)."""
-    from .retarget import find_skeleton_map  # local import: retarget imports this module's users
-
     smap = find_skeleton_map(src.joint_names)
     if smap is not None:
         leg = smap.hip_to_ankle(src)
@@ -328,12 +344,13 @@ def _infer_unit(src: SourceMotion) -> float:
 
 # --- rest-frame detection -----------------------------------------------------------------------------
 
-def detect_rest_frames(src: SourceMotion, *, jump_factor: float = 5.0, blend_factor: float = 4.0,
-                       max_blend: int = 16) -> tuple[int, int | None]:
+def detect_rest_frames(src: SourceMotion, *, jump_factor: float = 4.0, min_jump: float = 0.05,
+                       blend_factor: float = 4.0, max_blend: int = 16) -> tuple[int, int | None]:
     """(number of leading non-motion frames, index of the T-pose frame or None).
 
     Frame 0 is an added rest pose when the step 0 -> 1 is a jump: its joint angular change (RMS over joints of
-    the local rotation change, rad) exceeds ``jump_factor`` x the take's median step and 0.1 rad. The Daz
+    the local rotation change, rad) exceeds ``jump_factor`` x the take's median step and ``min_jump`` (the CMU
+    Daz takes: 5-100x, the MotionBuilder ones 20-80x; ordinary takes ~1x). The Daz
     conversions then blend into the motion at ~10x normal speed: frames 1, 2, ... are dropped too while their
     step exceeds ``blend_factor`` x the median (at most ``max_blend``). Frame 0 is also reported as the T-pose
     reference (``reference_frame = 0``).
@@ -346,7 +363,7 @@ def detect_rest_frames(src: SourceMotion, *, jump_factor: float = 5.0, blend_fac
     cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) * 0.5, -1.0, 1.0)
     step = np.sqrt(np.mean(np.arccos(cos) ** 2, axis=1))  # (N-1,) RMS angle per step
     med = float(np.median(step))
-    if not (step[0] > jump_factor * med and step[0] > 0.1):
+    if not (step[0] > jump_factor * med and step[0] > min_jump):
         return 0, None
     k = 1
     while k < min(n - 2, max_blend + 1) and step[k] > blend_factor * med:
@@ -370,8 +387,22 @@ def write_bvh(path: str | os.PathLike, src: SourceMotion, *, precision: int = 6)
             channels.append((("Xposition", "Yposition", "Zposition") + rot) if src.parents[j] < 0 or
                             j in src.translations else rot)
     n = src.num_frames
+    children: dict[int, list[int]] = {j: [] for j in range(n_j)}
+    for j, p in enumerate(src.parents):
+        if p >= 0:
+            children[p].append(j)
+    roots = [j for j, p in enumerate(src.parents) if p < 0]
+    if len(roots) != 1:
+        raise ValueError("BVH needs exactly one root joint")
+    order: list[int] = []               # the file lists joints depth-first; MOTION columns follow that order
+    stack = [roots[0]]
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack.extend(reversed(children[j]))
     cols: list[np.ndarray] = []
-    for j, chans in enumerate(channels):
+    for j in order:
+        chans = channels[j]
         seq = "".join(c[0] for c in chans if c.endswith("rotation"))
         if len(seq) not in (0, 3):
             raise ValueError(f"joint {src.joint_names[j]!r}: the writer needs 0 or 3 rotation channels")
@@ -390,11 +421,6 @@ def write_bvh(path: str | os.PathLike, src: SourceMotion, *, precision: int = 6)
                 cols.append(t[:, "XYZ".index(c[0])])
     data = np.stack(cols, axis=1) if cols else np.zeros((n, 0))
     fmt = f"{{:.{precision}g}}"
-
-    children: dict[int, list[int]] = {j: [] for j in range(n_j)}
-    for j, p in enumerate(src.parents):
-        if p >= 0:
-            children[p].append(j)
     out: list[str] = ["HIERARCHY"]
 
     def emit(j: int, depth: int) -> None:
@@ -414,9 +440,6 @@ def write_bvh(path: str | os.PathLike, src: SourceMotion, *, precision: int = 6)
             out.append(f"{ind}  }}")
         out.append(f"{ind}}}")
 
-    roots = [j for j, p in enumerate(src.parents) if p < 0]
-    if len(roots) != 1:
-        raise ValueError("BVH needs exactly one root joint")
     emit(roots[0], 0)
     out.append("MOTION")
     out.append(f"Frames: {n}")
@@ -426,6 +449,3 @@ def write_bvh(path: str | os.PathLike, src: SourceMotion, *, precision: int = 6)
         for row in data:
             fh.write(" ".join(fmt.format(v) for v in row) + "\n")
 
-
-# keep the FK helper importable from here for callers that only know the BVH module
-bvh_fk = source_fk

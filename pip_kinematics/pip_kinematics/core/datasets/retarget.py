@@ -32,21 +32,34 @@ the source (31-joint ``Spine1 -> Neck``) uses the source global rotation alone. 
 
 Root translation, heading, floor
 --------------------------------
-Our pelvis is placed so that our hip centre follows the source hip centre scaled by the leg-length ratio (our
-hip-to-ankle length / the source's, from the rest pose segment lengths); the take is then turned about z so that
-the pelvis faces +x at its first frame, moved so that frame 0's pelvis is at x = y = 0, and lifted so that the
-floor (a low percentile of the per-frame lowest sole point: heel corners on the ankle, toe corners on the toe
-segment) is z = 0. Rotations are resampled to 60 Hz (slerp) on the source before the mapping.
+Our pelvis is placed so that our HIP CENTRE follows the source hip centre (mean of its hip joints) scaled by the
+leg-length ratio (our thigh + shank length / the source's, from its rest offsets): pelvis points differ between
+rigs (the CMU ASF root is 10 cm above and 4 cm behind the hip joints, our pelvis joint 1.7 cm in front), hip
+joints do not, so legs and root stay consistent (feet do not lift or sink when the pelvis tilts). The take is then
+turned about z so that the pelvis faces +x at its first frame, moved so that frame 0's pelvis is at x = y = 0, and
+lifted so that the floor -- a low percentile of the per-frame lowest sole point (:func:`sole_points`: heel
+corners, points under the toe base) -- is z = 0. Rotations are resampled to 60 Hz (slerp) on the source before
+the mapping (:mod:`.resample`).
+
+Clean-up for marker-fitted data (per map; on for the CMU maps)
+--------------------------------------------------------------
+CMU's takes skate 2-5 cm per step when scaled by the bone ratio alone: the root travels 2-10 % farther than the
+fitted legs explain. ``fit_translation_scale`` fits the horizontal scale of the root path that keeps planted feet
+still (:func:`translation_scale`; heights keep the bone ratio); ``plant_feet`` removes the remaining slow drift of
+planted feet with a smooth horizontal root shift (:func:`foot_plant_shift`); ``flat_feet`` re-pitches the ankle
+reference so that a foot standing flat in the source stands flat on ours (sources without a T-pose frame).
+:class:`RetargetInfo` (``retarget(..., return_info=True)``) reports what was applied.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping
 
 import numpy as np
 
-from ..skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics, global_to_local
+from ..skeleton import (JOINT_NAMES, NUM_JOINTS, PARENTS, TOE_BASE_HEIGHT, Skeleton, forward_kinematics,
+                        global_to_local)
 from .errors import MotionFileError
 from .motion import FPS, MotionSequence
 from .resample import resample_linear, resample_rotations
@@ -95,7 +108,9 @@ class SkeletonMap:
     make the reference pose when the file has no T-pose frame; ``use_tpose_frame``: trust a detected added
     T-pose frame 0 as the reference; ``blend_frames``: frames after that T-pose that are a blend, not motion;
     ``up_axis``: source up axis; ``required``: source joints that identify the skeleton (default: every landmark
-    joint).
+    joint). Clean-up steps for marker-fitted data (see :func:`retarget`; off for a new map, on for CMU's):
+    ``fit_translation_scale`` (:func:`translation_scale`), ``plant_feet`` (:func:`foot_plant_shift`),
+    ``flat_feet`` (ankle reference re-pitched to the take's flat stance; only without a T-pose frame).
     """
 
     name: str
@@ -106,6 +121,9 @@ class SkeletonMap:
     blend_frames: int = 0
     up_axis: str = "y"
     required: tuple[str, ...] = ()
+    fit_translation_scale: bool = False
+    plant_feet: bool = False
+    flat_feet: bool = False
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -309,14 +327,17 @@ def _segment(src: SourceMotion, smap: SkeletonMap, ours: str):
 # --- floor ---------------------------------------------------------------------------------------------------
 
 def sole_points(skeleton: Skeleton, global_rot: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """World sole points (N, 2, 4, 3) of the left and right foot: heel corners on the ankle, toe corners on the
-    toe segment (so toe flexion does not push ankle-rigid toe points through the floor)."""
+    """World sole points (N, 2, 4, 3) of the left and right foot: the two heel corners of
+    ``skeleton.foot_contact_points`` (ankle frame) and two points under the toe base (foot joint frame, at the
+    sole, the sole's half width apart). Toe flexion does not move them, so a toe segment tilted in the source
+    cannot push them through the floor."""
     out = []
     for ankle, foot in ((7, 10), (8, 11)):
         pts = skeleton.foot_contact_points[ankle]       # ankle frame: heel, heel, toe, toe
         heel = positions[:, ankle, None] + np.einsum("nab,kb->nka", global_rot[:, ankle], pts[:2])
-        toe_local = pts[2:] - skeleton.offsets[foot]     # rest frames are aligned: shift to the toe joint
-        toe = positions[:, foot, None] + np.einsum("nab,kb->nka", global_rot[:, foot], toe_local)
+        half_w, h = abs(pts[0, 1]), TOE_BASE_HEIGHT * skeleton.scale
+        base = np.array([[0.0, -half_w, -h], [0.0, half_w, -h]])
+        toe = positions[:, foot, None] + np.einsum("nab,kb->nka", global_rot[:, foot], base)
         out.append(np.concatenate([heel, toe], axis=1))
     return np.stack(out, axis=1)
 
@@ -341,15 +362,17 @@ def _leg_ratio(skeleton: Skeleton, src: SourceMotion, smap: SkeletonMap) -> floa
 
 def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: SkeletonMap | None = None,
              keep_rest_frame: bool = False, fps: float = FPS, floor_percentile: float = 5.0,
-             fit_translation_scale: bool = True, plant_feet: bool = True, flat_feet: bool | None = None,
-             root_anchor: str = "hips",
-             name: str | None = None,
+             fit_translation_scale: bool | None = None, plant_feet: bool | None = None,
+             flat_feet: bool | None = None, root_anchor: str = "hips", name: str | None = None,
              return_info: bool = False):
     """Map ``src`` onto ``skeleton`` (default: 1.75 m) at ``fps`` (see module docstring).
 
-    ``keep_rest_frame``: keep the source's added rest/blend frames (``src.rest_frames``) instead of dropping them;
-    ``fit_translation_scale``: refine the leg-length ratio with :func:`translation_scale`; ``return_info``:
-    return ``(sequence, RetargetInfo)``.
+    ``smap``: the skeleton map (default: :func:`find_skeleton_map`); ``keep_rest_frame``: keep the source's added
+    rest/blend frames (``src.rest_frames``) instead of dropping them; ``floor_percentile``: see
+    :func:`estimate_floor`; ``fit_translation_scale``, ``plant_feet``, ``flat_feet``: the clean-up steps (None:
+    the map's setting); ``root_anchor``: ``"hips"`` (our hip centre follows the source's) or ``"root"`` (our
+    pelvis follows the source root joint); ``return_info``: return ``(sequence, RetargetInfo)``.
+    Raises :class:`MotionFileError` for a skeleton no map matches.
     """
     skeleton = skeleton or Skeleton()
     smap = smap or find_skeleton_map(src.joint_names)
@@ -385,7 +408,11 @@ def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: Skele
         return glob_s[:, j] @ glob_r[0, j].T
 
     tpose_ref = smap.use_tpose_frame and src.reference_frame is not None
-    calibrate_feet = (not tpose_ref) if flat_feet is None else bool(flat_feet)
+    fit_translation_scale = smap.fit_translation_scale if fit_translation_scale is None else fit_translation_scale
+    plant_feet = smap.plant_feet if plant_feet is None else plant_feet
+    calibrate_feet = (smap.flat_feet and not tpose_ref) if flat_feet is None else bool(flat_feet)
+    if root_anchor not in ("hips", "root"):
+        raise ValueError("root_anchor must be 'hips' or 'root'")
     flat_feet_info: dict[str, float] = {}
     g = np.empty((n, NUM_JOINTS, 3, 3))
     for jj, ours in enumerate(JOINT_NAMES):
@@ -631,6 +658,9 @@ def _lr_prefix(lp: str, rp: str):
     return f
 
 
+#: CMU's marker-fitted takes skate 2-5 cm per step with the bone ratio alone: all clean-up steps on.
+_CMU_CLEANUP = dict(fit_translation_scale=True, plant_feet=True, flat_feet=True)
+
 CMU_DAZ_BVH = SkeletonMap(
     name="cmu_daz_bvh",
     landmarks=_both_sides({
@@ -639,7 +669,7 @@ CMU_DAZ_BVH = SkeletonMap(
         "left_collar": "lCollar", "left_shoulder": "lShldr", "left_elbow": "lForeArm", "left_wrist": "lHand",
         "left_hand": "lMid1", "left_hand_tip": "lMid2",
     }, _lr_prefix("l", "r")),
-    use_tpose_frame=True, blend_frames=7)
+    use_tpose_frame=True, blend_frames=7, **_CMU_CLEANUP)
 
 CMU_MOTIONBUILDER_BVH = SkeletonMap(
     name="cmu_motionbuilder_bvh",
@@ -652,7 +682,7 @@ CMU_MOTIONBUILDER_BVH = SkeletonMap(
         "left_hand_tip": "LeftHandIndex1@end",
     }, _lr_prefix("Left", "Right")),
     twist=_both_sides({"neck": "Neck1", "left_wrist": "LeftFingerBase"}, _lr_prefix("Left", "Right")),
-    straighten=LEGS + ARMS, use_tpose_frame=True)
+    straighten=LEGS + ARMS, use_tpose_frame=True, **_CMU_CLEANUP)
 
 CMU_3DSMAX_BVH = SkeletonMap(
     name="cmu_3dsmax_bvh",
@@ -665,7 +695,7 @@ CMU_3DSMAX_BVH = SkeletonMap(
     }, _lr_prefix("Left", "Right")), "left_hand": "LFingers", "right_hand": "RFingers",
         "left_hand_tip": "LFingers@end", "right_hand_tip": "RFingers@end"},
     twist={"neck": "Neck", "left_wrist": "lhand", "right_wrist": "rhand"},
-    straighten=LEGS + ARMS, use_tpose_frame=False)
+    straighten=LEGS + ARMS, use_tpose_frame=False, **_CMU_CLEANUP)
 
 CMU_ASF = SkeletonMap(
     name="cmu_asf",
@@ -677,7 +707,7 @@ CMU_ASF = SkeletonMap(
         "left_elbow": "lradius", "left_wrist": "lwrist", "left_hand": "lhand", "left_hand_tip": "lfingers@end",
     }, _lr_prefix("l", "r")),
     twist={"neck": "upperneck"},
-    straighten=LEGS + ARMS, use_tpose_frame=False)
+    straighten=LEGS + ARMS, use_tpose_frame=False, **_CMU_CLEANUP)
 
 for _m in (CMU_DAZ_BVH, CMU_MOTIONBUILDER_BVH, CMU_3DSMAX_BVH, CMU_ASF):
     register_skeleton_map(_m)

@@ -287,7 +287,25 @@ class _RefusedGlobal(_Refused):
         self.global_name = f"{module}.{name}"
 
 
-class _RestrictedUnpickler(pickle.Unpickler):
+_BUILDABLE = (_DTypeSpec, _ArrayStandIn, ChumpyArray, CscMatrix)
+
+
+class _RestrictedUnpickler(pickle._Unpickler):
+    """The pure-Python unpickler (the C one leaks buffer exports on some malformed input, and its BUILD would let
+    a file set attributes on any object, our stand-in classes included) with an allow-list ``find_class`` and a
+    BUILD that only feeds ``__setstate__`` of stand-in instances."""
+
+    dispatch = pickle._Unpickler.dispatch.copy()
+
+    def _load_build(self) -> None:
+        state = self.stack.pop()
+        inst = self.stack[-1]
+        if type(inst) not in _BUILDABLE:
+            raise _Refused(f"setting the state of a {type(inst).__name__} object is not allowed")
+        inst.__setstate__(state)
+
+    dispatch[pickle.BUILD[0]] = _load_build
+
     def __init__(self, file: io.BufferedIOBase, *, smpl: bool) -> None:
         super().__init__(file, encoding="latin1", fix_imports=True)
         self._allowed = {**_ALLOWED, **_SMPL_EXTRA} if smpl else _ALLOWED

@@ -1,0 +1,137 @@
+"""Serialized (CDR) messages: read and write bags without deserialising, and read / patch header stamps in place.
+
+Used by ``pip-replay`` (bag bytes -> ``Publisher.publish(bytes)``; rclpy Jazzy publishes ``bytes`` as a serialized
+message), ``pip-record`` (``create_subscription(..., raw=True)`` bytes -> bag) and ``pip-pipeline`` (maps the
+recorded header stamps back to the input bag's clock). No rclpy import here except in :func:`message_class`.
+
+Header stamps in CDR: every message whose FIRST field is ``std_msgs/Header`` (Imu, ImuFrame, BodyKinematics,
+BodyPose, JointState, Odometry, WrenchStamped, ContactForces, DiagnosticArray, ...) starts with the 4-byte
+encapsulation header (``00 01`` = little endian, ``00 00`` = big endian, then 2 option bytes) followed by
+``header.stamp.sec`` (int32) and ``header.stamp.nanosec`` (uint32) at bytes 4..11, so the stamp is read and
+replaced without touching the rest of the message.
+"""
+from __future__ import annotations
+
+import importlib
+import struct
+from functools import lru_cache
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from . import bag_io
+
+__all__ = ["has_header", "cdr_stamp", "with_cdr_stamp", "read_raw", "bag_summary", "RawBagWriter",
+           "message_class"]
+
+_NS = 1_000_000_000
+_LE = struct.Struct("<iI")
+_BE = struct.Struct(">iI")
+
+
+@lru_cache(maxsize=None)
+def has_header(msgtype: str) -> bool:
+    """True when ``msgtype`` (e.g. ``sensor_msgs/msg/Imu``) starts with a ``std_msgs/msg/Header`` field."""
+    try:
+        fields = bag_io.typestore().fielddefs[msgtype][1]
+    except KeyError:
+        return False
+    if not fields:
+        return False
+    name, (_, desc) = fields[0]
+    return name == "header" and desc == "std_msgs/msg/Header"
+
+
+def _codec(raw: bytes | memoryview) -> struct.Struct:
+    if len(raw) < 12:
+        raise ValueError(f"serialized message too short for a header ({len(raw)} bytes)")
+    kind = raw[1]
+    if raw[0] != 0 or kind not in (0, 1):
+        raise ValueError(f"unsupported CDR encapsulation {bytes(raw[:2]).hex()} (expected plain CDR LE/BE)")
+    return _LE if kind == 1 else _BE
+
+
+def cdr_stamp(raw: bytes | memoryview) -> int:
+    """``header.stamp`` (int ns) of a serialized message whose first field is a Header."""
+    sec, nsec = _codec(raw).unpack_from(raw, 4)
+    return sec * _NS + nsec
+
+
+def with_cdr_stamp(raw: bytes | memoryview, stamp_ns: int) -> bytes:
+    """A copy of the serialized message with ``header.stamp`` replaced by ``stamp_ns``."""
+    codec = _codec(raw)
+    out = bytearray(raw)
+    sec, nsec = divmod(int(stamp_ns), _NS)
+    codec.pack_into(out, 4, sec, nsec)
+    return bytes(out)
+
+
+def read_raw(bag: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
+    """Yield ``(topic, msgtype, log_time_ns, serialized bytes)`` in log-time order (optionally only ``topics``).
+
+    Raises :class:`bag_io.BagError` for a missing or unreadable bag."""
+    from rosbags.highlevel import AnyReader
+
+    path = Path(bag)
+    if not (path / "metadata.yaml").is_file():
+        raise bag_io.BagError(f"{path}: not a rosbag2 directory (no metadata.yaml)")
+    try:
+        reader = AnyReader([path], default_typestore=bag_io.typestore())
+        reader.open()
+    except Exception as exc:  # noqa: BLE001 - storage back ends raise their own types
+        raise bag_io.BagError(f"{path}: unreadable bag: {type(exc).__name__}: {exc}") from None
+    try:
+        conns = reader.connections
+        if topics is not None:
+            wanted = set(topics)
+            conns = [c for c in conns if c.topic in wanted]
+            if not conns:
+                return
+        for conn, stamp, raw in reader.messages(connections=conns):
+            yield conn.topic, conn.msgtype, int(stamp), bytes(raw)
+    finally:
+        reader.close()
+
+
+def bag_summary(bag: str | Path) -> dict:
+    """``{"topics": {topic: (msgtype, count)}, "start_ns", "end_ns", "duration_s"}`` (log times)."""
+    from rosbags.highlevel import AnyReader
+
+    path = Path(bag)
+    topics = bag_io.bag_topics(path)
+    reader = AnyReader([path], default_typestore=bag_io.typestore())
+    reader.open()
+    try:
+        start, end = int(reader.start_time), int(reader.end_time)
+    finally:
+        reader.close()
+    return {"topics": topics, "start_ns": start, "end_ns": end, "duration_s": max(0, end - start) / 1e9}
+
+
+class RawBagWriter(bag_io.BagWriter):
+    """:class:`bag_io.BagWriter` plus :meth:`write_raw` for already serialized messages (atomic like its base)."""
+
+    def write_raw(self, topic: str, msgtype: str, log_time_ns: int, data: bytes | memoryview) -> None:
+        """Store serialized ``data`` of ``msgtype`` on ``topic`` at log time ``log_time_ns`` (ns)."""
+        if self._writer is None:
+            raise bag_io.BagError(f"{self.path}: writer is not open (use it as a context manager)")
+        key = (topic, msgtype)
+        conn = self._connections.get(key)
+        if conn is None:
+            conn = self._writer.add_connection(topic, msgtype, typestore=bag_io.typestore())
+            self._connections[key] = conn
+        self._writer.write(conn, int(log_time_ns), data)
+        self.message_count += 1
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of ``pkg/msg/Type`` (imports the generated Python module)."""
+    parts = msgtype.split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f"not a message type name: {msgtype!r} (expected pkg/msg/Type)")
+    pkg, kind, name = parts
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"message type {msgtype} is not available in this environment: {exc}") from None

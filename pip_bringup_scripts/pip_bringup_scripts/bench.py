@@ -1,0 +1,274 @@
+"""``pip-bench``: per-frame latency of the cores on one thread pinned to one core (``make bench``).
+
+    pip-bench [kinematics|physics|pipeline|all] [--frames N] [--weights W] [--cpu K | --no-pin] [--json OUT]
+
+* ``kinematics``: :func:`pip_kinematics.core.estimator.bench_kinematics` -- one
+  :meth:`KinematicsEstimator.step` per frame (numpy in, numpy out, post-processing included), TorchScript kernel,
+  1 torch thread. Weights: ``--weights``, else the shipped weights, else a random full-size stack (same cost).
+  Target median <= 1.0 ms.
+* ``physics``: :func:`pip_physics.core.benchmark.bench_physics` -- one :meth:`PhysicsOptimizer.step` (dynamics +
+  QP + integration) per frame on its synthetic contact-rich reference, once per QP solver, plus the solver
+  comparison on identical QPs (its own table is printed). Target median <= 0.5 ms.
+* ``pipeline``: ingest + kinematics + physics in-process, frame by frame, on the sample bag's IMU stream
+  (``pip_bringup_scripts/data``; a synthetic standing take when it is missing): :func:`ingest.ingest` of one
+  REP 145 frame, :meth:`KinematicsStage.step`, :meth:`PhysicsStage.step` -- what the three nodes compute, without
+  DDS. A second row adds building the nodes' output messages (msg_conversions). Target median <= 1.5 ms.
+  With random weights the physics sees a meaningless reference (more QP iterations, fallbacks): use trained
+  weights for representative figures. The ROS end-to-end latency (IMU publish -> ``/pip/joint_states``
+  receive) is measured by ``pip-pipeline``.
+
+Pinning: the process is pinned to ONE core (``--cpu K``, default the last core it may run on; ``--no-pin`` keeps
+the affinity) and every library runs one thread (torch, OpenMP/BLAS). On a machine shared with other jobs the
+p99 figures include their interference: the report says the load average.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")  # before numpy/torch are imported
+
+import numpy as np  # noqa: E402
+
+PROG = "pip-bench"
+TARGETS_MS = {"kinematics": 1.0, "physics": 0.5, "pipeline": 1.5}
+SAMPLE_BAG = Path(__file__).resolve().parents[1] / "data" / "16_17"
+
+
+def _stats(ms: np.ndarray) -> dict[str, float]:
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(ms.mean()),
+            "max_ms": float(ms.max()), "frames": int(ms.size)}
+
+
+def pin_to_one_core(cpu: int | None) -> int | None:
+    """Pin this process to ``cpu`` (default: the last allowed core); returns the core, None if not possible."""
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+        core = allowed[-1] if cpu is None else int(cpu)
+        os.sched_setaffinity(0, {core})
+        return core
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def _weights_or_none(weights: str | None) -> str | None:
+    """The weights file to use (``--weights``, else the shipped one), None when there is none (random stack)."""
+    from pip_kinematics.ros.kinematics_node import resolve_weights_path
+
+    try:
+        path = resolve_weights_path(weights)
+    except FileNotFoundError:
+        return None
+    if not path.is_file():
+        if weights:
+            raise FileNotFoundError(f"weights file not found: {path}")
+        return None
+    return str(path)
+
+
+# ------------------------------------------------------------------------------------------------- parts
+
+
+def bench_kinematics_part(frames: int, weights: str | None) -> dict[str, Any]:
+    from pip_kinematics.core.estimator import bench_kinematics
+
+    path = _weights_or_none(weights)
+    r = bench_kinematics(path, frames=frames, warmup=min(200, max(20, frames // 10)), threads=1)
+    r["weights"] = path or "random full-size stack"
+    return r
+
+
+def bench_physics_part(frames: int) -> dict[str, Any]:
+    from pip_physics.core.benchmark import bench_physics, format_bench
+
+    r = bench_physics(n_frames=frames)
+    d = r["runs"][r["default_solver"]]
+    return {"median_ms": d["step_median_ms"], "p99_ms": d["step_p99_ms"], "qp_median_ms": d["solve_median_ms"],
+            "qp_p99_ms": d["solve_p99_ms"], "frames": frames, "solver": r["default_solver"],
+            "table": format_bench(r), "raw": r}
+
+
+def _pipeline_input(frames: int):
+    """(stamps ns, R_IS (N, 6, 3, 3), f_S (N, 6, 3), calibration, initial pose, source) for the pipeline bench."""
+    from pip_bringup_scripts import bag_io
+    from pip_kinematics.core.ingest import Calibration, encode_rep145
+
+    if SAMPLE_BAG.is_dir():
+        stamps, r_is, f_s = bag_io.read_imu_arrays(SAMPLE_BAG)
+        cal = bag_io.read_calibration(SAMPLE_BAG)
+        gt = bag_io.read_pose_topic(SAMPLE_BAG)
+        source = f"sample bag {SAMPLE_BAG.name} ({len(stamps)} frames, cycled)"
+        init = gt.local_rot[0]
+    else:
+        from pip_kinematics.core.datasets.motion import MotionSequence
+        from pip_kinematics.core.skeleton import Skeleton, tpose
+        from pip_kinematics.core.synthesis import synthesize_imu
+
+        sk = Skeleton()
+        n = 600
+        trans = np.column_stack([0.01 * np.sin(np.arange(n) / 60.0), np.zeros(n), np.full(n, sk.pelvis_height)])
+        seq = MotionSequence("stand", tpose((n,)), trans, sk, 60.0, "synthetic", "stand")
+        imu = synthesize_imu(seq)
+        cal = Calibration()
+        r_is, f_s = encode_rep145(imu.orientation, imu.free_acceleration, cal)
+        stamps = bag_io.grid_stamps(n)
+        source = "synthetic standing take (sample bag missing)"
+        init = None
+    reps = int(np.ceil(frames / len(stamps)))
+    period = int(stamps[-1] - stamps[0]) + int(round(1e9 / 60))
+    stamps = np.concatenate([stamps + k * period for k in range(reps)])[:frames]
+    r_is = np.concatenate([r_is] * reps)[:frames]
+    f_s = np.concatenate([f_s] * reps)[:frames]
+    return stamps, r_is, f_s, cal, init, source
+
+
+def bench_pipeline_part(frames: int, weights: str | None) -> dict[str, Any]:
+    import torch
+
+    from pip_kinematics.core.ingest import ingest
+    from pip_kinematics.ros.kinematics_node import KinematicsStage, kinematics_messages, load_estimator
+    from pip_physics.core.optimizer import PhysicsOptimizer
+    from pip_physics.ros.physics_node import PhysicsStage, physics_messages
+
+    torch.set_num_threads(1)
+    path = _weights_or_none(weights)
+    if path is None:
+        from pip_kinematics.core.estimator import KinematicsEstimator
+        from pip_kinematics.core.networks import KinematicsStack, StackConfig
+
+        torch.manual_seed(0)
+        est = KinematicsEstimator(KinematicsStack(StackConfig()), threads=1)
+    else:
+        est = load_estimator(path, threads=1)
+    stamps, r_is, f_s, cal, init, source = _pipeline_input(frames)
+    kin = KinematicsStage(est)
+    phys = PhysicsStage(PhysicsOptimizer())
+    warm = min(60, frames)
+    rows = {"compute": np.empty(frames), "with_messages": np.empty(frames)}
+    kin.reset(init)
+    for k in range(warm):  # warm-up (TorchScript specialisation, solver caches), then restart the stream
+        r_mb, a_m = ingest(r_is[k], f_s[k], cal)
+        res = kin.step(r_mb, a_m, int(stamps[k]))
+        phys.step(res.output.local_rot, res.output.joint_velocity, res.output.contact_probability, int(stamps[k]))
+    kin.reset(init)
+    phys.restart()
+    statuses = []
+    for k in range(frames):
+        st = int(stamps[k])
+        t0 = time.perf_counter()
+        r_mb, a_m = ingest(r_is[k], f_s[k], cal)
+        res = kin.step(r_mb, a_m, st)
+        out = phys.step(res.output.local_rot, res.output.joint_velocity, res.output.contact_probability, st)
+        t1 = time.perf_counter()
+        kinematics_messages(st, "odom", res.output, res.root_translation, res.joint_positions)
+        physics_messages(st, out, phys.not_ok)
+        t2 = time.perf_counter()
+        rows["compute"][k] = (t1 - t0) * 1e3
+        rows["with_messages"][k] = (t2 - t0) * 1e3
+        statuses.append(int(out.status))
+    result = _stats(rows["compute"])
+    msg = _stats(rows["with_messages"])
+    result.update({"with_messages_median_ms": msg["median_ms"], "with_messages_p99_ms": msg["p99_ms"],
+                   "input": source, "weights": path or "random full-size stack",
+                   "physics_not_ok_frames": int(np.count_nonzero(statuses))})
+    return result
+
+
+# ----------------------------------------------------------------------------------------------- report
+
+
+def format_table(results: dict[str, dict]) -> str:
+    lines = [f"{'part':<22} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'mean ms':>8} {'max ms':>8} "
+             f"{'target':>8}  notes"]
+
+    def row(name, r, median, p99, target, notes=""):
+        mean = r.get("mean_ms", float("nan")) if median == r.get("median_ms") else float("nan")
+        mx = r.get("max_ms", float("nan")) if median == r.get("median_ms") else float("nan")
+        flag = "" if target is None else ("ok" if median <= target else "OVER")
+        tgt = "" if target is None else f"<= {target:g}"
+        lines.append(f"{name:<22} {r.get('frames', 0):>7} {median:>10.3f} {p99:>8.3f} {mean:>8.3f} {mx:>8.3f} "
+                     f"{tgt:>8}  {flag} {notes}".rstrip())
+
+    if "kinematics" in results:
+        r = results["kinematics"]
+        row("kinematics", r, r["median_ms"], r["p99_ms"], TARGETS_MS["kinematics"],
+            f"backend {r.get('backend')}, {r.get('weights')}")
+    if "physics" in results:
+        r = results["physics"]
+        row("physics", r, r["median_ms"], r["p99_ms"], TARGETS_MS["physics"],
+            f"solver {r['solver']}, QP alone {r['qp_median_ms']:.3f} / {r['qp_p99_ms']:.3f} ms")
+    if "pipeline" in results:
+        r = results["pipeline"]
+        row("pipeline", r, r["median_ms"], r["p99_ms"], TARGETS_MS["pipeline"],
+            f"{r['input']}; physics not OK on {r['physics_not_ok_frames']} frames")
+        row("pipeline + messages", r, r["with_messages_median_ms"], r["with_messages_p99_ms"], None,
+            "as above plus building the nodes' output messages")
+    return "\n".join(lines)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog=PROG, description="Per-frame latency of the PIP cores (1 thread, 1 core).")
+    ap.add_argument("part", nargs="?", default="all", choices=("kinematics", "physics", "pipeline", "all"))
+    ap.add_argument("--frames", type=int, default=1000, help="timed frames per part (default 1000)")
+    ap.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
+    ap.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the last allowed one)")
+    ap.add_argument("--no-pin", action="store_true", help="do not pin the process to one core")
+    ap.add_argument("--json", type=Path, default=None, help="write all figures to this JSON file")
+    args = ap.parse_args(argv)
+    if args.frames < 10:
+        ap.error("--frames must be >= 10")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    core = None if args.no_pin else pin_to_one_core(args.cpu)
+    import torch
+
+    torch.set_num_threads(1)
+    parts = ("kinematics", "physics", "pipeline") if args.part == "all" else (args.part,)
+    try:
+        load = os.getloadavg()
+    except OSError:  # pragma: no cover
+        load = (float("nan"),) * 3
+    print(f"{PROG}: {', '.join(parts)}; {args.frames} frames each; 1 thread, "
+          f"{'pinned to CPU ' + str(core) if core is not None else 'not pinned'}; torch {torch.__version__}; "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load average "
+          f"{load[0]:.2f}", flush=True)
+    results: dict[str, dict] = {}
+    try:
+        for part in parts:
+            t0 = time.perf_counter()
+            print(f"[{PROG}] {part} ...", flush=True)
+            if part == "kinematics":
+                results[part] = bench_kinematics_part(args.frames, args.weights)
+            elif part == "physics":
+                results[part] = bench_physics_part(args.frames)
+            else:
+                results[part] = bench_pipeline_part(args.frames, args.weights)
+            print(f"[{PROG}] {part} done in {time.perf_counter() - t0:.1f} s", flush=True)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    print()
+    print(format_table(results))
+    if "physics" in results:
+        print()
+        print(results["physics"]["table"])
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        clean = {k: {kk: vv for kk, vv in v.items() if kk != "table"} for k, v in results.items()}
+        args.json.write_text(json.dumps({"cpu": core, "load_average": load, "results": clean}, indent=2,
+                                        default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,401 @@
+"""The ONE mapping between numpy arrays and rclpy messages (every node, ``pip-process`` and the tests use it).
+
+Conventions (ARCHITECTURE.md §3-4): stamps are ``int`` nanoseconds <-> ``builtin_interfaces/Time``; quaternions
+are ROS order (x, y, z, w) arrays ``(..., 4)``; vectors and points ``(..., 3)`` float64; world frame REP 103.
+Functions named ``*_from_arrays`` build a message, ``*_to_arrays`` return a small frozen dataclass of arrays.
+Rotation inputs may be given as quaternions ``(N, 4)`` or rotation matrices ``(N, 3, 3)`` (converted with
+:mod:`pip_kinematics.core.rotations`); outputs are always quaternions.
+
+float32 message fields (``contact_probability``, ``solve_time``) round to float32 on assignment: compare them
+with a float32 tolerance after a round trip.
+"""
+from __future__ import annotations
+
+import array
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Quaternion, Vector3, WrenchStamped
+from nav_msgs.msg import Odometry
+from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ContactPoint, ImuFrame
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Header
+
+from pip_kinematics.core import rotations as rot
+
+__all__ = [
+    "ns_to_time", "time_to_ns", "stamp_ns", "make_header",
+    "quaternions_to_array", "array_to_quaternions", "vectors_to_array", "array_to_vectors",
+    "array_to_points", "as_quaternions",
+    "ImuSample", "imu_to_arrays", "imu_from_arrays",
+    "ImuFrameArrays", "imu_frame_to_arrays", "imu_frame_from_arrays",
+    "BodyKinematicsArrays", "body_kinematics_to_arrays", "body_kinematics_from_arrays",
+    "BodyPoseArrays", "body_pose_to_arrays", "body_pose_from_arrays",
+    "ContactForcesArrays", "contact_forces_to_arrays", "contact_forces_from_arrays",
+    "JointStateArrays", "joint_state_to_arrays", "joint_state_from_arrays",
+    "OdometryArrays", "odometry_to_arrays", "odometry_from_arrays",
+    "wrench_to_arrays", "wrench_from_arrays",
+]
+
+_NS = 1_000_000_000
+
+
+# --- stamps and headers ----------------------------------------------------------------------------------
+
+def ns_to_time(ns: int) -> Time:
+    """int nanoseconds -> ``builtin_interfaces/Time`` (sec, nanosec; exact for any ns >= 0)."""
+    sec, nsec = divmod(int(ns), _NS)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def time_to_ns(t: Time) -> int:
+    """``builtin_interfaces/Time`` -> int nanoseconds (exact)."""
+    return int(t.sec) * _NS + int(t.nanosec)
+
+
+def stamp_ns(msg) -> int:
+    """``msg.header.stamp`` in int nanoseconds."""
+    return time_to_ns(msg.header.stamp)
+
+
+def make_header(stamp: int, frame_id: str = "") -> Header:
+    return Header(stamp=ns_to_time(stamp), frame_id=frame_id)
+
+
+# --- geometry lists ----------------------------------------------------------------------------------------
+
+def as_quaternions(r: np.ndarray) -> np.ndarray:
+    """(N, 4) xyzw quaternions from (N, 4) quaternions or (N, 3, 3) rotation matrices."""
+    r = np.asarray(r, dtype=np.float64)
+    if r.ndim >= 2 and r.shape[-2:] == (3, 3):
+        return rot.matrix_to_quat(r)
+    if r.shape[-1] != 4:
+        raise ValueError(f"expected quaternions (N, 4) or rotation matrices (N, 3, 3), got shape {r.shape}")
+    return r
+
+
+def quaternions_to_array(qs: Sequence[Quaternion]) -> np.ndarray:
+    """List of ``geometry_msgs/Quaternion`` -> (N, 4) xyzw."""
+    return np.array([(q.x, q.y, q.z, q.w) for q in qs], dtype=np.float64).reshape(-1, 4)
+
+
+def array_to_quaternions(q: np.ndarray) -> list[Quaternion]:
+    """(N, 4) xyzw (or (N, 3, 3) matrices) -> list of ``geometry_msgs/Quaternion``."""
+    return [Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]) for r in as_quaternions(q).reshape(-1, 4).tolist()]
+
+
+def vectors_to_array(vs) -> np.ndarray:
+    """List of ``Vector3`` or ``Point`` -> (N, 3)."""
+    return np.array([(v.x, v.y, v.z) for v in vs], dtype=np.float64).reshape(-1, 3)
+
+
+def array_to_vectors(v: np.ndarray) -> list[Vector3]:
+    return [Vector3(x=r[0], y=r[1], z=r[2]) for r in np.asarray(v, dtype=np.float64).reshape(-1, 3).tolist()]
+
+
+def array_to_points(v: np.ndarray) -> list[Point]:
+    return [Point(x=r[0], y=r[1], z=r[2]) for r in np.asarray(v, dtype=np.float64).reshape(-1, 3).tolist()]
+
+
+def _vec(v) -> np.ndarray:
+    return np.array((v.x, v.y, v.z), dtype=np.float64)
+
+
+def _point(p) -> Point:
+    p = np.asarray(p, dtype=np.float64).reshape(3)
+    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def _vector3(p) -> Vector3:
+    p = np.asarray(p, dtype=np.float64).reshape(3)
+    return Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def _f64(values) -> array.array:
+    return array.array("d", np.ascontiguousarray(values, dtype=np.float64).ravel().tobytes())
+
+
+def _f32(values) -> array.array:
+    return array.array("f", np.ascontiguousarray(values, dtype=np.float32).ravel().tobytes())
+
+
+# --- sensor_msgs/Imu ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class ImuSample:
+    """One ``sensor_msgs/Imu`` as arrays (REP 145): ``orientation`` (4,) xyzw R_IS, ``angular_velocity`` (3,)
+    rad/s and ``linear_acceleration`` (3,) m/s^2 (specific force) in the sensor frame; ``has_orientation`` is
+    False when ``orientation_covariance[0] == -1`` (REP 145: "no orientation estimate")."""
+
+    stamp_ns: int
+    frame_id: str
+    orientation: np.ndarray
+    angular_velocity: np.ndarray
+    linear_acceleration: np.ndarray
+    has_orientation: bool = True
+
+
+def imu_to_arrays(msg: Imu) -> ImuSample:
+    o = msg.orientation
+    return ImuSample(stamp_ns(msg), msg.header.frame_id, np.array((o.x, o.y, o.z, o.w), dtype=np.float64),
+                     _vec(msg.angular_velocity), _vec(msg.linear_acceleration),
+                     bool(msg.orientation_covariance[0] != -1.0))
+
+
+def imu_from_arrays(stamp: int, orientation, linear_acceleration, angular_velocity=None,
+                    frame_id: str = "imu_link", *, orientation_covariance=None,
+                    angular_velocity_covariance=None, linear_acceleration_covariance=None) -> Imu:
+    """``sensor_msgs/Imu``: orientation (4,) xyzw or (3, 3); accelerations m/s^2; rates rad/s (zeros if None);
+    covariances (9,) row-major (zeros = unknown, the sensor_msgs convention)."""
+    q = as_quaternions(np.asarray(orientation, dtype=np.float64)[None] if np.ndim(orientation) == 2
+                       else orientation).reshape(4)
+    msg = Imu(header=make_header(stamp, frame_id),
+              orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+              angular_velocity=_vector3(np.zeros(3) if angular_velocity is None else angular_velocity),
+              linear_acceleration=_vector3(linear_acceleration))
+    for name, value in (("orientation_covariance", orientation_covariance),
+                        ("angular_velocity_covariance", angular_velocity_covariance),
+                        ("linear_acceleration_covariance", linear_acceleration_covariance)):
+        if value is not None:
+            setattr(msg, name, np.asarray(value, dtype=np.float64).reshape(9))
+    return msg
+
+
+# --- pip_msgs/ImuFrame -------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class ImuFrameArrays:
+    """``pip_msgs/ImuFrame``: ``orientation`` (N, 4) xyzw bone orientations in the world (raw R_IS when not
+    calibrated), ``free_acceleration`` (N, 3) m/s^2 world (shape (0, 3) when absent)."""
+
+    stamp_ns: int
+    sensor_names: tuple[str, ...]
+    orientation: np.ndarray
+    free_acceleration: np.ndarray
+    calibrated: bool = False
+    resampled: bool = False
+    frame_id: str = "odom"
+
+
+def imu_frame_to_arrays(msg: ImuFrame) -> ImuFrameArrays:
+    return ImuFrameArrays(stamp_ns(msg), tuple(msg.sensor_names), quaternions_to_array(msg.orientation),
+                          vectors_to_array(msg.free_acceleration), bool(msg.calibrated), bool(msg.resampled),
+                          msg.header.frame_id)
+
+
+def imu_frame_from_arrays(stamp: int, sensor_names: Sequence[str], orientation, free_acceleration=None, *,
+                          calibrated: bool = False, resampled: bool = False, frame_id: str = "odom") -> ImuFrame:
+    """``pip_msgs/ImuFrame``; ``orientation`` (N, 4) or (N, 3, 3); ``free_acceleration`` (N, 3) or None."""
+    q = as_quaternions(orientation)
+    if len(q) != len(sensor_names):
+        raise ValueError(f"{len(sensor_names)} sensor names but {len(q)} orientations")
+    msg = ImuFrame(header=make_header(stamp, frame_id), sensor_names=list(sensor_names),
+                   orientation=array_to_quaternions(q), calibrated=bool(calibrated), resampled=bool(resampled))
+    if free_acceleration is not None:
+        a = np.asarray(free_acceleration, dtype=np.float64).reshape(-1, 3)
+        if len(a) != len(sensor_names):
+            raise ValueError(f"{len(sensor_names)} sensor names but {len(a)} accelerations")
+        msg.free_acceleration = array_to_vectors(a)
+    return msg
+
+
+# --- pip_msgs/BodyKinematics ------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class BodyKinematicsArrays:
+    """``pip_msgs/BodyKinematics``: ``local_rotation`` (24, 4) xyzw, ``joint_velocity`` (24, 3) m/s world,
+    ``joint_position`` (24, 3) m root-relative (world axes), ``contact_probability`` (2,) (left, right)."""
+
+    stamp_ns: int
+    joint_names: tuple[str, ...]
+    local_rotation: np.ndarray
+    joint_velocity: np.ndarray
+    joint_position: np.ndarray
+    contact_probability: np.ndarray
+    frame_id: str = "odom"
+
+
+def body_kinematics_to_arrays(msg: BodyKinematics) -> BodyKinematicsArrays:
+    return BodyKinematicsArrays(stamp_ns(msg), tuple(msg.joint_names), quaternions_to_array(msg.local_rotation),
+                                vectors_to_array(msg.joint_velocity), vectors_to_array(msg.joint_position),
+                                np.asarray(msg.contact_probability, dtype=np.float64), msg.header.frame_id)
+
+
+def body_kinematics_from_arrays(stamp: int, joint_names: Sequence[str], local_rotation, joint_velocity,
+                                joint_position, contact_probability, *, frame_id: str = "odom") -> BodyKinematics:
+    return BodyKinematics(header=make_header(stamp, frame_id), joint_names=list(joint_names),
+                          local_rotation=array_to_quaternions(local_rotation),
+                          joint_velocity=array_to_vectors(joint_velocity),
+                          joint_position=array_to_points(joint_position),
+                          contact_probability=_f32(contact_probability))
+
+
+# --- pip_msgs/BodyPose --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class BodyPoseArrays:
+    """``pip_msgs/BodyPose``: ``local_rotation`` (24, 4) xyzw, ``root_translation`` (3,) m, ``joint_position``
+    (24, 3) m global (world)."""
+
+    stamp_ns: int
+    joint_names: tuple[str, ...]
+    local_rotation: np.ndarray
+    root_translation: np.ndarray
+    joint_position: np.ndarray
+    frame_id: str = "odom"
+
+
+def body_pose_to_arrays(msg: BodyPose) -> BodyPoseArrays:
+    return BodyPoseArrays(stamp_ns(msg), tuple(msg.joint_names), quaternions_to_array(msg.local_rotation),
+                          _vec(msg.root_translation), vectors_to_array(msg.joint_position), msg.header.frame_id)
+
+
+def body_pose_from_arrays(stamp: int, joint_names: Sequence[str], local_rotation, root_translation,
+                          joint_position, *, frame_id: str = "odom") -> BodyPose:
+    return BodyPose(header=make_header(stamp, frame_id), joint_names=list(joint_names),
+                    local_rotation=array_to_quaternions(local_rotation), root_translation=_point(root_translation),
+                    joint_position=array_to_points(joint_position))
+
+
+# --- pip_msgs/ContactForces ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class ContactForcesArrays:
+    """``pip_msgs/ContactForces``: per contact ``names`` (K,), ``positions`` (K, 3) m, ``forces`` (K, 3) N (on the
+    body, world), ``in_contact`` (K,) bool; ``total_force`` (3,) N; ``center_of_pressure`` and
+    ``zero_moment_point`` (3,) m (NaN when undefined); ``solver_status`` (ContactForces.SOLVER_*),
+    ``solve_time`` s, ``fallback_count``."""
+
+    stamp_ns: int
+    names: tuple[str, ...]
+    positions: np.ndarray
+    forces: np.ndarray
+    in_contact: np.ndarray
+    total_force: np.ndarray
+    center_of_pressure: np.ndarray
+    zero_moment_point: np.ndarray
+    solver_status: int = ContactForces.SOLVER_OK
+    solve_time: float = 0.0
+    fallback_count: int = 0
+    frame_id: str = "odom"
+
+
+def contact_forces_to_arrays(msg: ContactForces) -> ContactForcesArrays:
+    c = msg.contacts
+    return ContactForcesArrays(
+        stamp_ns(msg), tuple(p.name for p in c), vectors_to_array([p.position for p in c]),
+        vectors_to_array([p.force for p in c]), np.array([p.in_contact for p in c], dtype=bool),
+        _vec(msg.total_force), _vec(msg.center_of_pressure), _vec(msg.zero_moment_point), int(msg.solver_status),
+        float(msg.solve_time), int(msg.fallback_count), msg.header.frame_id)
+
+
+def contact_forces_from_arrays(stamp: int, names: Sequence[str], positions, forces, in_contact, *,
+                               total_force=None, center_of_pressure=None, zero_moment_point=None,
+                               solver_status: int = ContactForces.SOLVER_OK, solve_time: float = 0.0,
+                               fallback_count: int = 0, frame_id: str = "odom") -> ContactForces:
+    """``total_force`` defaults to the sum of ``forces``; CoP and ZMP default to NaN (undefined)."""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    frc = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
+    flags = np.asarray(in_contact, dtype=bool).reshape(-1)
+    if not len(names) == len(pos) == len(frc) == len(flags):
+        raise ValueError(f"contact arrays differ in length: {len(names)} names, {len(pos)} positions, "
+                         f"{len(frc)} forces, {len(flags)} flags")
+    nan3 = np.full(3, np.nan)
+    contacts = [ContactPoint(name=str(n), position=_point(p), force=_vector3(f), in_contact=bool(c))
+                for n, p, f, c in zip(names, pos, frc, flags)]
+    return ContactForces(
+        header=make_header(stamp, frame_id), contacts=contacts,
+        total_force=_vector3(frc.sum(axis=0) if total_force is None else total_force),
+        center_of_pressure=_point(nan3 if center_of_pressure is None else center_of_pressure),
+        zero_moment_point=_point(nan3 if zero_moment_point is None else zero_moment_point),
+        solver_status=int(solver_status), solve_time=float(solve_time), fallback_count=int(fallback_count))
+
+
+# --- sensor_msgs/JointState ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class JointStateArrays:
+    """``sensor_msgs/JointState``: ``position`` rad, ``velocity`` rad/s, ``effort`` N*m, each (J,) or (0,)."""
+
+    stamp_ns: int
+    names: tuple[str, ...]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+    frame_id: str = ""
+
+
+def joint_state_to_arrays(msg: JointState) -> JointStateArrays:
+    return JointStateArrays(stamp_ns(msg), tuple(msg.name), np.array(msg.position, dtype=np.float64),
+                            np.array(msg.velocity, dtype=np.float64), np.array(msg.effort, dtype=np.float64),
+                            msg.header.frame_id)
+
+
+def joint_state_from_arrays(stamp: int, names: Sequence[str], position, velocity=None, effort=None, *,
+                            frame_id: str = "") -> JointState:
+    """Arrays must have one entry per name (or be None / empty = not reported, the sensor_msgs convention)."""
+    msg = JointState(header=make_header(stamp, frame_id), name=list(names))
+    for field_name, values in (("position", position), ("velocity", velocity), ("effort", effort)):
+        if values is None:
+            continue
+        v = np.asarray(values, dtype=np.float64).ravel()
+        if v.size and v.size != len(names):
+            raise ValueError(f"JointState.{field_name}: {v.size} values for {len(names)} names")
+        setattr(msg, field_name, _f64(v))
+    return msg
+
+
+# --- nav_msgs/Odometry and geometry_msgs/WrenchStamped -------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class OdometryArrays:
+    """``nav_msgs/Odometry``: pose of ``child_frame_id`` in ``frame_id`` (position (3,) m, orientation (4,) xyzw);
+    twist in ``child_frame_id`` (linear (3,) m/s, angular (3,) rad/s)."""
+
+    stamp_ns: int
+    frame_id: str
+    child_frame_id: str
+    position: np.ndarray
+    orientation: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+
+
+def odometry_to_arrays(msg: Odometry) -> OdometryArrays:
+    o = msg.pose.pose.orientation
+    return OdometryArrays(stamp_ns(msg), msg.header.frame_id, msg.child_frame_id, _vec(msg.pose.pose.position),
+                          np.array((o.x, o.y, o.z, o.w)), _vec(msg.twist.twist.linear),
+                          _vec(msg.twist.twist.angular))
+
+
+def odometry_from_arrays(stamp: int, position, orientation, linear_velocity=None, angular_velocity=None, *,
+                         frame_id: str = "odom", child_frame_id: str = "pelvis", pose_covariance=None,
+                         twist_covariance=None) -> Odometry:
+    """Covariances (36,) row-major; zeros (unknown) by default."""
+    q = as_quaternions(np.asarray(orientation, dtype=np.float64)[None] if np.ndim(orientation) == 2
+                       else orientation).reshape(4)
+    msg = Odometry(header=make_header(stamp, frame_id), child_frame_id=child_frame_id)
+    msg.pose.pose.position = _point(position)
+    msg.pose.pose.orientation = Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+    msg.twist.twist.linear = _vector3(np.zeros(3) if linear_velocity is None else linear_velocity)
+    msg.twist.twist.angular = _vector3(np.zeros(3) if angular_velocity is None else angular_velocity)
+    if pose_covariance is not None:
+        msg.pose.covariance = np.asarray(pose_covariance, dtype=np.float64).reshape(36)
+    if twist_covariance is not None:
+        msg.twist.covariance = np.asarray(twist_covariance, dtype=np.float64).reshape(36)
+    return msg
+
+
+def wrench_to_arrays(msg: WrenchStamped) -> tuple[int, str, np.ndarray, np.ndarray]:
+    """(stamp ns, frame_id, force (3,) N, torque (3,) N*m)."""
+    return stamp_ns(msg), msg.header.frame_id, _vec(msg.wrench.force), _vec(msg.wrench.torque)
+
+
+def wrench_from_arrays(stamp: int, force, torque=None, *, frame_id: str) -> WrenchStamped:
+    """``geometry_msgs/WrenchStamped`` expressed in ``frame_id`` (e.g. ``l_sole``)."""
+    msg = WrenchStamped(header=make_header(stamp, frame_id))
+    msg.wrench.force = _vector3(force)
+    msg.wrench.torque = _vector3(np.zeros(3) if torque is None else torque)
+    return msg

@@ -1,0 +1,224 @@
+"""URDF export of the humanoid and JointState conversion (RViz / robot_state_publisher; REP 120 sole frames).
+
+Every SMPL joint but the root becomes three revolute joints ``<joint>_a``, ``<joint>_b``, ``<joint>_c`` (in that
+chain order) about the axes of :data:`JOINT_AXIS_ORDER`, so that the joint's local rotation is the INTRINSIC
+product R = R_a(theta_a) R_b(theta_b) R_c(theta_c) (axes of the joint frame, REP 103: x forward, y left, z up in
+the T-pose). Euler coordinates lock when the MIDDLE angle reaches +-90 deg, so the middle axis of every joint is one
+that rarely gets there, and never the joint's main flexion axis:
+
+===========================================  ======  ===========================================================
+joints                                       order   reason
+===========================================  ======  ===========================================================
+hips, knees, ankles, toe bases, spine1-3,    y x z   flexion (y) first; the small ab/adduction or lateral bend
+neck, head                                           (x) in the middle; twist (z) last
+collars, shoulders                           x y z   arms lie along y: abduction (x, arms down = 80 deg) and
+                                                     flexion (z, arm forward = 90 deg) stay OUT of the middle;
+                                                     the axial twist (y) is the middle
+elbows                                       z x y   flexion (z) first, carrying angle (x) middle, twist (y)
+wrists, hand ends                            x z y   flexion (x) first, radial/ulnar deviation (z) middle
+===========================================  ======  ===========================================================
+
+(The original PIP uses intrinsic XYZ in SMPL axes, i.e. "y z x" in ROS axes, for every joint and for the root:
+its middle axis is vertical, so its root locks at a heading of +-90 deg. ``pip_faithful=True`` writes that
+layout, with the root as 3 prismatic + 3 revolute joints, ONLY for comparison. The physics itself runs on the
+singularity-free model; a PIP-faithful *physics* mode (Euler-angle DoFs in the QP) is not implemented.)
+
+The root link is ``pelvis`` (the odometry child frame, REP 105/120); ``l_sole``/``r_sole`` hang from the ankle
+links at the centre of the four sole contact points (z at the sole). Each body link carries the humanoid's body
+inertia; the intermediate ``<joint>_a_link`` / ``<joint>_b_link`` are massless (no inertial element).
+
+JointState: 69 names in URDF order = ``DEPTH_FIRST_ORDER`` without the root, each as (a, b, c). Positions are the
+Euler angles (rad), velocities the Euler rates from the joint's angular velocity (child frame, relative to the
+parent: Pinocchio's spherical-joint velocity), efforts the generalised torques E^T tau (N*m) with E the map from
+Euler rates to angular velocity. Near a lock (|middle| -> 90 deg) rates and efforts are computed with a damped
+inverse and stay finite.
+"""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+
+from pip_kinematics.core import rotations
+from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS
+
+from .humanoid import FOOT_ANKLES, SOLE_FRAMES, Humanoid
+
+__all__ = ["JOINT_AXIS_ORDER", "PIP_AXIS_ORDER", "URDF_JOINT_NAMES", "urdf_joint_names", "humanoid_urdf",
+           "JointStateArrays", "to_joint_state", "from_joint_state_positions"]
+
+#: Per SMPL joint (1..23) the chain order of its three revolute axes (joint-frame axes). ONE table.
+JOINT_AXIS_ORDER: dict[int, str] = {
+    **{j: "yxz" for j in (1, 2, 4, 5, 7, 8, 10, 11, 3, 6, 9, 12, 15)},
+    **{j: "xyz" for j in (13, 14, 16, 17)},
+    **{j: "zxy" for j in (18, 19)},
+    **{j: "xzy" for j in (20, 21, 22, 23)},
+}
+#: The original's order for every joint: intrinsic XYZ in SMPL axes = intrinsic YZX in ROS axes.
+PIP_AXIS_ORDER = "yzx"
+_AXIS = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+_URDF_ORDER = tuple(j for j in DEPTH_FIRST_ORDER if j != 0)
+
+
+def urdf_joint_names() -> tuple[str, ...]:
+    """The 69 revolute joint names in URDF (= JointState) order."""
+    return tuple(f"{JOINT_NAMES[j]}_{s}" for j in _URDF_ORDER for s in "abc")
+
+
+URDF_JOINT_NAMES: tuple[str, ...] = urdf_joint_names()
+
+
+def _axis_orders(pip_faithful: bool) -> dict[int, str]:
+    return {j: PIP_AXIS_ORDER for j in range(1, NUM_JOINTS)} if pip_faithful else dict(JOINT_AXIS_ORDER)
+
+
+def _fmt(v) -> str:
+    return " ".join(f"{float(x):.9g}" for x in np.ravel(v))
+
+
+def _inertial(parent: ET.Element, inertia) -> None:
+    m = float(inertia.mass)
+    el = ET.SubElement(parent, "inertial")
+    ET.SubElement(el, "origin", xyz=_fmt(inertia.lever), rpy="0 0 0")
+    ET.SubElement(el, "mass", value=f"{max(m, 1e-6):.9g}")
+    I = np.asarray(inertia.inertia)
+    ET.SubElement(el, "inertia", ixx=f"{I[0, 0]:.9g}", ixy=f"{I[0, 1]:.9g}", ixz=f"{I[0, 2]:.9g}",
+                  iyy=f"{I[1, 1]:.9g}", iyz=f"{I[1, 2]:.9g}", izz=f"{I[2, 2]:.9g}")
+
+
+def humanoid_urdf(humanoid: Humanoid | None = None, pip_faithful: bool = False, name: str = "pip_humanoid",
+                  joint_limit: float = 2 * np.pi) -> str:
+    """URDF (XML string) of ``humanoid`` (default: a default-config Humanoid)."""
+    h = humanoid or Humanoid()
+    orders = _axis_orders(pip_faithful)
+    robot = ET.Element("robot", name=name)
+    root_link = "pelvis"
+    if pip_faithful:
+        # Euler root as in PIP: translation x, y, z then intrinsic y, z, x (SMPL XYZ) rotations, from "world"
+        ET.SubElement(robot, "link", name="world")
+        prev = "world"
+        for k, (kind, ax) in enumerate((("prismatic", "x"), ("prismatic", "y"), ("prismatic", "z"),
+                                        ("revolute", "y"), ("revolute", "z"), ("revolute", "x"))):
+            child = f"root_{k}_link"
+            ET.SubElement(robot, "link", name=child)
+            j = ET.SubElement(robot, "joint", name=f"root_{k}", type=kind)
+            ET.SubElement(j, "parent", link=prev)
+            ET.SubElement(j, "child", link=child)
+            ET.SubElement(j, "origin", xyz="0 0 0", rpy="0 0 0")
+            ET.SubElement(j, "axis", xyz=_fmt(_AXIS[ax]))
+            lim = 100.0 if kind == "prismatic" else joint_limit
+            ET.SubElement(j, "limit", lower=f"{-lim:.9g}", upper=f"{lim:.9g}", effort="1000", velocity="100")
+            prev = child
+        fj = ET.SubElement(robot, "joint", name="root_fixed", type="fixed")
+        ET.SubElement(fj, "parent", link=prev)
+        ET.SubElement(fj, "child", link=root_link)
+        ET.SubElement(fj, "origin", xyz="0 0 0", rpy="0 0 0")
+    pel = ET.SubElement(robot, "link", name=root_link)
+    _inertial(pel, h.body_inertia[0])
+    offsets = h.skeleton.offsets
+    for j in _URDF_ORDER:
+        name_j = JOINT_NAMES[j]
+        prev = JOINT_NAMES[PARENTS[j]]
+        for k, s in enumerate("abc"):
+            child = name_j if s == "c" else f"{name_j}_{s}_link"
+            link = ET.SubElement(robot, "link", name=child)
+            if s == "c":
+                _inertial(link, h.body_inertia[j])
+            jt = ET.SubElement(robot, "joint", name=f"{name_j}_{s}", type="revolute")
+            ET.SubElement(jt, "parent", link=prev)
+            ET.SubElement(jt, "child", link=child)
+            ET.SubElement(jt, "origin", xyz=_fmt(offsets[j] if k == 0 else np.zeros(3)), rpy="0 0 0")
+            ET.SubElement(jt, "axis", xyz=_fmt(_AXIS[orders[j][k]]))
+            ET.SubElement(jt, "limit", lower=f"{-joint_limit:.9g}", upper=f"{joint_limit:.9g}", effort="1000",
+                          velocity="100")
+            prev = child
+    for sole, a in zip(SOLE_FRAMES, FOOT_ANKLES):
+        ET.SubElement(robot, "link", name=sole)
+        jt = ET.SubElement(robot, "joint", name=f"{sole}_fixed", type="fixed")
+        ET.SubElement(jt, "parent", link=JOINT_NAMES[a])
+        ET.SubElement(jt, "child", link=sole)
+        ET.SubElement(jt, "origin", xyz=_fmt(h.foot_points[a].mean(axis=0)), rpy="0 0 0")
+    ET.indent(robot)
+    return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
+
+
+# --- JointState conversion ------------------------------------------------------------------------------
+
+@dataclass
+class JointStateArrays:
+    """JointState content: ``name`` (69), ``position`` (rad), ``velocity`` (rad/s), ``effort`` (N*m)."""
+
+    name: tuple[str, ...]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+def _elementary(axis: str, angle: np.ndarray) -> np.ndarray:
+    return {"x": rotations.rot_x, "y": rotations.rot_y, "z": rotations.rot_z}[axis](angle)
+
+
+def _rate_matrix(order: str, angles: np.ndarray) -> np.ndarray:
+    """E (k, 3, 3): angular velocity in the child frame = E @ Euler rates, for intrinsic ``order``."""
+    e = {a: np.array(_AXIS[a]) for a in "xyz"}
+    Rb = _elementary(order[1], angles[:, 1])
+    Rc = _elementary(order[2], angles[:, 2])
+    RcT = np.swapaxes(Rc, -1, -2)
+    col0 = np.einsum("kij,kjl,l->ki", RcT, np.swapaxes(Rb, -1, -2), e[order[0]])
+    col1 = np.einsum("kij,j->ki", RcT, e[order[1]])
+    col2 = np.broadcast_to(e[order[2]], col0.shape)
+    return np.stack([col0, col1, col2], axis=-1)
+
+
+def _damped_solve(E: np.ndarray, b: np.ndarray, damping: float = 1e-6, min_det: float = 1e-3) -> np.ndarray:
+    """Solve E x = b per joint; exactly where |det E| = |cos(middle angle)| >= min_det, with Tikhonov damping
+    (finite) closer to the gimbal lock."""
+    x = np.empty_like(b)
+    good = np.abs(np.linalg.det(E)) >= min_det
+    if good.any():
+        x[good] = np.linalg.solve(E[good], b[good][..., None])[..., 0]
+    if (~good).any():
+        Eb = E[~good]
+        Et = np.swapaxes(Eb, -1, -2)
+        x[~good] = np.linalg.solve(Et @ Eb + damping * np.eye(3), np.einsum("kij,kj->ki", Et, b[~good])[..., None])[..., 0]
+    return x
+
+
+def to_joint_state(local_rot: np.ndarray, angular_velocity: np.ndarray | None = None,
+                   joint_torque: np.ndarray | None = None, pip_faithful: bool = False) -> JointStateArrays:
+    """(24 local rotations, optional (24, 3) angular velocities (child frame, rad/s), optional (24, 3) joint
+    torques (joint frame, N*m)) -> 69 revolute positions / velocities / efforts in URDF order (root row unused)."""
+    local_rot = np.asarray(local_rot, dtype=float)
+    orders = _axis_orders(pip_faithful)
+    pos = np.zeros((len(_URDF_ORDER), 3))
+    vel = np.zeros_like(pos)
+    eff = np.zeros_like(pos)
+    groups: dict[str, list[int]] = {}
+    for k, j in enumerate(_URDF_ORDER):
+        groups.setdefault(orders[j], []).append(k)
+    joints = np.array(_URDF_ORDER)
+    for order, ks in groups.items():
+        ks = np.array(ks)
+        js = joints[ks]
+        ang = rotations.matrix_to_euler(local_rot[js], order.upper())
+        pos[ks] = ang
+        if angular_velocity is not None or joint_torque is not None:
+            E = _rate_matrix(order, ang)
+            if angular_velocity is not None:
+                vel[ks] = _damped_solve(E, np.asarray(angular_velocity, float)[js])
+            if joint_torque is not None:
+                eff[ks] = np.einsum("kji,kj->ki", E, np.asarray(joint_torque, float)[js])
+    return JointStateArrays(URDF_JOINT_NAMES, pos.ravel(), vel.ravel(), eff.ravel())
+
+
+def from_joint_state_positions(position: np.ndarray, root_rotation: np.ndarray | None = None,
+                               pip_faithful: bool = False) -> np.ndarray:
+    """69 URDF positions -> local rotations (24, 3, 3) (root: ``root_rotation`` or identity)."""
+    orders = _axis_orders(pip_faithful)
+    ang = np.asarray(position, dtype=float).reshape(len(_URDF_ORDER), 3)
+    out = np.empty((NUM_JOINTS, 3, 3))
+    out[0] = np.eye(3) if root_rotation is None else root_rotation
+    for k, j in enumerate(_URDF_ORDER):
+        out[j] = rotations.euler_to_matrix(ang[k], orders[j].upper())
+    return out

@@ -1,0 +1,111 @@
+"""The physics node as a real process: readiness, every output topic with the input stamps and the documented
+frames, a NaN frame answered with a non-OK status (no crash), SIGINT exit 0, invalid parameters exit 2."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
+
+from geometry_msgs.msg import Point, Quaternion, Vector3, WrenchStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from pip_bringup_scripts.processes import stop_process  # noqa: E402
+from pip_bringup_scripts.ros_wait import ReadyWatcher, spin_until, wait_for_matches  # noqa: E402
+from pip_kinematics.core import rotations as rot  # noqa: E402
+from pip_kinematics.core.skeleton import JOINT_NAMES  # noqa: E402
+from pip_kinematics.ros.node_common import STREAM_QOS  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+READY_TIMEOUT = 60.0
+FLOW_TIMEOUT = 20.0
+TOPICS = {"joint_states": JointState, "odom": Odometry, "grf/left": WrenchStamped, "grf/right": WrenchStamped,
+          "contact_forces": ContactForces, "body_pose": BodyPose}
+
+
+def _ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def _standing_kinematics(k: int, nan: bool = False) -> BodyKinematics:
+    """Quiet standing, arms down, both feet in contact; stamped on a 60 Hz grid from 200 s."""
+    local = np.tile(np.eye(3), (24, 1, 1))
+    local[16] = rot.rot_x(-np.deg2rad(80.0))
+    local[17] = rot.rot_x(np.deg2rad(80.0))
+    q = rot.matrix_to_quat(local)
+    if nan:
+        q[5] = np.nan
+    msg = BodyKinematics(joint_names=list(JOINT_NAMES), contact_probability=[0.95, 0.95])
+    msg.header.frame_id = "odom"
+    msg.header.stamp.sec = 200 + k // 60
+    msg.header.stamp.nanosec = int(round((k % 60) * 1e9 / 60))
+    msg.local_rotation = [Quaternion(x=float(a), y=float(b), z=float(c), w=float(d)) for a, b, c, d in q]
+    msg.joint_velocity = [Vector3()] * 24
+    msg.joint_position = [Point()] * 24
+    return msg
+
+
+def _wait_exit(proc, timeout: float) -> int | None:
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return proc.poll()
+
+
+def test_outputs_stamps_frames_nan_and_sigint(start_ros_node, ros_node):
+    node, executor = ros_node
+    proc = start_ros_node("pip_physics", "physics", ros_args=["-p", "warmup_frames:=3"])
+    got: dict[str, list] = {t: [] for t in TOPICS}
+    subs = [node.create_subscription(t, f"/pip/{name}", got[name].append, STREAM_QOS) for name, t in TOPICS.items()]
+    pub = node.create_publisher(BodyKinematics, "/pip/body_kinematics", STREAM_QOS)
+    ready = ReadyWatcher(node, ["physics"])
+    assert spin_until(executor, lambda: ready.all_ready or proc.poll() is not None, READY_TIMEOUT), proc.read_log()
+    assert ready.state["physics"] is True, proc.read_log()
+    assert wait_for_matches(executor, [pub] + subs, FLOW_TIMEOUT), proc.read_log()
+
+    n, nan_frame = 12, 8
+    sent = []
+    for k in range(n):
+        msg = _standing_kinematics(k, nan=(k == nan_frame))
+        sent.append(_ns(msg.header))
+        pub.publish(msg)
+        spin_until(executor, lambda: False, 1.0 / 60.0)
+    done = lambda: all(len(v) >= n for v in got.values())  # noqa: E731
+    assert spin_until(executor, done, FLOW_TIMEOUT), f"{ {k: len(v) for k, v in got.items()} }\n{proc.read_log()}"
+
+    for name, msgs in got.items():
+        assert [_ns(m.header) for m in msgs] == sent, name
+    js = got["joint_states"][-1]
+    assert len(js.name) == len(set(js.name)) == len(js.position) == len(js.velocity) == len(js.effort) == 69
+    assert all(math.isfinite(v) for v in js.position)
+    odom = got["odom"][-1]
+    assert (odom.header.frame_id, odom.child_frame_id) == ("odom", "pelvis")
+    assert [m.header.frame_id for m in (got["grf/left"][-1], got["grf/right"][-1])] == ["l_sole", "r_sole"]
+    cf = got["contact_forces"]
+    assert cf[nan_frame].solver_status != ContactForces.SOLVER_OK          # invalid input: said, not hidden
+    assert cf[-1].fallback_count >= 1 and cf[nan_frame - 1].solver_status == ContactForces.SOLVER_OK
+    feet = [c for c in cf[-1].contacts if any(w in c.name for w in ("heel", "toe", "sole"))]
+    assert len(feet) == 8 and all(c.name.startswith(("left_", "right_")) for c in feet)
+    weight = 70.0 * 9.81
+    assert abs(cf[nan_frame - 1].total_force.z - weight) < 0.2 * weight   # standing: the floor carries the body
+    grf_z = got["grf/left"][nan_frame - 1].wrench.force.z + got["grf/right"][nan_frame - 1].wrench.force.z
+    assert grf_z > 0.5 * weight
+    pose = got["body_pose"][-1]
+    assert len(pose.joint_position) == 24 and all(math.isfinite(p.z) for p in pose.joint_position)
+
+    assert stop_process(proc, timeout=10.0, kill_timeout=5.0) == 0, proc.read_log()
+    log = proc.read_log()
+    assert "final counts:" in log and f"out:joint_states={n}" in log and "Traceback" not in log, log
+
+
+def test_invalid_parameter_exits_2(start_ros_node):
+    proc = start_ros_node("pip_physics", "physics", ros_args=["-p", "friction.mu:=-1.0"], name="physics_bad_mu")
+    assert _wait_exit(proc, READY_TIMEOUT) == 2, proc.read_log()
+    assert "mu must be > 0" in proc.read_log(), proc.read_log()

@@ -1,0 +1,46 @@
+"""Contact selection with hysteresis."""
+import numpy as np
+import pytest
+
+from pip_physics.core.contact import NONFOOT_CANDIDATES, ContactConfig, ContactSelector
+
+
+def test_foot_schmitt_trigger():
+    sel = ContactSelector()
+    z = np.zeros(len(NONFOOT_CANDIDATES)) + 0.5
+    feet, _ = sel.update([0.5, 0.9], [0.01, 0.01], z)
+    assert feet.tolist() == [False, True]                   # 0.5 is below the on threshold 0.55
+    feet, _ = sel.update([0.5, 0.5], [0.01, 0.01], z)
+    assert feet.tolist() == [False, True]                   # stays on above the off threshold 0.45
+    feet, _ = sel.update([0.5, 0.4], [0.01, 0.01], z)
+    assert feet.tolist() == [False, False]
+    feet, _ = sel.update([0.9, 0.9], [0.035, 0.05], z)
+    assert feet.tolist() == [False, False]                  # too high to switch on (3 cm)
+    feet, _ = sel.update([0.9, 0.9], [0.02, 0.02], z)
+    feet, _ = sel.update([0.9, 0.9], [0.035, 0.045], z)
+    assert feet.tolist() == [True, False]                   # off above 4 cm
+    feet, _ = sel.update([0.0, 0.0], [-0.001, 0.2], z)
+    assert feet.tolist() == [True, False]                   # touching the floor is always contact
+
+
+def test_nonfoot_joints_by_height():
+    sel = ContactSelector()
+    z = np.full(len(NONFOOT_CANDIDATES), 0.3)
+    z[4] = -0.002
+    _, j = sel.update([0, 0], [0.2, 0.2], z)
+    assert j.sum() == 1 and j[4]
+    z[4] = 0.005
+    _, j = sel.update([0, 0], [0.2, 0.2], z)
+    assert j[4]                                             # hysteresis: leaves above 1 cm
+    z[4] = 0.02
+    _, j = sel.update([0, 0], [0.2, 0.2], z)
+    assert not j.any()
+    sel.reset()
+    assert not sel.feet.any()
+
+
+def test_contact_config_validation():
+    with pytest.raises(ValueError):
+        ContactConfig(foot_prob_on=0.4, foot_prob_off=0.6)
+    with pytest.raises(ValueError):
+        ContactConfig(foot_height_on=0.05, foot_height_off=0.04)

@@ -1,0 +1,177 @@
+"""Physics optimizer acceptance: quiet standing, fallbacks, a full turn, the reference driver."""
+import numpy as np
+import pytest
+from scipy.spatial import Delaunay
+
+from pip_kinematics.core import rotations
+from pip_kinematics.core.skeleton import forward_kinematics
+from pip_physics.core.config import PhysicsConfig, QPWeights, SolverConfig
+from pip_physics.core.optimizer import PhysicsOptimizer, SolverStatus, run_reference, stack_outputs
+from pip_physics.core.solvers import QPSolver, register_solver
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def standing_run():
+    """10 s of quiet standing (arms down, both feet in contact, zero reference velocities)."""
+    opt = PhysicsOptimizer()
+    pose = opt.humanoid.standing_pose(arm_down_deg=80.0)
+    n = 601
+    outs = run_reference(np.repeat(pose[None], n, 0), np.zeros((n, 24, 3)), np.ones((n, 2)), optimizer=opt)
+    return opt, pose, stack_outputs(outs), outs
+
+
+def test_standing_pose_has_arms_down(standing_run):
+    opt, pose, S, _ = standing_run
+    _, p = forward_kinematics(pose, opt.humanoid.skeleton.offsets)
+    for sh, wr in ((16, 20), (17, 21)):
+        assert p[wr, 2] < p[sh, 2] - 0.4                       # wrists well below the shoulders
+
+
+def test_quiet_standing_acceptance(standing_run):
+    opt, pose, S, _ = standing_run
+    mg = opt.humanoid.total_mass * G
+    after = slice(31, None)                                   # every frame after 0.5 s
+    assert np.all(S["status"] == int(SolverStatus.OK))
+    grf_err = np.abs(S["ground_reaction_force"][after, 2] / mg - 1.0)
+    assert grf_err.max() < 0.02
+    residual = np.linalg.norm(S["root_residual"][after, :3], axis=1)
+    assert residual.max() < 0.01 * mg
+    drift = np.linalg.norm(S["root_translation"] - S["root_translation"][0], axis=1)
+    assert drift.max() < 1e-3
+    hull = Delaunay(S["contact_points"][-1, :8, :2])            # support polygon of the 8 sole points
+    assert np.all(hull.find_simplex(S["centre_of_pressure"][after, :2]) >= 0)
+    # the motion-based ZMP agrees with the force-based CoP when the residual is tiny
+    assert np.abs(S["zmp"][after, :2] - S["centre_of_pressure"][after, :2]).max() < 0.01
+    # feet stay put and on the floor
+    assert np.abs(S["contact_points"][:, :8] - S["contact_points"][0, :8]).max() < 1e-3
+
+
+def test_standing_outputs_are_consistent(standing_run):
+    opt, pose, S, outs = standing_run
+    o = outs[-1]
+    assert o.local_rotation.shape == (24, 3, 3) and o.joint_torque.shape == (24, 3)
+    assert np.all(o.joint_torque[0] == 0.0)
+    assert np.allclose(o.foot_force.sum(0) + o.contact_forces[8:].sum(0), o.ground_reaction_force)
+    assert o.foot_in_contact.all() and o.in_contact[:8].all() and not o.in_contact[8:].any()
+    for f in range(2):                                         # sole-frame wrench = rotated world force
+        assert np.allclose(o.sole_pose[f, :3, :3] @ o.foot_wrench_sole[f, :3], o.foot_force[f])
+    assert len(o.contact_names) == 22 and o.contact_names[0].startswith("left_heel")
+    assert o.solve_time > 0 and o.step_time >= o.solve_time
+
+
+def test_original_weights_leave_about_three_percent_on_the_residual():
+    """PIP's effective weights (d_min 5 mm, w_res 0.01) with 8 sole points: r = m g / 33 (reported figure)."""
+    opt = PhysicsOptimizer(PhysicsConfig(weights=QPWeights.pip_original()))
+    pose = opt.humanoid.standing_pose()
+    opt.reset(pose)
+    for _ in range(60):
+        o = opt.step(pose, np.zeros((24, 3)), np.ones(2))
+    ratio = abs(o.root_residual[2]) / (opt.humanoid.total_mass * G)
+    assert 0.02 < ratio < 0.04
+
+
+def test_nan_frame_falls_back_and_recovers():
+    opt = PhysicsOptimizer()
+    pose = opt.humanoid.standing_pose()
+    opt.reset(pose)
+    bad = pose.copy()
+    bad[5, 1, 1] = np.nan
+    vel = np.zeros((24, 3))
+    statuses = []
+    for k in range(12):
+        o = opt.step(bad if k == 3 else pose, vel, np.ones(2) if k != 6 else np.array([np.inf, 1.0]))
+        statuses.append(o.status)
+        assert np.isfinite(o.q).all() and np.isfinite(o.contact_forces).all()
+    assert statuses[3] == SolverStatus.FALLBACK and statuses[6] == SolverStatus.FALLBACK
+    assert all(s == SolverStatus.OK for k, s in enumerate(statuses) if k not in (3, 6))
+    assert opt.counters["invalid_input"] == 2 and opt.counters["fallback"] == 2
+    assert "invalid input" in opt.step(pose, np.full((24, 3), 1e3), np.ones(2)).status_detail   # > 50 m/s
+
+
+def test_infeasible_frame_is_reported_with_a_finite_state():
+    """Buried 2 m deep: the non-foot joints need > 100 m/s upwards (their bound): infeasible QP."""
+    opt = PhysicsOptimizer()
+    pose = opt.humanoid.standing_pose()
+    opt.reset(pose, root_translation=np.array([0.0, 0.0, -2.0]))
+    o = opt.step(pose, np.zeros((24, 3)), np.ones(2))
+    assert o.status == SolverStatus.FALLBACK
+    assert "infeasible" in o.solver_status and "equality-only" in o.status_detail
+    assert np.isfinite(o.q).all() and np.isfinite(o.joint_torque).all()
+    assert opt.counters["equality_only"] == 1
+
+
+class _AlwaysFail(QPSolver):
+    name = "always_fail"
+
+    def _solve(self, qp):
+        return None, "max_iter"
+
+
+register_solver("always_fail", _AlwaysFail)
+
+
+def test_failed_solves_fall_back_then_fail_safely_then_recover(monkeypatch):
+    pose = PhysicsOptimizer().humanoid.standing_pose()
+    vel = np.zeros((24, 3))
+    # primary fails, quadprog rescues
+    opt = PhysicsOptimizer(PhysicsConfig(solver=SolverConfig(name="always_fail", fallback_solver="quadprog")))
+    opt.reset(pose)
+    o = opt.step(pose, vel, np.ones(2))
+    assert o.status == SolverStatus.FALLBACK and "fallback solver quadprog" in o.status_detail
+    # no fallback solver: the equality-only solve
+    opt = PhysicsOptimizer(PhysicsConfig(solver=SolverConfig(name="always_fail", fallback_solver=None)))
+    opt.reset(pose)
+    o = opt.step(pose, vel, np.ones(2))
+    assert o.status == SolverStatus.FALLBACK and "equality-only" in o.status_detail
+    # everything fails: FAILED, kinematic step with zero forces and a finite state
+    import pip_physics.core.optimizer as optmod
+
+    def broken(qp):
+        raise np.linalg.LinAlgError("forced")
+
+    monkeypatch.setattr(optmod, "solve_equality_only", broken)
+    o = opt.step(pose, vel, np.ones(2))
+    assert o.status == SolverStatus.FAILED and "kinematic step" in o.status_detail
+    assert np.all(o.contact_forces == 0) and np.isfinite(o.q).all() and np.all(o.v == 0)
+    assert opt.counters["failed"] == 1 and opt.counters["kinematic"] == 1
+    # recovery with a working solver
+    monkeypatch.undo()
+    opt.solver = optmod.make_solver("daqp")
+    outs = [opt.step(pose, vel, np.ones(2)) for _ in range(5)]
+    assert all(o.status == SolverStatus.OK for o in outs)
+
+
+def test_full_turn_of_the_root_has_no_singularity_artefacts():
+    """Yaw 0 -> 2 pi in 4 s, feet allowed to pivot (contact probability 0.6: in contact, |v| <= 0.35 m/s)."""
+    opt = PhysicsOptimizer()
+    h = opt.humanoid
+    n = 241
+    yaw = np.linspace(0.0, 2 * np.pi, n)
+    rate = 2 * np.pi / 4.0
+    R = np.repeat(h.standing_pose()[None], n, 0)
+    R[:, 0] = rotations.rot_z(yaw)
+    _, p = forward_kinematics(R, h.skeleton.offsets)
+    vel = np.cross(np.array([0.0, 0.0, rate]), p)
+    S = stack_outputs(run_reference(R, vel, np.full((n, 2), 0.6), optimizer=opt))
+    assert np.all(S["status"] == int(SolverStatus.OK))
+    root_err = np.degrees(rotations.geodesic_angle(S["local_rotation"][:, 0], R[:, 0]))
+    assert root_err.max() < 3.0
+    joint_err = np.degrees(rotations.geodesic_angle(S["local_rotation"], R))
+    assert joint_err.max() < 3.0
+    tq = np.abs(S["joint_torque"][10:]).max(axis=(1, 2))
+    assert np.abs(np.diff(tq)).max() < 0.1 * tq.max()          # no spikes (e.g. at +-90 deg or 180 deg)
+    assert np.abs(S["root_residual"][10:, :3]).max() < 0.02 * h.total_mass * G
+    final_heading = np.arctan2(S["local_rotation"][-1, 0, 1, 0], S["local_rotation"][-1, 0, 0, 0])
+    assert abs(np.angle(np.exp(1j * final_heading))) < np.radians(3.0)
+
+
+def test_run_reference_lengths():
+    opt = PhysicsOptimizer()
+    pose = opt.humanoid.standing_pose()
+    n = 4
+    outs = run_reference(np.repeat(pose[None], n, 0), np.zeros((n, 24, 3)), np.ones((n, 2)))
+    assert len(outs) == n and outs[0].status_detail == "reset"
+    with pytest.raises(ValueError):
+        run_reference(np.repeat(pose[None], n, 0), np.zeros((n - 1, 24, 3)), np.ones((n, 2)))

@@ -1,0 +1,79 @@
+"""Solver backends agree; registry; failures are statuses, never exceptions."""
+import copy
+
+import numpy as np
+import pytest
+
+from pip_physics.core.benchmark import synthetic_reference
+from pip_physics.core.optimizer import PhysicsOptimizer
+from pip_physics.core.solvers import QPSolver, available_solvers, make_solver, register_solver
+
+
+@pytest.fixture(scope="module")
+def qps():
+    """A standing QP and a few QPs of a contact-rich synthetic reference (weight shifts, squats)."""
+    opt = PhysicsOptimizer()
+    pose = opt.humanoid.standing_pose()
+    opt.reset(pose)
+    for _ in range(3):
+        opt.step(pose, np.zeros((24, 3)), np.ones(2))
+    standing = copy.deepcopy(opt.qp)
+    R, vel, c = synthetic_reference(opt, 150, seed=1)
+    opt.reset(R[0])
+    moving = []
+    for k in range(1, 150):
+        opt.step(R[k], vel[k], c[k])
+        if k % 30 == 0:
+            moving.append(copy.deepcopy(opt.qp))
+    return standing, moving
+
+
+def _check_close(x, ref, V, lam_tol, ddq_tol):
+    assert np.abs(x[V["lambda"]] - ref[V["lambda"]]).max() < lam_tol
+    assert np.abs(x[V["ddq"]] - ref[V["ddq"]]).max() < ddq_tol
+
+
+def test_daqp_matches_quadprog_reference(qps):
+    standing, moving = qps
+    daqp, qpr = make_solver("daqp"), make_solver("quadprog")
+    for qp in [standing] + moving:
+        x, st = daqp.solve(qp)
+        ref, st_ref = qpr.solve(qp)
+        assert st == "solved" and st_ref == "solved"
+        _check_close(x, ref, qp.variables, lam_tol=0.05, ddq_tol=1e-3)
+        assert np.abs(qp.dynamics_residual(x)).max() < 1e-6
+
+
+def test_osqp_fixed_pattern_and_standing_accuracy(qps):
+    standing, moving = qps
+    osqp = make_solver("osqp", eps_abs=1e-6, eps_rel=1e-6)
+    ref, _ = make_solver("quadprog").solve(standing)
+    for _ in range(3):
+        x, st = osqp.solve(standing)
+    assert st in ("solved", "inaccurate")
+    _check_close(x, ref, standing.variables, lam_tol=1.0, ddq_tol=0.05)
+    for qp in moving:
+        osqp.solve(qp)                                  # update() path with a different contact set
+        mask = np.zeros(osqp._C.size, bool)
+        mask[osqp._A_flat] = True
+        assert not np.any(osqp._C.ravel()[~mask])      # every non-zero lies in the fixed pattern
+        pmask = np.zeros(osqp._Pd.size, bool)
+        pmask[osqp._P_flat] = True
+        assert not np.any(np.triu(osqp._Pd).ravel()[~pmask])
+
+
+def test_registry_and_failures(qps):
+    standing, _ = qps
+    assert {"daqp", "osqp", "quadprog"} <= set(available_solvers())
+    with pytest.raises(ValueError, match="unknown QP solver"):
+        make_solver("gurobi")
+
+    class Exploding(QPSolver):
+        name = "exploding"
+
+        def _solve(self, qp):
+            raise RuntimeError("boom")
+
+    register_solver("exploding", Exploding)
+    x, st = make_solver("exploding").solve(standing)
+    assert x is None and st == "failed"
