@@ -28,6 +28,7 @@ setup(
             "kinematics = pip_kinematics.ros.kinematics_node:main",
             "pip-train = pip_kinematics.core.training:main",
             "pip-build-cache = pip_kinematics.core.cache:main",
+            "pip-evaluate-split = pip_kinematics.core.evaluation:main",
         ],
     },
 )

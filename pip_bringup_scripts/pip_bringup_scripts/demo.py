@@ -1,162 +1,207 @@
-"""``pip-demo`` (``make demo``): run the three PIP nodes as processes and push a synthetic IMU stream through them.
+"""``pip-demo`` (``make demo``): the whole suite on the shipped sample bag, then figures and a one-screen summary.
 
-What it does now (the node shells only forward headers; later issues turn this into the full demo):
+    pip-demo [--bag BAG] [--weights W] [--output-dir demo_output] [--rate R] [--offline] [--no-gif] [--mass-kg KG]
 
-1. picks one ROS domain for the run (``ROS_DOMAIN_ID`` from the environment, else ``1 + pid % 100``) with
-   ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (see :mod:`pip_bringup_scripts.processes`);
-2. starts ``imu_ingest``, ``kinematics`` and ``physics`` as separate processes (each its own process group, logs in
-   ``<output-dir>/logs/``) and waits until each reports ``/pip/<node>/ready``;
-3. sends warm-up frames until one comes out of ``physics`` (node-to-node links discover in ~0.1-3 s and reliable
-   topics drop what is sent before they match), then publishes ``--frames`` frames (default 120 at 60 Hz) on the six ``/pip/imu/<site>`` topics: a body at rest,
-   orientation identity, specific force (0, 0, 9.81) m/s^2 (REP 145: gravity included);
-4. counts what arrives (stamped at or after the first counted frame) on ``/pip/imu_frame``, ``/pip/body_kinematics`` and ``/pip/joint_states``;
-5. stops the nodes with SIGINT (SIGKILL after a timeout) and prints each node's own final counts and exit code.
+1. **Run** -- by default the LIVE pipeline: ``pip-pipeline`` (:mod:`pip_bringup_scripts.pipeline`) starts
+   ``imu_ingest``, ``kinematics`` and ``physics`` as separate ROS 2 processes (one private domain, LOCALHOST
+   discovery), replays the bag's six IMU streams in real time (``--rate``), records every output topic, maps the
+   stamps back to bag time and evaluates against the ground truth; its progress lines show as it goes. With
+   ``--offline`` the same cores run in-process instead (``pip-process``: no DDS, as fast as possible).
+2. **Figures** (:mod:`pip_bringup_scripts.plots`) into ``--output-dir``: ``joint_angles.png`` (hip and knee
+   flexion, estimate vs. truth), ``contacts.png`` (contact probabilities), ``grf.png`` (vertical ground reaction
+   force vs. body weight), ``root_path.png`` (top view) and ``animation.gif`` (stick figures, ~10 fps).
+3. **Summary** on one screen (also ``summary.txt``): frames, dropped frames, end-to-end latency, the metrics of
+   ``/pip/kinematics_pose`` (networks only) and ``/pip/body_pose`` (physics) against the truth, the files.
 
-Exit status 0 when every counted frame reached ``/pip/joint_states`` and every node exited 0.
+Defaults resolve relative to the installed package, so the demo runs from a fresh clone after ``make setup``:
+the bag is ``pip_bringup_scripts/data/16_17`` (CMU 16_17, walk with a 90-degree left turn, after a 6 s
+calibration prefix; see ``pip_bringup_scripts/data/README.md``) and the weights are the shipped ones
+(``pip_kinematics/weights/``). Exit status 0 on success, 1 when the run failed, 2 on missing inputs.
 """
-
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-from pip_bringup_scripts.processes import ManagedProcess, apply_ros_env, start_node, stop_all
+PROG = "pip-demo"
+PACKAGE_DIR = Path(__file__).resolve().parents[1]          # .../pip_bringup_scripts (the ament package)
+SAMPLE_BAG = PACKAGE_DIR / "data" / "16_17"
+SUMMARY_METRICS = (  # (key in evaluate's per-topic result, label, format)
+    ("sip_error_deg", "SIP error (deg)", "{:.1f}"),
+    ("angular_error_deg", "angular error (deg)", "{:.1f}"),
+    ("positional_error_cm", "positional error (cm)", "{:.1f}"),
+    ("absolute_jitter_km_s3", "absolute jitter (km/s^3)", "{:.2f}"),
+    ("foot_skating_mm_per_frame", "foot skating (mm/frame)", "{:.2f}"),
+    ("penetration_mean_mm", "penetration mean (mm)", "{:.1f}"),
+    ("translation_error_end_m", "translation error at end (m)", "{:.2f}"),
+)
 
-NODES = (("pip_kinematics", "imu_ingest"), ("pip_kinematics", "kinematics"), ("pip_physics", "physics"))
+
+def say(msg: str) -> None:
+    print(f"[demo] {msg}", flush=True)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="pip-demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=120, help="synthetic IMU frames to publish (default 120)")
-    ap.add_argument("--rate", type=float, default=60.0, help="publish rate, Hz (default 60)")
-    ap.add_argument("--output-dir", default="demo_output", help="where node logs go (default demo_output/)")
-    ap.add_argument("--timeout", type=float, default=30.0, help="bound of each wait, s (default 30)")
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap.add_argument("--bag", type=Path, default=SAMPLE_BAG, help=f"input bag (default {SAMPLE_BAG})")
+    ap.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
+    ap.add_argument("--output-dir", type=Path, default=Path("demo_output"), help="outputs (default demo_output/)")
+    ap.add_argument("--rate", type=float, default=1.0, help="replay rate of the live run (1.0 = real time)")
+    ap.add_argument("--offline", action="store_true", help="run the cores in-process (pip-process), no ROS")
+    ap.add_argument("--no-gif", action="store_true", help="skip the animation")
+    ap.add_argument("--mass-kg", type=float, default=70.0, help="body mass of the weight line (70, the default)")
     args = ap.parse_args(argv)
-    if args.frames < 1 or args.rate <= 0 or args.timeout <= 0:
-        ap.error("--frames must be >= 1, --rate and --timeout > 0")
+    if not args.rate > 0:
+        ap.error("--rate must be > 0")
     return args
+
+
+def _weights(value: str | None) -> Path:
+    from pip_kinematics.ros.kinematics_node import resolve_weights_path
+
+    path = resolve_weights_path(value)        # FileNotFoundError names the places searched
+    if not path.is_file():
+        raise FileNotFoundError(f"weights file not found: {path}")
+    return path
+
+
+# --------------------------------------------------------------------------------------------------- runs
+
+
+def run_live(bag: Path, out_bag: Path, weights: Path, out_dir: Path, rate: float) -> dict | None:
+    """``pip-pipeline`` as a child process (its lines stream through); returns its summary JSON or None."""
+    summary = out_dir / "pipeline.json"
+    summary.unlink(missing_ok=True)
+    cmd = [sys.executable, "-m", "pip_bringup_scripts.pipeline", "--bag", str(bag), "--out", str(out_bag),
+           "--weights", str(weights), "--rate", f"{rate:g}", "--json", str(summary), "--overwrite",
+           "--log-dir", str(out_dir / "logs")]
+    say("live run: " + " ".join(["pip-pipeline", *cmd[3:]]))
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        print(f"  {line.rstrip()}", flush=True)
+    code = proc.wait()
+    if code != 0 or not summary.is_file():
+        say(f"pip-pipeline failed (exit {code}); logs in {out_dir / 'logs'}")
+        return None
+    return json.loads(summary.read_text())
+
+
+def run_offline(bag: Path, out_dir: Path, weights: Path) -> dict | None:
+    """``pip-process`` in this process; returns a pipeline-like summary (no latency: nothing is live)."""
+    from . import evaluate
+    from .process import ProcessOptions, process_bags
+
+    say("offline run: pip-process (the same cores in-process, no ROS processes)")
+    results = process_bags([bag], out_dir / "run", ProcessOptions(weights=str(weights), overwrite=True))
+    r = results[0]
+    if "error" in r:
+        say(f"pip-process failed: {r['error']}")
+        return None
+    say(f"pip-process: {r['frames']} frames at {r['frames_per_s']:.1f} frames/s")
+    ev = evaluate.evaluate_bags(bag, r["out"], want_latency=False)
+    return {"output": r["out"], "frames_replayed": r["frames"], "frames_answered": r["frames"], "dropped_frames": 0,
+            "latency_ms": None, "evaluation": ev, "process": r, "ingest_drops": {}}
+
+
+# ------------------------------------------------------------------------------------------------ summary
+
+
+def _metric(res: dict, key: str, fmt: str) -> str:
+    v = res.get(key)
+    if isinstance(v, dict):                      # {"mean": .., "std": ..} style entries
+        v = v.get("mean")
+    if v is None or (isinstance(v, float) and v != v):
+        return "-"
+    try:
+        return fmt.format(float(v))
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def format_summary(run: dict, bag: Path, files: dict[str, str], mode: str, weights: Path, wall_s: float) -> str:
+    from . import bag_io
+
+    info = bag_io.read_take_info(bag)
+    n = info.get("num_frames") or run.get("frames_replayed")
+    lines = ["=" * 78,
+             f"PIP ROS 2 demo: {info.get('name', bag.name)} ({info.get('source', bag)}), {n} frames "
+             f"({(n or 0) / 60.0:.1f} s at 60 Hz), {mode}",
+             f"weights: {weights}"]
+    if mode.startswith("live"):
+        lat = run.get("latency_ms") or {}
+        drops = run.get("ingest_drops") or {}
+        lines.append(f"frames: replayed {run.get('frames_replayed')}, answered on /pip/joint_states "
+                     f"{run.get('frames_answered')}, DROPPED {run.get('dropped_frames')}; ingest drops: "
+                     + (", ".join(f"{k}={v}" for k, v in drops.items()) or "none"))
+        if lat:
+            lines.append(f"end-to-end latency (IMU publish -> /pip/joint_states receive): median "
+                         f"{lat.get('median_ms', float('nan')):.2f} ms, p99 {lat.get('p99_ms', float('nan')):.2f} ms, "
+                         f"max {lat.get('max_ms', float('nan')):.2f} ms ({lat.get('count', '?')} frames)")
+    else:
+        p = run.get("process", {})
+        lines.append(f"frames: {p.get('frames')} processed in-process at {p.get('frames_per_s')} frames/s "
+                     "(no latency figure: nothing is live)")
+    ev = run.get("evaluation") or {}
+    topics = ev.get("topics") or {}
+    if topics:
+        names = [t for t in ("/pip/kinematics_pose", "/pip/body_pose") if t in topics]
+        head = {"/pip/kinematics_pose": "kinematics only", "/pip/body_pose": "physics"}
+        ref = (ev.get("reference") or {}).get("metrics", {})
+        lines.append(f"metrics vs. ground truth ({topics[names[0]].get('frames', '?')} frames of the motion):"
+                     if names else "metrics: no pose topic")
+        lines.append(f"  {'':<30}" + "".join(f"{head[t]:>17}" for t in names) + f"{'truth':>10}")
+        for key, label, fmt in SUMMARY_METRICS:
+            row = f"  {label:<30}" + "".join(f"{_metric(topics[t], key, fmt):>17}" for t in names)
+            lines.append(row + f"{_metric(ref, key, fmt):>10}")
+        phys = topics.get("/pip/body_pose", {})
+        if "solver_not_ok_frames" in phys:
+            lines.append(f"  physics solver status not OK on {phys['solver_not_ok_frames']} frames")
+    elif ev.get("skipped"):
+        lines.append(f"metrics: skipped ({ev['skipped']})")
+    if files:
+        folder = Path(next(iter(files.values()))).parent
+        lines.append(f"figures in {folder}/: " + ", ".join(Path(p).name for p in files.values()))
+    lines.append(f"output bag: {run.get('output')}   (wall time {wall_s:.0f} s)")
+    lines.append("=" * 78)
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    env = apply_ros_env()  # before rclpy.init: this process and the nodes share the domain
-    log_dir = Path(args.output_dir) / "logs"
-    print(f"[demo] ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; logs in {log_dir}/",
-          flush=True)
-
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import Imu, JointState
-    from pip_msgs.msg import BodyKinematics, ImuFrame
-
-    from pip_bringup_scripts.ros_wait import ReadyWatcher, spin_until, wait_for_matches
-    from pip_kinematics.core.skeleton import IMU_SITES
-    from pip_kinematics.ros.node_common import STREAM_QOS
-
-    procs: list[ManagedProcess] = []
-    codes: dict[str, int] = {}
-    received = {"/pip/imu_frame": 0, "/pip/body_kinematics": 0, "/pip/joint_states": 0}
-    ok = False
-    rclpy.init()
-    node = rclpy.create_node("pip_demo")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    t0 = time.perf_counter()
+    bag = args.bag
+    if not (bag / "metadata.yaml").is_file():
+        print(f"{PROG}: error: no sample bag at {bag} (it ships in pip_bringup_scripts/data/; or pass --bag)",
+              file=sys.stderr)
+        return 2
     try:
-        for package, exe in NODES:
-            procs.append(start_node(package, exe, env=env, log_dir=log_dir))
-            print(f"[demo] started {package}/{exe} (pid {procs[-1].pid})", flush=True)
+        weights = _weights(args.weights)
+    except FileNotFoundError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    out_dir = args.output_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    mode = "offline (pip-process, in-process)" if args.offline else f"live (three ROS 2 node processes, replay " \
+                                                                      f"rate {args.rate:g})"
+    say(f"bag {bag}; weights {weights}; outputs in {out_dir}/; {mode}")
+    out_bag = out_dir / "run" / bag.name
+    run = run_offline(bag, out_dir, weights) if args.offline else run_live(bag, out_bag, weights, out_dir, args.rate)
+    if run is None:
+        return 1
+    est = Path(run.get("output") or out_bag)
+    say("figures ...")
+    from .plots import make_figures
 
-        counted_from_ns = [None]  # frames stamped before this are warm-up frames
-
-        def counter(topic):
-            def cb(msg):
-                stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                if counted_from_ns[0] is None:
-                    warmup[topic] += 1
-                elif stamp_ns >= counted_from_ns[0]:
-                    received[topic] += 1
-            return cb
-
-        warmup = dict.fromkeys(received, 0)
-        subs = [node.create_subscription(ImuFrame, "/pip/imu_frame", counter("/pip/imu_frame"), STREAM_QOS),
-                node.create_subscription(BodyKinematics, "/pip/body_kinematics", counter("/pip/body_kinematics"),
-                                         STREAM_QOS),
-                node.create_subscription(JointState, "/pip/joint_states", counter("/pip/joint_states"), 10)]
-        pubs = [node.create_publisher(Imu, f"/pip/imu/{site}", 10) for site in IMU_SITES]
-        ready = ReadyWatcher(node, [exe for _pkg, exe in NODES])
-
-        def publish_frame():
-            stamp = node.get_clock().now().to_msg()
-            for site, pub in zip(IMU_SITES, pubs):
-                msg = Imu()
-                msg.header.stamp = stamp
-                msg.header.frame_id = f"imu_{site}_link"
-                msg.orientation.w = 1.0  # identity: sensor frame = its reference frame
-                msg.linear_acceleration.z = 9.81  # specific force of a sensor at rest, m/s^2
-                pub.publish(msg)
-            return stamp
-
-        t0 = time.monotonic()
-        if not spin_until(executor, lambda: ready.all_ready or any(p.poll() is not None for p in procs),
-                          args.timeout) or not ready.all_ready:
-            dead = [p.name for p in procs if p.poll() is not None]
-            print(f"[demo] nodes not ready after {args.timeout:.0f} s: {ready.not_ready()} (exited: {dead})",
-                  flush=True)
-            return 1
-        if not wait_for_matches(executor, pubs + subs, args.timeout):
-            print("[demo] discovery did not complete in time", flush=True)
-            return 1
-        # Each node is subscribed, but node-to-node links may still be discovering (reliable volatile topics drop
-        # what is sent before they match): send warm-up frames until one comes out of physics.
-        n_warmup = 0
-        deadline = time.monotonic() + args.timeout
-        while warmup["/pip/joint_states"] == 0 and time.monotonic() < deadline:
-            publish_frame()
-            n_warmup += 1
-            spin_until(executor, lambda: warmup["/pip/joint_states"] > 0, 0.1)
-        if warmup["/pip/joint_states"] == 0:
-            print(f"[demo] no frame came through the pipeline in {args.timeout:.0f} s", flush=True)
-            return 1
-        print(f"[demo] nodes ready after {time.monotonic() - t0:.1f} s (pipeline answered after {n_warmup} warm-up "
-              f"frame(s)); publishing {args.frames} frames at {args.rate:g} Hz", flush=True)
-
-        period = 1.0 / args.rate
-        start = time.monotonic()
-        counted_from_ns[0] = node.get_clock().now().nanoseconds
-        for i in range(args.frames):
-            publish_frame()
-            next_t = start + (i + 1) * period
-            while (left := next_t - time.monotonic()) > 0:
-                executor.spin_once(timeout_sec=left)
-        # wait for the tail: until every frame is in, or nothing new arrives for 2 s (bounded by --timeout)
-        deadline = time.monotonic() + args.timeout
-        last, last_change = -1, time.monotonic()
-        while received["/pip/joint_states"] < args.frames and time.monotonic() < deadline:
-            if received["/pip/joint_states"] != last:
-                last, last_change = received["/pip/joint_states"], time.monotonic()
-            elif time.monotonic() - last_change > 2.0:
-                break
-            executor.spin_once(timeout_sec=0.05)
-        for topic, n in received.items():
-            print(f"[demo] received on {topic}: {n}/{args.frames}", flush=True)
-        ok = received["/pip/joint_states"] == args.frames
-    except KeyboardInterrupt:
-        print("[demo] interrupted", flush=True)
-    finally:
-        codes = stop_all(procs, timeout=10.0, kill_timeout=5.0)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for p in procs:
-            final = [line for line in p.read_log().splitlines() if "final counts:" in line and line.startswith("[")]
-            print(f"[demo] {p.name}: exit code {codes.get(p.name)}; {final[-1] if final else 'no final counts'}",
-                  flush=True)
-    ok = ok and all(code == 0 for code in codes.values())
-    print("[demo] OK: the stream went imu -> imu_ingest -> kinematics -> physics (node shells: headers only, "
-          "no estimate yet)" if ok else "[demo] FAILED", flush=True)
-    return 0 if ok else 1
+    files = make_figures(bag, est, out_dir, mass_kg=args.mass_kg, gif=not args.no_gif, log=say)
+    text = format_summary(run, bag, files, mode, weights, time.perf_counter() - t0)
+    (out_dir / "summary.txt").write_text(text + "\n")
+    print(text, flush=True)
+    return 0
 
 
 if __name__ == "__main__":

@@ -277,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         calibration_note = str(path)
     rate_hz = _bag_rate_hz(args.bag, imu_topics[-1])
     if rate_hz:
-        ingest_args += ["-p", f"sync.input_rate:={rate_hz:g}"]
+        ingest_args += ["-p", f"sync.input_rate:={float(rate_hz)!r}"]   # a float literal: a DOUBLE parameter
     common = [a for f in args.params_file for a in ("--params-file", str(f.resolve()))]
     node_args = {"imu_ingest": ingest_args, "kinematics": [], "physics": []}
     if args.weights:
@@ -327,8 +327,10 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         t0 = time.monotonic()
         ok = spin_until(executor, lambda: ready.all_ready or bool(failed()), args.timeout)
         if not (ok and ready.all_ready):
-            err(f"not ready within {args.timeout:g} s: {', '.join(ready.not_ready())}\n"
-                + logs_tail(failed() or ready.not_ready()))
+            dead = failed()
+            err((f"node(s) exited at startup: {', '.join(dead)}" if dead else
+                 f"not ready within {args.timeout:g} s: {', '.join(ready.not_ready())}") + "\n"
+                + logs_tail(dead or ready.not_ready()))
             return 1
         links = [t for (a, b), t in LINKS.items() if a in stages and b in stages]
         spin_until(executor, lambda: all(node.count_publishers(t) and node.count_subscribers(t) for t in links),
@@ -371,8 +373,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
                 return 1
             if time.monotonic() >= next_line:
                 next_line += args.progress_period
-                frac = min(1.0, (time.monotonic() - t_replay) / max(expected_s, 1e-9))
-                say(f"{100 * frac:5.1f}% | {final_topic}: {out_count[0]}/{frames_in_bag} frames")
+                say(f"{time.monotonic() - t_replay:6.1f} s | {final_topic}: {out_count[0]}/{frames_in_bag} frames "
+                    f"({100.0 * out_count[0] / max(frames_in_bag, 1):.0f}%)")
         if procs["replay"].poll() != 0:
             err(f"pip-replay failed (exit {procs['replay'].poll()})\n" + logs_tail(["replay"]))
             return 1

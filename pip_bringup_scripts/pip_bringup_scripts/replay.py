@@ -31,6 +31,7 @@ counts printed); exit status 2 for a bad bag or arguments.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -56,6 +57,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--wait-timeout", type=float, default=30.0, metavar="S", help="bound of that wait, s (30)")
     ap.add_argument("--settle", type=float, default=0.5, metavar="S",
                     help="extra wait after the subscribers matched, s (0.5)")
+    ap.add_argument("--linger", type=float, default=0.5, metavar="S",
+                    help="keep the publishers alive this long after the last message, s (0.5)")
     ap.add_argument("--stamp-map", type=Path, metavar="FILE", help="write the stamp mapping (JSON) here")
     ap.add_argument("--progress-period", type=float, default=5.0, metavar="S", help="progress line period, s")
     ap.add_argument("--node-name", default="pip_replay", help="ROS node name (pip_replay)")
@@ -63,8 +66,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if not (math.isfinite(args.rate) and args.rate > 0.0):
         ap.error("--rate must be > 0")
-    if args.wait_for_subscribers < 0 or args.wait_timeout <= 0 or args.settle < 0:
-        ap.error("--wait-for-subscribers must be >= 0, --wait-timeout > 0, --settle >= 0")
+    if args.wait_for_subscribers < 0 or args.wait_timeout <= 0 or args.settle < 0 or args.linger < 0:
+        ap.error("--wait-for-subscribers must be >= 0, --wait-timeout > 0, --settle and --linger >= 0")
     return args
 
 
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     counts = {t: 0 for t in topics}
     interrupted = False
     code = 0
-    wall0 = None
+    wall0 = t_end = None
     try:
         try:
             pubs = {t: node.create_publisher(message_class(ty), t, qos) for t, (ty, _) in topics.items()}
@@ -150,11 +153,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{'bag stamps kept' if args.keep_stamps else 'restamped to wall time'}", flush=True)
         clock = node.get_clock()
         log0 = summary["start_ns"]
+        messages = read_raw(args.bag, list(topics))
+        first = next(messages, None)               # open the bag and read its first chunk before the clock starts
         wall0 = time.monotonic()
         stamps.start(clock.now().nanoseconds, log0)
         next_progress = wall0 + args.progress_period
         sent = 0
-        for topic, msgtype, log_ns, raw in read_raw(args.bag, list(topics)):
+        for topic, msgtype, log_ns, raw in itertools.chain([first] if first else [], messages):
             if not rclpy.ok():
                 interrupted = True
                 break
@@ -174,13 +179,16 @@ def main(argv: list[str] | None = None) -> int:
                 next_progress += args.progress_period
                 print(f"[{PROG}] {(log_ns - log0) / 1e9:.1f}/{summary['duration_s']:.1f} s, "
                       f"{sent}/{total} messages", flush=True)
+        t_end = time.monotonic()
+        if rclpy.ok() and not interrupted:
+            time.sleep(args.linger)                # keep the publishers up while the last samples are delivered
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except bag_io.BagError as exc:
         err(exc)
         code = 2
     finally:
-        elapsed = 0.0 if wall0 is None else time.monotonic() - wall0
+        elapsed = 0.0 if wall0 is None else (t_end or time.monotonic()) - wall0
         if args.stamp_map is not None:
             args.stamp_map.parent.mkdir(parents=True, exist_ok=True)
             args.stamp_map.write_text(json.dumps(stamps.to_json(args.bag, rate)))

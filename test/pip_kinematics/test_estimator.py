@@ -38,7 +38,7 @@ def _stack_outputs(outs):
     return {f: np.stack([getattr(o, f) for o in outs]) for f in FIELDS}
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", [b for b in BACKENDS if b != "int8"])  # int8: see below
 def test_online_equals_offline_float64_600_frames(backend):
     ori, acc, seq = _imu_stream(600)
     if backend == "script":                                   # the shipped backend: full size

@@ -409,12 +409,38 @@ def _default_loader(path: str, asf: str | None, height_m: float) -> MotionSequen
     return load_motion(path, asf=asf, height_m=height_m)
 
 
+#: Boundary frames whose virtual-IMU free acceleration exceeds this (m/s^2, ~10 g) are mocap glitches (a pose jump
+#: between the first/last frames of some CMU takes, e.g. 16_15, 05_14), not motion: they are trimmed.
+GLITCH_ACCELERATION = 100.0
+GLITCH_SEARCH_FRAMES = 12
+
+
+def trim_boundary_glitches(seq: MotionSequence, max_passes: int = 4) -> MotionSequence:
+    """Drop leading/trailing frames (searching ``GLITCH_SEARCH_FRAMES`` at each end) that hold a pose jump.
+
+    A frame counts as a glitch when its synthesized IMU free acceleration exceeds ``GLITCH_ACCELERATION``; the
+    take is cut ``ACC_SMOOTHING_N`` frames past the last such frame near each end, and the check is repeated on
+    the trimmed take (its boundary accelerations are recomputed) up to ``max_passes`` times."""
+    for _ in range(max_passes):
+        acc = np.linalg.norm(synthesize_imu(seq).free_acceleration, axis=-1).max(axis=1)
+        bad = np.flatnonzero(acc > GLITCH_ACCELERATION)
+        n = seq.num_frames
+        head = bad[bad < GLITCH_SEARCH_FRAMES]
+        tail = bad[bad >= n - GLITCH_SEARCH_FRAMES]
+        start = int(head.max()) + ACC_SMOOTHING_N + 1 if head.size else 0
+        stop = int(tail.min()) - ACC_SMOOTHING_N if tail.size else n
+        if (start == 0 and stop == n) or stop - start < MIN_FRAMES:
+            return seq
+        seq = seq.slice(start, stop)
+    return seq
+
+
 def _build_one(job: tuple[TakeSource, str, float, Callable | None, bool]) -> tuple[list[dict], str | None]:
     take, out_dir, height_m, loader, mirror_train = job
     try:
         if take.rel.lower().endswith((".amc", ".amc.gz")) and take.asf is None:
             raise CacheError("no ASF skeleton file next to it")
-        seq = (loader or _default_loader)(take.path, take.asf, height_m)
+        seq = trim_boundary_glitches((loader or _default_loader)(take.path, take.asf, height_m))
         if abs(seq.fps - FPS) > 1e-6:
             raise CacheError(f"reader returned {seq.fps} Hz, the cache is {FPS} Hz")
         if seq.num_frames < MIN_FRAMES:

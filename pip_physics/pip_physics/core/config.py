@@ -7,21 +7,26 @@ Cost weights (``QPWeights``) are the EFFECTIVE quadratic weights of a sum of squ
 (cost = 1/2 sum_i w_i ||r_i||^2). PIP multiplies its coefficients INSIDE the norms (PIP_REFERENCE.md §3.7), so its
 effective weights are the squares of its parameters; ``QPWeights.pip_original()`` gives them:
 
-===================  ==========================  ===========  ==============  ====================================
-term                 residual (units)            PIP (eff.)   ours (default)  why
-===================  ==========================  ===========  ==============  ====================================
-rotation             ddq_ang - dw_des (rad/s^2)  1            1               unchanged
-position             J ddq + dJ v - a_des (m/s2) 1            1               unchanged
-force                max(d, d_min) lambda (N*m)  100          100             unchanged (d_min 5 mm)
-root_residual        tau_root (N, N*m)           0.01         1.0             see below
-joint_torque         tau (N*m)                   1e-4         1e-4            unchanged
-===================  ==========================  ===========  ==============  ====================================
+==================  ===========================  ===========  ==============  =====================================
+term                residual (units)             PIP (eff.)   ours (default)  why
+==================  ===========================  ===========  ==============  =====================================
+rotation            ddq_ang - dw_des (rad/s^2)   1            1               unchanged
+position            J ddq + dJ v - a_des (m/s^2) 1            1               unchanged
+force               max(d, d_min) lambda (N*m)   100          100             unchanged
+force_min_height    d_min (m)                    0.005        0.001           see below
+root_residual       tau_root (N, N*m)            0.01         0.1             see below
+joint_torque        tau (N*m)                    1e-4         1e-4            unchanged
+==================  ===========================  ===========  ==============  =====================================
 
-Why the root residual weight is raised: at rest the optimum splits the weight m*g between the root residual r and
-n contact points as r = m g / (1 + n w_res / (w_force d_min^2)). With PIP's weights and our 8 sole points this is
-m g / 33 = 3.0 % of m*g carried by the non-physical root force. w_res = 1.0 gives m g / 3201 = 0.03 % (measured:
-see the quiet-standing test), while a residual of ~1 N still costs as much as a 1 rad/s^2 rotation tracking error,
-so the reference is still followed when the contacts cannot explain it.
+Why. At rest the optimum splits the weight m*g between the root residual r and the n sole points as
+r = m g / (1 + n w_res / (w_force d_min^2)). With PIP's weights and our 8 sole points that is m g / 33: 3.1 % of
+m*g (measured 3.1-3.7 %, 14.6 N*m of residual torque, ZMP 4 cm from the CoP) is carried by the non-physical root
+force. The same floor-contact force price (w_force d_min^2 = 2.5e-3 per N^2) also biases the posture: the body
+leans to unload the heels and settles ~1.5 mm away with PIP's weights (8 mm with a larger w_res). Lowering the
+Signorini clamp d_min to 1 mm makes a floor point's force 25x cheaper (points 5 mm above the floor cost what PIP's
+floor points cost; 5 cm above, 2500x more than ours on the floor) and w_res = 0.1 makes the residual 10x dearer:
+r = m g / 8001. Measured in 10 s of quiet standing (test_optimizer.py): GRF error 0.014 %, residual 0.04 % of
+m*g and 0.26 N*m, root drift 0.32 mm, |ZMP - CoP| < 1 mm.
 """
 from __future__ import annotations
 

@@ -163,6 +163,8 @@ class PhysicsOptimizer:
         self.q = h.neutral()
         self.v = np.zeros(self.nv)
         self._last_input = None
+        #: frames in a row that were not OK (the node escalates its diagnostics on this)
+        self.consecutive_not_ok = 0
 
     # --- static structure ---------------------------------------------------------------------------
 
@@ -303,6 +305,7 @@ class PhysicsOptimizer:
         self._last_input = None
         for k in self.counters:
             self.counters[k] = 0
+        self.consecutive_not_ok = 0
         T = self._terms(self.q, self.v)
         return self._output(T, np.zeros(self.qp.n), np.zeros(self.num_slots, bool), np.zeros(2, bool),
                             SolverStatus.OK, "reset", "none", 0.0, t0, self.q, self.v, self.q, self.v)
@@ -516,6 +519,7 @@ class PhysicsOptimizer:
     def _count(self, status: SolverStatus) -> None:
         key = {SolverStatus.OK: "ok", SolverStatus.FALLBACK: "fallback", SolverStatus.FAILED: "failed"}[status]
         self.counters[key] += 1
+        self.consecutive_not_ok = 0 if status == SolverStatus.OK else self.consecutive_not_ok + 1
 
     # --- outputs ------------------------------------------------------------------------------------
 

@@ -1,0 +1,193 @@
+"""Evaluation of the kinematics networks on a dataset-cache split (the model card's figures).
+
+Protocol (ARCHITECTURE.md §4b; PIP_REFERENCE.md §4.2): synthetic IMUs of each take (no noise), offline
+processing seeded from the first ground-truth frame (learned initialisation; ``learned_init=False`` starts every
+LSTM from zero state, the paper's "w/o learning-init" ablation), metrics of :mod:`.metrics` per take, then the
+mean over takes per activity class and over all takes.
+
+Baseline ("mean training pose, root orientation from the pelvis IMU"): every frame gets the chordal mean of the
+TRAIN split's local joint rotations (per joint, projected back onto SO(3)) and the pelvis IMU orientation as
+root; its translation stays at the first ground-truth frame.
+
+Root translation of the kinematics-only estimate (the paper's "without physics" row): the estimated world
+pelvis velocity integrated from the first ground-truth position, :func:`integrate_root_velocity`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .cache import CachedTake, load_cache
+from .metrics import aggregate, evaluate_motion, foot_contact_labels, positional_error
+from .rotations import project_to_so3
+from .skeleton import NUM_JOINTS, Skeleton, forward_kinematics
+
+__all__ = ["mean_training_pose", "baseline_motion", "integrate_root_velocity", "estimate_take",
+           "evaluate_split", "initialisation_study", "main"]
+
+REPORTED = ("sip_error_deg", "angular_error_deg", "positional_error_cm", "relative_jitter_km_s3",
+            "absolute_jitter_km_s3", "foot_skating_mm_per_frame", "penetration_mean_mm",
+            "translation_error_end_m")
+
+
+def mean_training_pose(takes: Iterable[CachedTake]) -> np.ndarray:
+    """Chordal mean (24, 3, 3) of the local rotations over every frame of ``takes`` (root row included)."""
+    acc = np.zeros((NUM_JOINTS, 3, 3))
+    for t in takes:
+        acc += np.asarray(t["local_rot"], dtype=np.float64).sum(axis=0)
+    return project_to_so3(acc)
+
+
+def baseline_motion(take: CachedTake, mean_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The baseline's (local_rot (N, 24, 3, 3), root_translation (N, 3)) for one take."""
+    n = take.num_frames
+    local = np.broadcast_to(mean_pose, (n, NUM_JOINTS, 3, 3)).copy()
+    local[:, 0] = take["orientation"][:, 5]
+    trans = np.broadcast_to(np.asarray(take["root_translation"][0], np.float64), (n, 3)).copy()
+    return local, trans
+
+
+def integrate_root_velocity(root_velocity_world: np.ndarray, start: np.ndarray, dt: float) -> np.ndarray:
+    """Pelvis positions (N, 3) from world pelvis velocities (N, 3) m/s: p(0) = start, p(t) = p(t-1) + v(t) dt."""
+    v = np.asarray(root_velocity_world, dtype=np.float64)
+    out = np.empty_like(v)
+    out[0] = start
+    out[1:] = np.asarray(start, np.float64) + np.cumsum(v[1:] * dt, axis=0)
+    return out
+
+
+def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True):
+    """Offline kinematics of one take: (local_rot (N, 24, 3, 3), root_translation (N, 3), contact prob (N, 2))."""
+    import torch
+
+    from .estimator import _OUTPUT_FIELDS, KinematicsOutput
+    from .network_io import network_input
+
+    ori = np.asarray(take["orientation"], np.float64)
+    acc = np.asarray(take["free_acceleration"], np.float64)
+    if learned_init:
+        out = estimator.run_sequence(ori, acc, init_local_rot=np.asarray(take["local_rot"][0], np.float64))
+    else:  # zero LSTM states everywhere: the "w/o learning-init" ablation
+        x = network_input(torch.as_tensor(ori, dtype=estimator.dtype), torch.as_tensor(acc, dtype=estimator.dtype))
+        with torch.inference_mode():
+            raw, _ = estimator.stack.forward_sequence(x.unsqueeze(0), None, None)
+        out = KinematicsOutput(*[raw[n][0].cpu().numpy().astype(np.float64) for n in _OUTPUT_FIELDS])
+    trans = integrate_root_velocity(out.joint_velocity[:, 0], take["root_translation"][0], 1.0 / take.fps)
+    return out.local_rot, trans, out.contact_probability
+
+
+def _contact_ref(take: CachedTake, sk: Skeleton) -> np.ndarray:
+    return np.asarray(take["contact"]) > 0.5
+
+
+def evaluate_split(cache_dir: str, weights: str, *, split: str = "test", learned_init: bool = True,
+                   baseline: bool = True, threads: int = 1) -> dict:
+    """Per-take and per-class metrics of the networks (and of the baseline) on ``split`` of the cache."""
+    from .estimator import KinematicsEstimator
+
+    test = load_cache(cache_dir, split=split)
+    if not test:
+        raise ValueError(f"{cache_dir}: no {split} takes in the cache")
+    sk = Skeleton(test[0].height_m)
+    est = KinematicsEstimator(weights, threads=threads, skeleton=sk)
+    mean_pose = mean_training_pose(load_cache(cache_dir, split="train")) if baseline else None
+    rows: dict[str, list[dict]] = defaultdict(list)
+    per_take = []
+    for take in test:
+        gt = (np.asarray(take["local_rot"], np.float64), np.asarray(take["root_translation"], np.float64))
+        rot, trans, prob = estimate_take(est, take, learned_init=learned_init)
+        res = {"networks": evaluate_motion(gt, (rot, trans), _contact_ref(take, sk), prob > 0.5, sk)}
+        if mean_pose is not None:
+            res["baseline"] = evaluate_motion(gt, baseline_motion(take, mean_pose), _contact_ref(take, sk), None, sk)
+        per_take.append({"take": take.id, "activity": take.activity, "frames": take.num_frames, **res})
+        rows[take.activity].append(res)
+        rows["all"].append(res)
+    classes = {}
+    for cls, results in rows.items():
+        classes[cls] = {m: aggregate([r[m] for r in results]) for m in results[0]}
+    return {"split": split, "weights": str(weights), "learned_init": learned_init, "takes": per_take,
+            "classes": classes}
+
+
+def initialisation_study(cache_dir: str, weights: str, *, split: str = "test", frames: int = 60,
+                         threads: int = 1) -> dict:
+    """Positional and SIP error over the first ``frames`` frames of each take, with and without learned init."""
+    from .estimator import KinematicsEstimator
+    from .metrics import sip_error
+
+    test = load_cache(cache_dir, split=split)
+    sk = Skeleton(test[0].height_m)
+    est = KinematicsEstimator(weights, threads=threads, skeleton=sk)
+    out = {"frames": frames, "with": [], "without": [], "first_frame_difference_deg": []}
+    for take in test:
+        gt = np.asarray(take["local_rot"][:frames], np.float64)
+        for key, flag in (("with", True), ("without", False)):
+            rot = estimate_take(est, take, learned_init=flag)[0][:frames]
+            out[key].append({"take": take.id, "positional_error_cm": positional_error(rot, gt, sk)[0],
+                             "sip_error_deg": sip_error(rot, gt)[0]})
+    for key in ("with", "without"):
+        out[key + "_mean"] = {m: float(np.mean([r[m] for r in out[key]]))
+                              for m in ("positional_error_cm", "sip_error_deg")}
+    return out
+
+
+def format_table(result: dict, metrics: Sequence[str] = REPORTED) -> str:
+    """Markdown table: one row per activity class, networks vs baseline for SIP and positional error, then all."""
+    head = "| class | takes | " + " | ".join(metrics) + " | baseline SIP | baseline pos cm | SIP gain | pos gain |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    counts = defaultdict(int)
+    for t in result["takes"]:
+        counts[t["activity"]] += 1
+        counts["all"] += 1
+    for cls in sorted(result["classes"], key=lambda c: (c == "all", c)):
+        r = result["classes"][cls]
+        net = r["networks"]
+        vals = " | ".join(f"{net.get(m, float('nan')):.3g}" for m in metrics)
+        extra = ""
+        if "baseline" in r:
+            b = r["baseline"]
+            gs = 1 - net["sip_error_deg"] / b["sip_error_deg"]
+            gp = 1 - net["positional_error_cm"] / b["positional_error_cm"]
+            extra = f" {b['sip_error_deg']:.3g} | {b['positional_error_cm']:.3g} | {gs:.0%} | {gp:.0%} |"
+        lines.append(f"| {cls} | {counts[cls]} | {vals} |{extra}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``pip-evaluate-split --cache DIR --weights W [--split test] [--json OUT] [--init-study]``."""
+    ap = argparse.ArgumentParser(prog="pip-evaluate-split", description="Evaluate the kinematics networks on a "
+                                 "dataset-cache split (synthetic IMUs), per activity class, against the baseline.")
+    ap.add_argument("--cache", required=True)
+    ap.add_argument("--weights", required=True)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--json", default=None, help="write all figures here")
+    ap.add_argument("--no-learned-init", action="store_true")
+    ap.add_argument("--init-study", action="store_true", help="also compare the first 60 frames with/without init")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    try:
+        res = evaluate_split(args.cache, args.weights, split=args.split, learned_init=not args.no_learned_init,
+                             threads=args.threads)
+        if args.init_study:
+            res["initialisation_study"] = initialisation_study(args.cache, args.weights, split=args.split,
+                                                               threads=args.threads)
+    except (ValueError, OSError) as exc:
+        print(f"pip-evaluate-split: error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(res))
+    if "initialisation_study" in res:
+        s = res["initialisation_study"]
+        print(f"first {s['frames']} frames: with learned init {s['with_mean']}, zero state {s['without_mean']}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
