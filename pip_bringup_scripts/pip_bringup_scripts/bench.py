@@ -39,7 +39,6 @@ import numpy as np  # noqa: E402
 
 PROG = "pip-bench"
 TARGETS_MS = {"kinematics": 1.0, "physics": 0.5, "pipeline": 1.5}
-SAMPLE_BAG = Path(__file__).resolve().parents[1] / "data" / "16_17"
 
 
 def _stats(ms: np.ndarray) -> dict[str, float]:
@@ -98,9 +97,10 @@ def bench_physics_part(frames: int) -> dict[str, Any]:
 def _pipeline_input(frames: int):
     """(stamps ns, R_IS (N, 6, 3, 3), f_S (N, 6, 3), calibration, initial pose, source) for the pipeline bench."""
     from pip_bringup_scripts import bag_io
+    from pip_bringup_scripts.demo import SAMPLE_BAG
     from pip_kinematics.core.ingest import Calibration, encode_rep145
 
-    if SAMPLE_BAG.is_dir():
+    if (SAMPLE_BAG / "metadata.yaml").is_file():
         stamps, r_is, f_s = bag_io.read_imu_arrays(SAMPLE_BAG)
         cal = bag_io.read_calibration(SAMPLE_BAG)
         gt = bag_io.read_pose_topic(SAMPLE_BAG)

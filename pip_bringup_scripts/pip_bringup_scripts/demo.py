@@ -29,7 +29,27 @@ from pathlib import Path
 
 PROG = "pip-demo"
 PACKAGE_DIR = Path(__file__).resolve().parents[1]          # .../pip_bringup_scripts (the ament package)
-SAMPLE_BAG = PACKAGE_DIR / "data" / "16_17"
+SAMPLE_NAME = "16_17"
+
+
+def sample_bag() -> Path:
+    """The shipped sample bag: ``pip_bringup_scripts/data/16_17`` of the source tree (editable install, fresh
+    clone), else ``share/pip_bringup_scripts/data/16_17`` of an ament install."""
+    here = PACKAGE_DIR / "data" / SAMPLE_NAME
+    if (here / "metadata.yaml").is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory("pip_bringup_scripts")) / "data" / SAMPLE_NAME
+        if (share / "metadata.yaml").is_file():
+            return share
+    except Exception:  # noqa: BLE001 - not in an ament prefix
+        pass
+    return here
+
+
+SAMPLE_BAG = sample_bag()
 SUMMARY_METRICS = (  # (key in evaluate's per-topic result, label, format)
     ("sip_error_deg", "SIP error (deg)", "{:.1f}"),
     ("angular_error_deg", "angular error (deg)", "{:.1f}"),

@@ -13,9 +13,11 @@ Steps (every wait is bounded; progress lines every ``--progress-period`` s):
 2. Calibration for ``imu_ingest``: ``known`` (default) writes the bag's known calibration (``pip.calibration``
    metadata of ``pip-convert`` bags) to ``DIR/calibration.yaml`` and passes it as ``calibration_file`` (not
    overwritten by the node); ``none`` starts uncalibrated (frames carry raw orientations); any other value is a
-   calibration YAML to load. Bags made with ``--calibration-prefix`` can instead be calibrated through the node's
-   service (see ``test/integration/test_calibration_node.py``). ``sync.input_rate`` is set from the bag's rate
-   so the ingest does not hold the first frames while estimating it.
+   calibration YAML to load; ``service`` (bags made with ``pip-convert --calibration-prefix``) starts uncalibrated
+   and calls the node's ``calibrate`` service, HEADING then TPOSE, while the replay is in each phase of the prefix
+   (:class:`CalibrationDriver`), as a user would live; the report compares the calibration the node wrote with
+   the bag's known one. ``sync.input_rate`` is set from the bag's rate so the ingest does not hold the first
+   frames while estimating it.
 3. The ``--stages`` nodes start, each in its own process group (logs in ``DIR``); the runner waits until each
    one's latched ``/pip/<node>/ready`` is true and the links between them are visible in the graph.
 4. ``pip-record`` starts on every output topic that the stages publish (``/pip/imu_frame``,
@@ -88,7 +90,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--stages", default=",".join(STAGE_ORDER),
                     help="comma-separated nodes to run, a prefix of imu_ingest,kinematics,physics")
     ap.add_argument("--calibration", default="known",
-                    help="known (the bag's calibration, default) | none | PATH of a calibration YAML")
+                    help="known (the bag's calibration, default) | service (HEADING + TPOSE through the node on the "
+                         "bag's calibration prefix) | none | PATH of a calibration YAML")
     ap.add_argument("--params-file", action="append", default=[], type=Path,
                     help="ROS parameter YAML passed to every node (repeatable)")
     ap.add_argument("--log-dir", type=Path, help="logs and intermediates (default OUT.logs next to OUT)")
@@ -211,6 +214,88 @@ def _json_ready(x):
     return x
 
 
+def calibration_report(cal_file: Path, bag: Path) -> dict:
+    """State of the calibration the node wrote, and its angle to the bag's known calibration (deg)."""
+    from pip_kinematics.core.calibration_store import load_calibration_file
+
+    try:
+        state = load_calibration_file(cal_file)
+    except (OSError, ValueError) as exc:
+        return {"calibrated": False, "text": f"no calibration written ({exc})"}
+    out = {"calibrated": state.calibrated, "file": str(cal_file)}
+    try:
+        heading, sb = state.calibration.angle_errors(bag_io.read_calibration(bag))
+        out.update(heading_error_deg=math.degrees(heading), device_to_bone_error_deg=np.degrees(sb).tolist())
+        text = (f"calibrated={state.calibrated}; vs the bag's known calibration: heading "
+                f"{math.degrees(heading):.3f} deg, device-to-bone max {np.degrees(sb).max():.3f} deg")
+    except bag_io.BagError:
+        text = f"calibrated={state.calibrated} (the bag has no known calibration to compare with)"
+    out["text"] = text
+    return out
+
+
+class CalibrationDriver:
+    """Calls HEADING and TPOSE on ``/pip/imu_ingest/calibrate`` while the replay is in the matching phase of a
+    ``--calibration-prefix`` bag (the live procedure, driven by the phase boundaries in the bag metadata).
+
+    Frame stamps are on the replay's clock (bag stamp + one offset, printed by pip-replay); a step is requested
+    once a frame ``MARGIN_S`` into its phase has come out of the ingest, averaging the phase minus two margins.
+    """
+
+    MARGIN_S = 0.3
+    _OFFSET_RE = re.compile(r"offset_ns=(-?\d+)")
+
+    def __init__(self, node, prefix: dict, replay: ManagedProcess | None = None) -> None:
+        from pip_msgs.msg import ImuFrame
+        from pip_msgs.srv import Calibrate
+
+        from pip_kinematics.ros.node_common import STREAM_QOS
+
+        self._request = Calibrate.Request
+        self.steps = [(Calibrate.Request.HEADING, "heading", *prefix["heading"]),
+                      (Calibrate.Request.TPOSE, "tpose", *prefix["tpose"])]
+        self.client = node.create_client(Calibrate, "/pip/imu_ingest/calibrate")
+        self.sub = node.create_subscription(ImuFrame, "/pip/imu_frame", self._on_frame, STREAM_QOS)
+        self.replay = replay
+        self.offset: int | None = None
+        self.latest: int | None = None
+        self.pending = None
+        self.results: list[dict] = []
+
+    def _on_frame(self, msg) -> None:
+        self.latest = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    def poll(self) -> None:
+        if self.offset is None:
+            m = self._OFFSET_RE.search(self.replay.read_log()) if self.replay is not None else None
+            if m is None:
+                return
+            self.offset = int(m.group(1))
+        if self.pending is not None:
+            name, future, at = self.pending
+            if not future.done():
+                return
+            response = future.result()
+            self.results.append({"step": name, "accepted": bool(response.accepted), "message": response.message,
+                                 "requested_at_bag_ns": at})
+            say(f"calibrate {name}: {'accepted' if response.accepted else 'REFUSED'}: {response.message}")
+            self.pending = None
+        if not self.steps or self.latest is None or not self.client.service_is_ready():
+            return
+        code, name, t0, t1 = self.steps[0]
+        bag_now = self.latest - self.offset
+        if bag_now < t0 + self.MARGIN_S * 1e9:
+            return
+        self.steps.pop(0)
+        duration = (t1 - t0) / 1e9 - 2.0 * self.MARGIN_S
+        if bag_now + duration * 1e9 > t1:
+            say(f"calibrate {name}: too late in its phase ({(bag_now - t0) / 1e9:.2f} s in); skipped")
+            self.results.append({"step": name, "accepted": False, "message": "too late in its phase",
+                                 "requested_at_bag_ns": bag_now})
+            return
+        self.pending = (name, self.client.call_async(self._request(step=code, duration=duration)), bag_now)
+
+
 # --- the run ----------------------------------------------------------------------------------------------
 
 def _bag_rate_hz(bag: Path, imu_topic: str) -> float | None:
@@ -258,7 +343,19 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
 
     ingest_args = ["-p", "calibration.save:=false"]
     calibration_note = "none (uncalibrated)"
-    if args.calibration == "known":
+    prefix = None
+    if args.calibration == "service":
+        prefix = bag_io.read_take_info(args.bag).get("calibration_prefix")
+        if not isinstance(prefix, dict):
+            err(f"--calibration service needs a bag with a calibration prefix (pip-convert --calibration-prefix); "
+                f"{args.bag} has none")
+            return 2
+        cal_file = log_dir / "calibration.yaml"
+        cal_file.unlink(missing_ok=True)
+        ingest_args = ["-p", f"calibration_file:={cal_file}",
+                       "-p", f"calibration.reference_sensor:={prefix.get('reference_sensor', 'pelvis')}"]
+        calibration_note = f"through the imu_ingest calibrate service on the bag's prefix (written to {cal_file})"
+    elif args.calibration == "known":
         try:
             cal = bag_io.read_calibration(args.bag)
         except bag_io.BagError as exc:
@@ -357,7 +454,16 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
                       "--stamp-map", str(stamp_map_path), "--wait-timeout", str(args.timeout),
                       "--progress-period", "1e9"]
         replay_cmd += ["--as-fast-as-possible"] if args.as_fast_as_possible else ["--rate", f"{args.rate:g}"]
+        driver = None
+        if prefix:   # its endpoints must be discovered BEFORE frames flow (discovery stalls the first frames)
+            driver = CalibrationDriver(node, prefix)
+            if not spin_until(executor, lambda: driver.client.service_is_ready()
+                              and driver.sub.get_publisher_count() > 0, args.timeout):
+                err("the imu_ingest calibrate service did not appear\n" + logs_tail(["imu_ingest"]))
+                return 1
         procs["replay"] = start_process(replay_cmd, name="replay", env=env, log_dir=log_dir)
+        if driver is not None:
+            driver.replay = procs["replay"]
         say(f"replaying {args.bag} at "
             + ("full speed" if args.as_fast_as_possible else f"rate {args.rate:g}") + f" -> {final_topic}")
         t_replay = time.monotonic()
@@ -365,6 +471,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         next_line = t_replay + args.progress_period
         while procs["replay"].poll() is None:
             executor.spin_once(timeout_sec=0.05)
+            if driver is not None:
+                driver.poll()
             if failed():
                 err("a node stopped during the replay\n" + logs_tail(failed()))
                 return 1
@@ -383,6 +491,9 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         t_tail = time.monotonic()
         spin_until(executor, lambda: out_count[0] >= frames_in_bag or bool(failed())
                    or time.monotonic() - last_out[0] > args.tail_quiet, args.tail_timeout)
+        if driver is not None:
+            driver.poll()
+            result["calibration_steps"] = driver.results
         say(f"replay done in {time.monotonic() - t_replay:.1f} s; {final_topic}: {out_count[0]}/{frames_in_bag} "
             f"frames (tail {time.monotonic() - t_tail:.1f} s)")
     except KeyboardInterrupt:
@@ -453,6 +564,11 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         say(f"  not published (yet): {', '.join(missing_topics)}")
     say(f"output stamps matching no input stamp: {result['unmatched_output_stamps']}")
     say("ingest drops by cause: " + (", ".join(f"{k}={v}" for k, v in drops.items()) or "none"))
+    if prefix:
+        result["calibration"] = calibration_report(log_dir / "calibration.yaml", args.bag)
+        for step in result.get("calibration_steps", []):
+            say(f"calibration {step['step']}: {'accepted' if step['accepted'] else 'REFUSED'}: {step['message']}")
+        say(f"calibration result: {result['calibration']['text']}")
     say(f"END-TO-END LATENCY (IMU publish -> {final_topic} receive): {_fmt_ms(result['latency_ms'])}")
     if not args.no_evaluate:
         say("evaluation against the ground truth:")

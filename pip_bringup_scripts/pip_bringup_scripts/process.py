@@ -271,7 +271,9 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     kin = None
     if "kinematics" in opts.stages:
         t = time.perf_counter()
-        est = load_estimator(opts.weights, threads=opts.threads, height_m=height,
+        # "eager": run_sequence uses the nn.LSTM stack; the per-frame kernel (only for takes with gaps) needs no
+        # TorchScript compilation here
+        est = load_estimator(opts.weights, threads=opts.threads, backend="eager", height_m=height,
                              reseed_after_gap_s=opts.reseed_after_gap_s)
         kin = run_kinematics(est, stamps, r_mb, a_m, init_pose, start, learned_init=opts.learned_init)
         timings["kinematics_s"] = time.perf_counter() - t

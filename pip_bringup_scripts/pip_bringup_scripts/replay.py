@@ -148,15 +148,16 @@ def main(argv: list[str] | None = None) -> int:
                     f"{args.wait_timeout:g} s")
                 return 3
             time.sleep(args.settle)
-        print(f"[{PROG}] {args.bag}: {total} messages on {len(topics)} topics, {summary['duration_s']:.2f} s, "
-              f"{'as fast as possible' if rate is None else f'rate {rate:g}'}, "
-              f"{'bag stamps kept' if args.keep_stamps else 'restamped to wall time'}", flush=True)
         clock = node.get_clock()
         log0 = summary["start_ns"]
         messages = read_raw(args.bag, list(topics))
         first = next(messages, None)               # open the bag and read its first chunk before the clock starts
         wall0 = time.monotonic()
         stamps.start(clock.now().nanoseconds, log0)
+        print(f"[{PROG}] {args.bag}: {total} messages on {len(topics)} topics, {summary['duration_s']:.2f} s, "
+              f"{'as fast as possible' if rate is None else f'rate {rate:g}'}, "
+              f"{'bag stamps kept' if args.keep_stamps else 'restamped to wall time'}; "
+              f"stamp offset_ns={stamps.offset_ns}", flush=True)
         next_progress = wall0 + args.progress_period
         sent = 0
         for topic, msgtype, log_ns, raw in itertools.chain([first] if first else [], messages):

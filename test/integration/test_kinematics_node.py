@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import pytest
 
@@ -64,9 +65,25 @@ def _wait_exit(proc, timeout: float) -> int | None:
     return proc.poll()
 
 
+CONFIG_YAML = Path(__file__).resolve().parents[2] / "pip_kinematics" / "config" / "kinematics.yaml"
+
+
+def test_config_yaml_holds_the_defaults():
+    import yaml
+
+    from pip_kinematics.ros.kinematics_node import PARAMETERS
+
+    values = yaml.safe_load(CONFIG_YAML.read_text())["/**/kinematics"]["ros__parameters"]
+    specs = {s.name: s for s in PARAMETERS}
+    assert set(values) == set(specs) - {"initial_root_translation"}   # NaN default: documented in a comment
+    for name, value in values.items():
+        assert value == specs[name].default, name
+
+
 def test_outputs_carry_the_input_stamps_and_sigint_exits_0(start_ros_node, ros_node, untrained_weights):
     node, executor = ros_node
-    proc = start_ros_node("pip_kinematics", "kinematics", ros_args=["-p", f"weights:={untrained_weights}",
+    proc = start_ros_node("pip_kinematics", "kinematics", ros_args=["--params-file", str(CONFIG_YAML),
+                                                                     "-p", f"weights:={untrained_weights}",
                                                                      "-p", "warmup_frames:=3"])
     got = {"body_kinematics": [], "kinematics_pose": []}
     subs = [node.create_subscription(BodyKinematics, "/pip/body_kinematics", got["body_kinematics"].append,
@@ -115,3 +132,72 @@ def test_bad_weights_exit_2_with_a_clear_message(start_ros_node, tmp_path, probl
     expected = "weights file not found" if problem == "missing" else "cannot load kinematics weights"
     assert expected in log and str(path) in log, log
     assert "Traceback" not in log, log
+
+
+def _in_process_node(weights, **params):
+    """A KinematicsNode on a private context (no DDS traffic needed: frames go straight into the callback)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+
+    from pip_kinematics.ros.kinematics_node import KinematicsNode
+
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    overrides = [Parameter("weights", value=str(weights)), Parameter("warmup_frames", value=1)]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    node = KinematicsNode(context=ctx, parameter_overrides=overrides)
+    out = []
+    node.kinematics_pub.publish = lambda m: out.append(("kin", m))
+    node.pose_pub.publish = lambda m: out.append(("pose", m))
+    return node, ctx, out
+
+
+def test_stream_rules_uncalibrated_invalid_duplicate_gap(untrained_weights):
+    import rclpy
+    import numpy as np
+
+    from pip_kinematics.ros.kinematics_node import integrate_root_translation
+
+    node, ctx, out = _in_process_node(untrained_weights)
+    try:
+        for k in range(3):
+            node._on_frame(_frame(k, calibrated=False))        # processed anyway (warned)
+        node._on_frame(_frame(3))                              # first calibrated frame: reset to the T-pose
+        bad = _frame(4)
+        bad.free_acceleration = []
+        node._on_frame(bad)                                    # invalid: dropped
+        node._on_frame(_frame(3))                              # duplicate stamp: dropped
+        for k in (4, 5, 6, 120, 121):                          # 120: a 1.9 s gap -> re-seed
+            node._on_frame(_frame(k))
+        c = node.health.counts
+        assert c["uncalibrated"] == 3 and c["reset:calibrated"] == 1 and c["drop:invalid"] == 1
+        assert c["drop:duplicate"] == 1 and c["reseed:gap"] == 1 and c["out:body_kinematics"] == 9
+        poses = [m for kind, m in out if kind == "pose"]
+        assert len(poses) == 9
+        # after the reset the translation restarts at (0, 0, T-pose pelvis height) and integrates the root velocity
+        after = poses[3:]
+        kins = [m for kind, m in out if kind == "kin"][3:]
+        stamps = np.array([_ns(m.header) for m in after])
+        v = np.array([[m.joint_velocity[0].x, m.joint_velocity[0].y, m.joint_velocity[0].z] for m in kins])
+        start = np.array([0.0, 0.0, node.stage.skeleton.pelvis_height])
+        expected = integrate_root_translation(stamps, v, start, 0.5)
+        got = np.array([[m.root_translation.x, m.root_translation.y, m.root_translation.z] for m in after])
+        np.testing.assert_allclose(got, expected, atol=1e-9)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_uncalibrated_frames_can_be_dropped(untrained_weights):
+    import rclpy
+
+    node, ctx, out = _in_process_node(untrained_weights, process_uncalibrated=False)
+    try:
+        node._on_frame(_frame(0, calibrated=False))
+        node._on_frame(_frame(1))
+        assert node.health.counts["drop:uncalibrated"] == 1 and len(out) == 2
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

@@ -1,5 +1,8 @@
-"""The three node shells as separate processes: readiness, message flow, every pip_msgs type across processes,
+"""The three nodes as separate processes: readiness, message flow, every pip_msgs type across processes,
 the calibration service, parameter validation, and a clean SIGINT shutdown (exit code 0).
+
+The kinematics node runs an UNTRAINED tiny random stack written into the test's tmp dir (plumbing only; the
+accuracy of the shipped weights is checked by the evaluation tests).
 
 Each wait is bounded (discovery on loopback takes up to ~2.6 s; bounds are ~10x the expected time).
 """
@@ -30,7 +33,7 @@ from pip_kinematics.ros.node_common import STREAM_QOS  # noqa: E402
 pytestmark = pytest.mark.integration
 
 NODES = (("pip_kinematics", "imu_ingest"), ("pip_kinematics", "kinematics"), ("pip_physics", "physics"))
-READY_TIMEOUT = 30.0  # process start (imports) + discovery on 2 busy cores
+READY_TIMEOUT = 60.0  # process start (torch import, TorchScript warm-up) + discovery on 2 busy cores
 FLOW_TIMEOUT = 20.0
 ECHO_HELPER = Path(__file__).with_name("echo_helper.py")
 
@@ -84,9 +87,19 @@ def pipeline(tmp_path_factory):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    log_dir = tmp_path_factory.mktemp("node_shells") / "logs"
+    import torch
+
+    from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
+
+    tmp = tmp_path_factory.mktemp("node_shells")
+    log_dir = tmp / "logs"
+    weights = tmp / "untrained_tiny_fixture.pt"
+    torch.manual_seed(0)
+    save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), weights,
+                 {"note": "UNTRAINED random test fixture, not for use"})
     env = dict(os.environ)  # conftest put LOCALHOST + this run's ROS_DOMAIN_ID here
-    procs = [start_node(pkg, exe, env=env, log_dir=log_dir) for pkg, exe in NODES]
+    ros_args = {"kinematics": ("-p", f"weights:={weights}")}
+    procs = [start_node(pkg, exe, ros_args=ros_args.get(exe, ()), env=env, log_dir=log_dir) for pkg, exe in NODES]
     procs.append(start_process([sys.executable, str(ECHO_HELPER)], name="echo_helper", env=env, log_dir=log_dir))
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -152,12 +165,14 @@ def test_imu_streams_flow_through_three_processes(pipeline):
     assert list(frame.sensor_names) == list(IMU_SITES)
     assert [(q.x, q.y, q.z, q.w) for q in frame.orientation] == [
         (quats[s].x, quats[s].y, quats[s].z, quats[s].w) for s in IMU_SITES]
-    assert frame.calibrated is False and list(frame.free_acceleration) == []
+    # the real ingest (issue 6): uncalibrated frames carry the raw orientations and the free acceleration in I
+    assert frame.calibrated is False and len(frame.free_acceleration) == len(IMU_SITES)
     assert frame.header.frame_id == "odom"
     assert list(kin.joint_names) == list(JOINT_NAMES)
-    # shells compute nothing: the estimate arrays stay empty
-    assert not kin.local_rotation and not kin.joint_velocity and not kin.contact_probability
-    assert list(js.name) == [] and list(js.position) == []
+    # every stage fills its arrays: 24 joints, two feet, 69 revolute joint states
+    assert len(kin.local_rotation) == len(kin.joint_velocity) == len(kin.joint_position) == 24
+    assert len(kin.contact_probability) == 2
+    assert len(js.name) == len(js.position) == len(js.velocity) == len(js.effort) == 69
 
 
 def test_every_pip_msgs_type_crosses_processes(pipeline):
@@ -201,12 +216,12 @@ def test_calibrate_service_answers(pipeline):
     client = pipeline.node.create_client(Calibrate, "/pip/imu_ingest/calibrate")
     try:
         assert pipeline.spin_until(client.service_is_ready, FLOW_TIMEOUT), pipeline.logs()
-        for step, reference in ((Calibrate.Request.HEADING, "pelvis"), (7, "")):
+        for step, reference in ((Calibrate.Request.HEADING, "nope"), (7, "")):
             future = client.call_async(Calibrate.Request(step=step, reference_sensor=reference, duration=0.0))
             assert pipeline.spin_until(future.done, FLOW_TIMEOUT)
             response = future.result()
-            assert response.accepted is False and response.message  # the shell refuses, and says why
-        assert "unknown step" in response.message
+            assert response.accepted is False and response.message  # refused at once, and says why
+        assert "unknown step" in response.message  # (accepted steps: test_calibration_node.py)
     finally:
         pipeline.node.destroy_client(client)
 

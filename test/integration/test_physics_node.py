@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,9 +60,39 @@ def _wait_exit(proc, timeout: float) -> int | None:
     return proc.poll()
 
 
+CONFIG_YAML = Path(__file__).resolve().parents[2] / "pip_physics" / "config" / "physics.yaml"
+
+
+def test_config_yaml_lists_every_parameter_with_its_default():
+    import yaml
+
+    from pip_physics.ros.physics_node import NODE_PARAMETERS, config_param_specs
+
+    values = yaml.safe_load(CONFIG_YAML.read_text())["/**/physics"]["ros__parameters"]
+    specs = list(NODE_PARAMETERS) + config_param_specs()
+    assert set(values) == {s.name for s in specs}
+    for s in specs:
+        assert values[s.name] == s.default, s.name
+
+
+def test_parameters_map_onto_the_config_dataclasses():
+    from pip_physics.core.config import PhysicsConfig
+    from pip_physics.ros.physics_node import config_from_params, config_param_specs
+
+    specs = config_param_specs()
+    assert config_from_params({s.name: s.default for s in specs}) == PhysicsConfig()
+    cfg = config_from_params({"humanoid.mass_kg": 80, "solver.fallback_solver": "", "friction.normal": [0, 0, 1],
+                              "gains.dual": False})
+    assert cfg.humanoid.mass_kg == 80.0 and cfg.solver.fallback_solver is None and not cfg.gains.dual
+    assert cfg.friction.normal == (0.0, 0.0, 1.0)
+    with pytest.raises(ValueError, match="mass_kg"):
+        config_from_params({"humanoid.mass_kg": 5.0})
+
+
 def test_outputs_stamps_frames_nan_and_sigint(start_ros_node, ros_node):
     node, executor = ros_node
-    proc = start_ros_node("pip_physics", "physics", ros_args=["-p", "warmup_frames:=3"])
+    proc = start_ros_node("pip_physics", "physics", ros_args=["--params-file", str(CONFIG_YAML),
+                                                               "-p", "warmup_frames:=3"])
     got: dict[str, list] = {t: [] for t in TOPICS}
     subs = [node.create_subscription(t, f"/pip/{name}", got[name].append, STREAM_QOS) for name, t in TOPICS.items()]
     pub = node.create_publisher(BodyKinematics, "/pip/body_kinematics", STREAM_QOS)

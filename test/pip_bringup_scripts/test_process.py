@@ -7,7 +7,6 @@ accuracy.
 """
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -155,3 +154,24 @@ def test_cli_errors(bags, untrained_weights, tmp_path, capsys):
     assert main(args) == 0
     assert main(args) == 2 and "exists already" in capsys.readouterr().err   # no silent overwrite
     assert main(args + ["--overwrite"]) == 0
+
+
+def test_figures_and_demo_summary_from_a_processed_bag(bags, untrained_weights, tmp_path):
+    """The demo's back half (plots + one-screen summary) on a pip-process output."""
+    from pip_bringup_scripts.demo import format_summary
+    from pip_bringup_scripts.evaluate import evaluate_bags
+    from pip_bringup_scripts.plots import make_figures
+
+    r = process_bag(bags["prefix"], tmp_path / "run", ProcessOptions(weights=str(untrained_weights)))
+    files = make_figures(bags["prefix"], r["out"], tmp_path / "fig", log=lambda m: None)
+    assert set(files) == {"joint_angles", "contacts", "grf", "root_path", "animation"}
+    assert all(Path(p).stat().st_size > 1000 for p in files.values())
+    from PIL import Image
+
+    with Image.open(files["animation"]) as gif:
+        assert gif.n_frames >= 5        # 48 motion frames at 10 fps
+    run = {"output": r["out"], "process": r, "evaluation": evaluate_bags(bags["prefix"], r["out"],
+                                                                         want_latency=False)}
+    text = format_summary(run, bags["prefix"], files, "offline", untrained_weights, 1.0)
+    assert "SIP error" in text and "kinematics only" in text and "physics" in text and "animation.gif" in text
+    assert len(text.splitlines()) <= 40

@@ -9,7 +9,6 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -40,8 +39,9 @@ def tiny_loader(path: str, asf, height_m: float):
     return motion_for(path, height_m)
 
 
-def build_tiny_cache(root: Path, n_walk: int = 4, n_stand: int = 2) -> Path:
-    """A dataset cache (cache.build_cache with a synthetic loader) of ``n_walk + n_stand`` train takes."""
+def build_tiny_cache(root: Path, n_walk: int = 4, n_stand: int = 2, mirror: bool = False) -> Path:
+    """A dataset cache (cache.build_cache with a synthetic loader) of ``n_walk + n_stand`` train takes
+    (``mirror``: plus their mirrored copies)."""
     from pip_kinematics.core.cache import build_cache
 
     data = root / "mocap"
@@ -51,7 +51,7 @@ def build_tiny_cache(root: Path, n_walk: int = 4, n_stand: int = 2) -> Path:
     for k in range(n_stand):
         (data / "cmu_bvh" / f"stand_{k}.bvh").write_bytes(b"x")
     out = root / "cache"
-    build_cache(data, out, loader=tiny_loader, progress=False)
+    build_cache(data, out, loader=tiny_loader, progress=False, mirror_train=mirror)
     return out
 
 

@@ -18,7 +18,7 @@ from pip_kinematics.core.datasets.asf_amc import (AmcMotion, AsfBone, AsfSkeleto
 from pip_kinematics.core.datasets.retarget import (SkeletonMap, register_skeleton_map, retarget,
                                                    unregister_skeleton_map)
 from pip_kinematics.core.datasets.source import ASF_UNIT_M, axes_to_ros, source_fk
-from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
+from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
 
 MOCAP = Path(os.environ.get("PIP_MOCAP_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"))
 needs_mocap = pytest.mark.skipif(not MOCAP.is_dir(), reason=f"shared mocap data not found at {MOCAP}")
@@ -128,7 +128,8 @@ def rig_map():
         lm[name] = "root" if j == 0 else (f"to_{JOINT_NAMES[kids[0]]}" if kids else f"tip_{name}")
     lm["spine3"] = "to_neck"
     lm.update({"left_foot_tip": "tip_left_foot@end", "right_foot_tip": "tip_right_foot@end",
-               "head_top": "tip_head@end", "left_hand_tip": "tip_left_hand@end", "right_hand_tip": "tip_right_hand@end"})
+               "head_top": "tip_head@end", "left_hand_tip": "tip_left_hand@end",
+               "right_hand_tip": "tip_right_hand@end"})
     smap = register_skeleton_map(SkeletonMap(name="test_rig_asf", landmarks=lm, required=("to_spine1", "tip_head")),
                                  replace_existing=True)
     yield smap
@@ -138,7 +139,8 @@ def rig_map():
 def test_axis_convention_by_hand():
     """A bone whose axis frame is turned +90 deg about y (local x = global -z): dof rx = +90 turns its direction
     (0, -1, 0) about global -z, to (-1, 0, 0)."""
-    asf = AsfSkeleton(bones=(AsfBone("b", np.array([0.0, -1.0, 0.0]), 1.0, np.array([0.0, 90.0, 0.0]), "XYZ", ("rx",)),),
+    bone = AsfBone("b", np.array([0.0, -1.0, 0.0]), 1.0, np.array([0.0, 90.0, 0.0]), "XYZ", ("rx",))
+    asf = AsfSkeleton(bones=(bone,),
                       hierarchy={"root": ("b",)}, root_order=("TX", "TY", "TZ", "RX", "RY", "RZ"))
     amc = AmcMotion(frame_numbers=np.array([1]), values={"root": np.zeros((1, 6)), "b": np.array([[90.0]])})
     src = asf_amc_to_source(asf, amc)
@@ -170,11 +172,10 @@ def test_asf_amc_write_read_round_trip(tmp_path):
     assert src.fps == 120.0 and src.name == "rig_01" and src.num_frames == 20
     want, _ = expected_local(asf, amc)
     glob, _ = source_fk(src)
+    g_ours, _ = forward_kinematics(want, sk.offsets)
     # our joint parent(J)'s global rotation is the global rotation of bone to_J
     for j in range(1, NUM_JOINTS):
         bj = src.joint_names.index(f"to_{JOINT_NAMES[j]}")
-        from pip_kinematics.core.skeleton import forward_kinematics
-        g_ours, _ = forward_kinematics(want, sk.offsets)
         assert np.allclose(A @ glob[:, bj] @ A.T, g_ours[:, PARENTS[j]], atol=1e-9)
 
 

@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.datasets import MotionFileError, load_motion
 from pip_kinematics.core.datasets.bvh import detect_rest_frames, parse_bvh, read_bvh, write_bvh
-from pip_kinematics.core.datasets.retarget import (SkeletonMap, register_skeleton_map, retarget,
+from pip_kinematics.core.datasets.retarget import (SkeletonMap, register_skeleton_map, retarget, sole_points,
                                                    unregister_skeleton_map)
 from pip_kinematics.core.datasets.source import ASF_UNIT_M, SourceMotion, axes_to_ros
 from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
@@ -153,7 +153,6 @@ def test_known_pose_round_trip_through_retargeting(tmp_path, rig_map):
     assert np.abs(got[:, :2] - want[:, :2]).max() < 1e-6        # heading 0 and x = y = 0 at frame 0 already
     assert np.abs((got[:, 2] - got[0, 2]) - (want[:, 2] - want[0, 2])).max() < 1e-6
     # the floor: the lowest sole points are at z = 0 (5th percentile)
-    from pip_kinematics.core.datasets.retarget import sole_points
     low = sole_points(sk, seq.global_rot, seq.positions)[..., 2].reshape(seq.num_frames, -1).min(axis=1)
     assert abs(np.percentile(low, 5)) < 1e-9
 
@@ -247,9 +246,9 @@ def test_truncated_gzip_and_garbage(tmp_path):
         read_bvh(tmp_path / "missing.bvh")
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None)
 @given(cut=st.integers(min_value=0, max_value=len(SMALL.rstrip()) - 1))
-def test_fuzz_truncation_raises_motion_file_error(tmp_path, cut):
+def test_fuzz_truncation_raises_motion_file_error(cut):
     """Any truncation gives MotionFileError (never another exception); a cut before the last frame's line
     always does (a cut inside the last number cannot be told from a shorter number)."""
     text = SMALL[:cut]
@@ -315,3 +314,15 @@ def test_retarget_rejects_unknown_skeleton(tmp_path):
     p = _write(tmp_path, SMALL, "tiny.bvh")
     with pytest.raises(MotionFileError, match="unknown skeleton"):
         retarget(read_bvh(p))
+
+
+def test_motion_file_error_is_one_line_and_picklable():
+    import pickle
+
+    e = MotionFileError("a/b.bvh", 12, "bad\nvalue")
+    assert str(e) == "a/b.bvh:12: bad value" and isinstance(e, ValueError)
+    f = MotionFileError("x.npz", None, "missing", field="poses")
+    assert str(f) == "x.npz:poses: missing" and str(MotionFileError("y.pkl", problem="empty")) == "y.pkl: empty"
+    for err in (e, f):
+        back = pickle.loads(pickle.dumps(err))
+        assert str(back) == str(err) and back.field == err.field and back.line == err.line

@@ -115,6 +115,12 @@ def test_learned_init_seeds_first_frame_from_pose():
     e = est.step(ori[0], acc[0])
     assert np.abs(e.velocity_root - c.velocity_root).max() > 1e-5
     assert np.abs(e.leaf_position - c.leaf_position).max() == 0.0
+    # offline: learned init (first GT frame) vs zero state differ on the first frame
+    seeded = est.run_sequence(ori, acc, init_local_rot=seq.local_rot[0])
+    zero = est.run_sequence(ori, acc, learned_init=False)
+    np.testing.assert_allclose(seeded.leaf_position[0], c.leaf_position, atol=1e-12)
+    assert np.abs(seeded.leaf_position[0] - zero.leaf_position[0]).max() > 1e-5
+    assert np.abs(seeded.velocity_root[0] - zero.velocity_root[0]).max() > 1e-5
 
 
 def test_reseed_uses_last_estimated_pose_and_gap():
@@ -152,7 +158,10 @@ def test_weights_file_source_and_bench(tmp_path):
     est = KinematicsEstimator(str(path))
     assert est.metadata == {"note": "tiny"} and est.config == TINY
     ori, acc, _ = _imu_stream(2)
-    est.step(ori[0], acc[0])
+    first = est.step(ori[0], acc[0])
+    est.warm_up(5)                                  # leaves a freshly reset (T-pose seeded) estimator
+    assert est.seeded and est.frames == 0
+    np.testing.assert_array_equal(est.step(ori[0], acc[0]).local_rot, first.local_rot)
     r = bench_kinematics(str(path), frames=30, warmup=5)
     assert set(r) >= {"median_ms", "p99_ms", "threads", "backend"} and r["threads"] == 1
     assert 0 < r["median_ms"] <= r["p99_ms"]

@@ -166,7 +166,7 @@ def test_malformed_weights_are_rejected(tmp_path):
         "format": write("fmt.pt", dict(payload, format="something_else")),
         "version": write("ver.pt", dict(payload, version=99)),
         "config": write("cfg.pt", dict(payload, config={"hidden": -1})),
-        "missing_key": write("miss.pt", dict(payload, state_dict={k: v for k, v in list(payload["state_dict"].items())[1:]})),
+        "missing_key": write("miss.pt", dict(payload, state_dict=dict(list(payload["state_dict"].items())[1:]))),
         "shape": write("shape.pt", dict(payload, state_dict=dict(payload["state_dict"], **{
             "nets.pl.linear_out.bias": torch.zeros(3)}))),
         "mismatched_config": write("mm.pt", dict(payload, config=dict(payload["config"], hidden=32))),

@@ -130,7 +130,9 @@ def test_load_motion_public_entry_and_heights():
     assert seq.name == "07_10" and seq.skeleton.height_m == 1.6
     ref, _, _ = _load("cmu_bvh/07_10.bvh.gz")
     assert seq.num_frames == ref.num_frames
-    assert rot.geodesic_angle(seq.local_rot, ref.local_rot).max() < 1e-9   # same pose, other size
+    err = np.degrees(rot.geodesic_angle(seq.local_rot, ref.local_rot))
+    legs = [1, 2, 4, 5, 7, 8]                                             # foot planting IK works in metres
+    assert np.delete(err, legs, axis=1).max() < 1e-6 and err[:, legs].max() < 6.0   # same pose, other size
     assert seq.positions[:, 15, 2].max() < ref.positions[:, 15, 2].max()
     kept = load_motion(MOCAP / "cmu_bvh" / "07_10.bvh.gz", keep_rest_frame=True)
     assert kept.num_frames == ref.num_frames + 4                          # the T-pose + 7 blend frames at 120 Hz

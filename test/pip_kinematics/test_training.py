@@ -71,13 +71,19 @@ def test_clip_sampling_and_batches(tiny_takes):
     assert "init" not in make_batch(t, [(0, 0, 40)], "ra", 40)
 
 
-def test_validation_split_is_by_take_and_seeded(tiny_takes):
+def test_validation_split_is_by_take_and_seeded(tiny_takes, tmp_path):
     tr, va = split_validation(tiny_takes, 0.3, seed=0)
     assert len(va) == 2 and len(tr) == len(tiny_takes) - 2
     assert not {t.name for t in tr} & {t.name for t in va}
     tr2, va2 = split_validation(tiny_takes, 0.3, seed=0)
     assert [t.name for t in va2] == [t.name for t in va]
     assert split_validation(tiny_takes[:1], 0.5, 0)[1] == []
+    # a mirrored cache: a held-out take's mirror is neither trained nor validated on
+    mirrored = prepare_takes(load_cache(build_tiny_cache(tmp_path, mirror=True), split="train"))
+    assert len(mirrored) == 12 and sum(t.is_augmented for t in mirrored) == 6
+    tr, va = split_validation(mirrored, 0.3, seed=0)
+    assert len(va) == 2 and not any(t.is_augmented for t in va) and len(tr) == 12 - 4
+    assert not {t.group for t in tr} & {t.group for t in va}
 
 
 def test_one_epoch_lowers_the_loss_fast_and_is_deterministic(tiny_takes):

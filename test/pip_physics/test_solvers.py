@@ -77,3 +77,12 @@ def test_registry_and_failures(qps):
     register_solver("exploding", Exploding)
     x, st = make_solver("exploding").solve(standing)
     assert x is None and st == "failed"
+
+
+def test_bench_physics_smoke():
+    from pip_physics.core.benchmark import bench_physics, format_bench
+
+    r = bench_physics(n_frames=6, solvers=("daqp", "quadprog"), compare_every=2)
+    assert set(r["runs"]) == {"daqp", "quadprog"} and r["default_solver"] == "daqp"
+    assert r["runs"]["daqp"]["step_median_ms"] > 0 and r["same_problem"]["quadprog"]["max_force_diff_N"] == 0.0
+    assert "QP median" in format_bench(r)

@@ -47,7 +47,7 @@ repeated from L2 runs 4x faster) and bf16/fp16 GEMVs are no faster on this torch
 (1) fuses each LSTM layer's input and recurrent weights into one GEMV with both biases summed, (2) evaluates all
 four gates with one sigmoid (the cell gate's rows are scaled by 2 so that tanh(z) = 2 sigmoid(2z) - 1), and (3)
 runs input vector, networks and post-processing in one TorchScript graph without ``nn.LSTM``'s per-call
-overhead. It is exact (online == offline to 1e-12 in float64). ``"int8"`` quantises the two LSTM matrices of
+overhead. It is exact (online == offline to ~1e-14 in float64). ``"int8"`` quantises the two LSTM matrices of
 each net per row (fbgemm dynamic quantisation; 4x fewer bytes): on a test take it changed joint rotations by
 0.02 deg mean / 0.11 deg max, positions by 0.4 mm mean and velocities by 3 mm/s mean against fp32, far below
 the model's error, but it is not bit-comparable with offline processing and uses quantised-tensor APIs torch
@@ -56,6 +56,7 @@ fastest here; no LLVM fuser in this build; ONNX Runtime is not installed).
 """
 from __future__ import annotations
 
+import copy
 import os
 import time
 import warnings
@@ -261,8 +262,9 @@ class KinematicsEstimator:
 
     ``source``: a weights file path or a :class:`KinematicsStack`; ``device`` "cpu" or "cuda";
     ``threads``: torch intra-op threads (process-wide ``torch.set_num_threads``; None leaves it);
-    ``backend``: "script" (default, fastest), "eager" (the same kernel without TorchScript) or "module"
-    (reference ``nn.LSTM`` stack per frame); ``dtype``: torch.float32 (default) or torch.float64;
+    ``backend``: "script" (default: fastest exact kernel), "int8" (opt-in, ~2x faster, ~0.02 deg off),
+    "eager" (the kernel without TorchScript) or "module" (reference ``nn.LSTM`` stack per frame) -- see the
+    module docstring; ``dtype``: torch.float32 (default) or torch.float64;
     ``skeleton``: body used for the leaf positions of initial poses (default ``Skeleton()``, 1.75 m);
     ``reseed_after_gap_s``: a stamp gap (s) longer than this re-seeds from the last estimate in :meth:`step`.
     """
@@ -288,8 +290,7 @@ class KinematicsEstimator:
         self.skeleton = skeleton or Skeleton()
         self.reseed_after_gap_s = float(reseed_after_gap_s)
         if isinstance(source, KinematicsStack):
-            stack = KinematicsStack(source.config)
-            stack.load_state_dict(source.state_dict())
+            stack = copy.deepcopy(source)   # the caller's module stays untouched (dtype, device, mode)
             self.metadata: dict = {}
         else:
             stack, self.metadata = load_stack(source)
@@ -313,6 +314,13 @@ class KinematicsEstimator:
         self._last: Optional[KinematicsOutput] = None
         self._last_stamp: Optional[float] = None
         self.frames = 0
+        self.reset()
+
+    def warm_up(self, frames: int = 50) -> None:
+        """Run ``frames`` synthetic frames (TorchScript profiling, allocations), then :meth:`reset` (T-pose)."""
+        ori, acc = _random_frames(max(1, int(frames)), seed=1)
+        for k in range(len(ori)):
+            self.step(ori[k], acc[k])
         self.reset()
 
     # -- seeding -------------------------------------------------------------------------------------
@@ -391,10 +399,11 @@ class KinematicsEstimator:
     # -- offline -------------------------------------------------------------------------------------
     def run_sequence(self, orientation: np.ndarray, free_acceleration: np.ndarray,
                      init_local_rot: Optional[np.ndarray] = None,
-                     init_velocity: Optional[np.ndarray] = None) -> KinematicsOutput:
+                     init_velocity: Optional[np.ndarray] = None, learned_init: bool = True) -> KinematicsOutput:
         """A whole take at once: ``orientation`` (N, 6, 3, 3), ``free_acceleration`` (N, 6, 3) -> outputs with a
         leading N axis; seeded like ``reset(init_local_rot, init_velocity)`` (evaluation: the first ground-truth
-        frame). Does not touch the online state."""
+        frame). ``learned_init=False`` starts every net from zero state instead (the released live demo's
+        behaviour; for comparisons). Does not touch the online state."""
         ori = torch.as_tensor(np.asarray(orientation), dtype=self.dtype, device=self.device)
         acc = torch.as_tensor(np.asarray(free_acceleration), dtype=self.dtype, device=self.device)
         if ori.dim() != 4 or ori.shape[1:] != (6, 3, 3) or acc.shape != (ori.shape[0], 6, 3):
@@ -407,7 +416,7 @@ class KinematicsEstimator:
         vel_t = torch.as_tensor(vel.reshape(1, -1) / self.config.vel_scale, dtype=self.dtype, device=self.device)
         x = network_input(ori, acc).unsqueeze(0)
         with torch.inference_mode():
-            out, _ = self.stack.forward_sequence(x, leaf, vel_t)
+            out, _ = self.stack.forward_sequence(x, leaf, vel_t) if learned_init else self.stack.forward_sequence(x)
         return KinematicsOutput(*[out[n][0].cpu().numpy().astype(np.float64) for n in _OUTPUT_FIELDS])
 
 

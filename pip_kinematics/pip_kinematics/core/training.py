@@ -37,15 +37,37 @@ weights, history; written atomically after every epoch; ``weights_only``-loadabl
 (:func:`networks.save_weights`) is assembled from the finished checkpoints of all five nets (or ``--init-weights``
 for nets not trained) with a metadata dict of the training.
 
-Throughput (measured here, 1 thread per process, fp32, batch 256, 200-frame clips, full-size nets; see the
-report in the issue): about 10 clips/s for P_L / P_A / R_A / V_A and ~90 clips/s for C_F on one core.
+Throughput and budget (measured here: 2-core Xeon, torch 2.13 CPU, full-size nets, fp32, 200-frame clips, the
+shared train split = 284 takes / 43.5 min, 255 train + 29 validation takes, 839 clips per epoch):
+
+* one process, 1 thread, machine otherwise quiet: P_L 72-76 clips/s (one epoch 11.3 s), V_A ~80, C_F 440-640;
+  the same at batch 64 and 256 (per clip). Without ``_keep_freed_memory`` ~1.3 s of page faults per step.
+* ``--jobs 2 --threads 1`` while other tenants loaded the two cores (load average 2.5-7): 20-32 clips/s per
+  process, i.e. 26-41 s per net-epoch for P_L / P_A / R_A / V_A and 1.4-2.5 s for C_F.
+* batch size at equal compute (P_L, 8 epochs of 839 clips): val MSE 0.0148 m^2 with batch 256 (the paper's,
+  only 4 Adam steps per epoch on this small data) vs 0.0074 with batch 64. PIP's 256 suits AMASS (~25x more
+  clips per epoch); on the 43-minute CMU split batch 64 trains twice as well in the same time.
+
+Recommended shipped run (fits 60 min wall on the 2 cores by construction; with the mirrored cache (1678
+clips per epoch) ~65 epochs per net on a quiet machine, ~22 under the load measured above; early stopping may
+end sooner)::
+
+    pip-build-cache --data ../shared/data/mocap --out cache --mirror          # ~1 min
+    pip-train --cache cache --out pip_kinematics/pip_kinematics/weights/kinematics.pt --checkpoint-dir /tmp/pip-train \
+        --jobs 2 --threads 1 --batch-size 64 --epochs 150 --patience 10 --time-budget 60
+
+Mirrored copies (``mirror_of`` in the cache index) are trained on but never validated on, and a held-out take's
+mirror is held out with it.
+
+``--time-budget`` splits each process's minutes among its nets by cost and never starts an epoch that would
+overrun; an unfinished net keeps its best epoch and ``--resume`` continues it later. On a GPU:
+``--device cuda`` (batch 256 is then cheap).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import datetime as _dt
-import json
 import math
 import os
 import sys
@@ -64,9 +86,9 @@ from .network_io import network_input
 from .networks import (NET_NAMES, PAPER_NAMES, KinematicsStack, RNNBlock, StackConfig, WEIGHTS_VERSION,
                        load_weights, save_weights)
 
-__all__ = ["TrainConfig", "TrainTake", "prepare_takes", "split_validation", "sample_clips", "tile_clips",
-           "make_batch", "net_loss", "cumulative_velocity_loss", "train_net", "NetResult", "assemble_weights",
-           "load_checkpoint", "CHECKPOINT_FORMAT", "main"]
+__all__ = ["TrainConfig", "TrainTake", "prepare_takes", "split_validation", "sample_clips",
+           "tile_clips", "make_batch", "net_loss", "cumulative_velocity_loss", "train_net", "NetResult",
+           "assemble_weights", "load_checkpoint", "CHECKPOINT_FORMAT", "main"]
 
 CHECKPOINT_FORMAT = "pip_ros2.kinematics_checkpoint"
 CHECKPOINT_VERSION = 1
@@ -125,7 +147,8 @@ class TrainConfig:
 class TrainTake:
     """One take as the trainer reads it, float32, N frames: ``x`` (N, 72) network input; ``leaf`` (N, 15) and
     ``joints`` (N, 69) root-frame positions (m); ``sixd`` (N, 90); ``vel`` (N, 72) root-frame velocity / vel_scale;
-    ``contact`` (N, 2). ``name`` and ``activity`` for reporting."""
+    ``contact`` (N, 2). ``name`` and ``activity`` for reporting; ``group``: the original take's id, shared by a
+    take and its mirrored copy (``pip-build-cache --mirror``), so that validation holds out both."""
 
     name: str
     activity: str
@@ -135,41 +158,52 @@ class TrainTake:
     sixd: np.ndarray
     vel: np.ndarray
     contact: np.ndarray
+    group: str = ""
 
     @property
     def num_frames(self) -> int:
         return int(self.x.shape[0])
 
+    @property
+    def is_augmented(self) -> bool:
+        return bool(self.group) and self.group != self.name
+
 
 def prepare_takes(takes: Iterable, vel_scale: float = 3.0) -> List[TrainTake]:
     """:class:`TrainTake` list from cached takes (``cache.CachedTake`` or any mapping with the cache's arrays:
-    orientation, free_acceleration, leaf_pos, full_pos, reduced_6d, velocity, contact)."""
+    orientation, free_acceleration, leaf_pos, full_pos, reduced_6d, velocity, contact; optional name, activity,
+    mirror_of)."""
     out = []
     for k, t in enumerate(takes):
         get = (lambda key, t=t: np.asarray(t[key]))
         n = get("orientation").shape[0]
         name = getattr(t, "id", None) or (t.get("name") if isinstance(t, Mapping) else None) or f"take{k}"
         activity = getattr(t, "activity", None) or (t.get("activity", "") if isinstance(t, Mapping) else "")
+        entry = getattr(t, "entry", None) or (t if isinstance(t, Mapping) else {})
+        group = entry.get("mirror_of") or name
         f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
         out.append(TrainTake(
             name=str(name), activity=str(activity),
             x=f32(network_input(get("orientation"), get("free_acceleration"))),
             leaf=f32(get("leaf_pos").reshape(n, 15)), joints=f32(get("full_pos").reshape(n, 69)),
             sixd=f32(get("reduced_6d").reshape(n, 90)), vel=f32(get("velocity").reshape(n, 72) / vel_scale),
-            contact=f32(get("contact").reshape(n, 2))))
+            contact=f32(get("contact").reshape(n, 2)), group=str(group)))
     return out
 
 
 def split_validation(takes: Sequence[TrainTake], fraction: float, seed: int
                      ) -> Tuple[List[TrainTake], List[TrainTake]]:
-    """(train, validation): ``ceil(fraction * n)`` whole takes held out, chosen by ``seed`` (none when fewer than
-    2 takes or ``fraction`` = 0; then early stopping watches the training loss)."""
-    n = len(takes)
+    """(train, validation) by whole takes: ``ceil(fraction * n)`` of the n original takes, chosen by ``seed``, are
+    held out together with their augmented copies (mirrors), which are dropped rather than validated on. No
+    validation when fewer than 2 original takes or ``fraction`` = 0 (early stopping then watches the training
+    loss)."""
+    groups = sorted({t.group or t.name for t in takes})
+    n = len(groups)
     k = 0 if fraction <= 0 or n < 2 else min(n - 1, max(1, math.ceil(fraction * n)))
-    order = sorted(range(n), key=lambda i: takes[i].name)
-    perm = np.random.default_rng([seed, 9176]).permutation(order)
-    val_idx = set(int(i) for i in perm[:k])
-    return [t for i, t in enumerate(takes) if i not in val_idx], [t for i, t in enumerate(takes) if i in val_idx]
+    held = set(np.random.default_rng([seed, 9176]).permutation(groups)[:k].tolist())
+    train = [t for t in takes if (t.group or t.name) not in held]
+    val = [t for t in takes if (t.group or t.name) in held and not t.is_augmented]
+    return train, val
 
 
 Clip = Tuple[int, int, int]  # (take index, start frame, length)
@@ -457,8 +491,10 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
 
     from tqdm import tqdm
 
-    if state["epoch"] == 0:
+    if state["epoch"] == 0:  # the starting weights are the first candidate (fine-tuning never gets worse)
         state["initial_val"] = _evaluate(model, net, val_src, val_clips, cfg, dev, rank, world)
+        if math.isfinite(state["initial_val"]):
+            state["best_val"] = state["initial_val"]
     last_wall, out_of_time = 0.0, False
     while not state["done"] and state["epoch"] < cfg.epochs:
         if deadline is not None and state["epoch"] >= 1:
@@ -821,10 +857,12 @@ def _write_out(args, cfg: TrainConfig, stack_config: StackConfig, infos: Dict[st
             "mode": "finetune" if args.finetune else "pretrain",
             "cache": os.path.basename(os.path.abspath(args.cache)),
             "skeleton_height_m": index.get("skeleton_height_m"),
-            "train_takes": len(train_entries),
-            "train_minutes": round(sum(int(t["frames"]) for t in train_entries) / 60.0 / 60.0, 2),
-            "wall_s": round(wall, 1), "threads": args.threads, "jobs": args.jobs, "device": args.device,
-            "nets": training,
+            "train_takes": sum(1 for t in train_entries if not t.get("mirror_of")),
+            "train_minutes": round(sum(int(t["frames"]) for t in train_entries if not t.get("mirror_of"))
+                                   / 60.0 / 60.0, 2),
+            "mirrored_takes": sum(1 for t in train_entries if t.get("mirror_of")),
+            "wall_s": round(wall, 1), "threads": args.threads, "jobs": args.jobs,
+            "device": args.device, "time_budget_min": args.time_budget, "nets": training,
         },
     }
     if args.finetune and base_meta:

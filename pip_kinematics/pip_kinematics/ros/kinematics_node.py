@@ -47,10 +47,10 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from pip_msgs.msg import BodyKinematics, BodyPose, ImuFrame
 from rclpy.node import Node
 
-from pip_kinematics.ros import msg_conversions as mc
-
 from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, NUM_JOINTS, Skeleton, forward_kinematics
+from pip_kinematics.core.estimator import BACKENDS
+from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
+from pip_kinematics.ros import msg_conversions as mc
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
@@ -108,7 +108,8 @@ def default_weights_path() -> Path:
             return found[0]
     raise FileNotFoundError("no shipped kinematics weights found (looked for "
                             f"{', '.join(WEIGHTS_FILE_NAMES)} in {', '.join(map(str, dirs))}); "
-                            "train them with pip-train or pass -p weights:=/path/to/weights.pt")
+                            "train them with pip-train, or name a weights file (node: -p weights:=FILE; "
+                            "pip-process / pip-pipeline / pip-demo: --weights FILE)")
 
 
 def resolve_weights_path(value: str | os.PathLike | None) -> Path:
@@ -297,8 +298,8 @@ PARAMETERS = (
     ParamSpec("device", "cpu", "torch device: cpu, or cuda (falls back to cpu with a warning when unavailable)",
               choices=("cpu", "cuda"), read_only=True),
     ParamSpec("threads", 1, "torch intra-op threads (process-wide)", min=1, max=256, read_only=True),
-    ParamSpec("backend", "script", "inference kernel: script (TorchScript, fastest), eager, module (nn.LSTM)",
-              choices=("script", "eager", "module"), read_only=True),
+    ParamSpec("backend", "script", "inference kernel (KinematicsEstimator backend): script (TorchScript, "
+              "default), eager, module (reference nn.LSTM), ...", choices=tuple(BACKENDS), read_only=True),
     ParamSpec("height_m", 1.75, "subject height, m: skeleton of the T-pose seed and of kinematics_pose",
               min=1.0, max=2.5, read_only=True),
     ParamSpec("reseed_after_gap_s", 0.5, "a stamp gap longer than this re-seeds the networks from the last "

@@ -1,6 +1,7 @@
 """Physics benchmark: per-frame time (dynamics + QP + integration) and a solver comparison. Not a test.
 
-``bench_physics(n_frames=1000)`` drives the optimizer with a synthetic, contact-rich reference (squats, weight
+Wall time (``perf_counter``) and the thread's CPU time (``thread_time``: what the step costs on its core when the
+machine is shared) are both reported. ``bench_physics(n_frames=1000)`` drives the optimizer with a synthetic, contact-rich reference (squats, weight
 shifts with the contact probability of one foot dropping to 0.3, arm swings, a +-0.3 rad heading oscillation;
 see :func:`synthetic_reference`) once per solver and reports the median / p99 of the whole ``step()`` and of the
 QP alone. On the default solver's run every frame's QP is also handed to the other solvers, which gives their
@@ -58,24 +59,28 @@ def synthetic_reference(optimizer: PhysicsOptimizer, n_frames: int, seed: int = 
     return R, vel, contact
 
 
-def _run(solver_name: str, n_frames: int, seed: int, compare: tuple[str, ...] = ()):
+def _run(solver_name: str, n_frames: int, seed: int, compare: tuple[str, ...] = (), compare_every: int = 1):
     opt = PhysicsOptimizer(PhysicsConfig(solver=SolverConfig(name=solver_name)))
     R, vel, contact = synthetic_reference(opt, n_frames + 1, seed)
     others = {name: make_solver(name, **opt.config.solver.options(name)) for name in compare}
     opt.reset(R[0])
-    step_t, solve_t, status = [], [], []
+    step_t, cpu_t, solve_t, status = [], [], [], []
     cmp_t = {n: [] for n in others}
     cmp_lam = {n: [] for n in others}
     cmp_ddq = {n: [] for n in others}
     cmp_fail = {n: 0 for n in others}
     V = opt.qp.variables
     for k in range(1, n_frames + 1):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         out = opt.step(R[k], vel[k], contact[k])
         step_t.append(time.perf_counter() - t0)
+        cpu_t.append(time.thread_time() - c0)
         solve_t.append(out.solve_time)
         status.append(int(out.status))
         xs = {}
+        if k % compare_every:
+            continue
         for name, s in others.items():       # the same QP (opt.qp still holds this frame's problem)
             x, st = s.solve(opt.qp)
             cmp_t[name].append(s.last_info.get("wall_time", np.nan))
@@ -90,7 +95,9 @@ def _run(solver_name: str, n_frames: int, seed: int, compare: tuple[str, ...] = 
                 cmp_ddq[name].append(float(np.abs(x[V["ddq"]] - ref[V["ddq"]]).max()))
     step_ms = np.array(step_t) * 1e3
     solve_ms = np.array(solve_t) * 1e3
+    cpu_ms = np.array(cpu_t) * 1e3
     res = {"step_median_ms": float(np.median(step_ms)), "step_p99_ms": float(np.percentile(step_ms, 99)),
+           "step_cpu_median_ms": float(np.median(cpu_ms)), "step_cpu_p99_ms": float(np.percentile(cpu_ms, 99)),
            "solve_median_ms": float(np.median(solve_ms)), "solve_p99_ms": float(np.percentile(solve_ms, 99)),
            "status_counts": {s.name: int(np.sum(np.array(status) == int(s))) for s in SolverStatus},
            "counters": dict(opt.counters)}
@@ -105,14 +112,16 @@ def _run(solver_name: str, n_frames: int, seed: int, compare: tuple[str, ...] = 
 
 
 def bench_physics(n_frames: int = 1000, solvers: tuple[str, ...] = ("daqp", "osqp", "quadprog"),
-                  default: str | None = None, seed: int = 0) -> dict:
+                  default: str | None = None, seed: int = 0, compare_every: int = 5) -> dict:
     """Benchmark (see module docstring). Returns {"runs": {solver: stats}, "same_problem": {solver: stats},
-    "default_solver", "n_frames", "cpu_affinity"}; all times in ms."""
+    "default_solver", "n_frames", "cpu_affinity"}; all times in ms. The same-QP comparison uses every
+    ``compare_every``-th frame. OSQP needs thousands of ADMM iterations on this problem: ~2 min in all."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     default = default or PhysicsConfig().solver.name
     runs, comparison = {}, {}
     for name in solvers:
-        res, cmp = _run(name, n_frames, seed, compare=tuple(solvers) if name == default else ())
+        res, cmp = _run(name, n_frames, seed, compare=tuple(solvers) if name == default else (),
+                        compare_every=compare_every)
         runs[name] = res
         if cmp:
             comparison = cmp
@@ -128,11 +137,12 @@ def format_bench(result: dict) -> str:
     """Plain-text tables of a :func:`bench_physics` result."""
     lines = [f"physics benchmark: {result['n_frames']} frames, default solver {result['default_solver']}, "
              f"CPUs {result['cpu_affinity']}",
-             "solver     step median  step p99  QP median  QP p99  (ms)  OK/FALLBACK/FAILED"]
+             "solver     step median  step p99  step CPU median  CPU p99  QP median  QP p99  (ms)  OK/FALLBACK/FAILED"]
     for name, r in result["runs"].items():
         sc = r["status_counts"]
-        lines.append(f"{name:<10} {r['step_median_ms']:>11.3f} {r['step_p99_ms']:>9.3f} {r['solve_median_ms']:>10.3f} "
-                     f"{r['solve_p99_ms']:>7.3f}        {sc['OK']}/{sc['FALLBACK']}/{sc['FAILED']}")
+        lines.append(f"{name:<10} {r['step_median_ms']:>11.3f} {r['step_p99_ms']:>9.3f} {r['step_cpu_median_ms']:>16.3f} "
+                     f"{r['step_cpu_p99_ms']:>8.3f} {r['solve_median_ms']:>10.3f} {r['solve_p99_ms']:>7.3f}        "
+                     f"{sc['OK']}/{sc['FALLBACK']}/{sc['FAILED']}")
     if result["same_problem"]:
         lines.append("same QPs (default solver's run):")
         lines.append("solver     QP median  QP p99 (ms)  failures  max |dlambda| vs quadprog (N)  max |dddq|")

@@ -2,8 +2,9 @@
 
 Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant):
 
-1. Kinematics and dynamics at (q, v, ddq = 0): joint Jacobians and their time variation (WORLD frame), M (CRBA,
-   symmetrised), h = C v + g (nonLinearEffects). Point Jacobians are LOCAL_WORLD_ALIGNED: J_p = mask_b * (J_lin -
+1. Kinematics and dynamics at (q, v, ddq = 0): joint Jacobians and their time variation (WORLD frame), M (CRBA;
+   Pinocchio >= 3 fills both triangles, tested against column-wise RNEA), h = C v + g (nonLinearEffects). Joint
+   frames (rotations, origins) are read from the WORLD Jacobian columns in one vectorised step. Point Jacobians are LOCAL_WORLD_ALIGNED: J_p = mask_b * (J_lin -
    [p]x J_ang) from the WORLD Jacobian, and the classical point accelerations at ddq = 0 (J-dot v) are
    a_p = a_O + alpha x p + w x v_p from the WORLD spatial acceleration bias (dJ v).
 2. Targets (pd.py): rotation PD on SO(3) for all 24 joints, position PD for the 20 joints 0..21 without 10/11.
@@ -14,15 +15,16 @@ Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant)
        min  1/2 w_rot |ddq_ang - dw_des|^2 + 1/2 w_pos sum_j |J_j ddq + dJ_j v - a_des_j|^2
             + 1/2 sum_c w_force max(d_c, d_min)^2 |lambda_c|^2 + 1/2 w_tau |tau|^2 + 1/2 w_res |tau_root|^2
        s.t. M ddq + h = S^T tau + [tau_root; 0] + J_c^T lambda                 ("dynamics", 75 rows)
-            A_cone lambda_c <= 0 for every slot                                  ("friction", 4 per slot)
+            A_cone lambda_c <= 0 for active slots                                ("friction", 4 per slot)
             foot body next-step velocity boxes (always, both feet)              ("foot_velocity", 6 per foot)
             non-foot contact next-step velocity boxes (in-contact joints)       ("contact_velocity", 3 per joint)
             lambda_c = 0 for inactive slots (bounds)
 
    Foot velocity rows (full rank by construction, unlike 12 point rows on one rigid foot): sole-centre horizontal
    velocity (x, y) in [-th, th], yaw rate in [-th/r, th/r] (r = sole half-diagonal) and the vertical velocity of
-   three sole points (heel centre, inner and outer toe corners) in [-z_i/dt, max(th, -z_i/dt) + slack], with
-   th(c) = -ln(min(c, 0.85-)/0.85) m/s (PIP's probability-dependent bound). Next-step velocity v+ = v + dt J ddq.
+   three sole points (heel centre, both toe corners) in [-z_i/dt, max(th, -z_i/dt) + slack], with
+   th(c) = -ln(min(c, 0.85)/0.85) + 1e-6 m/s (PIP's probability-dependent bound; c >= 0.85 locks the foot, it
+   may only come down onto the floor). Next-step velocity v+ = v + dt J ddq.
    Non-foot in-contact joints: horizontal |v+| <= 0.1 m/s, vertical in [-z/dt, 100] m/s.
 5. Solve (solvers.py), check (finite, |x| bounded, equation-of-motion residual, constraint violations), and
    fall back when a check fails -- never silently:
@@ -116,7 +118,7 @@ _CORNER_NAMES = ("heel_right_edge", "heel_left_edge", "toe_right_edge", "toe_lef
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (k, 3) arrays (np.cross has a large per-call overhead)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(a.shape)
     out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
@@ -130,12 +132,10 @@ def joint_frames_from_jacobian(J: np.ndarray, ang_v_index: np.ndarray) -> tuple[
     [p x R; R] (R: the joint frame's world rotation, p: its origin), so R = J_ang[:, cols] and
     [p]x = J_lin[:, cols] R^T. One vectorised read instead of 24 Python accesses to ``data.oMi``.
     """
-    R = J[3:][:, ang_v_index].transpose(1, 0, 2)
-    S = J[:3][:, ang_v_index].transpose(1, 0, 2)
-    pos = np.empty((R.shape[0], 3))
-    pos[:, 0] = (S[:, 2] * R[:, 1]).sum(-1)
-    pos[:, 1] = (S[:, 0] * R[:, 2]).sum(-1)
-    pos[:, 2] = (S[:, 1] * R[:, 0]).sum(-1)
+    cols = J[:, ang_v_index].transpose(1, 0, 2)          # (24, 6, 3)
+    R = cols[:, 3:]
+    skew = cols[:, :3] @ np.swapaxes(R, -1, -2)        # [p]x
+    pos = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
     return R, pos
 
 
@@ -163,6 +163,7 @@ class PhysicsOptimizer:
         self.q = h.neutral()
         self.v = np.zeros(self.nv)
         self._last_input = None
+        self._next_terms = None
         #: frames in a row that were not OK (the node escalates its diagnostics on this)
         self.consecutive_not_ok = 0
 
@@ -260,6 +261,9 @@ class PhysicsOptimizer:
         Jw = np.array(data.J)
         dJ = np.array(data.dJ)
         R, pos = joint_frames_from_jacobian(Jw, h.ang_v_index)
+        R_local = np.empty_like(R)
+        R_local[0] = R[0]
+        R_local[1:] = np.swapaxes(R[self._parents], -1, -2) @ R[1:]
         M = np.array(pin.crba(model, data, q))      # Pinocchio >= 3 fills both triangles (tested)
         hvec = np.array(pin.nonLinearEffects(model, data, q, v))
         b = self.point_body
@@ -277,8 +281,15 @@ class PhysicsOptimizer:
         Jp[:, 1] = Jlin[1] - (pz * Jang[0] - px * Jang[2])
         Jp[:, 2] = Jlin[2] - (px * Jang[1] - py * Jang[0])
         Jp *= self.point_mask[:, None, :]
-        return {"M": M, "h": hvec, "R": R, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp, "Vb": Vb,
-                "Jang": Jang}
+        return {"M": M, "h": hvec, "R": R, "R_local": R_local, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp,
+                "Vb": Vb, "Jang": Jang, "state": (q, v)}
+
+    def _terms_cached(self, q: np.ndarray, v: np.ndarray) -> dict:
+        """``_terms(q, v)``, reusing the terms computed for the output of the previous step (same arrays)."""
+        T = self._next_terms
+        if T is not None and T["state"][0] is q and T["state"][1] is v:
+            return T
+        return self._terms(q, v)
 
     # --- public API ---------------------------------------------------------------------------------
 
@@ -354,7 +365,7 @@ class PhysicsOptimizer:
             self._last_input = inp
         R_ref, vel_ref, prob = inp
         q, v = self.q, self.v
-        T = self._terms(q, v)
+        T = self._terms_cached(q, v)
         feet = self._fill_qp(T, q, v, R_ref, vel_ref, prob)
         qp = self.qp
         x, sstat = self.solver.solve(qp)
@@ -407,11 +418,7 @@ class PhysicsOptimizer:
         cfg, h, qp = self.config, self.humanoid, self.qp
         w, gains, vb, dt, nv = cfg.weights, cfg.gains, cfg.velocity, self.dt, self.nv
         # targets (pd.py) and the tracking cost on ddq
-        R = T["R"]
-        R_local = np.empty_like(R)
-        R_local[0] = R[0]
-        R_local[1:] = np.swapaxes(R[self._parents], -1, -2) @ R[1:]
-        rot_des = rotation_pd(R_local, v[h.ang_v_index], R_ref, gains)
+        rot_des = rotation_pd(T["R_local"], v[h.ang_v_index], R_ref, gains)
         g = np.zeros(nv)
         g[self.rot_idx] = -w.rotation * rot_des.ravel()
         if gains.dual and w.position > 0.0:
@@ -441,7 +448,7 @@ class PhysicsOptimizer:
         qp.Jc = T["Jp"][self.slot_point]
         # foot velocity boxes (always, both feet): next-step velocity v+ = v + dt J ddq within [lo, hi]
         Jp, Vp = T["Jp"], T["Vp"]
-        c = np.clip(prob, vb.foot_probability_floor, vb.foot_probability_cap)
+        c = np.minimum(np.maximum(prob, vb.foot_probability_floor), vb.foot_probability_cap)
         th = -np.log(c / vb.foot_probability_cap) + vb.foot_lock_speed              # (2,) m/s
         G, lo, hi = qp.G, qp.l, qp.u
         G[self.point_rows] = dt * Jp[self.row_point, self.row_axis]
@@ -553,16 +560,13 @@ class PhysicsOptimizer:
             zmp = zmp_from_state(self.model, self.data, q_prev, v_prev, ddq, h.total_mass)
         else:
             zmp = np.full(3, np.nan)
-        # new state: pose, velocities and joint positions (one Jacobian pass)
-        pin.computeJointJacobians(self.model, self.data, q_new)
-        R_new, pos_new = joint_frames_from_jacobian(self.data.J, h.ang_v_index)
-        local_rot = np.empty_like(R_new)
-        local_rot[0] = R_new[0]
-        local_rot[1:] = np.swapaxes(R_new[self._parents], -1, -2) @ R_new[1:]
+        # new state: pose, velocities and joint positions from the NEXT frame's terms (computed once, reused)
+        Tn = T if (q_new is q_prev and v_new is v_prev) else self._terms(q_new, v_new)
+        self._next_terms = Tn
         return PhysicsOutput(
-            local_rotation=local_rot, root_translation=np.array(q_new[0:3]),
-            root_linear_velocity=R_new[0] @ v_new[0:3], angular_velocity=v_new[h.ang_v_index],
-            joint_positions=pos_new, joint_torque=joint_torque, root_residual=tau_root,
+            local_rotation=Tn["R_local"].copy(), root_translation=np.array(q_new[0:3]),
+            root_linear_velocity=Tn["R"][0] @ v_new[0:3], angular_velocity=v_new[h.ang_v_index],
+            joint_positions=Tn["pos"].copy(), joint_torque=joint_torque, root_residual=tau_root,
             root_residual_world=residual_world, contact_names=self.contact_names, contact_points=pts,
             contact_forces=lam.copy(), in_contact=np.asarray(slot_active, bool), foot_in_contact=feet.copy(),
             foot_force=F, foot_wrench_sole=wrench, sole_pose=sole_pose, ground_reaction_force=grf,

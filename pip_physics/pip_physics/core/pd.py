@@ -62,7 +62,7 @@ def rotation_error(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     """
     E = np.swapaxes(R, -1, -2) @ R_ref
     tr = E[:, 0, 0] + E[:, 1, 1] + E[:, 2, 2]
-    theta = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+    theta = np.arccos(np.minimum(np.maximum(0.5 * (tr - 1.0), -1.0), 1.0))
     vee = np.empty((E.shape[0], 3))
     vee[:, 0] = E[:, 2, 1] - E[:, 1, 2]
     vee[:, 1] = E[:, 0, 2] - E[:, 2, 0]

@@ -2,13 +2,14 @@
 
 Public entry: :func:`load_motion` (``.bvh``, ``.bvh.gz``, ``.amc``, ``.amc.gz``). Errors: :class:`MotionFileError`.
 Building blocks: :mod:`.bvh`, :mod:`.asf_amc` (readers/writers -> :class:`SourceMotion`), :mod:`.retarget`
-(skeleton maps, direction-based retargeting), :mod:`.resample` (60 Hz).
+(skeleton maps, direction-based retargeting: ``from pip_kinematics.core.datasets.retarget import retarget``),
+:mod:`.resample` (60 Hz).
 """
 from .errors import MotionFileError
 from .motion import DT, FPS, MotionSequence
 from .registry import load_motion, load_source, register_reader
-from .retarget import SkeletonMap, find_skeleton_map, register_skeleton_map, retarget
+from .retarget import SkeletonMap, find_skeleton_map, register_skeleton_map
 from .source import SourceMotion
 
 __all__ = ["MotionFileError", "MotionSequence", "FPS", "DT", "load_motion", "load_source", "register_reader",
-           "SkeletonMap", "register_skeleton_map", "find_skeleton_map", "retarget", "SourceMotion"]
+           "SkeletonMap", "register_skeleton_map", "find_skeleton_map", "SourceMotion"]

@@ -25,7 +25,7 @@ class MotionFileError(ValueError):
         self.line = int(line) if line is not None else None
         self.field = field
         self.problem = " ".join(str(problem).split())  # one line, whatever the caller passed
-        super().__init__(str(self))
+        super().__init__(self.path, self.line, self.problem)  # args re-create it (pickling, subclasses too)
 
     @property
     def location(self) -> str:
@@ -38,10 +38,3 @@ class MotionFileError(ValueError):
 
     def __str__(self) -> str:
         return f"{self.location}: {self.problem}"
-
-    def __reduce__(self):  # picklable (multiprocessing workers of the cache builder)
-        return (_rebuild, (self.path, self.line, self.problem, self.field))
-
-
-def _rebuild(path, line, problem, field):
-    return MotionFileError(path, line, problem, field=field)

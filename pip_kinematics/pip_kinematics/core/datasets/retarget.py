@@ -45,8 +45,8 @@ Clean-up for marker-fitted data (per map; on for the CMU maps)
 --------------------------------------------------------------
 CMU's takes skate 2-5 cm per step when scaled by the bone ratio alone: the root travels 2-10 % farther than the
 fitted legs explain. ``fit_translation_scale`` fits the horizontal scale of the root path that keeps planted feet
-still (:func:`translation_scale`; heights keep the bone ratio); ``plant_feet`` removes the remaining slow drift of
-planted feet with a smooth horizontal root shift (:func:`foot_plant_shift`); ``flat_feet`` re-pitches the ankle
+still (:func:`translation_scale`; heights keep the bone ratio); ``plant_feet`` pins each planted toe base to one
+spot per step with leg IK (:func:`plant_feet_ik`; root and trunk untouched); ``flat_feet`` re-pitches the ankle
 reference so that a foot standing flat in the source stands flat on ours (sources without a T-pose frame).
 :class:`RetargetInfo` (``retarget(..., return_info=True)``) reports what was applied.
 """
@@ -67,7 +67,7 @@ from .source import SourceMotion, axes_to_ros, source_fk
 
 __all__ = ["SkeletonMap", "register_skeleton_map", "unregister_skeleton_map", "find_skeleton_map",
            "skeleton_maps", "retarget", "RetargetInfo", "translation_scale",
-           "foot_plant_shift", "contact_weights", "reference_pose", "TIP_NAMES", "LEGS", "ARMS", "estimate_floor",
+           "plant_feet_ik", "reference_pose", "TIP_NAMES", "LEGS", "ARMS", "estimate_floor",
            "sole_points"]
 
 TIP_NAMES = ("left_foot_tip", "right_foot_tip", "left_hand_tip", "right_hand_tip", "head_top")
@@ -109,7 +109,7 @@ class SkeletonMap:
     T-pose frame 0 as the reference; ``blend_frames``: frames after that T-pose that are a blend, not motion;
     ``up_axis``: source up axis; ``required``: source joints that identify the skeleton (default: every landmark
     joint). Clean-up steps for marker-fitted data (see :func:`retarget`; off for a new map, on for CMU's):
-    ``fit_translation_scale`` (:func:`translation_scale`), ``plant_feet`` (:func:`foot_plant_shift`),
+    ``fit_translation_scale`` (:func:`translation_scale`), ``plant_feet`` (:func:`plant_feet_ik`),
     ``flat_feet`` (ankle reference re-pitched to the take's flat stance; only without a T-pose frame).
     """
 
@@ -470,8 +470,14 @@ def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: Skele
         anchor = point(_landmark_index(src, smap.landmarks["pelvis"]), pos_s, glob_s) * ratio
         off = np.zeros_like(anchor)
     body = chain + off[:, None]
-    scale = translation_scale(anchor, body, fps) if fit_translation_scale else 1.0
+    # the floor first: heights do not depend on the horizontal scale or the heading
     root = anchor + off
+    glob_o, pos_o = forward_kinematics(local, skeleton.offsets, root)
+    floor = estimate_floor(skeleton, glob_o, pos_o, percentile=floor_percentile)
+    root[:, 2] -= floor
+    anchor = anchor - [0.0, 0.0, floor]
+    scale = (translation_scale(anchor, body, fps, _contact_ceilings(skeleton, (7, 8, 10, 11)))
+             if fit_translation_scale else 1.0)
     root[:, :2] = scale * anchor[:, :2] + off[:, :2]   # horizontal only: heights stay consistent with the legs
 
     # heading: pelvis forward at frame 0 -> +x; frame 0 pelvis over the origin
@@ -482,14 +488,9 @@ def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: Skele
     local[:, 0] = rz @ local[:, 0]
     root = root @ rz.T
     root[:, :2] -= root[0, :2]
-
-    glob_o, pos_o = forward_kinematics(local, skeleton.offsets, root)
+    plant_info: dict[str, int] = {}
     if plant_feet:
-        shift = foot_plant_shift(pos_o, fps)
-        root[:, :2] += shift
-        pos_o[..., :2] += shift[:, None]
-    floor = estimate_floor(skeleton, glob_o, pos_o, percentile=floor_percentile)
-    root[:, 2] -= floor
+        local, plant_info = plant_feet_ik(local, root, skeleton, fps)
     seq = MotionSequence(name=name or src.name, local_rot=local, root_translation=root, skeleton=skeleton,
                          fps=fps, source=src.path)
     if not return_info:
@@ -498,7 +499,7 @@ def retarget(src: SourceMotion, skeleton: Skeleton | None = None, *, smap: Skele
                         heading_rad=float(yaw), dropped_frames=src.num_frames - take.num_frames,
                         reference="tpose_frame" if (smap.use_tpose_frame and src.reference_frame is not None)
                         else "rest" + ("+straighten" if smap.straighten else ""),
-                        foot_pitch_correction_deg=dict(flat_feet_info))
+                        foot_pitch_correction_deg=dict(flat_feet_info), planted=dict(plant_info))
     return seq, info
 
 
@@ -544,48 +545,115 @@ def _smooth(x: np.ndarray, sigma: float) -> np.ndarray:
     return out
 
 
-def contact_weights(positions: np.ndarray, fps: float, *, joints=(10, 11), max_speed: float = 0.5,
-                    height_band: float = 0.03, ramp_sigma: float = 1.5) -> np.ndarray:
-    """Soft contact weights (N, len(joints)) in [0, 1]: the joint is slow (< ``max_speed`` m/s) and within
-    ``height_band`` of its low level (5th percentile height), smoothed so contacts ramp in and out."""
-    n = len(positions)
-    w = np.zeros((n, len(joints)))
-    for k, j in enumerate(joints):
-        x = _smooth(positions[:, j], 1.5)   # speed of the smoothed path: marker jitter is not motion
-        v = np.zeros(n)
-        v[1:] = np.linalg.norm(np.diff(x, axis=0), axis=1) * fps
-        v[0] = v[1] if n > 1 else 0.0
-        z = x[:, 2]
-        w[:, k] = ((v < max_speed) & (z < np.percentile(z, 5) + height_band)).astype(float)
-    return np.clip(_smooth(w, ramp_sigma), 0.0, 1.0)
+def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations (N, 3, 3) by ``angle`` (N,) about unit ``axis`` (N, 3)."""
+    k = np.zeros(axis.shape[:-1] + (3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
+    k = k - np.swapaxes(k, -1, -2)
+    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
-def foot_plant_shift(positions: np.ndarray, fps: float, *, joints=(10, 11), passes: int = 2,
-                     sigma: float = 3.0) -> np.ndarray:
-    """Horizontal root shift (N, 2) that removes the slow drift of planted feet (the ground truth must not skate).
+def _align_batch(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Smallest rotations (N, 3, 3) taking directions u onto v (N, 3) (both near each other here)."""
+    u, v = _normalize(u), _normalize(v)
+    axis = np.cross(u, v)
+    s = np.linalg.norm(axis, axis=-1)
+    c = np.sum(u * v, axis=-1)
+    axis = np.where(s[..., None] > 1e-12, axis / np.maximum(s, 1e-12)[..., None], [1.0, 0.0, 0.0])
+    return _rodrigues(axis, np.arctan2(s, c))
 
-    Per frame, the contact-weighted mean horizontal velocity of the planted ankle/toe joints (see
-    :func:`contact_weights`) is low-pass filtered (Gaussian, ``sigma`` frames: only drift, not the source's
-    marker jitter, is removed, so no acceleration noise is added to the pelvis), negated and integrated into a
-    shift of the whole body. Residual sliding that differs between two planted feet stays. Returns zeros for
-    takes with no contacts.
+
+def _runs(mask: np.ndarray, merge_gap: int = 0) -> list[tuple[int, int]]:
+    """[start, stop) of the runs of True in ``mask``, runs split by at most ``merge_gap`` False frames joined."""
+    out: list[list[int]] = []
+    k, n = 0, len(mask)
+    while k < n:
+        if mask[k]:
+            e = k
+            while e < n and mask[e]:
+                e += 1
+            if out and k - out[-1][1] <= merge_gap:
+                out[-1][1] = e
+            else:
+                out.append([k, e])
+            k = e
+        else:
+            k += 1
+    return [(a, b) for a, b in out]
+
+
+#: (hip, knee, ankle, toe-base) joints of the left and the right leg.
+_LEGS_IK = ((1, 4, 7, 10), (2, 5, 8, 11))
+
+
+def plant_feet_ik(local_rot: np.ndarray, root: np.ndarray, skeleton: Skeleton, fps: float, *,
+               max_speed: float = 0.5, band: float = 0.03, cap: float = 0.08, merge_gap: int = 2,
+               ramp: int = 4, path_sigma: float = 1.5, max_knee_change_deg: float = 5.0
+               ) -> tuple[np.ndarray, dict[str, int]]:
+    """Leg IK that pins each planted toe base to one spot per step (the ground truth must not skate).
+
+    A toe base (joints 10/11) is planted where its smoothed path (``path_sigma`` frames: marker jitter is not
+    motion) is slow (< ``max_speed`` m/s), within ``band`` of its low level and under ``cap`` above its rest
+    height over the floor (z = 0; dangling feet are not planted); each run of planted frames (gaps up to
+    ``merge_gap`` frames bridged) is one step, pinned horizontally at the median of its path. The correction
+    (pin - smoothed path, faded out linearly over ``ramp`` frames around the step) moves the ankle
+    horizontally, with the foot's global orientation kept: the
+    knee flexion is changed so that the hip-ankle distance fits (by at most ``max_knee_change_deg``: near full
+    extension a small lengthening needs a large knee change, and the foot may then fall a few mm short), then
+    the leg is swung about the hip. Pelvis,
+    trunk and the root path are untouched, so no acceleration is added to them; the legs absorb a few degrees.
+    Returns the new local rotations and {"steps": pinned runs, "max_shift_mm": largest correction}.
     """
-    n = len(positions)
-    shift = np.zeros((n, 2))
-    if n < 3:
-        return shift
-    pos = positions.copy()
-    for _ in range(passes):
-        w = contact_weights(pos, fps, joints=joints)
-        v = np.diff(pos[:, joints, :2], axis=0)                     # (N-1, J, 2)
-        ww = 0.5 * (w[1:] + w[:-1])[..., None]
-        num = np.sum(ww * v, axis=1)
-        den = np.maximum(np.sum(ww, axis=1), 1.0)
-        corr = -_smooth(num / den, sigma)
-        step = np.concatenate([np.zeros((1, 2)), np.cumsum(corr, axis=0)], axis=0)
-        shift += step
-        pos[..., :2] += step[:, None]
-    return shift
+    local = local_rot.copy()
+    glob, pos = forward_kinematics(local, skeleton.offsets, root)
+    steps, max_shift = 0, 0.0
+    max_knee = np.radians(max_knee_change_deg)
+    for hip, knee, ankle, toe in _LEGS_IK:
+        xs = _smooth(pos[:, toe], path_sigma)
+        top = TOE_BASE_HEIGHT * skeleton.scale + cap
+        planted = _planted(xs, fps, top, max_speed, band)
+        n = len(xs)
+        delta = np.zeros((n, 2))
+        for a0, e0 in _runs(planted, merge_gap):
+            if e0 - a0 < 3:
+                continue
+            steps += 1
+            delta[a0:e0] = np.median(xs[a0:e0, :2], axis=0) - xs[a0:e0, :2]
+            for r in range(1, ramp + 1):                      # fade the correction out around the step
+                w = 1.0 - r / (ramp + 1)
+                if e0 - 1 + r < n and not planted[e0 - 1 + r]:
+                    delta[e0 - 1 + r] = w * delta[e0 - 1]
+                if a0 - r >= 0 and not planted[a0 - r]:
+                    delta[a0 - r] = w * delta[a0]
+        if not np.any(delta):
+            continue
+        max_shift = max(max_shift, float(np.linalg.norm(delta, axis=1).max()))
+        h, kn, a = pos[:, hip], pos[:, knee], pos[:, ankle]
+        target = a.copy()
+        target[:, :2] += delta
+        l1, l2 = np.linalg.norm(kn - h, axis=1), np.linalg.norm(a - kn, axis=1)
+        u1, u2 = h - kn, a - kn
+        flex = np.cross(u1, u2)
+        fallback = np.einsum("nab,b->na", glob[:, knee], [0.0, -1.0, 0.0])  # straight knee: its flexion axis
+        flex = np.where(np.linalg.norm(flex, axis=1, keepdims=True) > 1e-9 * l1[:, None] * l2[:, None],
+                        flex, fallback)
+        flex = _normalize(flex)
+        d = np.linalg.norm(a - h, axis=1)
+        d_new = np.clip(np.linalg.norm(target - h, axis=1), np.abs(l1 - l2) + 1e-6, l1 + l2 - 1e-6)
+        theta = np.arccos(np.clip((l1 ** 2 + l2 ** 2 - d ** 2) / (2 * l1 * l2), -1.0, 1.0))
+        theta_new = np.arccos(np.clip((l1 ** 2 + l2 ** 2 - d_new ** 2) / (2 * l1 * l2), -1.0, 1.0))
+        dk = np.clip(theta_new - theta, -max_knee, max_knee)       # near full extension: bounded, may fall short
+        r_knee = _rodrigues(flex, dk)                            # opens/closes the knee about its flexion axis
+        a1 = kn + np.einsum("nab,nb->na", r_knee, u2)
+        r_hip = _align_batch(a1 - h, target - h)                 # then swings the leg onto the target
+        g_hip = r_hip @ glob[:, hip]
+        g_knee = r_hip @ r_knee @ glob[:, knee]
+        parent = glob[:, PARENTS[hip]]
+        local[:, hip] = np.swapaxes(parent, -1, -2) @ g_hip
+        local[:, knee] = np.swapaxes(g_hip, -1, -2) @ g_knee
+        local[:, ankle] = np.swapaxes(g_knee, -1, -2) @ glob[:, ankle]   # the foot keeps its orientation
+    return local, {"steps": steps, "max_shift_mm": int(round(max_shift * 1000))}
 
 
 @dataclass(frozen=True)
@@ -602,14 +670,34 @@ class RetargetInfo:
     dropped_frames: int
     reference: str
     foot_pitch_correction_deg: dict = field(default_factory=dict)
+    planted: dict = field(default_factory=dict)
 
     @property
     def effective_ratio(self) -> float:
         return self.leg_ratio * self.translation_scale
 
 
-def translation_scale(hip_centre: np.ndarray, body: np.ndarray, fps: float, *, max_speed: float = 0.5,
-                      height_band: float = 0.03, bounds: tuple[float, float] = (0.85, 1.15),
+def _contact_ceilings(skeleton: Skeleton, joints, cap: float = 0.08) -> dict[int, float]:
+    """Height (m above the floor) that a planted joint never exceeds: its rest height above the sole + ``cap``
+    (so that feet dangling from a rope or a bar are not taken for planted ones)."""
+    rest = {7: skeleton.ankle_height, 8: skeleton.ankle_height,
+            10: TOE_BASE_HEIGHT * skeleton.scale, 11: TOE_BASE_HEIGHT * skeleton.scale}
+    return {j: rest[j] + cap for j in joints}
+
+
+def _planted(x: np.ndarray, fps: float, ceiling: float, max_speed: float, band: float) -> np.ndarray:
+    """Frames (N,) where the path x (N, 3) is slow (< ``max_speed`` m/s) and low: within ``band`` of its own low
+    level (5th percentile: stance heights differ a little between takes and feet) and under ``ceiling``."""
+    v = np.zeros(len(x))
+    if len(x) > 1:
+        v[1:] = np.linalg.norm(np.diff(x, axis=0), axis=1) * fps
+        v[0] = v[1]
+    z = x[:, 2]
+    return (v < max_speed) & (z < min(np.percentile(z, 5) + band, ceiling))
+
+
+def translation_scale(hip_centre: np.ndarray, body: np.ndarray, fps: float, ceilings: dict[int, float], *,
+                      max_speed: float = 0.5, band: float = 0.03, bounds: tuple[float, float] = (0.85, 1.15),
                       prior_weight: float = 0.01) -> float:
     """Scale s of the HORIZONTAL (ratio-scaled) source hip-centre path that keeps planted feet still.
 
@@ -617,21 +705,18 @@ def translation_scale(hip_centre: np.ndarray, body: np.ndarray, fps: float, *, m
     fitted legs' joint angles explain, so scaling by the bone leg-length ratio alone leaves the feet sliding in
     stance (CMU walks: 2-5 cm per step; best horizontal scale 0.90-0.98), while heights agree with the legs (the
     feet reach the floor). Our foot positions are s * hip_centre + body horizontally (``body``: (N, 24, 3) joint
-    positions relative to our hip centre); over the frames where an ankle or toe joint is slow (< ``max_speed``
-    m/s at s = 1) and within ``height_band`` of its lowest height, their horizontal velocity is minimised in
-    least squares,
-    with a weak prior towards 1 (``prior_weight``, m^2: takes with little root motion keep s ~ 1), clipped to
-    ``bounds``.
+    positions relative to our hip centre; heights relative to the floor at z = 0); over the frames where an ankle
+    or toe joint (the keys of ``ceilings``) is planted at s = 1 (:func:`_planted`: slow, within ``band`` of its
+    low level, under its ceiling), their horizontal velocity is minimised in least squares, with a weak prior
+    towards 1 (``prior_weight``, m^2: takes with little root motion or few floor contacts -- hanging, climbing --
+    keep s ~ 1), clipped to ``bounds``.
     """
     if len(hip_centre) < 3:
         return 1.0
     dh = np.diff(hip_centre[:, :2], axis=0)                # (N-1, 2) horizontal
     num, den = 0.0, 0.0
-    for j in (7, 8, 10, 11):
-        x = hip_centre + body[:, j]
-        v = np.linalg.norm(np.diff(x, axis=0), axis=1) * fps
-        z = x[1:, 2]
-        mask = (v < max_speed) & (z < np.percentile(z, 5) + height_band)
+    for j, top in ceilings.items():
+        mask = _planted(hip_centre + body[:, j], fps, top, max_speed, band)[1:]
         if not np.any(mask):
             continue
         dw = np.diff(body[:, j, :2], axis=0)[mask]

@@ -1,0 +1,117 @@
+"""``pip-pipeline`` on a short converted take at real-time rate, as a real multi-process run (nodes, pip-record,
+pip-replay, each in its own process group, one ROS domain):
+
+* the ingest stage alone: ZERO dropped frames, every output stamp equals an input stamp (in the live recording)
+  and, in OUT, the input bag's own stamp; latency median / p99 / max reported; the evaluation is skipped with a
+  note (no pose topic);
+* the whole chain (imu_ingest, kinematics with an UNTRAINED tiny weights fixture, physics): every output stamp of
+  every topic equals an input stamp, the ingest and kinematics stages answer every frame, the drop count is
+  consistent, latency to /pip/joint_states is reported and the evaluation runs on the pose topics.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
+
+from pip_bringup_scripts import bag_io, convert  # noqa: E402
+from pip_bringup_scripts.bag_raw import cdr_stamp, read_raw  # noqa: E402
+
+sys.path.append(str(Path(__file__).resolve().parents[1] / "pip_kinematics"))  # the synthetic-motion helper
+from synthetic_motion import walking_motion  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+FRAMES = 120   # 2 s at 60 Hz
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("pipeline_bag")
+    opts = convert.ConvertOptions(out=out, seed=5, progress=False)
+    content = convert.build_bag_content(walking_motion(FRAMES, name="walk_pipe"), convert.random_calibration(5), opts,
+                                        source_format="synthetic")
+    return convert.write_bag(content, out / "walk_pipe", progress=False)
+
+
+def run_pipeline(take: Path, out: Path, *extra: str, timeout: float = 240.0) -> tuple[int, str, dict]:
+    cmd = [sys.executable, "-m", "pip_bringup_scripts.pipeline", "--bag", str(take), "--out", str(out),
+           "--json", str(out.parent / "summary.json"), "--tail-quiet", "3", *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=dict(os.environ))
+    text = proc.stdout + proc.stderr
+    summary = json.loads((out.parent / "summary.json").read_text()) if (out.parent / "summary.json").is_file() else {}
+    return proc.returncode, text, summary
+
+
+def _latency_ok(lat: dict | None) -> bool:
+    return bool(lat) and lat["count"] > 0 and all(math.isfinite(lat[k]) and lat[k] >= 0.0
+                                                   for k in ("median_ms", "p99_ms", "max_ms"))
+
+
+def test_ingest_plumbing_zero_drops_and_input_stamps(take, tmp_path):
+    out = tmp_path / "out_ingest"
+    code, text, summary = run_pipeline(take, out, "--stages", "imu_ingest")
+    assert code == 0, text
+    assert summary["frames_replayed"] == FRAMES
+    assert summary["dropped_frames"] == 0 and summary["frames_answered"] == FRAMES, text
+    assert summary["unmatched_output_stamps"] == 0
+    assert summary["ingest_drops"] == {}
+    assert _latency_ok(summary["latency_ms"]), summary["latency_ms"]
+    assert "END-TO-END LATENCY" in text and "DROPPED 0" in text
+    assert "skipped" in summary["evaluation"], "no pose topic from the ingest alone"
+    assert all(c == 0 for c in summary["exit_codes"].values()), summary["exit_codes"]
+    # OUT carries the input bag's own stamps, log times = receive (wall) times
+    in_stamps = [cdr_stamp(r) for _, _, _, r in read_raw(take, ["/pip/imu/pelvis"])]
+    rows = list(read_raw(out, ["/pip/imu_frame"]))
+    assert [cdr_stamp(r) for _, _, _, r in rows] == in_stamps
+    assert all(log > st + 1e9 for (_, _, log, _), st in zip(rows, in_stamps)), "log time is the wall clock"
+    assert (out / "pip_pipeline.json").is_file()
+    print(f"ingest only: latency {summary['latency_ms']}")
+
+
+@pytest.fixture
+def untrained_weights(tmp_path):
+    """UNTRAINED test fixture: a tiny random kinematics stack (tmp dir only): plumbing, not accuracy."""
+    import torch
+
+    from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
+
+    torch.manual_seed(0)
+    path = tmp_path / "untrained_tiny_fixture.pt"
+    save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), path,
+                 {"note": "UNTRAINED random test fixture, not for use"})
+    return path
+
+
+def test_whole_chain_plumbing(take, tmp_path, untrained_weights):
+    out = tmp_path / "out_full"
+    code, text, summary = run_pipeline(take, out, "--weights", str(untrained_weights))
+    assert code == 0, text
+    topics = summary["topics"]
+    assert summary["final_topic"] == "/pip/joint_states"
+    assert summary["unmatched_output_stamps"] == 0 and all(t["unmatched_stamps"] == 0 for t in topics.values())
+    assert all(t["duplicate_stamps"] == 0 for t in topics.values())
+    assert topics["/pip/imu_frame"]["matched_frames"] == FRAMES, text
+    assert topics["/pip/body_kinematics"]["matched_frames"] == FRAMES, text
+    answered = topics["/pip/joint_states"]["matched_frames"]
+    assert answered > 0 and summary["dropped_frames"] == FRAMES - answered
+    assert _latency_ok(summary["latency_ms"])
+    # the evaluation ran on the pose topics (against the ground truth, stamps mapped back to bag time)
+    evaluation = summary["evaluation"]
+    assert "/pip/kinematics_pose" in evaluation["topics"], text
+    assert evaluation["topics"]["/pip/kinematics_pose"]["frames_estimate"] == FRAMES
+    in_stamps = set(bag_io.read_pose_topic(take).stamps.tolist())
+    js = [cdr_stamp(r) for _, _, _, r in read_raw(out, ["/pip/joint_states"])]
+    assert js and set(js) <= in_stamps, "every output stamp is an input stamp (bag time in OUT)"
+    print(f"whole chain: {answered}/{FRAMES} frames on /pip/joint_states, latency {summary['latency_ms']}, "
+          f"per-topic matched {[(t, v['matched_frames']) for t, v in topics.items()]}")
+    assert np.isfinite(summary["latency_ms"]["median_ms"])
