@@ -1,9 +1,10 @@
 """``pip-pipeline`` on a short converted take at real-time rate, as a real multi-process run (nodes, pip-record,
 pip-replay, each in its own process group, one ROS domain):
 
-* the ingest stage alone: ZERO dropped frames, every output stamp equals an input stamp (in the live recording)
-  and, in OUT, the input bag's own stamp; latency median / p99 / max reported; the evaluation is skipped with a
-  note (no pose topic);
+* the ingest stage alone, on a ``--calibration-prefix`` take calibrated through the node's service by the runner
+  (``--calibration service``): ZERO dropped frames, every output stamp equals an input stamp (in the live
+  recording) and, in OUT, the input bag's own stamp; latency median / p99 / max reported; the recovered
+  calibration equals the bag's known one; the evaluation is skipped with a note (no pose topic);
 * the whole chain (imu_ingest, kinematics with an UNTRAINED tiny weights fixture, physics): every output stamp of
   every topic equals an input stamp, the ingest and kinematics stages answer every frame, the drop count is
   consistent, latency to /pip/joint_states is reported and the evaluation runs on the pose topics.
@@ -43,6 +44,17 @@ def take(tmp_path_factory) -> Path:
     return convert.write_bag(content, out / "walk_pipe", progress=False)
 
 
+@pytest.fixture(scope="module")
+def prefix_take(tmp_path_factory) -> Path:
+    """A take with a calibration prefix: 1 s HEADING, 1 s T-pose, 0.5 s blend, then 1 s of walking."""
+    out = tmp_path_factory.mktemp("pipeline_prefix_bag")
+    opts = convert.ConvertOptions(out=out, seed=6, calibration_prefix_s=1.0, heading_s=1.0, blend_s=0.5,
+                                  progress=False)
+    content = convert.build_bag_content(walking_motion(60, name="walk_prefix"), convert.random_calibration(6), opts,
+                                        source_format="synthetic")
+    return convert.write_bag(content, out / "walk_prefix", progress=False)
+
+
 def run_pipeline(take: Path, out: Path, *extra: str, timeout: float = 240.0) -> tuple[int, str, dict]:
     cmd = [sys.executable, "-m", "pip_bringup_scripts.pipeline", "--bag", str(take), "--out", str(out),
            "--json", str(out.parent / "summary.json"), "--tail-quiet", "3", *extra]
@@ -57,23 +69,34 @@ def _latency_ok(lat: dict | None) -> bool:
                                                    for k in ("median_ms", "p99_ms", "max_ms"))
 
 
-def test_ingest_plumbing_zero_drops_and_input_stamps(take, tmp_path):
+def test_ingest_plumbing_zero_drops_input_stamps_and_service_calibration(prefix_take, tmp_path):
+    """The ingest alone on a --calibration-prefix take, calibrated live through its service by the runner."""
     out = tmp_path / "out_ingest"
-    code, text, summary = run_pipeline(take, out, "--stages", "imu_ingest")
+    code, text, summary = run_pipeline(prefix_take, out, "--stages", "imu_ingest", "--calibration", "service")
     assert code == 0, text
-    assert summary["frames_replayed"] == FRAMES
-    assert summary["dropped_frames"] == 0 and summary["frames_answered"] == FRAMES, text
+    frames = bag_io.bag_topics(prefix_take)["/pip/imu/pelvis"][1]
+    assert summary["frames_replayed"] == frames
+    assert summary["dropped_frames"] == 0 and summary["frames_answered"] == frames, text
     assert summary["unmatched_output_stamps"] == 0
     assert summary["ingest_drops"] == {}
     assert _latency_ok(summary["latency_ms"]), summary["latency_ms"]
     assert "END-TO-END LATENCY" in text and "DROPPED 0" in text
     assert "skipped" in summary["evaluation"], "no pose topic from the ingest alone"
     assert all(c == 0 for c in summary["exit_codes"].values()), summary["exit_codes"]
-    # OUT carries the input bag's own stamps, log times = receive (wall) times
-    in_stamps = [cdr_stamp(r) for _, _, _, r in read_raw(take, ["/pip/imu/pelvis"])]
+    # HEADING and TPOSE went through the service and recovered the bag's known calibration
+    assert [(c["step"], c["accepted"]) for c in summary["calibration_steps"]] == [("heading", True), ("tpose", True)]
+    cal = summary["calibration"]
+    assert cal["calibrated"] and cal["heading_error_deg"] < 0.1 and max(cal["device_to_bone_error_deg"]) < 0.1
+    # OUT carries the input bag's own stamps, log times = receive (wall) times; the motion frames are calibrated
+    in_stamps = [cdr_stamp(r) for _, _, _, r in read_raw(prefix_take, ["/pip/imu/pelvis"])]
     rows = list(read_raw(out, ["/pip/imu_frame"]))
     assert [cdr_stamp(r) for _, _, _, r in rows] == in_stamps
     assert all(log > st + 1e9 for (_, _, log, _), st in zip(rows, in_stamps)), "log time is the wall clock"
+    motion_start = bag_io.read_take_info(prefix_take)["calibration_prefix"]["motion_start"]
+    frames_out = [m for _, _, _, m in bag_io.read_bag(out, ["/pip/imu_frame"])]
+    stamp = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
+    assert all(m.calibrated == (stamp(m) >= motion_start) for m in frames_out[:30] + frames_out[-60:])
+    assert all(m.calibrated for m in frames_out if stamp(m) >= motion_start)
     assert (out / "pip_pipeline.json").is_file()
     print(f"ingest only: latency {summary['latency_ms']}")
 

@@ -59,6 +59,7 @@ from __future__ import annotations
 import copy
 import os
 import time
+from pathlib import Path
 import warnings
 from dataclasses import dataclass, fields
 from typing import Dict, List, Optional, Tuple, Union
@@ -73,7 +74,26 @@ from .skeleton import IGNORED_JOINTS, LEAF_JOINTS, NUM_JOINTS, PARENTS, REDUCED_
     forward_kinematics
 
 __all__ = ["KinematicsOutput", "KinematicsEstimator", "StepKernel", "bench_kinematics", "BACKENDS",
-           "leaf_positions_of_pose"]
+           "leaf_positions_of_pose", "default_weights_path", "resolve_weights_path", "SHIPPED_WEIGHTS"]
+
+#: The shipped weights (trained on the shared CMU train split; model card beside it), inside the package.
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "pip_kinematics.pt"
+
+
+def default_weights_path() -> Path:
+    """The shipped weights file; FileNotFoundError with what to do when it is missing."""
+    if not SHIPPED_WEIGHTS.is_file():
+        raise FileNotFoundError(f"no shipped kinematics weights at {SHIPPED_WEIGHTS}: train them with pip-train, "
+                                "or name a weights file (node: -p weights:=FILE; pip-process / pip-pipeline / "
+                                "pip-demo: --weights FILE)")
+    return SHIPPED_WEIGHTS
+
+
+def resolve_weights_path(value: "str | os.PathLike | None") -> Path:
+    """``value`` (``~`` expanded) when given and non-empty, else :func:`default_weights_path`."""
+    if value:
+        return Path(os.path.expanduser(os.fspath(value)))
+    return default_weights_path()
 
 BACKENDS = ("script", "eager", "module", "int8")
 

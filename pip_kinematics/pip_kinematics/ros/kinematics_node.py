@@ -63,60 +63,8 @@ from pip_kinematics.ros.node_common import (
 DT = 1.0 / 60.0
 """Nominal frame period of the networks, s (60 Hz)."""
 
-WEIGHTS_FILE_NAMES = ("pip_kinematics.pt", "kinematics.pt", "weights.pt")
-"""Names of the shipped weights file, first match wins, in ``pip_kinematics/weights/`` (source tree or install)."""
-
-
-# --------------------------------------------------------------------------------------------- weights path
-
-
-def _package_weights_dirs() -> list[Path]:
-    here = Path(__file__).resolve().parents[1]  # .../pip_kinematics (the Python package)
-    dirs = [here / "weights"]
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        dirs.append(Path(get_package_share_directory("pip_kinematics")) / "weights")
-    except Exception:  # noqa: BLE001 - not installed in an ament prefix: the package folder is enough
-        pass
-    return dirs
-
-
-def default_weights_path() -> Path:
-    """The shipped weights file.
-
-    ``pip_kinematics.core.estimator.default_weights_path()`` when the core provides it, else the first of
-    :data:`WEIGHTS_FILE_NAMES` in ``pip_kinematics/weights/`` (the package folder, then the ament share folder),
-    else the only ``*.pt`` file there. Raises FileNotFoundError naming the places searched.
-    """
-    try:
-        from pip_kinematics.core import estimator as _est
-
-        core_default = getattr(_est, "default_weights_path", None)
-        if core_default is not None:
-            return Path(core_default())
-    except ImportError:  # pragma: no cover - the estimator is part of this package
-        pass
-    dirs = _package_weights_dirs()
-    for d in dirs:
-        for name in WEIGHTS_FILE_NAMES:
-            if (d / name).is_file():
-                return d / name
-    for d in dirs:
-        found = sorted(d.glob("*.pt")) if d.is_dir() else []
-        if len(found) == 1:
-            return found[0]
-    raise FileNotFoundError("no shipped kinematics weights found (looked for "
-                            f"{', '.join(WEIGHTS_FILE_NAMES)} in {', '.join(map(str, dirs))}); "
-                            "train them with pip-train, or name a weights file (node: -p weights:=FILE; "
-                            "pip-process / pip-pipeline / pip-demo: --weights FILE)")
-
-
-def resolve_weights_path(value: str | os.PathLike | None) -> Path:
-    """``value`` (``~`` expanded) when given, else :func:`default_weights_path`."""
-    if value:
-        return Path(os.path.expanduser(os.fspath(value)))
-    return default_weights_path()
+# The shipped weights and their lookup live in the core (pip-process, pip-bench and evaluation use them too).
+from pip_kinematics.core.estimator import default_weights_path, resolve_weights_path  # noqa: E402,F401
 
 
 def load_estimator(weights: str | os.PathLike | None, *, device: str = "cpu", threads: int | None = 1,
