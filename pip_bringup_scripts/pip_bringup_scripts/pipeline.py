@@ -39,6 +39,10 @@ Steps (every wait is bounded; progress lines every ``--progress-period`` s):
    max, and the evaluation against the bag's ground truth (:func:`evaluate.evaluate_bags`; skipped with a note
    when no stage publishes a pose topic yet, as with the node shells).
 
+``--as-fast-as-possible`` is a stress mode: the ingest buffers the bursts (``imu_qos_depth`` 1000), but the
+reliable keep-last-10 links between the later stages drop frames that a stage cannot keep up with (reported as
+dropped). For exact processing of a whole bag faster than real time use ``pip-process`` (offline, no ROS).
+
 Exit status: 0 when the run completed (whatever the figures), 1 when a process failed or nothing came out,
 2 for bad arguments or an unreadable input bag.
 """
@@ -372,6 +376,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
             return 2
         ingest_args += ["-p", f"calibration_file:={path.resolve()}"]
         calibration_note = str(path)
+    if args.as_fast_as_possible:   # bursts: the best-effort IMU subscriptions must buffer them
+        ingest_args += ["-p", "imu_qos_depth:=1000"]
     rate_hz = _bag_rate_hz(args.bag, imu_topics[-1])
     if rate_hz:
         ingest_args += ["-p", f"sync.input_rate:={float(rate_hz)!r}"]   # a float literal: a DOUBLE parameter
@@ -386,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
     say(f"calibration: {calibration_note}")
 
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from .bag_raw import message_class
@@ -413,7 +419,6 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
     def logs_tail(names) -> str:
         return "\n".join(f"--- {n} (exit {procs[n].poll()}) ---\n{procs[n].read_log()[-2500:]}" for n in names)
 
-    stopped = False
     try:
         # 3. nodes ----------------------------------------------------------------------------------------
         for stage in stages:
@@ -496,12 +501,11 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
             result["calibration_steps"] = driver.results
         say(f"replay done in {time.monotonic() - t_replay:.1f} s; {final_topic}: {out_count[0]}/{frames_in_bag} "
             f"frames (tail {time.monotonic() - t_tail:.1f} s)")
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         err("interrupted")
         status = 130
     finally:
         codes = stop_all(list(procs.values()), timeout=10.0, kill_timeout=5.0)
-        stopped = True
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
@@ -511,7 +515,6 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
             say(f"processes that did not exit cleanly: {bad}")
     if status or not stamp_map_path.is_file():
         return status or 1
-    assert stopped
 
     # 7. output bag and figures ---------------------------------------------------------------------------
     stamp_map = load_stamp_map(stamp_map_path)

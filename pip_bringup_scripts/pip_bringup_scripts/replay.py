@@ -140,7 +140,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         if args.wait_for_subscribers:
             deadline = time.monotonic() + args.wait_timeout
-            short = lambda: [t for t, p in pubs.items() if p.get_subscription_count() < args.wait_for_subscribers]  # noqa: E731,E501
+            need = args.wait_for_subscribers
+            short = lambda: [t for t, p in pubs.items() if p.get_subscription_count() < need]  # noqa: E731
             while short() and time.monotonic() < deadline and rclpy.ok():
                 time.sleep(0.02)
             if short():

@@ -287,5 +287,32 @@ def test_hundred_hz_sensors_are_resampled_to_60hz(stream):
     assert stream.proc.poll() is None, stream.logs()
 
 
+def test_parameters_are_validated_at_run_time(stream):
+    """ros2 param set equivalents: in range -> applied to the core; out of range / inconsistent -> refused."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(stream.node, NODE)
+    assert spin_until(stream.executor, lambda: client.services_are_ready(), FLOW_TIMEOUT), stream.logs()
+
+    def set_one(name, value):
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert spin_until(stream.executor, future.done, FLOW_TIMEOUT)
+        return future.result().results[0]
+
+    assert set_one("sync.tolerance", 0.006).successful
+    assert not set_one("sync.tolerance", 0.5).successful                  # outside the declared range
+    bad = set_one("sync.stamp_sensor", "tail")
+    assert not bad.successful and "sync.stamp_sensor" in bad.reason
+    assert not set_one("output_rate", 100.0).successful                   # read-only
+    first = len(stream.frames)
+    stamps = stream.send_frames(30)      # back at 60 Hz after the 100 Hz case, with the new tolerance
+    stream.spin(0.3)
+    tail = [imu_frame_to_arrays(m) for m in stream.frames[first:]][-10:]
+    assert [m.stamp_ns for m in tail] == stamps[-10:] and not any(m.resampled for m in tail), \
+        "passes through again once a full rate window says 60 Hz"
+    assert set_one("sync.tolerance", 0.008).successful
+
+
 def test_no_traceback_in_the_node_log(stream):
     assert "Traceback" not in stream.proc.read_log(), stream.logs()

@@ -81,6 +81,8 @@ class VelocityBounds:
     nonfoot_sliding_speed: float = 0.1   # m/s, horizontal bound of non-foot contacting joints (PIP code)
     max_vertical_speed: float = 100.0    # m/s, upper vertical bound of non-foot contacts
     slack: float = 1e-6                  # m/s added to upper foot bounds (PIP's 1e-6)
+    foot_roll_height: float = 0.01       # m: reference heel-toe height difference for a full roll (0: no rolling)
+    foot_roll_speed: float = 5.0         # m/s: upward speed allowed to the edge leaving the floor at full roll
 
     def __post_init__(self) -> None:
         if not 0.0 < self.foot_probability_cap <= 1.0:
@@ -88,7 +90,7 @@ class VelocityBounds:
         if not 0.0 < self.foot_probability_floor < self.foot_probability_cap:
             raise ValueError("foot_probability_floor must be in (0, foot_probability_cap)")
         _positive(self, ("nonfoot_sliding_speed", "max_vertical_speed"))
-        _positive(self, ("slack",), allow_zero=True)
+        _positive(self, ("slack", "foot_roll_height", "foot_roll_speed"), allow_zero=True)
         _positive(self, ("foot_lock_speed",))
 
 

@@ -192,6 +192,10 @@ class PhysicsOptimizer:
         for a in FOOT_ANKLES:
             bodies.append(a)
             local.append(h.foot_points[a][:2].mean(axis=0))
+        self.toe_mid_points = np.arange(len(bodies), len(bodies) + 2)
+        for a in FOOT_ANKLES:
+            bodies.append(a)
+            local.append(h.foot_points[a][2:].mean(axis=0))
         self.point_body = np.array(bodies)
         self.point_local = np.array(local)
         self.point_mask = h.support_mask[self.point_body].astype(float)           # (k, nv)
@@ -222,6 +226,9 @@ class PhysicsOptimizer:
         self.vertical_rows = np.array(self.vertical_rows)
         self.vertical_points = self.row_point[np.isin(self.point_rows, self.vertical_rows)]
         self.horizontal_rows = np.array([0, 1, 6, 7])
+        # rolling: heel-mid minus toe-mid (ankle frame); its world z in the REFERENCE pose gives the roll direction
+        self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
+        self._leg_chains = ((1, 4, 7), (2, 5, 8))
         self.pd_joints = np.array(POSITION_PD_JOINTS)
         self.rot_idx = h.ang_v_index.ravel()
         self.rot_mask = np.zeros(self.nv)
@@ -454,6 +461,17 @@ class PhysicsOptimizer:
         G[self.point_rows] = dt * Jp[self.row_point, self.row_axis]
         cur = np.empty(12)
         cur[self.point_rows] = Vp[self.row_point, self.row_axis]
+        # rolling (see the module docstring): s in [-1, 1] per foot, > 0 heel up (pivot on the toe edge),
+        # < 0 toe up (pivot on the heel edge), from the reference foot's pitch
+        roll = self._roll(R_ref)
+        a = np.abs(roll)
+        piv = np.where(roll >= 0.0, self.toe_mid_points, self.heel_mid_points)
+        for f in range(2):
+            if a[f] > 0.0:
+                sc, pf = self.sole_centre_points[f], piv[f]
+                r = slice(6 * f, 6 * f + 2)
+                G[r] = dt * ((1.0 - a[f]) * Jp[sc, :2] + a[f] * Jp[pf, :2])
+                cur[r] = (1.0 - a[f]) * Vp[sc, :2] + a[f] * Vp[pf, :2]
         G[self.yaw_rows] = dt * (T["Jang"][2] * self.body_mask[self.foot_ankles])
         cur[self.yaw_rows] = T["Vb"][self.foot_ankles, 5]
         th6 = np.repeat(th, 6)
@@ -463,7 +481,12 @@ class PhysicsOptimizer:
         hi12[self.yaw_rows] /= self.yaw_radius
         thz = -Pw[self.vertical_points, 2] / dt
         lo12[self.vertical_rows] = thz
-        hi12[self.vertical_rows] = np.maximum(th6[self.vertical_rows], thz) + vb.slack
+        # the edge that leaves the floor may rise (heel-mid row when heel up, the toe-corner rows when toe up)
+        up = np.empty(6)
+        up[0::3] = np.maximum(roll, 0.0)
+        up[1::3] = np.maximum(-roll, 0.0)
+        up[2::3] = up[1::3]
+        hi12[self.vertical_rows] = np.maximum(th6[self.vertical_rows] + vb.foot_roll_speed * up, thz) + vb.slack
         lo[:12] = lo12 - cur
         hi[:12] = hi12 - cur
         # non-foot contact velocity boxes (in-contact joints only)
@@ -479,6 +502,18 @@ class PhysicsOptimizer:
         lo[12:] = np.where(act, (lo_c - vcur).ravel(), -np.inf)
         hi[12:] = np.where(act, (hi_c - vcur).ravel(), np.inf)
         return feet
+
+    def _roll(self, R_ref: np.ndarray) -> np.ndarray:
+        """Roll direction (2,) in [-1, 1] per foot from the REFERENCE pose: s = clip(dz / foot_roll_height),
+        dz = world height of the heel-mid above the toe-mid with the reference rotations (m)."""
+        h_roll = self.config.velocity.foot_roll_height
+        out = np.zeros(2)
+        if h_roll <= 0.0:
+            return out
+        for f, (hip, knee, ankle) in enumerate(self._leg_chains):
+            row = R_ref[0][2] @ R_ref[hip] @ R_ref[knee] @ R_ref[ankle]          # world z row of the foot axes
+            out[f] = row @ self.heel_minus_toe
+        return np.clip(out / h_roll, -1.0, 1.0)
 
     def _check(self, x, status: str) -> tuple[bool, str]:
         fb = self.config.fallback
