@@ -90,6 +90,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     speed = ap.add_mutually_exclusive_group()
     speed.add_argument("--rate", type=float, default=1.0, help="replay speed (1.0 = real time)")
     speed.add_argument("--as-fast-as-possible", action="store_true", help="replay without waiting")
+    ap.add_argument("--settle", type=float, default=1.5,
+                    help="seconds between all endpoints matched and the first frame (DDS completes matching "
+                         "after the graph shows it; 1.5 s covers a loaded 2-core machine)")
     ap.add_argument("--weights", help="kinematics network weights (passed as the kinematics node's 'weights')")
     ap.add_argument("--stages", default=",".join(STAGE_ORDER),
                     help="comma-separated nodes to run, a prefix of imu_ingest,kinematics,physics")
@@ -437,6 +440,11 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         links = [t for (a, b), t in LINKS.items() if a in stages and b in stages]
         spin_until(executor, lambda: all(node.count_publishers(t) and node.count_subscribers(t) for t in links),
                    args.timeout)
+        # the runner's own endpoint on the last stage's output, matched BEFORE any frame flows (an endpoint that
+        # is discovered while frames flow misses the first ones)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        out_sub = node.create_subscription(message_class(FINAL_TYPES[final_topic]), final_topic, on_output, qos)
+        spin_until(executor, lambda: out_sub.get_publisher_count() > 0, args.timeout)
         say(f"nodes ready in {time.monotonic() - t0:.1f} s")
 
         # 4. recorder -------------------------------------------------------------------------------------
@@ -449,15 +457,11 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
                 or not rec_ready.all_ready:
             err(f"recorder not ready within {args.timeout:g} s\n" + logs_tail(["record"]))
             return 1
-        graph = dict(node.get_topic_names_and_types())
-        final_type = (graph.get(final_topic) or [FINAL_TYPES[final_topic]])[0]
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        node.create_subscription(message_class(final_type), final_topic, on_output, qos)
 
         # 5. replay ---------------------------------------------------------------------------------------
         replay_cmd = [sys.executable, "-m", "pip_bringup_scripts.replay", str(args.bag), "--topics", *imu_topics,
                       "--stamp-map", str(stamp_map_path), "--wait-timeout", str(args.timeout),
-                      "--progress-period", "1e9"]
+                      "--progress-period", "1e9", "--settle", f"{args.settle:g}"]
         replay_cmd += ["--as-fast-as-possible"] if args.as_fast_as_possible else ["--rate", f"{args.rate:g}"]
         driver = None
         if prefix:   # its endpoints must be discovered BEFORE frames flow (discovery stalls the first frames)

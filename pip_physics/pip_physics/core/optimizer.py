@@ -300,13 +300,32 @@ class PhysicsOptimizer:
 
     # --- public API ---------------------------------------------------------------------------------
 
-    def reset(self, first_pose: np.ndarray, root_translation: np.ndarray | None = None) -> PhysicsOutput:
-        """Start a sequence: state = ``first_pose`` (24, 3, 3) with zero velocity. Without ``root_translation``
-        the pelvis is placed at x = y = 0 and at the height where the lowest sole corner touches z = 0."""
+    def reference_velocity(self, pose_0: np.ndarray, pose_1: np.ndarray,
+                           root_linear_velocity_world: np.ndarray) -> np.ndarray:
+        """Generalised velocity v (nv,) of a reference moving from ``pose_0`` to ``pose_1`` (24, 3, 3) local
+        rotations in one step dt: angular parts log(R0^T R1) / dt (Pinocchio's convention, see pd.py), root linear
+        velocity from the given world velocity (m/s) in the pelvis frame. For :meth:`reset` ``velocity``."""
+        from .pd import rotation_error
+
+        R0 = np.asarray(pose_0, dtype=float)
+        R1 = np.asarray(pose_1, dtype=float)
+        q0 = self.humanoid.pose_to_q(R0)
+        return self.humanoid.velocity_to_v(q0, root_linear_velocity_world, rotation_error(R0, R1) / self.dt)
+
+    def reset(self, first_pose: np.ndarray, root_translation: np.ndarray | None = None,
+              velocity: np.ndarray | None = None) -> PhysicsOutput:
+        """Start a sequence: state = ``first_pose`` (24, 3, 3) with zero velocity (PIP) or with the generalised
+        ``velocity`` (nv,) (e.g. :meth:`reference_velocity`, for a reference that starts in motion). Without
+        ``root_translation`` the pelvis is placed at x = y = 0 and at the height where the lowest sole corner
+        touches z = 0."""
         t0 = time.perf_counter()
         first_pose = np.asarray(first_pose, dtype=float)
         if first_pose.shape != (NUM_JOINTS, 3, 3) or not np.all(np.isfinite(first_pose)):
             raise ValueError("first_pose must be a finite (24, 3, 3) array of rotation matrices")
+        if velocity is not None:
+            velocity = np.array(velocity, dtype=float)
+            if velocity.shape != (self.nv,) or not np.all(np.isfinite(velocity)):
+                raise ValueError(f"velocity must be a finite ({self.nv},) generalised velocity")
         h = self.humanoid
         q = h.pose_to_q(first_pose, np.zeros(3))
         if root_translation is None:
@@ -315,7 +334,7 @@ class PhysicsOptimizer:
         else:
             q[0:3] = np.asarray(root_translation, dtype=float)
         self.q = q
-        self.v = np.zeros(self.nv)
+        self.v = np.zeros(self.nv) if velocity is None else velocity
         self.selector.reset()
         self.solver.reset()
         if self.fallback_solver is not None:
@@ -612,9 +631,10 @@ class PhysicsOptimizer:
 
 def run_reference(local_rot: np.ndarray, joint_velocity_world: np.ndarray, contact: np.ndarray,
                   config: PhysicsConfig | None = None, optimizer: PhysicsOptimizer | None = None,
-                  root_translation: np.ndarray | None = None) -> list[PhysicsOutput]:
+                  root_translation: np.ndarray | None = None, initial_velocity: bool = False) -> list[PhysicsOutput]:
     """Drive the optimizer with a whole reference: local_rot (N, 24, 3, 3), joint_velocity_world (N, 24, 3) m/s,
-    contact (N, 2) probabilities (or 0/1 labels). Frame 0 resets (state = reference, zero velocity); frames
+    contact (N, 2) probabilities (or 0/1 labels). Frame 0 resets (state = reference, zero velocity; with
+    ``initial_velocity`` the reference's velocity between frames 0 and 1, for takes cut in mid-motion); frames
     1..N-1 step. Returns N outputs."""
     local_rot = np.asarray(local_rot, float)
     joint_velocity_world = np.asarray(joint_velocity_world, float)
@@ -623,7 +643,10 @@ def run_reference(local_rot: np.ndarray, joint_velocity_world: np.ndarray, conta
     if joint_velocity_world.shape[0] != n or contact.shape[0] != n:
         raise ValueError("local_rot, joint_velocity_world and contact must have the same length")
     opt = optimizer or PhysicsOptimizer(config)
-    outs = [opt.reset(local_rot[0], root_translation)]
+    v0 = None
+    if initial_velocity and n >= 2:
+        v0 = opt.reference_velocity(local_rot[0], local_rot[1], joint_velocity_world[1, 0])
+    outs = [opt.reset(local_rot[0], root_translation, velocity=v0)]
     for t in range(1, n):
         outs.append(opt.step(local_rot[t], joint_velocity_world[t], contact[t]))
     return outs
