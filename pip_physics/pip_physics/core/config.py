@@ -81,6 +81,7 @@ class VelocityBounds:
     nonfoot_sliding_speed: float = 0.1   # m/s, horizontal bound of non-foot contacting joints (PIP code)
     max_vertical_speed: float = 100.0    # m/s, upper vertical bound of non-foot contacts
     slack: float = 1e-6                  # m/s added to upper foot bounds (PIP's 1e-6)
+    foot_anchor: str = "ball"            # point whose horizontal velocity the foot rows bound: "ball" | "sole_centre"
     foot_roll_height: float = 0.01       # m: reference heel-toe height difference for a full roll (0: no rolling)
     foot_roll_speed: float = 5.0         # m/s: upward speed allowed to the edge leaving the floor at full roll
 
@@ -91,6 +92,8 @@ class VelocityBounds:
             raise ValueError("foot_probability_floor must be in (0, foot_probability_cap)")
         _positive(self, ("nonfoot_sliding_speed", "max_vertical_speed"))
         _positive(self, ("slack", "foot_roll_height", "foot_roll_speed"), allow_zero=True)
+        if self.foot_anchor not in ("ball", "sole_centre"):
+            raise ValueError(f"foot_anchor must be 'ball' or 'sole_centre', got {self.foot_anchor!r}")
         _positive(self, ("foot_lock_speed",))
 
 

@@ -192,10 +192,10 @@ class PhysicsOptimizer:
         for a in FOOT_ANKLES:
             bodies.append(a)
             local.append(h.foot_points[a][:2].mean(axis=0))
-        self.toe_mid_points = np.arange(len(bodies), len(bodies) + 2)
-        for a in FOOT_ANKLES:
+        self.ball_points = np.arange(len(bodies), len(bodies) + 2)   # toe-base (SMPL 10/11) origins, ankle body
+        for a, toe in zip(FOOT_ANKLES, (10, 11)):
             bodies.append(a)
-            local.append(h.foot_points[a][2:].mean(axis=0))
+            local.append(h.skeleton.offsets[toe].copy())
         self.point_body = np.array(bodies)
         self.point_local = np.array(local)
         self.point_mask = h.support_mask[self.point_body].astype(float)           # (k, nv)
@@ -205,27 +205,14 @@ class PhysicsOptimizer:
         self.slot_point = np.concatenate([self.foot_corner_points.ravel(), self.nonfoot])
         self.contact_names = tuple(names + [JOINT_NAMES[j] for j in NONFOOT_CANDIDATES])
         self.num_slots = len(self.slot_point)
-        # foot velocity rows, 6 per foot: sole centre x, y; yaw; z at heel-mid, toe corners 2 and 3
+        # foot velocity rows, 6 per foot (rows 6f .. 6f+5): pivot x, y; yaw; z at the three lowest sole corners
         corner = h.foot_points[FOOT_ANKLES[0]]
         centre = corner.mean(axis=0)
         self.yaw_radius = float(np.max(np.linalg.norm(corner[:, :2] - centre[:2], axis=1)))
-        row_pt, row_ax, self.yaw_rows, self.vertical_rows = [], [], [], []
-        self.point_rows = []
-        for f in range(2):
-            base = 6 * f
-            sc = self.sole_centre_points[f]
-            verts = (self.heel_mid_points[f], self.foot_corner_points[f, 2], self.foot_corner_points[f, 3])
-            row_pt += [sc, sc, *verts]
-            row_ax += [0, 1, 2, 2, 2]
-            self.point_rows += [base, base + 1, base + 3, base + 4, base + 5]
-            self.yaw_rows.append(base + 2)
-            self.vertical_rows += [base + 3, base + 4, base + 5]
-        self.row_point, self.row_axis = np.array(row_pt), np.array(row_ax)
-        self.point_rows = np.array(self.point_rows)
-        self.yaw_rows = np.array(self.yaw_rows)
-        self.vertical_rows = np.array(self.vertical_rows)
-        self.vertical_points = self.row_point[np.isin(self.point_rows, self.vertical_rows)]
         self.horizontal_rows = np.array([0, 1, 6, 7])
+        self.yaw_rows = np.array([2, 8])
+        self.vertical_rows = np.array([3, 4, 5, 9, 10, 11])
+        self._foot_index = np.array([[0], [1]])
         # rolling: heel-mid minus toe-mid (ankle frame); its world z in the REFERENCE pose gives the roll direction
         self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
         self._leg_chains = ((1, 4, 7), (2, 5, 8))
@@ -477,34 +464,29 @@ class PhysicsOptimizer:
         c = np.minimum(np.maximum(prob, vb.foot_probability_floor), vb.foot_probability_cap)
         th = -np.log(c / vb.foot_probability_cap) + vb.foot_lock_speed              # (2,) m/s
         G, lo, hi = qp.G, qp.l, qp.u
-        G[self.point_rows] = dt * Jp[self.row_point, self.row_axis]
         cur = np.empty(12)
-        cur[self.point_rows] = Vp[self.row_point, self.row_axis]
-        # rolling (see the module docstring): s in [-1, 1] per foot, > 0 heel up (pivot on the toe edge),
-        # < 0 toe up (pivot on the heel edge), from the reference foot's pitch
+        # horizontal rows at the foot's anchor point (``velocity.foot_anchor``: the toe base, or the sole centre)
         roll = self._roll(R_ref)
-        a = np.abs(roll)
-        piv = np.where(roll >= 0.0, self.toe_mid_points, self.heel_mid_points)
-        for f in range(2):
-            if a[f] > 0.0:
-                sc, pf = self.sole_centre_points[f], piv[f]
-                r = slice(6 * f, 6 * f + 2)
-                G[r] = dt * ((1.0 - a[f]) * Jp[sc, :2] + a[f] * Jp[pf, :2])
-                cur[r] = (1.0 - a[f]) * Vp[sc, :2] + a[f] * Vp[pf, :2]
+        anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
+        G[self.horizontal_rows] = dt * Jp[anc, :2].reshape(4, nv)
+        cur[self.horizontal_rows] = Vp[anc, :2].ravel()
         G[self.yaw_rows] = dt * (T["Jang"][2] * self.body_mask[self.foot_ankles])
         cur[self.yaw_rows] = T["Vb"][self.foot_ankles, 5]
+        # vertical rows at the three lowest sole corners (three points fix a rigid sole's height, roll and pitch:
+        # full rank; the fourth, highest corner cannot reach the floor within one step unless all are level)
+        keep = np.sort(np.argsort(corner_z, axis=1, kind="stable")[:, :3], axis=1)       # (2, 3) corner index
+        vpts = self.foot_corner_points[self._foot_index, keep].ravel()
+        G[self.vertical_rows] = dt * Jp[vpts, 2]
+        cur[self.vertical_rows] = Vp[vpts, 2]
         th6 = np.repeat(th, 6)
         lo12 = -th6
         hi12 = th6.copy()
         lo12[self.yaw_rows] /= self.yaw_radius
         hi12[self.yaw_rows] /= self.yaw_radius
-        thz = -Pw[self.vertical_points, 2] / dt
+        thz = -Pw[vpts, 2] / dt
         lo12[self.vertical_rows] = thz
-        # the edge that leaves the floor may rise (heel-mid row when heel up, the toe-corner rows when toe up)
-        up = np.empty(6)
-        up[0::3] = np.maximum(roll, 0.0)
-        up[1::3] = np.maximum(-roll, 0.0)
-        up[2::3] = up[1::3]
+        # the edge leaving the floor may rise: heel corners when the reference heel is up, toe corners when toe up
+        up = np.where(keep < 2, np.maximum(roll, 0.0)[:, None], np.maximum(-roll, 0.0)[:, None]).ravel()
         hi12[self.vertical_rows] = np.maximum(th6[self.vertical_rows] + vb.foot_roll_speed * up, thz) + vb.slack
         lo[:12] = lo12 - cur
         hi[:12] = hi12 - cur

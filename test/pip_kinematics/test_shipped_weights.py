@@ -1,0 +1,84 @@
+"""The SHIPPED kinematics weights on the shared test split (synthetic IMUs, no noise).
+
+Acceptance of the kinematics issue, measured the way the model card is (``pip_kinematics.core.evaluation``), but
+from the raw shared takes (CI has no dataset cache): per activity class, the networks beat the baseline "mean
+training pose, root orientation from the pelvis IMU" by at least 30 % on SIP and on positional error; the
+learned initialisation is used (first-frame outputs differ from a zero-state start) and lowers the error over the
+first 60 frames of the test takes.
+"""
+from collections import defaultdict
+
+import numpy as np
+import pytest
+import torch
+
+from pip_kinematics.core.cache import CachedTake, discover_takes, take_arrays, trim_boundary_glitches
+from pip_kinematics.core.datasets import load_motion
+from pip_kinematics.core.datasets.motion import FPS
+from pip_kinematics.core.estimator import KinematicsEstimator, default_weights_path
+from pip_kinematics.core.evaluation import baseline_motion, estimate_take
+from pip_kinematics.core.metrics import positional_error, sip_error
+from pip_kinematics.core.networks import load_weights
+from pip_kinematics.core.paths import mocap_dir
+from pip_kinematics.core.skeleton import Skeleton
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    torch.set_num_threads(1)
+    path = default_weights_path()  # FileNotFoundError = the shipped weights are missing: a failure
+    _, _, meta = load_weights(path)
+    return KinematicsEstimator(path, threads=1, dtype=torch.float64), meta
+
+
+@pytest.fixture(scope="module")
+def test_takes():
+    root = mocap_dir()
+    if not root.is_dir():
+        pytest.fail(f"shared mocap data not found at {root} (set PIP_SHARED_DIR)")
+    takes = []
+    for src in discover_takes(root):
+        if src.split != "test":
+            continue
+        seq = trim_boundary_glitches(load_motion(src.path, asf=src.asf))
+        entry = {"id": src.id, "name": src.stem, "split": "test", "activity": src.activity,
+                 "frames": seq.num_frames}
+        takes.append(CachedTake(entry, take_arrays(seq), seq.skeleton.height_m, FPS))
+    assert len(takes) == 20, [t.id for t in takes]
+    return takes
+
+
+def test_networks_beat_the_mean_pose_baseline_by_30_percent_per_class(shipped, test_takes):
+    est, meta = shipped
+    mean_pose = np.asarray(meta["baseline_mean_pose"])
+    sk = Skeleton()
+    per_class = defaultdict(lambda: defaultdict(list))
+    for take in test_takes:
+        gt = np.asarray(take["local_rot"], np.float64)
+        rot, _, _ = estimate_take(est, take)
+        base, _ = baseline_motion(take, mean_pose)
+        for name, pose in (("net", rot), ("base", base)):
+            per_class[take.activity][name + "_sip"].append(sip_error(pose, gt)[0])
+            per_class[take.activity][name + "_pos"].append(positional_error(pose, gt, sk)[0])
+    report = {}
+    for cls, r in per_class.items():
+        m = {k: float(np.mean(v)) for k, v in r.items()}
+        report[cls] = m
+        assert m["net_sip"] <= 0.7 * m["base_sip"], (cls, m)
+        assert m["net_pos"] <= 0.7 * m["base_pos"], (cls, m)
+    assert set(report) >= {"walk", "run", "jump", "turn", "sit_stand", "stairs", "playground", "dance"}
+
+
+def test_learned_initialisation_is_used_and_helps_the_first_60_frames(shipped, test_takes):
+    est, _ = shipped
+    sk = Skeleton()
+    first_frame_diff, with_init, without = [], [], []
+    for take in test_takes:
+        gt = np.asarray(take["local_rot"][:60], np.float64)
+        a = estimate_take(est, take, learned_init=True)[0][:60]
+        b = estimate_take(est, take, learned_init=False)[0][:60]
+        first_frame_diff.append(np.abs(a[0] - b[0]).max())
+        with_init.append(positional_error(a, gt, sk)[0])
+        without.append(positional_error(b, gt, sk)[0])
+    assert min(first_frame_diff) > 1e-3, "the learned init must change the first frame's pose"
+    assert np.mean(with_init) < np.mean(without), (np.mean(with_init), np.mean(without))
