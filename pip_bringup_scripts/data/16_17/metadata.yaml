@@ -11,23 +11,24 @@ rosbag2_bagfile_information:
       0.39197108633719496], "right_shank": [0.1402799717983878, 0.798825464382623,
       0.4694988923268574, 0.348955866937331]}, "heading_xyzw": [0.0, 0.0, 0.4171233249385809,
       0.9088498950828915]}'
-    pip.take: '{"calibration_prefix": {"blend": [6000000000, 7000000000], "heading":
-      [1000000000, 4000000000], "motion_start": 7000000000, "reference_alignment_xyzw":
-      [0.0, 0.0, 0.0, 1.0], "reference_sensor": "pelvis", "tpose": [4000000000, 6000000000]},
+    pip.take: '{"calibration_prefix": {"blend": [3000000000, 4000000000], "heading":
+      [1000000000, 1000000000], "motion_start": 4000000000, "reference_alignment_xyzw":
+      [0.0, 0.0, 0.0, 1.0], "reference_sensor": "pelvis", "tpose": [1000000000, 3000000000]},
       "format": "amc", "fps": 60.0, "height_m": 1.75, "imu_sites": ["left_forearm",
       "right_forearm", "left_shank", "right_shank", "head", "pelvis"], "imu_source":
-      "synthetic", "motion_start_index": 360, "name": "16_17", "num_frames": 619,
-      "seed": 0, "source": "cmu_amc/16/16_17.amc.gz", "stamp0_ns": 1000000000}'
+      "synthetic", "motion_start_index": 180, "name": "16_17", "num_frames": 439,
+      "seed": 0, "source": "/work/shared/data/mocap/cmu_amc/16/16_17.amc.gz", "stamp0_ns":
+      1000000000}'
   duration:
-    nanoseconds: 10300000000
+    nanoseconds: 7300000000
   files:
   - duration:
-      nanoseconds: 10300000000
-    message_count: 4333
+      nanoseconds: 7300000000
+    message_count: 3073
     path: 16_17.mcap
     starting_time:
       nanoseconds_since_epoch: 1000000000
-  message_count: 4333
+  message_count: 3073
   relative_file_paths:
   - 16_17.mcap
   ros_distro: rosbags
@@ -35,7 +36,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 619
+  - message_count: 439
     topic_metadata:
       name: /pip/imu/left_forearm
       offered_qos_profiles: []
@@ -43,7 +44,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Imu
       type_description_hash: 
         RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
-  - message_count: 619
+  - message_count: 439
     topic_metadata:
       name: /pip/imu/right_forearm
       offered_qos_profiles: []
@@ -51,7 +52,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Imu
       type_description_hash: 
         RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
-  - message_count: 619
+  - message_count: 439
     topic_metadata:
       name: /pip/imu/left_shank
       offered_qos_profiles: []
@@ -59,7 +60,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Imu
       type_description_hash: 
         RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
-  - message_count: 619
+  - message_count: 439
     topic_metadata:
       name: /pip/imu/right_shank
       offered_qos_profiles: []
@@ -67,7 +68,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Imu
       type_description_hash: 
         RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
-  - message_count: 619
+  - message_count: 439
     topic_metadata:
       name: /pip/imu/head
       offered_qos_profiles: []
@@ -75,7 +76,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Imu
       type_description_hash: 
         RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
-  - message_count: 619
+  - message_count: 439
     topic_metadata:
       name: /pip/imu/pelvis
       offered_qos_profiles: []
@@ -83,7 +84,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Imu
       type_description_hash: 
         RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
-  - message_count: 619
+  - message_count: 439
     topic_metadata:
       name: /pip/ground_truth
       offered_qos_profiles: []

@@ -12,20 +12,20 @@ calibration:
     pelvis: [0.7580330606371676, -0.3690106359445958, 0.19499698310281943, 0.5011917857682944]
 take:
   name: '16_17'
-  source: cmu_amc/16/16_17.amc.gz
+  source: /work/shared/data/mocap/cmu_amc/16/16_17.amc.gz
   format: amc
   fps: 60.0
-  num_frames: 619
+  num_frames: 439
   height_m: 1.75
   seed: 0
   imu_sites: [left_forearm, right_forearm, left_shank, right_shank, head, pelvis]
   imu_source: synthetic
   stamp0_ns: 1000000000
-  motion_start_index: 360
+  motion_start_index: 180
   calibration_prefix:
     reference_sensor: pelvis
     reference_alignment_xyzw: [0.0, 0.0, 0.0, 1.0]
-    heading: [1000000000, 4000000000]
-    tpose: [4000000000, 6000000000]
-    blend: [6000000000, 7000000000]
-    motion_start: 7000000000
+    heading: [1000000000, 1000000000]
+    tpose: [1000000000, 3000000000]
+    blend: [3000000000, 4000000000]
+    motion_start: 4000000000
