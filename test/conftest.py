@@ -91,3 +91,35 @@ def ros_node(request):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def write_untrained_weights(path) -> Path:
+    """An UNTRAINED tiny random kinematics stack at ``path`` (tests of plumbing only, never accuracy)."""
+    import torch
+
+    from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
+
+    torch.manual_seed(0)
+    save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), path,
+                 {"note": "UNTRAINED random test fixture, not for use"})
+    return Path(path)
+
+
+@pytest.fixture(scope="session")
+def untrained_weights(tmp_path_factory):
+    """Path of an UNTRAINED tiny random kinematics stack in a tmp dir (plumbing, not accuracy)."""
+    return write_untrained_weights(tmp_path_factory.mktemp("weights") / "untrained_tiny_fixture.pt")
+
+
+@pytest.fixture(scope="session")
+def wait_exit():
+    """``wait_exit(proc, timeout) -> exit code or None``: poll a process until it exits or the timeout passes."""
+    import time
+
+    def _wait(proc, timeout: float):
+        deadline = time.monotonic() + timeout
+        while proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return proc.poll()
+
+    return _wait

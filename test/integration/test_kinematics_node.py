@@ -29,18 +29,6 @@ READY_TIMEOUT = 60.0   # process start (torch import, TorchScript warm-up) on 2 
 FLOW_TIMEOUT = 20.0
 
 
-@pytest.fixture
-def untrained_weights(tmp_path):
-    """UNTRAINED test fixture: a tiny random kinematics stack (tmp dir only)."""
-    import torch
-
-    from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
-
-    torch.manual_seed(0)
-    path = tmp_path / "untrained_tiny_fixture.pt"
-    save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), path,
-                 {"note": "UNTRAINED random test fixture, not for use"})
-    return path
 
 
 def _ns(header) -> int:
@@ -58,11 +46,6 @@ def _frame(k: int, calibrated: bool = True) -> ImuFrame:
     return msg
 
 
-def _wait_exit(proc, timeout: float) -> int | None:
-    deadline = time.monotonic() + timeout
-    while proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return proc.poll()
 
 
 CONFIG_YAML = Path(__file__).resolve().parents[2] / "pip_kinematics" / "config" / "kinematics.yaml"
@@ -121,13 +104,13 @@ def test_outputs_carry_the_input_stamps_and_sigint_exits_0(start_ros_node, ros_n
 
 
 @pytest.mark.parametrize("problem", ["missing", "malformed"])
-def test_bad_weights_exit_2_with_a_clear_message(start_ros_node, tmp_path, problem):
+def test_bad_weights_exit_2_with_a_clear_message(start_ros_node, tmp_path, problem, wait_exit):
     path = tmp_path / "weights.pt"
     if problem == "malformed":
         path.write_bytes(b"this is not a torch file\n" * 10)
     proc = start_ros_node("pip_kinematics", "kinematics", ros_args=["-p", f"weights:={path}"],
                           name=f"kinematics_{problem}")
-    assert _wait_exit(proc, READY_TIMEOUT) == 2, proc.read_log()
+    assert wait_exit(proc, READY_TIMEOUT) == 2, proc.read_log()
     log = proc.read_log()
     expected = "weights file not found" if problem == "missing" else "cannot load kinematics weights"
     assert expected in log and str(path) in log, log

@@ -79,7 +79,7 @@ class Pipeline:
 
 
 @pytest.fixture(scope="module")
-def pipeline(tmp_path_factory):
+def pipeline(tmp_path_factory, untrained_weights):
     import os
 
     import rclpy
@@ -87,16 +87,9 @@ def pipeline(tmp_path_factory):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    import torch
-
-    from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
-
     tmp = tmp_path_factory.mktemp("node_shells")
     log_dir = tmp / "logs"
-    weights = tmp / "untrained_tiny_fixture.pt"
-    torch.manual_seed(0)
-    save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), weights,
-                 {"note": "UNTRAINED random test fixture, not for use"})
+    weights = untrained_weights
     env = dict(os.environ)  # conftest put LOCALHOST + this run's ROS_DOMAIN_ID here
     ros_args = {"kinematics": ("-p", f"weights:={weights}")}
     procs = [start_node(pkg, exe, ros_args=ros_args.get(exe, ()), env=env, log_dir=log_dir) for pkg, exe in NODES]

@@ -53,11 +53,6 @@ def _standing_kinematics(k: int, nan: bool = False) -> BodyKinematics:
     return msg
 
 
-def _wait_exit(proc, timeout: float) -> int | None:
-    deadline = time.monotonic() + timeout
-    while proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return proc.poll()
 
 
 CONFIG_YAML = Path(__file__).resolve().parents[2] / "pip_physics" / "config" / "physics.yaml"
@@ -136,7 +131,7 @@ def test_outputs_stamps_frames_nan_and_sigint(start_ros_node, ros_node):
     assert "final counts:" in log and f"out:joint_states={n}" in log and "Traceback" not in log, log
 
 
-def test_invalid_parameter_exits_2(start_ros_node):
+def test_invalid_parameter_exits_2(start_ros_node, wait_exit):
     proc = start_ros_node("pip_physics", "physics", ros_args=["-p", "friction.mu:=-1.0"], name="physics_bad_mu")
-    assert _wait_exit(proc, READY_TIMEOUT) == 2, proc.read_log()
+    assert wait_exit(proc, READY_TIMEOUT) == 2, proc.read_log()
     assert "mu must be > 0" in proc.read_log(), proc.read_log()

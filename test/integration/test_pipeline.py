@@ -101,18 +101,6 @@ def test_ingest_plumbing_zero_drops_input_stamps_and_service_calibration(prefix_
     print(f"ingest only: latency {summary['latency_ms']}")
 
 
-@pytest.fixture
-def untrained_weights(tmp_path):
-    """UNTRAINED test fixture: a tiny random kinematics stack (tmp dir only): plumbing, not accuracy."""
-    import torch
-
-    from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
-
-    torch.manual_seed(0)
-    path = tmp_path / "untrained_tiny_fixture.pt"
-    save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), path,
-                 {"note": "UNTRAINED random test fixture, not for use"})
-    return path
 
 
 def test_whole_chain_plumbing(take, tmp_path, untrained_weights):
