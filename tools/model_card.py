@@ -78,16 +78,20 @@ def main(argv=None) -> int:
         "playground climbing).**",
         "",
         "## Training run",
-        f"- `pip-train --jobs 5 --threads 1 --batch-size 64 --epochs 30 --patience 6 --seed 0` on this project's "
-        f"2-core CPU machine (shared with other work), {wall / 60:.0f} min wall for the slowest network.",
+        "- `pip-train --jobs 5 --threads 1 --batch-size 64 --epochs 30 --patience 6 --seed 0` (36 min wall), then "
+        "`--resume --nets pl,pa,ra,va --epochs 40 --time-budget 10` (8 min wall) on this project's 2-core CPU "
+        f"machine, shared with other work; {wall / 60:.0f} min of one core for the slowest network. Adam, lr 1e-3, "
+        "200-frame clips.",
         "- Batch 64 instead of the paper's 256: with 45 minutes of data, 256 gives only ~7 optimiser steps per epoch; "
         "at equal compute, batch 64 halved the P_L validation error (measured).",
     ]
     for key in ("pl", "pa", "ra", "va", "cf"):
         n = nets.get(key)
         if n:
-            lines.append(f"  - {n['net']}: {n['epochs']} epochs (best {n['best_epoch']}), validation loss "
-                         f"{n['initial_val_loss']:.4g} -> {n['best_val_loss']:.4g}, {n['wall_s'] / 60:.0f} min")
+            start = f"{n['initial_val_loss']:.4g} -> " if "initial_val_loss" in n else ""
+            stop = ", stopped early" if n.get("stopped_early") else ""
+            lines.append(f"  - {n['net']}: {n['epochs']} epochs (best {n['best_epoch']}{stop}), validation loss "
+                         f"{start}{n['best_val_loss']:.4g}, {n['wall_s'] / 60:.0f} min")
     lines += [
         "",
         "## Test-split figures (synthetic IMUs, no noise, offline, learned init from the first ground-truth frame)",
