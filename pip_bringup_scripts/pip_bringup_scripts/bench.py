@@ -75,11 +75,11 @@ def _weights_or_none(weights: str | None) -> str | None:
 # ------------------------------------------------------------------------------------------------- parts
 
 
-def bench_kinematics_part(frames: int, weights: str | None) -> dict[str, Any]:
+def bench_kinematics_part(frames: int, weights: str | None, backend: str) -> dict[str, Any]:
     from pip_kinematics.core.estimator import bench_kinematics
 
     path = _weights_or_none(weights)
-    r = bench_kinematics(path, frames=frames, warmup=min(200, max(20, frames // 10)), threads=1)
+    r = bench_kinematics(path, frames=frames, warmup=min(200, max(20, frames // 10)), threads=1, backend=backend)
     r["weights"] = path or "random full-size stack"
     return r
 
@@ -129,7 +129,7 @@ def _pipeline_input(frames: int):
     return stamps, r_is, f_s, cal, init, source
 
 
-def bench_pipeline_part(frames: int, weights: str | None) -> dict[str, Any]:
+def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[str, Any]:
     import torch
 
     from pip_kinematics.core.ingest import ingest
@@ -144,9 +144,9 @@ def bench_pipeline_part(frames: int, weights: str | None) -> dict[str, Any]:
         from pip_kinematics.core.networks import KinematicsStack, StackConfig
 
         torch.manual_seed(0)
-        est = KinematicsEstimator(KinematicsStack(StackConfig()), threads=1)
+        est = KinematicsEstimator(KinematicsStack(StackConfig()), threads=1, backend=backend)
     else:
-        est = load_estimator(path, threads=1)
+        est = load_estimator(path, threads=1, backend=backend)
     stamps, r_is, f_s, cal, init, source = _pipeline_input(frames)
     kin = KinematicsStage(est)
     phys = PhysicsStage(PhysicsOptimizer())
@@ -218,6 +218,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("part", nargs="?", default="all", choices=("kinematics", "physics", "pipeline", "all"))
     ap.add_argument("--frames", type=int, default=1000, help="timed frames per part (default 1000)")
     ap.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
+    ap.add_argument("--backend", default=None,
+                    help="kinematics inference backend (default: the kinematics node's default)")
     ap.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the last allowed one)")
     ap.add_argument("--no-pin", action="store_true", help="do not pin the process to one core")
     ap.add_argument("--json", type=Path, default=None, help="write all figures to this JSON file")
@@ -234,6 +236,12 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     parts = ("kinematics", "physics", "pipeline") if args.part == "all" else (args.part,)
+    if args.backend is None:
+        from pip_kinematics.ros.kinematics_node import PARAMETERS
+
+        backend = next(p.default for p in PARAMETERS if p.name == "backend")
+    else:
+        backend = args.backend
     try:
         load = os.getloadavg()
     except OSError:  # pragma: no cover
@@ -248,11 +256,11 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             print(f"[{PROG}] {part} ...", flush=True)
             if part == "kinematics":
-                results[part] = bench_kinematics_part(args.frames, args.weights)
+                results[part] = bench_kinematics_part(args.frames, args.weights, backend)
             elif part == "physics":
                 results[part] = bench_physics_part(args.frames)
             else:
-                results[part] = bench_pipeline_part(args.frames, args.weights)
+                results[part] = bench_pipeline_part(args.frames, args.weights, backend)
             print(f"[{PROG}] {part} done in {time.perf_counter() - t0:.1f} s", flush=True)
     except (FileNotFoundError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
