@@ -100,6 +100,18 @@
     velocity.max_vertical_speed: 100.0
     # slack added to the upper foot velocity bounds, m/s
     velocity.slack: 1.0e-06
+    # point whose horizontal velocity a foot's bound applies to: ball (toe base), sole_centre or edge (one of ball, sole_centre, edge)
+    velocity.foot_anchor: ball
+    # heel-toe height difference at which the edge anchor sits fully on an edge, m
+    velocity.foot_edge_height: 0.005
+    # reference heel-toe height difference for a full roll of a held foot, m (0: off)
+    velocity.foot_roll_height: 0.01
+    # yaw rate a held foot may pivot at towards the reference heading, rad/s (0: off)
+    velocity.foot_pivot_rate: 5.0
+    # foot heading error for the full pivot allowance, rad
+    velocity.foot_pivot_angle: 0.05
+    # upward speed allowed to the sole edge leaving the floor at full roll, m/s
+    velocity.foot_roll_speed: 5.0
     # --- solver
     # QP solver: daqp, osqp or quadprog (one of daqp, osqp, quadprog)
     solver.name: daqp

@@ -73,7 +73,21 @@ class QPWeights:
 
 @dataclass(frozen=True)
 class VelocityBounds:
-    """PIP's next-step velocity boxes (PIP_REFERENCE.md §3.7)."""
+    """PIP's next-step velocity boxes (PIP_REFERENCE.md §3.7), plus the foot anchor and rolling (optimizer.py).
+
+    ``foot_anchor``: the point whose horizontal velocity a foot's rows bound -- "ball" (toe base, SMPL 10/11:
+    PIP's contact joint; default), "sole_centre" or "edge" (the sole edge the foot stands on, blending in over
+    ``foot_edge_height``). Driven by ground truth (test_reference_tracking.py) "ball" keeps the root within
+    3-9 cm of the GT on 5 of 6 walks where "edge" drifts 2-37 cm (the GT's rigid toe tips slide back 5-21 cm a
+    take), while "ball" lets the rigid toe tips slide ~5-11 mm a frame in toe-off ("edge": < 2 mm). ``foot_roll_height`` /
+    ``foot_roll_speed``: a held foot's heel (toe) corners may rise at up to foot_roll_speed when the reference
+    foot's heel (toe) is higher than its toe (heel) by foot_roll_height (linear below; 0 disables rolling).
+    ``foot_pivot_rate`` / ``foot_pivot_angle``: a held foot may yaw (pivot about its anchor, the ball of the foot)
+    at up to foot_pivot_rate towards the reference foot's heading once that differs from the current one by
+    foot_pivot_angle (linear below; 0 disables pivoting: the original yaw lock). PIP itself bounds only the foot
+    joint's linear velocity, so its feet pivot freely. Measured on the GT turns: max root orientation error
+    16_17 9.4 -> 2.8 deg, 16_19 6.7 -> 3.1, 06_11 8.3 -> 3.4; the walks unchanged.
+    """
 
     foot_probability_cap: float = 0.85   # th(c) = -ln(min(c, cap-) / cap) m/s
     foot_probability_floor: float = 1e-4  # c below this is treated as this (th <= 9 m/s)
@@ -81,8 +95,11 @@ class VelocityBounds:
     nonfoot_sliding_speed: float = 0.1   # m/s, horizontal bound of non-foot contacting joints (PIP code)
     max_vertical_speed: float = 100.0    # m/s, upper vertical bound of non-foot contacts
     slack: float = 1e-6                  # m/s added to upper foot bounds (PIP's 1e-6)
-    foot_anchor: str = "ball"            # point whose horizontal velocity the foot rows bound: "ball" | "sole_centre"
+    foot_anchor: str = "ball"            # point whose horizontal velocity the foot rows bound: "ball" | "sole_centre" | "edge"
+    foot_edge_height: float = 0.005      # m: heel-toe height difference at which "edge" anchors fully on an edge
     foot_roll_height: float = 0.01       # m: reference heel-toe height difference for a full roll (0: no rolling)
+    foot_pivot_rate: float = 5.0         # rad/s: yaw rate allowed to a held foot towards the reference heading
+    foot_pivot_angle: float = 0.05       # rad: foot heading error (reference - current) for the full allowance
     foot_roll_speed: float = 5.0         # m/s: upward speed allowed to the edge leaving the floor at full roll
 
     def __post_init__(self) -> None:
@@ -91,9 +108,11 @@ class VelocityBounds:
         if not 0.0 < self.foot_probability_floor < self.foot_probability_cap:
             raise ValueError("foot_probability_floor must be in (0, foot_probability_cap)")
         _positive(self, ("nonfoot_sliding_speed", "max_vertical_speed"))
-        _positive(self, ("slack", "foot_roll_height", "foot_roll_speed"), allow_zero=True)
-        if self.foot_anchor not in ("ball", "sole_centre"):
-            raise ValueError(f"foot_anchor must be 'ball' or 'sole_centre', got {self.foot_anchor!r}")
+        _positive(self, ("slack", "foot_roll_height", "foot_roll_speed", "foot_pivot_rate"), allow_zero=True)
+        _positive(self, ("foot_pivot_angle",))
+        if self.foot_anchor not in ("ball", "sole_centre", "edge"):
+            raise ValueError(f"foot_anchor must be 'ball', 'sole_centre' or 'edge', got {self.foot_anchor!r}")
+        _positive(self, ("foot_edge_height",))
         _positive(self, ("foot_lock_speed",))
 
 

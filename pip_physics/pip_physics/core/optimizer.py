@@ -20,11 +20,21 @@ Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant)
             non-foot contact next-step velocity boxes (in-contact joints)       ("contact_velocity", 3 per joint)
             lambda_c = 0 for inactive slots (bounds)
 
-   Foot velocity rows (full rank by construction, unlike 12 point rows on one rigid foot): sole-centre horizontal
-   velocity (x, y) in [-th, th], yaw rate in [-th/r, th/r] (r = sole half-diagonal) and the vertical velocity of
-   three sole points (heel centre, both toe corners) in [-z_i/dt, max(th, -z_i/dt) + slack], with
-   th(c) = -ln(min(c, 0.85)/0.85) + 1e-6 m/s (PIP's probability-dependent bound; c >= 0.85 locks the foot, it
-   may only come down onto the floor). Next-step velocity v+ = v + dt J ddq.
+   Foot velocity rows, 6 per foot (full rank by construction, unlike 12 point rows on one rigid foot), with
+   th(c) = -ln(min(c, 0.85)/0.85) + 1e-6 m/s (PIP's probability-dependent bound; c >= 0.85 locks the foot):
+     * horizontal velocity (x, y) of the foot's ANCHOR in [-th, th]. Default anchor: the toe base (SMPL 10/11
+       origin, rigid on the ankle body) -- PIP's contact joint, the point the ground-truth contact labels and the
+       foot-skating metric use; ``velocity.foot_anchor`` "sole_centre" (the original choice) or "edge" (the
+       sole edge the foot currently stands on) for comparison;
+     * yaw rate in [-th/r, th/r] (r = sole half-diagonal), widened by up to ``foot_pivot_rate`` in the direction
+       of the reference foot's heading (a held foot may pivot on its ball in a turn, as PIP's feet can);
+     * vertical velocity of the three sole corners predicted lowest after the step (at the current velocity) in
+       [-z_i/dt, max(th + up_i, -z_i/dt) + slack]: no corner goes below the floor, and a locked foot may only come
+       down onto it -- except that it may ROLL: up_i = foot_roll_speed * max(0, +-roll) lets the heel corners
+       rise when the REFERENCE foot is heel-up (toe-off) and the toe corners when it is toe-up (heel strike),
+       roll = clip(reference heel-minus-toe height / foot_roll_height, -1, 1). Without this a held foot is welded
+       flat to the floor and a walking reference cannot roll over it (measured: 1.2 m of root lag on 07_09).
+   Next-step velocity v+ = v + dt J ddq.
    Non-foot in-contact joints: horizontal |v+| <= 0.1 m/s, vertical in [-z/dt, 100] m/s.
 5. Solve (solvers.py), check (finite, |x| bounded, equation-of-motion residual, constraint violations), and
    fall back when a check fails -- never silently:
@@ -55,7 +65,7 @@ from .humanoid import FOOT_ANKLES, Humanoid
 from .pd import POSITION_PD_JOINTS, position_pd, rotation_pd
 from .qp_layout import BlockLayout, ContactQP
 from .solvers import QPSolver, make_solver, solve_equality_only
-from .zmp import centre_of_pressure, zmp_from_state
+from .zmp import centre_of_pressure, zmp_from_root_wrench
 
 __all__ = ["SolverStatus", "PhysicsOutput", "PhysicsOptimizer", "run_reference", "stack_outputs"]
 
@@ -80,7 +90,8 @@ class PhysicsOutput:
     ``contact_*``: per slot (22: 8 sole corners then 14 non-foot joints): names, world points, world forces,
     in-contact flags. ``foot_*``: per foot (left, right): in contact, world force, wrench [force, torque] in the
     ``l_sole``/``r_sole`` frame about its origin, and that frame's pose (4, 4) in world.
-    ``centre_of_pressure`` from the contact forces and ``zmp`` from the motion (centroidal momentum rate), both on
+    ``centre_of_pressure`` from the contact forces and ``zmp`` from the motion (the contact wrench it requires: the
+    free-flyer rows of M ddq + h, equal to the centroidal momentum rate minus gravity; zmp.py), both on
     z = 0, NaN when undefined. ``solve_time``: QP time (s, all attempts); ``step_time``: the whole step (s).
     """
 
@@ -113,6 +124,7 @@ class PhysicsOutput:
     joint_acceleration: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
+_EYE3 = np.eye(3)
 _CORNER_NAMES = ("heel_right_edge", "heel_left_edge", "toe_right_edge", "toe_left_edge")
 
 
@@ -192,6 +204,10 @@ class PhysicsOptimizer:
         for a in FOOT_ANKLES:
             bodies.append(a)
             local.append(h.foot_points[a][:2].mean(axis=0))
+        self.toe_mid_points = np.arange(len(bodies), len(bodies) + 2)
+        for a in FOOT_ANKLES:
+            bodies.append(a)
+            local.append(h.foot_points[a][2:].mean(axis=0))
         self.ball_points = np.arange(len(bodies), len(bodies) + 2)   # toe-base (SMPL 10/11) origins, ankle body
         for a, toe in zip(FOOT_ANKLES, (10, 11)):
             bodies.append(a)
@@ -199,6 +215,9 @@ class PhysicsOptimizer:
         self.point_body = np.array(bodies)
         self.point_local = np.array(local)
         self.point_mask = h.support_mask[self.point_body].astype(float)           # (k, nv)
+        self._point_local_col = self.point_local[:, :, None].copy()              # (k, 3, 1) for matmul
+        self._point_S = np.zeros((len(self.point_body), 3, 6))                    # [I | -[p]x] scratch (_terms)
+        self._point_S[:, :, :3] = np.eye(3)
         self.body_mask = h.support_mask.astype(float)                             # (24, nv)
         # contact slots: 8 sole corners, then the non-foot candidates' joint origins
         self.nonfoot = np.array(NONFOOT_CANDIDATES)
@@ -215,7 +234,7 @@ class PhysicsOptimizer:
         self._foot_index = np.array([[0], [1]])
         # rolling: heel-mid minus toe-mid (ankle frame); its world z in the REFERENCE pose gives the roll direction
         self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
-        self._leg_chains = ((1, 4, 7), (2, 5, 8))
+        self._leg_hips, self._leg_knees, self._leg_ankles = np.array([1, 2]), np.array([4, 5]), np.array([7, 8])
         self.pd_joints = np.array(POSITION_PD_JOINTS)
         self.rot_idx = h.ang_v_index.ravel()
         self.rot_mask = np.zeros(self.nv)
@@ -245,6 +264,25 @@ class PhysicsOptimizer:
         qp.Jc_pattern = sm[self.point_body[self.slot_point]]
         self.qp = qp
         self._diag = np.diag_indices(nv)
+        fb = self.config.fallback
+        self._violation_limits = {"dynamics": fb.max_equality_residual, "friction": fb.max_friction_violation,
+                                  "foot_velocity": fb.max_velocity_violation,
+                                  "contact_velocity": fb.max_velocity_violation, "bounds": fb.max_bound_violation}
+        # per-frame constants of _fill_qp and _output
+        V = qp.variables
+        self._tau_x_index = V["tau"].start + self.humanoid.ang_v_index[1:] - 6     # x index of joint j's torque
+        self._sole_pose_template = np.zeros((2, 4, 4))
+        self._sole_pose_template[:, 3, 3] = 1.0
+        self._P_diag_add = w.rotation * self.rot_mask + w.acceleration_regulariser
+        self._corner_foot = np.repeat([0, 1], 4)
+        self._ankle_mask = self.body_mask[self.foot_ankles]
+        self._foot_lo_scale = -np.ones(12)
+        self._foot_lo_scale[self.yaw_rows] /= self.yaw_radius
+        self._foot_hi_scale = -self._foot_lo_scale
+        vb = self.config.velocity
+        k = len(self.nonfoot)
+        self._nonfoot_lo = np.tile([-vb.nonfoot_sliding_speed, -vb.nonfoot_sliding_speed, 0.0], (k, 1))
+        self._nonfoot_hi = np.tile([vb.nonfoot_sliding_speed, vb.nonfoot_sliding_speed, vb.max_vertical_speed], (k, 1))
 
     # --- per-frame terms ------------------------------------------------------------------------------
 
@@ -261,20 +299,22 @@ class PhysicsOptimizer:
         M = np.array(pin.crba(model, data, q))      # Pinocchio >= 3 fills both triangles (tested)
         hvec = np.array(pin.nonLinearEffects(model, data, q, v))
         b = self.point_body
-        P = pos[b] + np.einsum("kij,kj->ki", R[b], self.point_local)
+        P = pos[b] + np.matmul(R[b], self._point_local_col)[:, :, 0]
+        # point Jacobians in one product: J_p = [I | -[p]x] J (WORLD), masked to the point body's support
+        S = self._point_S
+        px, py, pz = P[:, 0], P[:, 1], P[:, 2]
+        S[:, 0, 4], S[:, 0, 5], S[:, 1, 3] = pz, -py, -pz
+        S[:, 1, 5], S[:, 2, 3], S[:, 2, 4] = px, py, -px
+        k = len(b)
+        Jp = (S.reshape(3 * k, 6) @ Jw).reshape(k, 3, self.nv)
+        Jp *= self.point_mask[:, None, :]
+        Vp = (Jp.reshape(3 * k, self.nv) @ v).reshape(k, 3)        # point velocities (world)
         mv = self.body_mask * v
         Vb = mv @ Jw.T                                  # (24, 6) WORLD spatial velocities
         Ab = mv @ dJ.T                                  # (24, 6) WORLD spatial acceleration bias (ddq = 0)
-        w = Vb[b, 3:]
-        Vp = Vb[b, :3] + _cross(w, P)
-        Ap = Ab[b, :3] + _cross(Ab[b, 3:], P) + _cross(w, Vp)
-        Jlin, Jang = Jw[:3], Jw[3:]
-        Jp = np.empty((len(b), 3, self.nv))
-        px, py, pz = P[:, 0:1], P[:, 1:2], P[:, 2:3]
-        Jp[:, 0] = Jlin[0] - (py * Jang[2] - pz * Jang[1])
-        Jp[:, 1] = Jlin[1] - (pz * Jang[0] - px * Jang[2])
-        Jp[:, 2] = Jlin[2] - (px * Jang[1] - py * Jang[0])
-        Jp *= self.point_mask[:, None, :]
+        # classical point accelerations at ddq = 0: a_O + alpha x p + w x v_p = [I | -[p]x] (dJ v)_b + w x v_p
+        Ap = np.matmul(S, Ab[b][:, :, None])[:, :, 0] + _cross(Vb[b, 3:], Vp)
+        Jang = Jw[3:]
         return {"M": M, "h": hvec, "R": R, "R_local": R_local, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp,
                 "Vb": Vb, "Jang": Jang, "state": (q, v)}
 
@@ -344,18 +384,18 @@ class PhysicsOptimizer:
             return None, "input not numeric"
         if R.shape != (NUM_JOINTS, 3, 3) or vel.shape != (NUM_JOINTS, 3) or c.shape != (2,):
             return None, f"input shapes {R.shape}, {vel.shape}, {c.shape}"
-        if not (np.isfinite(R).all() and np.isfinite(vel).all() and np.isfinite(c).all()):
+        if not np.isfinite(R.sum() + vel.sum() + c.sum()):
             return None, "non-finite input"
-        orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max()
-        det = (R[:, :, 0] * _cross(R[:, :, 1], R[:, :, 2])).sum(-1)
-        if orth > fb.rotation_tolerance or (det <= 0.0).any():
+        orth = np.abs(np.matmul(np.swapaxes(R, -1, -2), R) - _EYE3).max()
+        if orth > fb.rotation_tolerance or np.linalg.det(R).min() <= 0.0:
             return None, f"not rotation matrices (|R^T R - I| = {orth:.2g})"
         vmax = np.abs(vel).max()
         if vmax > fb.max_reference_speed:
             return None, f"reference speed {vmax:.3g} m/s above {fb.max_reference_speed}"
-        if (c < -1e-6).any() or (c > 1.0 + 1e-6).any():
+        c0, c1 = float(c[0]), float(c[1])
+        if min(c0, c1) < -1e-6 or max(c0, c1) > 1.0 + 1e-6:
             return None, "contact probability outside [0, 1]"
-        return (R, vel, np.clip(c, 0.0, 1.0)), ""
+        return (R, vel, np.array([min(max(c0, 0.0), 1.0), min(max(c1, 0.0), 1.0)])), ""
 
     def step(self, local_rot: np.ndarray, joint_velocity_world: np.ndarray,
              contact_probability: np.ndarray) -> PhysicsOutput:
@@ -416,7 +456,7 @@ class PhysicsOptimizer:
         ddq = x[:self.nv]
         v_new = v + self.dt * ddq
         q_new = pin.integrate(self.model, q, v_new * self.dt)
-        if not (np.isfinite(q_new).all() and np.isfinite(v_new).all()):
+        if not np.isfinite(q_new.sum() + v_new.sum()):
             notes.append("non-finite state after integration")
             return self._kinematic_step(inp, t0, notes, solve_time=solve_time)
         self._count(status)
@@ -430,91 +470,119 @@ class PhysicsOptimizer:
     def _fill_qp(self, T, q, v, R_ref, vel_ref, prob) -> np.ndarray:
         cfg, h, qp = self.config, self.humanoid, self.qp
         w, gains, vb, dt, nv = cfg.weights, cfg.gains, cfg.velocity, self.dt, self.nv
+        Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         # targets (pd.py) and the tracking cost on ddq
         rot_des = rotation_pd(T["R_local"], v[h.ang_v_index], R_ref, gains)
         g = np.zeros(nv)
         g[self.rot_idx] = -w.rotation * rot_des.ravel()
         if gains.dual and w.position > 0.0:
             pj = self.pd_joints
-            Jpd = T["Jp"][pj].reshape(-1, nv)
-            a_des = position_pd(T["Vp"][pj], vel_ref[pj], dt, gains)
+            Jpd = Jp[pj].reshape(-1, nv)
+            a_des = position_pd(Vp[pj], vel_ref[pj], dt, gains)
             rhs = (a_des - T["Ap"][pj]).ravel()
             P = Jpd.T @ Jpd
-            P *= w.position
+            if w.position != 1.0:
+                P *= w.position
             g -= w.position * (Jpd.T @ rhs)
         else:
             P = np.zeros((nv, nv))
-        P[self._diag] += w.rotation * self.rot_mask + w.acceleration_regulariser
+        P[self._diag] += self._P_diag_add
         qp.P_ddq = P
         qp.g_ddq = g
         # contacts
-        Pw = T["P"]
         corner_z = Pw[self.foot_corner_points, 2]                                 # (2, 4)
         cand_z = Pw[self.nonfoot, 2]
         feet, joints = self.selector.update(prob, corner_z.min(axis=1), cand_z)
-        qp.slot_active = np.concatenate([np.repeat(feet, 4), joints])
+        act = np.empty(self.num_slots, dtype=bool)
+        act[:8] = feet[self._corner_foot]
+        act[8:] = joints
+        qp.slot_active = act
         d = np.maximum(Pw[self.slot_point, 2], w.force_min_height)
         qp.w_lambda = w.force * d * d
         # equation of motion
         qp.M = T["M"]
         qp.h = T["h"]
-        qp.Jc = T["Jp"][self.slot_point]
+        qp.Jc = Jp[self.slot_point]
         # foot velocity boxes (always, both feet): next-step velocity v+ = v + dt J ddq within [lo, hi]
-        Jp, Vp = T["Jp"], T["Vp"]
         c = np.minimum(np.maximum(prob, vb.foot_probability_floor), vb.foot_probability_cap)
         th = -np.log(c / vb.foot_probability_cap) + vb.foot_lock_speed              # (2,) m/s
         G, lo, hi = qp.G, qp.l, qp.u
         cur = np.empty(12)
-        # horizontal rows at the foot's anchor point (``velocity.foot_anchor``: the toe base, or the sole centre)
-        roll = self._roll(R_ref)
-        anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
-        G[self.horizontal_rows] = dt * Jp[anc, :2].reshape(4, nv)
-        cur[self.horizontal_rows] = Vp[anc, :2].ravel()
-        G[self.yaw_rows] = dt * (T["Jang"][2] * self.body_mask[self.foot_ankles])
+        # horizontal rows at the foot's anchor point (``velocity.foot_anchor``: toe base, sole centre, or edge)
+        if vb.foot_anchor == "edge":
+            # the sole edge the foot stands on: sole centre when level, blending to the toe- (heel-) edge midpoint
+            # as the heel (toe) is up by foot_edge_height in the CURRENT state
+            sc = self.sole_centre_points
+            dz = Pw[self.heel_mid_points, 2] - Pw[self.toe_mid_points, 2]
+            e = np.clip(dz / vb.foot_edge_height, -1.0, 1.0)
+            a = np.abs(e)[:, None]
+            piv = np.where(e >= 0.0, self.toe_mid_points, self.heel_mid_points)
+            G[self.horizontal_rows] = dt * ((1.0 - a[:, :, None]) * Jp[sc, :2] + a[:, :, None] * Jp[piv, :2]).reshape(4, nv)
+            cur[self.horizontal_rows] = ((1.0 - a) * Vp[sc, :2] + a * Vp[piv, :2]).ravel()
+        else:
+            anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
+            G[self.horizontal_rows] = dt * Jp[anc, :2].reshape(4, nv)
+            cur[self.horizontal_rows] = Vp[anc, :2].ravel()
+        G[self.yaw_rows] = dt * (T["Jang"][2] * self._ankle_mask)
         cur[self.yaw_rows] = T["Vb"][self.foot_ankles, 5]
-        # vertical rows at the three lowest sole corners (three points fix a rigid sole's height, roll and pitch:
-        # full rank; the fourth, highest corner cannot reach the floor within one step unless all are level)
-        keep = np.sort(np.argsort(corner_z, axis=1, kind="stable")[:, :3], axis=1)       # (2, 3) corner index
+        # vertical rows at the three corners predicted lowest after the step at the current velocity (three points
+        # fix a rigid sole's height, roll and pitch: full rank); the fourth cannot reach the floor in one step
+        # unless the sole is level, and then the prediction drops the corner that is moving up
+        z_pred = corner_z + dt * Vp[self.foot_corner_points, 2]
+        keep = np.sort(np.argsort(z_pred, axis=1, kind="stable")[:, :3], axis=1)          # (2, 3) corner index
         vpts = self.foot_corner_points[self._foot_index, keep].ravel()
         G[self.vertical_rows] = dt * Jp[vpts, 2]
         cur[self.vertical_rows] = Vp[vpts, 2]
-        th6 = np.repeat(th, 6)
-        lo12 = -th6
-        hi12 = th6.copy()
-        lo12[self.yaw_rows] /= self.yaw_radius
-        hi12[self.yaw_rows] /= self.yaw_radius
+        th6 = th.repeat(6)
+        lo12 = th6 * self._foot_lo_scale                     # -th; yaw rows -th / r
+        hi12 = th6 * self._foot_hi_scale                     # +th; yaw rows +th / r
         thz = -Pw[vpts, 2] / dt
         lo12[self.vertical_rows] = thz
         # the edge leaving the floor may rise: heel corners when the reference heel is up, toe corners when toe up
+        G_ref = self._ref_foot_rotations(R_ref)                                     # (2, 3, 3) world
+        roll = self._roll(G_ref)
         up = np.where(keep < 2, np.maximum(roll, 0.0)[:, None], np.maximum(-roll, 0.0)[:, None]).ravel()
         hi12[self.vertical_rows] = np.maximum(th6[self.vertical_rows] + vb.foot_roll_speed * up, thz) + vb.slack
+        if vb.foot_pivot_rate > 0.0:
+            # a held foot may pivot (yaw about its anchor) towards the reference foot's heading
+            Ra = T["R"][self.foot_ankles]
+            d_yaw = np.arctan2(G_ref[:, 1, 0], G_ref[:, 0, 0]) - np.arctan2(Ra[:, 1, 0], Ra[:, 0, 0])
+            e = (((d_yaw + np.pi) % (2.0 * np.pi) - np.pi) / vb.foot_pivot_angle).clip(-1.0, 1.0)
+            lo12[self.yaw_rows] -= vb.foot_pivot_rate * np.maximum(-e, 0.0)
+            hi12[self.yaw_rows] += vb.foot_pivot_rate * np.maximum(e, 0.0)
         lo[:12] = lo12 - cur
         hi[:12] = hi12 - cur
-        # non-foot contact velocity boxes (in-contact joints only)
-        k = len(self.nonfoot)
-        G[12:] = dt * Jp[self.nonfoot].reshape(-1, nv)
-        vcur = Vp[self.nonfoot]
-        s = vb.nonfoot_sliding_speed
-        lo_c = np.empty((k, 3))
-        hi_c = np.empty((k, 3))
-        lo_c[:, :2], hi_c[:, :2] = -s, s
-        lo_c[:, 2], hi_c[:, 2] = -cand_z / dt, vb.max_vertical_speed
-        act = np.repeat(joints, 3)
-        lo[12:] = np.where(act, (lo_c - vcur).ravel(), -np.inf)
-        hi[12:] = np.where(act, (hi_c - vcur).ravel(), np.inf)
+        # non-foot contact velocity boxes (in-contact joints only; the rows of the others are unbounded and their
+        # G rows are not refreshed -- solvers drop rows without a finite bound)
+        if joints.any():
+            nf_act = self.nonfoot[joints]
+            act3 = joints.repeat(3)
+            G[12:][act3] = dt * Jp[nf_act].reshape(-1, nv)
+            vcur = Vp[nf_act]
+            lo_c = self._nonfoot_lo[joints]                                    # (a, 3): [-s, -s, .]
+            lo_c[:, 2] = -cand_z[joints] / dt
+            lo[12:] = -np.inf
+            hi[12:] = np.inf
+            lo[12:][act3] = (lo_c - vcur).ravel()
+            hi[12:][act3] = (self._nonfoot_hi[joints] - vcur).ravel()
+        else:
+            lo[12:] = -np.inf
+            hi[12:] = np.inf
         return feet
 
-    def _roll(self, R_ref: np.ndarray) -> np.ndarray:
-        """Roll direction (2,) in [-1, 1] per foot from the REFERENCE pose: s = clip(dz / foot_roll_height),
-        dz = world height of the heel-mid above the toe-mid with the reference rotations (m)."""
+    def _ref_foot_rotations(self, R_ref: np.ndarray) -> np.ndarray:
+        """World rotations (2, 3, 3) of the ankle bodies in the reference pose (reference root orientation)."""
+        G = np.matmul(R_ref[0], R_ref[self._leg_hips])
+        G = np.matmul(G, R_ref[self._leg_knees])
+        return np.matmul(G, R_ref[self._leg_ankles])
+
+    def _roll(self, G_ref: np.ndarray) -> np.ndarray:
+        """Roll direction (2,) in [-1, 1] per foot from the REFERENCE foot rotations ``G_ref`` (2, 3, 3) world:
+        s = clip(dz / foot_roll_height), dz = world height of the heel-mid above the toe-mid (m)."""
         h_roll = self.config.velocity.foot_roll_height
-        out = np.zeros(2)
         if h_roll <= 0.0:
-            return out
-        for f, (hip, knee, ankle) in enumerate(self._leg_chains):
-            row = R_ref[0][2] @ R_ref[hip] @ R_ref[knee] @ R_ref[ankle]          # world z row of the foot axes
-            out[f] = row @ self.heel_minus_toe
-        return np.clip(out / h_roll, -1.0, 1.0)
+            return np.zeros(2)
+        return ((G_ref[:, 2, :] @ self.heel_minus_toe) / h_roll).clip(-1.0, 1.0)
 
     def _check(self, x, status: str) -> tuple[bool, str]:
         fb = self.config.fallback
@@ -526,9 +594,7 @@ class PhysicsOptimizer:
         if nrm > fb.max_solution_norm:
             return False, f"|x| = {nrm:.3g}"
         viol = self.qp.violations(x)
-        lim = {"dynamics": fb.max_equality_residual, "friction": fb.max_friction_violation,
-               "foot_velocity": fb.max_velocity_violation, "contact_velocity": fb.max_velocity_violation,
-               "bounds": fb.max_bound_violation}
+        lim = self._violation_limits
         for key, val in viol.items():
             if val > lim[key]:
                 return False, f"{key} violated by {val:.3g}"
@@ -571,29 +637,29 @@ class PhysicsOptimizer:
         h, V, nv = self.humanoid, self.qp.variables, self.nv
         lam = x[V["lambda"]].reshape(self.num_slots, 3)
         ddq = x[V["ddq"]]
-        tau_v = np.zeros(nv)
-        tau_v[6:] = x[V["tau"]]
-        joint_torque = tau_v[h.ang_v_index]
+        joint_torque = np.zeros((NUM_JOINTS, 3))
+        joint_torque[1:] = x[self._tau_x_index]                   # spherical-joint torques, SMPL order
         tau_root = np.array(x[V["tau_root"]])
         R_prev = T["R"]
-        residual_world = np.concatenate([R_prev[0] @ tau_root[:3], R_prev[0] @ tau_root[3:]])
+        residual_world = (R_prev[0] @ tau_root.reshape(2, 3).T).T.ravel()
         Pw = T["P"]
         pts = Pw[self.slot_point]
         # per-foot force and wrench in the sole frame (origin: sole centre, axes: ankle body)
         lf = lam[:8].reshape(2, 4, 3)
         F = lf.sum(axis=1)
-        arm = pts[:8].reshape(2, 4, 3) - Pw[self.sole_centre_points][:, None, :]
-        tq = _cross(arm.reshape(-1, 3), lf.reshape(-1, 3)).reshape(2, 4, 3).sum(axis=1)
+        centre = Pw[self.sole_centre_points]
+        arm = pts[:8] - centre[self._corner_foot]
+        tq = _cross(arm, lam[:8]).reshape(2, 4, 3).sum(axis=1)
         Rs = R_prev[self.foot_ankles]
-        wrench = np.concatenate([np.einsum("fji,fj->fi", Rs, F), np.einsum("fji,fj->fi", Rs, tq)], axis=1)
-        sole_pose = np.zeros((2, 4, 4))
+        wrench = np.matmul(np.stack([F, tq], axis=1), Rs).reshape(2, 6)       # R^T f, R^T n per foot
+        sole_pose = self._sole_pose_template.copy()
         sole_pose[:, :3, :3] = Rs
-        sole_pose[:, :3, 3] = Pw[self.sole_centre_points]
-        sole_pose[:, 3, 3] = 1.0
+        sole_pose[:, :3, 3] = centre
         grf = lam.sum(axis=0)
         cop = centre_of_pressure(pts, lam)
         if self.config.compute_zmp and status != SolverStatus.FAILED:
-            zmp = zmp_from_state(self.model, self.data, q_prev, v_prev, ddq, h.total_mass)
+            # the contact wrench the motion requires = free-flyer rows of M ddq + h (== zmp_from_state, tested)
+            zmp = zmp_from_root_wrench(R_prev[0], T["pos"][0], T["M"][:6] @ ddq + T["h"][:6])
         else:
             zmp = np.full(3, np.nan)
         # new state: pose, velocities and joint positions from the NEXT frame's terms (computed once, reused)

@@ -56,25 +56,26 @@ _NEAR_PI = np.pi - 1e-3
 def rotation_error(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     """log(R^T R_ref) (k, 3): the rotation vector taking R to R_ref, in R's own frame (rad), batched.
 
-    Closed form theta = arccos((tr E - 1) / 2), axis * theta = theta / (2 sin theta) * vee(E - E^T), with the
-    series limit near 0; the (rare) rows within 1e-3 rad of pi go through ``rotations.so3_log`` (robust there).
+    Closed form theta = arccos((tr E - 1) / 2), axis * theta = theta / (2 sin theta) * vee(E - E^T) (exactly 1/2 at
+    theta = 0); the (rare) rows within 1e-3 rad of pi go through ``rotations.so3_log`` (robust there).
     Equals the angular part of ``pinocchio.difference`` (tested).
     """
-    E = np.swapaxes(R, -1, -2) @ R_ref
-    tr = E[:, 0, 0] + E[:, 1, 1] + E[:, 2, 2]
-    theta = np.arccos(np.minimum(np.maximum(0.5 * (tr - 1.0), -1.0), 1.0))
-    vee = np.empty((E.shape[0], 3))
-    vee[:, 0] = E[:, 2, 1] - E[:, 1, 2]
-    vee[:, 1] = E[:, 0, 2] - E[:, 2, 0]
-    vee[:, 2] = E[:, 1, 0] - E[:, 0, 1]
-    small = theta < 1e-4
-    s = np.sin(np.where(small, 1.0, theta))
-    factor = np.where(small, 0.5 + theta * theta / 12.0, theta / (2.0 * s))
-    out = factor[:, None] * vee
+    E = np.matmul(np.swapaxes(R, -1, -2), R_ref).reshape(-1, 9)
+    vee = E[:, _VEE_PLUS] - E[:, _VEE_MINUS]                       # 2 sin(theta) * axis
+    c = 0.5 * (E[:, _DIAG].sum(axis=1) - 1.0)
+    theta = np.arccos(np.clip(c, -1.0, 1.0))
+    # theta / (2 sin theta) (-> 1/2 as theta -> 0; sin evaluated at >= 1e-300 so theta = 0 gives exactly 1/2)
+    tm = np.maximum(theta, 1e-300)
+    out = (0.5 * tm / np.sin(tm))[:, None] * vee
     near = theta > _NEAR_PI
     if near.any():
-        out[near] = rotations.so3_log(E[near])
+        out[near] = rotations.so3_log(E[near].reshape(-1, 3, 3))
     return out
+
+
+_VEE_PLUS = np.array([7, 2, 3])    # E21, E02, E10 of the row-major 3x3
+_VEE_MINUS = np.array([5, 6, 1])   # E12, E20, E01
+_DIAG = np.array([0, 4, 8])
 
 
 def rotation_pd(R_local: np.ndarray, omega: np.ndarray, R_ref: np.ndarray, gains: PDGains) -> np.ndarray:

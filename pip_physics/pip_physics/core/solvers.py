@@ -59,7 +59,7 @@ class QPSolver:
             x, status = None, "failed"
             self.last_info["error"] = f"{type(exc).__name__}: {exc}"
         self.last_info["wall_time"] = time.perf_counter() - t0
-        if x is not None and not np.all(np.isfinite(x)):
+        if x is not None and not np.isfinite(x).all():
             x, status = None, "failed"
         return x, status
 
@@ -114,35 +114,38 @@ def _friction_block(cone_A: np.ndarray, na: int) -> np.ndarray:
 
 
 def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
-    """Eliminate tau, tau_root and inactive slots exactly (see the module docstring)."""
+    """Eliminate tau, tau_root and inactive slots exactly (see the module docstring).
+
+    With E = sqrt(W) [M, -Jc_a^T] (W = diag(w_root, w_tau), one weight per equation-of-motion row) the eliminated
+    torque cost is |E y + sqrt(W) h|^2, so H = blockdiag(P_ddq, w_lambda) + E^T E and f = [g_ddq; 0] + E^T sqrt(W) h
+    (one matrix product)."""
     nv = qp.nv
     act = np.flatnonzero(qp.slot_active)
     na = act.size
-    Jca = qp.Jc[act].reshape(-1, nv)                      # (3 na, nv)
-    W = np.concatenate([qp.w_root, qp.w_tau])             # per equation-of-motion row
-    WM = W[:, None] * qp.M
-    WJt = W[:, None] * Jca.T                              # (nv, 3 na)
     ny = nv + 3 * na
-    H = np.empty((ny, ny))
-    H[:nv, :nv] = qp.P_ddq + qp.M.T @ WM
-    H12 = -(qp.M.T @ WJt)
-    H[:nv, nv:] = H12
-    H[nv:, :nv] = H12.T
-    H22 = Jca @ WJt
-    H22[np.diag_indices(3 * na)] += np.repeat(qp.w_lambda[act], 3)
-    H[nv:, nv:] = H22
-    Wh = W * qp.h
-    f = np.concatenate([qp.g_ddq + qp.M.T @ Wh, -(Jca @ Wh)])
+    sw = np.sqrt(np.concatenate([qp.w_root, qp.w_tau]))   # per equation-of-motion row
+    E = np.empty((nv, ny))
+    np.multiply(sw[:, None], qp.M, out=E[:, :nv])
+    if na:
+        np.multiply(-sw[:, None], qp.Jc[act].reshape(-1, nv).T, out=E[:, nv:])
+    H = E.T @ E
+    H[:nv, :nv] += qp.P_ddq
+    if na:
+        d = np.arange(nv, ny)
+        H[d, d] += qp.w_lambda[act].repeat(3)
+    f = E.T @ (sw * qp.h)
+    f[:nv] += qp.g_ddq
     if inequalities:
-        rows = np.isfinite(qp.l) | np.isfinite(qp.u)
-        nf = qp.num_facets
-        A = np.zeros((int(rows.sum()) + nf * na, ny))
-        mg = int(rows.sum())
+        rows = np.flatnonzero(np.isfinite(qp.l) | np.isfinite(qp.u))
+        nf, mg = qp.num_facets, rows.size
+        A = np.zeros((mg + nf * na, ny))
         A[:mg, :nv] = qp.G[rows]
+        lo = np.full(mg + nf * na, -np.inf)
+        hi = np.zeros(mg + nf * na)
+        lo[:mg] = qp.l[rows]
+        hi[:mg] = qp.u[rows]
         if na:
             A[mg:, nv:] = _friction_block(qp.cone_A, na)
-        lo = np.concatenate([qp.l[rows], np.full(nf * na, -np.inf)])
-        hi = np.concatenate([qp.u[rows], np.zeros(nf * na)])
     else:
         A, lo, hi = np.zeros((0, ny)), np.zeros(0), np.zeros(0)
     return CondensedQP(H, f, A, lo, hi, act, qp)
@@ -177,6 +180,14 @@ class DaqpSolver(QPSolver):
 
         self.primal_tol = primal_tol
         self.iter_limit = iter_limit
+        self._eye: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _identity(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(I_k, 0_k), cached per size (DAQP only reads them)."""
+        pair = self._eye.get(k)
+        if pair is None:
+            pair = self._eye[k] = (np.eye(k), np.zeros(k))
+        return pair
 
     def _solve(self, qp):
         import daqp
@@ -191,13 +202,14 @@ class DaqpSolver(QPSolver):
             return cq.expand(y0), "solved"
         Ay0 = cq.A @ y0
         lo, hi = cq.lo - Ay0, cq.hi - Ay0
-        if np.all(lo <= self.primal_tol) and np.all(hi >= -self.primal_tol):
+        if (lo <= self.primal_tol).all() and (hi >= -self.primal_tol).all():
             self.last_info.update(info)
             return cq.expand(y0), "solved"
         Bt, _ = lapack.dtrtrs(L, cq.A.T, lower=1)                                    # L^-1 A^T
         B = np.ascontiguousarray(Bt.T)                                                # A L^-T
         k = B.shape[1]
-        w, _fval, flag, dinfo = daqp.solve(np.eye(k), np.zeros(k), B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
+        eye_k, zeros_k = self._identity(k)
+        w, _fval, flag, dinfo = daqp.solve(eye_k, zeros_k, B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
                                            np.zeros(m, dtype=np.int32), primal_tol=self.primal_tol,
                                            iter_limit=self.iter_limit)
         info.update(iterations=int(dinfo.get("iterations", -1)), exitflag=int(flag))

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["centre_of_pressure", "zmp_from_wrench", "zmp_from_state", "zmp_from_trajectory"]
+__all__ = ["centre_of_pressure", "zmp_from_wrench", "zmp_from_state", "zmp_from_root_wrench", "zmp_from_trajectory"]
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
@@ -54,6 +54,22 @@ def zmp_from_state(model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarra
     g = np.asarray(model.gravity.linear)
     force = np.asarray(dh.linear) - m * g
     return zmp_from_wrench(com, force, np.asarray(dh.angular))
+
+
+def zmp_from_root_wrench(root_rotation: np.ndarray, root_position: np.ndarray, root_generalised_force: np.ndarray,
+                         min_normal_force: float = 1e-6) -> np.ndarray:
+    """ZMP (3,) on z = 0 from the free-flyer rows of the equation of motion, (M a + h)[0:6] = [f; n]: the external
+    (contact) wrench the motion (q, v, a) requires, as a spatial force in the PELVIS frame about the pelvis origin
+    (gravity is in h). The same quantity as :func:`zmp_from_state` (dh - m g about the CoM, transported) without a
+    second kinematics pass; equality is tested."""
+    Rr = np.asarray(root_rotation, float)
+    o = np.asarray(root_position, float)
+    w = np.asarray(root_generalised_force, float)
+    f = Rr @ w[:3]
+    n = Rr @ w[3:6]                       # moment about the pelvis origin o, world axes
+    if not f[2] > min_normal_force:
+        return np.full(3, np.nan)
+    return np.array([o[0] - (n[1] + o[2] * f[0]) / f[2], o[1] + (n[0] - o[2] * f[1]) / f[2], 0.0])
 
 
 def zmp_from_trajectory(model: pin.Model, data: pin.Data, q_seq: np.ndarray, dt: float) -> np.ndarray:

@@ -103,6 +103,13 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
     "velocity.nonfoot_sliding_speed": "horizontal speed bound of non-foot contacts, m/s",
     "velocity.max_vertical_speed": "upper vertical speed bound of non-foot contacts, m/s",
     "velocity.slack": "slack added to the upper foot velocity bounds, m/s",
+    "velocity.foot_anchor": "point whose horizontal velocity a foot's bound applies to: ball (toe base), sole_centre "
+                            "or edge",
+    "velocity.foot_edge_height": "heel-toe height difference at which the edge anchor sits fully on an edge, m",
+    "velocity.foot_roll_height": "reference heel-toe height difference for a full roll of a held foot, m (0: off)",
+    "velocity.foot_roll_speed": "upward speed allowed to the sole edge leaving the floor at full roll, m/s",
+    "velocity.foot_pivot_rate": "yaw rate a held foot may pivot at towards the reference heading, rad/s (0: off)",
+    "velocity.foot_pivot_angle": "foot heading error for the full pivot allowance, rad",
     "solver.name": "QP solver: daqp, osqp or quadprog",
     "solver.osqp_eps": "OSQP absolute and relative tolerance",
     "solver.daqp_primal_tol": "DAQP primal feasibility tolerance",
@@ -120,6 +127,7 @@ CONFIG_CHOICES: dict[str, tuple] = {
     "humanoid.mass_model": ("de_leva", "pip"),
     "humanoid.sex": ("male", "female"),
     "solver.name": ("daqp", "osqp", "quadprog"),
+    "velocity.foot_anchor": ("ball", "sole_centre", "edge"),
     "solver.fallback_solver": ("", "daqp", "osqp", "quadprog"),
 }
 
