@@ -40,7 +40,7 @@ Steps (every wait is bounded; progress lines every ``--progress-period`` s):
    when no stage publishes a pose topic yet, as with the node shells).
 
 ``--as-fast-as-possible`` is a stress mode: the ingest buffers the bursts (``imu_qos_depth`` 1000), but the
-reliable keep-last-10 links between the later stages drop frames that a stage cannot keep up with (reported as
+reliable keep-last-60 links between the later stages drop frames that a stage cannot keep up with (reported as
 dropped). For exact processing of a whole bag faster than real time use ``pip-process`` (offline, no ROS).
 
 Exit status: 0 when the run completed (whatever the figures), 1 when a process failed or nothing came out,

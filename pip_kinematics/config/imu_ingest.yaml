@@ -10,7 +10,7 @@
     # header.frame_id of imu_frame: the world frame (REP 103, z up) (read-only).
     frame_id: odom
     # Queue depth of each imu/<site> subscription (sensor-data QoS, best effort) (read-only). 1..1000
-    imu_qos_depth: 10
+    imu_qos_depth: 60
     # Period of /diagnostics messages, s (read-only). 0.05..60
     diagnostics_period: 1.0
     # Rate of imu_frame, Hz: sensors at another rate are resampled onto this grid (read-only). The networks

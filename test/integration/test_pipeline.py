@@ -5,9 +5,9 @@ pip-replay, each in its own process group, one ROS domain):
   (``--calibration service``): ZERO dropped frames, every output stamp equals an input stamp (in the live
   recording) and, in OUT, the input bag's own stamp; latency median / p99 / max reported; the recovered
   calibration equals the bag's known one; the evaluation is skipped with a note (no pose topic);
-* the whole chain (imu_ingest, kinematics with an UNTRAINED tiny weights fixture, physics): every output stamp of
-  every topic equals an input stamp, the ingest and kinematics stages answer every frame, the drop count is
-  consistent, latency to /pip/joint_states is reported and the evaluation runs on the pose topics.
+* the whole chain (imu_ingest, kinematics with the shipped weights, physics) on the demo's sample bag (the CMU
+  test take 16_17, converted): ZERO dropped frames, every output stamp of every topic equals an input stamp,
+  latency to /pip/joint_states reported (median, p99) and every metric present for both pose topics.
 """
 from __future__ import annotations
 
@@ -103,26 +103,30 @@ def test_ingest_plumbing_zero_drops_input_stamps_and_service_calibration(prefix_
 
 
 
-def test_whole_chain_plumbing(take, tmp_path, untrained_weights):
+def test_whole_chain_on_a_converted_test_take(tmp_path):
+    from pip_bringup_scripts.demo import SAMPLE_BAG
+
     out = tmp_path / "out_full"
-    code, text, summary = run_pipeline(take, out, "--weights", str(untrained_weights))
+    frames = bag_io.bag_topics(SAMPLE_BAG)["/pip/imu/pelvis"][1]
+    code, text, summary = run_pipeline(SAMPLE_BAG, out)
     assert code == 0, text
     topics = summary["topics"]
     assert summary["final_topic"] == "/pip/joint_states"
+    assert summary["dropped_frames"] == 0, text
     assert summary["unmatched_output_stamps"] == 0 and all(t["unmatched_stamps"] == 0 for t in topics.values())
     assert all(t["duplicate_stamps"] == 0 for t in topics.values())
-    assert topics["/pip/imu_frame"]["matched_frames"] == FRAMES, text
-    assert topics["/pip/body_kinematics"]["matched_frames"] == FRAMES, text
-    answered = topics["/pip/joint_states"]["matched_frames"]
-    assert answered > 0 and summary["dropped_frames"] == FRAMES - answered
+    for topic in ("/pip/imu_frame", "/pip/body_kinematics", "/pip/joint_states", "/pip/body_pose"):
+        assert topics[topic]["matched_frames"] == frames, (topic, text)
     assert _latency_ok(summary["latency_ms"])
-    # the evaluation ran on the pose topics (against the ground truth, stamps mapped back to bag time)
-    evaluation = summary["evaluation"]
-    assert "/pip/kinematics_pose" in evaluation["topics"], text
-    assert evaluation["topics"]["/pip/kinematics_pose"]["frames_estimate"] == FRAMES
-    in_stamps = set(bag_io.read_pose_topic(take).stamps.tolist())
+    assert np.isfinite(summary["latency_ms"]["median_ms"]) and np.isfinite(summary["latency_ms"]["p99_ms"])
+    evaluation = summary["evaluation"]["topics"]
+    for topic in ("/pip/kinematics_pose", "/pip/body_pose"):
+        metrics = evaluation[topic]
+        for key in ("sip_error_deg", "angular_error_deg", "positional_error_cm", "relative_jitter_km_s3",
+                    "absolute_jitter_km_s3", "foot_skating_mm_per_frame", "penetration_mean_mm",
+                    "translation_error_end_m", "zmp_distance_m"):
+            assert np.isfinite(metrics[key]), (topic, key, text)
+    in_stamps = set(bag_io.read_pose_topic(SAMPLE_BAG).stamps.tolist())
     js = [cdr_stamp(r) for _, _, _, r in read_raw(out, ["/pip/joint_states"])]
-    assert js and set(js) <= in_stamps, "every output stamp is an input stamp (bag time in OUT)"
-    print(f"whole chain: {answered}/{FRAMES} frames on /pip/joint_states, latency {summary['latency_ms']}, "
-          f"per-topic matched {[(t, v['matched_frames']) for t, v in topics.items()]}")
-    assert np.isfinite(summary["latency_ms"]["median_ms"])
+    assert len(js) == frames and set(js) <= in_stamps, "every output stamp is an input stamp (bag time in OUT)"
+    print(f"whole chain: {frames}/{frames} frames, latency {summary['latency_ms']}")

@@ -5,7 +5,7 @@ Topics and services (relative names, default namespace ``/pip``; all remappable)
 - subscribes ``imu/<site>`` (``sensor_msgs/Imu``, REP 145, sensor-data QoS: best effort, depth
   ``imu_qos_depth``) for each site of ``sensor_names``
   (default ``left_forearm right_forearm left_shank right_shank head pelvis``)
-- publishes ``imu_frame`` (``pip_msgs/ImuFrame``, reliable keep-last 10), one per synchronised 60 Hz frame
+- publishes ``imu_frame`` (``pip_msgs/ImuFrame``, reliable keep-last 60), one per synchronised 60 Hz frame
 - publishes ``calibrated`` (``std_msgs/Bool``, transient local: late joiners see the state),
   ``imu_ingest/ready`` (``std_msgs/Bool``, transient local; true once the subscriptions exist) and ``/diagnostics``
   (``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period``: message counts, drops by cause, events,
@@ -87,7 +87,7 @@ PARAMETERS = (
               check=_check_sensor_names),
     ParamSpec("frame_id", "odom", "frame_id written into imu_frame headers (the world frame)", read_only=True,
               check=lambda v: None if v else "frame_id must not be empty"),
-    ParamSpec("imu_qos_depth", 10, "queue depth of each imu/<site> subscription (sensor-data QoS)",
+    ParamSpec("imu_qos_depth", 60, "queue depth of each imu/<site> subscription (sensor-data QoS)",
               min=1, max=1000, read_only=True),
     ParamSpec("diagnostics_period", 1.0, "period of /diagnostics messages, s", min=0.05, max=60.0,
               read_only=True),

@@ -2,7 +2,7 @@
 
 Topics (relative names, default namespace ``/pip``):
 
-- subscribes ``imu_frame`` (``pip_msgs/ImuFrame``, reliable keep-last 10)
+- subscribes ``imu_frame`` (``pip_msgs/ImuFrame``, reliable keep-last 60)
 - publishes ``body_kinematics`` (``pip_msgs/BodyKinematics``: 24 local rotations, world joint velocities,
   root-relative joint positions, left/right foot contact probabilities), ``kinematics_pose`` (``pip_msgs/BodyPose``:
   the networks' pose with the root translation integrated from the estimated root velocity, the paper's "without

@@ -43,11 +43,12 @@ Subscribers must use the same profile (a volatile subscriber gets only later sam
 
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=60,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-"""Reliable keep-last-10: pipeline stage to stage (the networks' state needs every frame)."""
+"""Reliable keep-last-60 (1 s at 60 Hz): pipeline stage to stage. The networks' state needs every frame, so a
+stage that stalls briefly (start-up, a loaded machine) must find its backlog queued, not overwritten."""
 
 
 # --------------------------------------------------------------------------------------------------- health

@@ -2,7 +2,7 @@
 
 Topics (relative names, default namespace ``/pip``):
 
-- subscribes ``body_kinematics`` (``pip_msgs/BodyKinematics``, reliable keep-last 10)
+- subscribes ``body_kinematics`` (``pip_msgs/BodyKinematics``, reliable keep-last 60)
 - publishes, every output with the header STAMP of the BodyKinematics (= of the IMU frame) it came from:
 
   * ``joint_states`` (``sensor_msgs/JointState``): the 69 revolute joints of the URDF (23 spherical joints x 3,
