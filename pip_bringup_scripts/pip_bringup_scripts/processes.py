@@ -99,8 +99,6 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None,
     env.pop("ROS_LOCALHOST_ONLY", None)
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # see pip_physics/ros/__init__.py
-        env.setdefault(var, "1")
     prefix = str(venv_prefix())
     parts = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     if prefix not in parts:
