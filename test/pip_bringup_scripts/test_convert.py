@@ -21,8 +21,9 @@ from pip_kinematics.core.synthesis import synthesize_imu
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pip_kinematics"))
 import foreign_fixtures as ff  # noqa: E402
+from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
-MOCAP = Path(os.environ.get("PIP_MOCAP_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"))
+MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
 needs_mocap = pytest.mark.skipif(not (MOCAP / "cmu_bvh" / "07_10.bvh.gz").is_file(),
                                  reason="shared mocap data not present")
 

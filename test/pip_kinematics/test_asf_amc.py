@@ -19,8 +19,9 @@ from pip_kinematics.core.datasets.retarget import (SkeletonMap, register_skeleto
                                                    unregister_skeleton_map)
 from pip_kinematics.core.datasets.source import ASF_UNIT_M, axes_to_ros, source_fk
 from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
+from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
-MOCAP = Path(os.environ.get("PIP_MOCAP_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"))
+MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
 needs_mocap = pytest.mark.skipif(not MOCAP.is_dir(), reason=f"shared mocap data not found at {MOCAP}")
 
 A = axes_to_ros("y")

@@ -16,8 +16,9 @@ from pip_kinematics.core.cache import (ACTIVITY_CLASSES, ARRAY_SHAPES, README_TE
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # importlib mode: the helper beside this file
 from synthetic_motion import fake_loader, walking_motion  # noqa: E402
+from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
-MOCAP = Path(os.environ.get("PIP_MOCAP_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"))
+MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
 
 
 def make_data_root(root: Path, broken: bool = False) -> Path:

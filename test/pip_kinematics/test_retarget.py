@@ -22,8 +22,9 @@ from pip_kinematics.core.datasets.retarget import (SkeletonMap, _smooth, find_sk
                                                    retarget, skeleton_maps, sole_points, unregister_skeleton_map)
 from pip_kinematics.core.datasets.source import axes_to_ros, source_fk
 from pip_kinematics.core.skeleton import JOINT_NAMES
+from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
-MOCAP = Path(os.environ.get("PIP_MOCAP_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"))
+MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
 needs_mocap = pytest.mark.skipif(not MOCAP.is_dir(), reason=f"shared mocap data not found at {MOCAP}")
 
 WALKS = ("cmu_bvh/07_09.bvh.gz", "cmu_bvh/07_10.bvh.gz", "cmu_bvh/07_11.bvh.gz", "cmu_bvh/02_01.bvh.gz",

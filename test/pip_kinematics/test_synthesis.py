@@ -16,11 +16,11 @@ from pip_kinematics.core.synthesis import (ImuNoiseModel, apply_noise, make_labe
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # importlib mode: the helper beside this file
 from synthetic_motion import standing_motion, stopping_motion, walking_motion  # noqa: E402
+from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
 DT = 1.0 / 60.0
 PELVIS = 5
-MOCAP = os.environ.get("PIP_MOCAP_DIR", os.path.join(os.path.dirname(__file__), "..", "..", "..", "shared",
-                                                     "data", "mocap"))
+MOCAP = str(mocap_dir())  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
 
 
 def integrate_twice(acc: np.ndarray, x: np.ndarray, start: int, frames: int, v0=None) -> np.ndarray:

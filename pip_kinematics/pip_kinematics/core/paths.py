@@ -23,8 +23,10 @@ def shared_dir() -> Path:
 
 
 def mocap_dir() -> Path:
-    """The CMU motion-capture folder (``cmu_bvh``, ``cmu_amc``, ``cmu_bvh_31joint``, ``cmu_bvh_3dsmax``)."""
-    return shared_dir() / "data" / "mocap"
+    """The CMU motion-capture folder (``cmu_bvh``, ``cmu_amc``, ``cmu_bvh_31joint``, ``cmu_bvh_3dsmax``):
+    ``$PIP_MOCAP_DIR`` if set, else ``<shared>/data/mocap``."""
+    env = os.environ.get("PIP_MOCAP_DIR")
+    return Path(env) if env else shared_dir() / "data" / "mocap"
 
 
 def anthropometry_csv() -> Path:

@@ -94,12 +94,12 @@ class Segment:
 
 
 def default_table_path() -> Path:
-    """``$PIP_ANTHROPOMETRY_CSV`` if set, else ``<repo>/../shared/data/anthropometry/de_leva_1996.csv``."""
+    """``$PIP_ANTHROPOMETRY_CSV`` if set, else the shared data folder's table
+    (:func:`pip_kinematics.core.paths.anthropometry_csv`: ``$PIP_SHARED_DIR`` or ``<checkout>/../shared``)."""
+    from pip_kinematics.core.paths import anthropometry_csv
+
     env = os.environ.get(ANTHROPOMETRY_ENV)
-    if env:
-        return Path(env)
-    repo = Path(__file__).resolve().parents[3]
-    return repo.parent / "shared" / "data" / "anthropometry" / _TABLE_NAME
+    return Path(env) if env else anthropometry_csv()
 
 
 def load_de_leva(sex: str = "male", path: str | os.PathLike | None = None) -> dict[str, SegmentRow]:
