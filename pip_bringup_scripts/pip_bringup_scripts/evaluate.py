@@ -417,17 +417,18 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
 
 # --- output --------------------------------------------------------------------------------------------
 
-def _json_ready(x):
+def json_ready(x):
+    """``x`` with numpy scalars/arrays as plain Python values and non-finite floats as None (JSON null)."""
     if isinstance(x, dict):
-        return {str(k): _json_ready(v) for k, v in x.items()}
+        return {str(k): json_ready(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_json_ready(v) for v in x]
+        return [json_ready(v) for v in x]
     if isinstance(x, (np.integer,)):
         return int(x)
     if isinstance(x, (float, np.floating)):
         return float(x) if math.isfinite(float(x)) else None
     if isinstance(x, np.ndarray):
-        return _json_ready(x.tolist())
+        return json_ready(x.tolist())
     return x
 
 
@@ -550,7 +551,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         try:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.json).write_text(json.dumps(_json_ready(result), indent=2, allow_nan=False) + "\n")
+            Path(args.json).write_text(json.dumps(json_ready(result), indent=2, allow_nan=False) + "\n")
         except OSError as exc:
             print(f"pip-evaluate: error: cannot write {args.json}: {exc}", file=sys.stderr)
             return 2

@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from . import bag_io
+from .evaluate import json_ready
 from .bag_raw import RawBagWriter, bag_summary, cdr_stamp, has_header, read_raw, with_cdr_stamp
 from .processes import ManagedProcess, apply_ros_env, start_node, start_process, stop_all
 
@@ -205,20 +206,6 @@ def _fmt_ms(lat: dict) -> str:
         return "n/a"
     return (f"median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms "
             f"({lat['count']} frames)")
-
-
-def _json_ready(x):
-    if isinstance(x, dict):
-        return {str(k): _json_ready(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_ready(v) for v in x]
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return None if not math.isfinite(float(x)) else float(x)
-    if isinstance(x, np.ndarray):
-        return _json_ready(x.tolist())
-    return x
 
 
 def calibration_report(cal_file: Path, bag: Path) -> dict:
@@ -543,7 +530,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
     })
     meta = {"pipeline": {k: result[k] for k in ("input", "stages", "rate", "frames_replayed", "dropped_frames",
                                                   "final_topic", "stamp_offset_ns")}}
-    n_written = write_mapped_bag(live, args.out, stamp_map, overwrite=args.overwrite, metadata=_json_ready(meta))
+    n_written = write_mapped_bag(live, args.out, stamp_map, overwrite=args.overwrite, metadata=json_ready(meta))
     if not args.keep_live:
         shutil.rmtree(live, ignore_errors=True)
 
@@ -581,7 +568,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         say("evaluation against the ground truth:")
         for line in evaluation_text.splitlines():
             say(f"  {line}")
-    text = json.dumps(_json_ready(result), indent=1)
+    text = json.dumps(json_ready(result), indent=1)
     (args.out / SUMMARY_NAME).write_text(text)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
