@@ -304,9 +304,11 @@ def bag_topics(bag: str | Path) -> dict[str, tuple[str, int]]:
         reader.close()
 
 
-def read_bag(bag: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, Any]]:
+def read_bag(bag: str | Path, topics: Iterable[str] | None = None, *,
+             raw: bool = False) -> Iterator[tuple[str, str, int, Any]]:
     """Yield ``(topic, msgtype, stamp_ns, message)`` in bag-time order (``stamp_ns`` = bag receive time, ns),
-    optionally only for ``topics``. Raises :class:`BagError` for a missing, malformed or truncated bag."""
+    optionally only for ``topics``; with ``raw`` the message is its serialized CDR ``bytes``. Raises
+    :class:`BagError` for a missing, malformed or truncated bag."""
     path = Path(bag)
     reader = _open_reader(path)
     try:
@@ -317,8 +319,9 @@ def read_bag(bag: str | Path, topics: Iterable[str] | None = None) -> Iterator[t
             if not conns:
                 return
         try:
-            for conn, stamp, raw in reader.messages(connections=conns):
-                yield conn.topic, conn.msgtype, int(stamp), reader.deserialize(raw, conn.msgtype)
+            for conn, stamp, data in reader.messages(connections=conns):
+                yield conn.topic, conn.msgtype, int(stamp), bytes(data) if raw else reader.deserialize(data,
+                                                                                                      conn.msgtype)
         except BagError:
             raise
         except Exception as exc:  # noqa: BLE001 - truncated storage files fail deep inside the back ends

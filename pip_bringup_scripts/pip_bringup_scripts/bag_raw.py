@@ -69,27 +69,7 @@ def read_raw(bag: str | Path, topics: Iterable[str] | None = None) -> Iterator[t
     """Yield ``(topic, msgtype, log_time_ns, serialized bytes)`` in log-time order (optionally only ``topics``).
 
     Raises :class:`bag_io.BagError` for a missing or unreadable bag."""
-    from rosbags.highlevel import AnyReader
-
-    path = Path(bag)
-    if not (path / "metadata.yaml").is_file():
-        raise bag_io.BagError(f"{path}: not a rosbag2 directory (no metadata.yaml)")
-    try:
-        reader = AnyReader([path], default_typestore=bag_io.typestore())
-        reader.open()
-    except Exception as exc:  # noqa: BLE001 - storage back ends raise their own types
-        raise bag_io.BagError(f"{path}: unreadable bag: {type(exc).__name__}: {exc}") from None
-    try:
-        conns = reader.connections
-        if topics is not None:
-            wanted = set(topics)
-            conns = [c for c in conns if c.topic in wanted]
-            if not conns:
-                return
-        for conn, stamp, raw in reader.messages(connections=conns):
-            yield conn.topic, conn.msgtype, int(stamp), bytes(raw)
-    finally:
-        reader.close()
+    return bag_io.read_bag(bag, topics, raw=True)
 
 
 def bag_summary(bag: str | Path) -> dict:
