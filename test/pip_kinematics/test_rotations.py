@@ -95,3 +95,14 @@ def test_log_exp_is_identity_inside_the_ball(v):
     if np.linalg.norm(v) >= np.pi - 1e-3:
         v = v / np.linalg.norm(v) * (np.pi - 1e-2)
     np.testing.assert_allclose(R.so3_log(R.so3_exp(v)), v, atol=1e-9)
+
+
+def test_quat_slerp_matches_scipy_and_takes_the_short_way(rng):
+    from scipy.spatial.transform import Rotation, Slerp
+
+    q = R.quat_normalize(rng.normal(size=(2, 4)))
+    t = np.linspace(0.0, 1.0, 7)
+    ref = Slerp([0.0, 1.0], Rotation.from_quat(q))(t).as_matrix()
+    out = R.quat_to_matrix(R.quat_slerp(q[0], -q[1], t))  # -q1 is the same rotation: still the short arc
+    np.testing.assert_allclose(out, ref, atol=1e-10)
+    np.testing.assert_allclose(R.quat_slerp(q[0], q[0], 0.3), q[0], atol=1e-12)

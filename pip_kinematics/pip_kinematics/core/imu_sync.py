@@ -184,24 +184,8 @@ class Drop:
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, u: float | np.ndarray) -> np.ndarray:
-    """Spherical linear interpolation of unit quaternions (..., 4) (any component order) at fraction ``u``.
-
-    Takes the short way (q1 is negated where q0 . q1 < 0); falls back to normalised lerp for nearly equal inputs.
-    """
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    u = np.asarray(u, dtype=np.float64)[..., None] if np.ndim(u) else float(u)
-    d = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(d < 0.0, -q1, q1)
-    d = np.clip(np.abs(d), 0.0, 1.0)
-    theta = np.arccos(d)
-    s = np.sin(theta)
-    small = s < 1e-9
-    safe_s = np.where(small, 1.0, s)
-    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / safe_s)
-    w1 = np.where(small, u, np.sin(u * theta) / safe_s)
-    q = w0 * q0 + w1 * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    """Shortest-arc slerp of unit quaternions (..., 4) at fraction ``u`` (:func:`rotations.quat_slerp`)."""
+    return rot.quat_slerp(q0, q1, u)
 
 
 @dataclass

@@ -22,7 +22,7 @@ __all__ = [
     "xyzw_to_wxyz", "wxyz_to_xyzw", "quat_normalize", "quat_canonical",
     "axis_angle_to_matrix", "matrix_to_axis_angle", "so3_exp", "so3_log",
     "euler_to_matrix", "matrix_to_euler", "sixd_to_matrix", "matrix_to_sixd",
-    "geodesic_angle", "project_to_so3", "rot_x", "rot_y", "rot_z", "skew",
+    "geodesic_angle", "project_to_so3", "rot_x", "rot_y", "rot_z", "skew", "quat_slerp",
     "torch_sixd_to_matrix", "torch_matrix_to_sixd", "torch_geodesic_angle",
 ]
 
@@ -59,6 +59,24 @@ def quat_canonical(q_xyzw: np.ndarray) -> np.ndarray:
     """Quaternion(s) with w >= 0 (the same rotation; q and -q are equal)."""
     q = np.asarray(q_xyzw, dtype=np.float64)
     return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, t) -> np.ndarray:
+    """Shortest-arc spherical linear interpolation of unit quaternions ``(..., 4)`` (any component order) at
+    fraction ``t`` (scalar or broadcast to ``(...)``); normalised lerp where the two are nearly equal."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0.0, -q1, q1)
+    theta = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
+    s = np.sin(theta)
+    small = s < 1e-9
+    safe = np.where(small, 1.0, s)
+    w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    w1 = np.where(small, t, np.sin(t * theta) / safe)
+    out = w0 * q0 + w1 * q1
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
 def quat_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..rotations import quat_slerp
+
 __all__ = ["resample_times", "resample_rotations", "resample_linear", "slerp_quat"]
 
 
@@ -34,21 +36,8 @@ def _split(idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def slerp_quat(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Shortest-arc slerp of unit quaternions (..., 4) (any component order) with weights t broadcast to (...)."""
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)[..., None]
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0.0, -q1, q1)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    s = np.sin(theta)
-    small = s < 1e-8
-    safe = np.where(small, 1.0, s)
-    w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
-    w1 = np.where(small, t, np.sin(t * theta) / safe)
-    out = w0 * q0 + w1 * q1
-    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+    """Shortest-arc slerp of unit quaternions (..., 4) with weights t broadcast to (...) (:func:`quat_slerp`)."""
+    return quat_slerp(q0, q1, t)
 
 
 def resample_rotations(rot: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:
