@@ -215,6 +215,16 @@ class ContactQP:
 
     # --- generic dense form ------------------------------------------------------------------------------
 
+    def write_hessian(self, P: np.ndarray) -> None:
+        """Write the cost's block-diagonal Hessian (ddq block, lambda, tau, tau_root weights) into ``P`` in place."""
+        V = self.variables
+        P[V["ddq"], V["ddq"]] = self.P_ddq
+        li = V.indices("lambda")
+        P[li, li] = np.repeat(self.w_lambda, 3)
+        ti, ri = V.indices("tau"), V.indices("tau_root")
+        P[ti, ti] = self.w_tau
+        P[ri, ri] = self.w_root
+
     def to_dense(self) -> QPProblem:
         """The same QP as a generic dense :class:`QPProblem` (all slots; inactive ones fixed by bounds)."""
         nv, ns, nf = self.nv, self.num_slots, self.num_facets
@@ -224,12 +234,7 @@ class ContactQP:
                                                        for n in self.velocity_rows.names])
         n = V.size
         P = np.zeros((n, n))
-        P[V["ddq"], V["ddq"]] = self.P_ddq
-        lam_idx = V.indices("lambda")
-        P[lam_idx, lam_idx] = np.repeat(self.w_lambda, 3)
-        ti, ri = V.indices("tau"), V.indices("tau_root")
-        P[ti, ti] = self.w_tau
-        P[ri, ri] = self.w_root
+        self.write_hessian(P)
         g = np.zeros(n)
         g[V["ddq"]] = self.g_ddq
         A_eq = np.zeros((nv, n))
@@ -251,5 +256,5 @@ class ContactQP:
         ub = np.full(n, np.inf)
         lb[V["lambda"]] = np.where(act3, -np.inf, 0.0)
         ub[V["lambda"]] = np.where(act3, np.inf, 0.0)
-        slack = np.concatenate([ri, ti])
+        slack = np.concatenate([V.indices("tau_root"), V.indices("tau")])
         return QPProblem(V, eq_rows, ineq, P, g, A_eq, -self.h.copy(), G, l, u, lb, ub, slack)

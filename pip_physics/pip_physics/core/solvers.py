@@ -386,12 +386,7 @@ class OsqpSolver(QPSolver):
         C[r_dyn, V["ddq"]] = qp.M
         C[r_dyn, V["lambda"]] = -qp.Jc.reshape(-1, nv).T
         C[r_vel, V["ddq"]] = qp.G
-        Pd[V["ddq"], V["ddq"]] = qp.P_ddq
-        li = V.indices("lambda")
-        Pd[li, li] = np.repeat(qp.w_lambda, 3)
-        ti, ri = V.indices("tau"), V.indices("tau_root")
-        Pd[ti, ti] = qp.w_tau
-        Pd[ri, ri] = qp.w_root
+        qp.write_hessian(Pd)
         self._lo[r_dyn] = self._hi[r_dyn] = -qp.h
         self._lo[r_vel] = np.maximum(qp.l, -_BIG)
         self._hi[r_vel] = np.minimum(qp.u, _BIG)
