@@ -50,7 +50,7 @@
     # QP weight of the rotation tracking term
     weights.rotation: 1.0
     # QP weight of the joint-position tracking term
-    weights.position: 1.0
+    weights.position: 5.0
     # QP weight of the height-weighted contact force penalty, 1/m^2
     weights.force: 100.0
     # smallest height used in the force penalty, m

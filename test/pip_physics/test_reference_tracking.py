@@ -47,7 +47,8 @@ TURNS = {"16_17": "cmu_amc/16/16_17.amc.gz", "16_19": "cmu_amc/16/16_19.amc.gz",
 TAKES = {**WALKS, **TURNS}
 
 #: GT root angular speed (rad/s) above which a frame is a capture glitch (16_17 frames 237-238: 32 rad/s, one
-#: frame out and back); the root-orientation check skips such frames and the next GLITCH_SETTLE frames.
+#: frame out and back); the root-orientation and torque-peak checks skip such frames and the next GLITCH_SETTLE
+#: frames (the glitch itself gives 16_17 its largest torque, 8.8x the median; both figures are in the table).
 GLITCH_SPEED = 10.0
 GLITCH_SETTLE = 3
 
@@ -88,7 +89,8 @@ def _figures(seq, contact, opt, S) -> dict:
         "jitter_ref": metrics.absolute_jitter(seq.local_rot, seq.root_translation, sk),
         "root_err_max_deg": float(root_err[~glitch].max()), "root_err_raw_max_deg": float(root_err.max()),
         "glitch_frames": int(glitch.sum()),
-        "torque_max_over_median": float(torque.max() / np.median(torque)),
+        "torque_max_over_median": float(torque[~glitch[1:]].max() / np.median(torque)),
+        "torque_raw_max_over_median": float(torque.max() / np.median(torque)),
         "residual_mean_pct_mg": float(np.linalg.norm(S["root_residual"][1:, :3], axis=1).mean() / mg * 100),
         "not_ok": int(np.sum(S["status"] != int(SolverStatus.OK))),
         "step_ms_median": float(np.median(S["step_time"][1:]) * 1e3),
@@ -119,6 +121,7 @@ def _print_table(results: dict) -> None:
             ("ball_slide_max_mm", "ball mm", 7, 2), ("corner_slide_max_mm", "corner mm", 9, 1),
             ("penetration_max_mm", "pen mm", 6, 2), ("jitter", "jit", 5, 2), ("jitter_ref", "jitGT", 5, 2),
             ("root_err_max_deg", "root deg", 8, 1), ("torque_max_over_median", "tq/med", 6, 1),
+            ("torque_raw_max_over_median", "tq raw", 6, 1),
             ("residual_mean_pct_mg", "res %mg", 7, 2), ("not_ok", "!OK", 3, 0)]
     print("\nGT-driven physics (default config; contacts 1/0; initial velocity from the reference)")
     print("take   frames " + " ".join(f"{h:>{w}}" for _, h, w, _ in cols))
@@ -145,13 +148,7 @@ def test_held_feet_do_not_slide_and_no_sole_point_enters_the_floor(tracked, take
     assert f["penetration_max_mm"] < 5.0
 
 
-_TRANSLATION_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "39_03's ground truth is not reproducible on a flat floor: its swing foot passes up to 35 mm BELOW the stance "
-    "sole (74 frames below -5 mm), so the physics swing foot meets the floor, lands ~5-9 cm further forward "
-    "relative to the pelvis than in the GT, and every step adds ~4 cm of forward drift (about 30 cm at the end)"))
-
-
-@pytest.mark.parametrize("take", [pytest.param(t, marks=_TRANSLATION_XFAIL) if t == "39_03" else t for t in WALKS])
+@pytest.mark.parametrize("take", list(WALKS))
 def test_walking_root_translation_at_the_end(tracked, take):
     assert tracked[take]["fig"]["trans_end_xy_cm"] < 10.0
 
@@ -159,8 +156,9 @@ def test_walking_root_translation_at_the_end(tracked, take):
 @pytest.mark.xfail(strict=True, reason=(
     "the foot is one rigid body (toe bases at identity) with its sole corners at the toe tips: in toe-off it rolls "
     "on the toe tips while the held toe base stays put, so the tips slide back ~5-11 mm per frame (a toe segment "
-    "would remove this; velocity.foot_anchor='edge' keeps the corners < 2 mm but lets the root drift 2-37 cm, "
-    "since the GT's rigid toe tips themselves slide back 5-21 cm a take)"))
+    "would remove this; velocity.foot_anchor='edge' keeps the corners at 1.3-2.7 mm but lets the toe base slide "
+    "4-11 mm a frame and 39_03 end 11.3 cm off, since the GT's rigid toe tips themselves slide back 5-21 cm a "
+    "take)"))
 def test_held_feet_sole_corners_on_the_floor_do_not_slide(tracked):
     assert max(tracked[t]["fig"]["corner_slide_max_mm"] for t in WALKS) < 2.0
 

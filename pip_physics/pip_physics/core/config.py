@@ -11,7 +11,7 @@ effective weights are the squares of its parameters; ``QPWeights.pip_original()`
 term                residual (units)             PIP (eff.)   ours (default)  why
 ==================  ===========================  ===========  ==============  =====================================
 rotation            ddq_ang - dw_des (rad/s^2)   1            1               unchanged
-position            J ddq + dJ v - a_des (m/s^2) 1            1               unchanged
+position            J ddq + dJ v - a_des (m/s^2) 1            5               see below
 force               max(d, d_min) lambda (N*m)   100          100             unchanged
 force_min_height    d_min (m)                    0.005        0.001           see below
 root_residual       tau_root (N, N*m)            0.01         0.1             see below
@@ -27,6 +27,18 @@ Signorini clamp d_min to 1 mm makes a floor point's force 25x cheaper (points 5 
 floor points cost; 5 cm above, 2500x more than ours on the floor) and w_res = 0.1 makes the residual 10x dearer:
 r = m g / 8001. Measured in 10 s of quiet standing (test_optimizer.py): GRF error 0.014 %, residual 0.04 % of
 m*g and 0.26 N*m, root drift 0.32 mm, |ZMP - CoP| < 1 mm.
+
+Position PD weight 5 (PIP: 1). With held feet the distance walked is set by the stride the reference ROTATIONS
+give the legs; the reference VELOCITIES only enter through the position PD. At weight 1 the rotations win: driven
+by the shipped networks (whose leg rotations under-swing, like every regressed pose) the physics walked 15-25 %
+short of the ground truth and ended 0.81-1.43 m off on the six walking test takes, worse than the kinematics'
+own integrated root velocity (0.22-0.89 m); driven by the ground truth, 39_03 ended 30.5 cm off. At weight 5
+(test_reference_tracking.py prints them): GT-driven end errors 1.3-8.6 cm on the six
+walks (was 3.2-30.5), joint-position error 0.82-1.22 cm (0.99-1.25), torque peaks 3.3-4.9x the median
+(4.0-14.5x); network-driven end errors 0.35-0.93 m, on par with the kinematics. The price: the pose follows the
+rotations a little less (network-driven SIP error +0.3 to +1.3 deg) and the non-physical root residual force,
+which carries what the contacts cannot explain, averages 19-22 % of m*g on the cmu_bvh walks (8-11 % at weight
+1; 5-8 % on the AMC walks and turns). Quiet standing is unchanged (a still reference has no velocity to track).
 """
 from __future__ import annotations
 
@@ -52,7 +64,7 @@ def _positive(obj, names, allow_zero=False):
 @dataclass(frozen=True)
 class QPWeights:
     rotation: float = 1.0
-    position: float = 1.0
+    position: float = 5.0             # PIP: 1 (see the table)
     force: float = 100.0              # 1/m^2: cost w * max(height, force_min_height)^2 * |lambda|^2
     force_min_height: float = 0.001   # m (PIP: 0.005)
     root_residual: float = 0.1
@@ -77,9 +89,11 @@ class VelocityBounds:
 
     ``foot_anchor``: the point whose horizontal velocity a foot's rows bound -- "ball" (toe base, SMPL 10/11:
     PIP's contact joint; default), "sole_centre" or "edge" (the sole edge the foot stands on, blending in over
-    ``foot_edge_height``). Driven by ground truth (test_reference_tracking.py) "ball" keeps the root within
-    3-9 cm of the GT on 5 of 6 walks where "edge" drifts 2-37 cm (the GT's rigid toe tips slide back 5-21 cm a
-    take), while "ball" lets the rigid toe tips slide ~5-11 mm a frame in toe-off ("edge": < 2 mm). ``foot_roll_height`` /
+    ``foot_edge_height``). Driven by ground truth (test_reference_tracking.py, default weights) "ball" keeps
+    the root within 1.3-8.6 cm of the GT on the six walks and the toe base within 0.3-1.7 mm a frame, but lets the
+    rigid toe tips slide 5-11 mm a frame in toe-off; "edge" holds the sole corners on the floor to 1.3-2.7 mm a
+    frame, but then the toe base slides 4-11 mm a frame and 39_03 ends 11.3 cm off (the GT's rigid toe tips
+    themselves slide back 5-21 cm a take: a rigid foot cannot hold both). ``foot_roll_height`` /
     ``foot_roll_speed``: a held foot's heel (toe) corners may rise at up to foot_roll_speed when the reference
     foot's heel (toe) is higher than its toe (heel) by foot_roll_height (linear below; 0 disables rolling).
     ``foot_pivot_rate`` / ``foot_pivot_angle``: a held foot may yaw (pivot about its anchor, the ball of the foot)
