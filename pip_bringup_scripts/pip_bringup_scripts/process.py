@@ -2,7 +2,8 @@
 
     pip-process IN_BAG... --out DIR [--stages ingest,kinematics,physics] [--jobs N] [--weights W]
                 [--no-learned-init] [--single-pd] [--calibration auto|known|prefix] [--height-m H]
-                [--mass-kg KG] [--solver daqp|osqp|quadprog] [--storage mcap|sqlite3] [--overwrite] [--quiet]
+                [--mass-kg KG] [--solver daqp|osqp|quadprog] [--joint-model spherical|pip_euler]
+                [--storage mcap|sqlite3] [--overwrite] [--quiet]
 
 No ROS processes and no DDS: the same cores the nodes run (ingest math, :class:`KinematicsEstimator`,
 :class:`PhysicsOptimizer`) and the same message building (the nodes' own ``kinematics_messages`` and
@@ -42,7 +43,9 @@ Stages (``--stages``, a prefix of ``ingest,kinematics,physics``; default all thr
   every LSTM from zero state (the paper's Table 2 ablation). The ``kinematics_pose`` root translation starts at the
   first ground-truth root translation and integrates the estimated root velocity (the node's rule).
 * **physics**: :class:`PhysicsStage` frame by frame (reset to the first estimated pose at the first ground-truth
-  x, y with the feet on the floor); ``--single-pd`` switches the position PD off (Table 2 ablation).
+  x, y with the feet on the floor); ``--single-pd`` switches the position PD off (Table 2 ablation);
+  ``--joint-model pip_euler`` runs it on the original's Euler-angle coordinates (pip_physics.core.pip_euler), to
+  compare with the original only.
 
 Several bags run over ``--jobs N`` processes (spawned, one torch thread each). A progress bar counts frames.
 Exit status 0 when every bag was processed, 2 on a bad argument or when any bag failed (one line per failure).
@@ -67,6 +70,9 @@ from . import bag_io, bag_raw
 PROG = "pip-process"
 STAGES = ("ingest", "kinematics", "physics")
 CALIBRATION_MODES = ("auto", "known", "prefix")
+#: the physics body coordinates (pip_physics.core.humanoid.JOINT_MODELS; repeated here so that parsing the
+#: command line does not import Pinocchio)
+JOINT_MODELS = ("spherical", "pip_euler")
 WORLD_FRAME = bag_io.WORLD_FRAME
 
 TOPIC_IMU_FRAME = "/pip/imu_frame"
@@ -86,6 +92,7 @@ class ProcessOptions:
     height_m: float | None = None        # None: the bag's pip.take height_m, else 1.75
     mass_kg: float | None = None         # None: PhysicsConfig default (70 kg)
     solver: str | None = None            # None: PhysicsConfig default
+    joint_model: str | None = None       # None: PhysicsConfig default (spherical); "pip_euler": the original's
     storage: str = "mcap"
     overwrite: bool = False
     reseed_after_gap_s: float = 0.5
@@ -104,6 +111,8 @@ class ProcessOptions:
             raise ValueError(f"--height-m must be in [1.0, 2.5] m, got {self.height_m}")
         if self.mass_kg is not None and not (math.isfinite(self.mass_kg) and 20.0 <= self.mass_kg <= 250.0):
             raise ValueError(f"--mass-kg must be in [20, 250] kg, got {self.mass_kg}")
+        if self.joint_model is not None and self.joint_model not in JOINT_MODELS:
+            raise ValueError(f"--joint-model must be one of {JOINT_MODELS}, got {self.joint_model!r}")
         if self.threads < 1:
             raise ValueError("--threads must be >= 1")
 
@@ -215,6 +224,8 @@ def physics_config(opts: ProcessOptions, height_m: float):
         values["humanoid.mass_kg"] = float(opts.mass_kg)
     if opts.solver:
         values["solver.name"] = opts.solver
+    if opts.joint_model:
+        values["humanoid.joint_model"] = opts.joint_model
     return config_from_params(values)
 
 
@@ -306,7 +317,8 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
                         "failed_frames": int(np.count_nonzero(status == 2)),
                         "step_ms_median": float(np.median([o.step_time for o in phys]) * 1e3),
                         "mass_kg": float(stage.optimizer.humanoid.total_mass),
-                        "solver": stage.optimizer.solver.name, "dual_pd": not opts.single_pd}
+                        "solver": stage.optimizer.solver.name, "dual_pd": not opts.single_pd,
+                        "joint_model": stage.optimizer.config.humanoid.joint_model}
     elif progress and "kinematics" not in opts.stages:
         progress(n)
 
@@ -457,6 +469,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--height-m", type=float, default=None, help="subject height, m (default: the bag's)")
     ap.add_argument("--mass-kg", type=float, default=None, help="subject mass, kg (default 70)")
     ap.add_argument("--solver", choices=("daqp", "osqp", "quadprog"), default=None, help="QP solver")
+    ap.add_argument("--joint-model", choices=JOINT_MODELS, default=None,
+                    help="physics body coordinates: spherical (default) or pip_euler (the original's, to compare)")
     ap.add_argument("--storage", choices=bag_io.STORAGES, default="mcap", help="output storage (mcap)")
     ap.add_argument("--overwrite", action="store_true", help="replace existing output bags")
     ap.add_argument("--json", type=Path, default=None, help="write the per-bag summaries to this JSON file")
@@ -490,7 +504,8 @@ def main(argv: list[str] | None = None) -> int:
         opts = ProcessOptions(stages=tuple(s.strip() for s in args.stages.split(",") if s.strip()),
                               weights=args.weights, learned_init=not args.no_learned_init,
                               single_pd=args.single_pd, calibration=args.calibration, height_m=args.height_m,
-                              mass_kg=args.mass_kg, solver=args.solver, storage=args.storage,
+                              mass_kg=args.mass_kg, solver=args.solver, joint_model=args.joint_model,
+                              storage=args.storage,
                               overwrite=args.overwrite)
     except ValueError as exc:
         err(exc)

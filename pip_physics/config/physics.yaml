@@ -35,6 +35,8 @@
     humanoid.regularising_inertia: 0.0001
     # de Leva CSV file; empty: the shared data's table
     humanoid.anthropometry_csv: ""
+    # body coordinates: spherical (singularity-free) or pip_euler (the original's Euler angles, to compare with it) (one of spherical, pip_euler)
+    humanoid.joint_model: spherical
     # --- gains
     # rotation PD stiffness, 1/s^2
     gains.kp_rot: 2400.0

@@ -126,6 +126,19 @@ def test_learned_init_changes_the_first_frame(bags, untrained_weights, tmp_path)
     assert "/pip/body_kinematics" in topics and "/pip/joint_states" not in topics
 
 
+def test_joint_model_option_runs_the_physics_on_the_euler_coordinates(bags, untrained_weights, tmp_path):
+    from pip_bringup_scripts.process import physics_config
+
+    assert physics_config(ProcessOptions(joint_model="pip_euler"), 1.75).humanoid.joint_model == "pip_euler"
+    assert physics_config(ProcessOptions(), 1.75).humanoid.joint_model == "spherical"
+    with pytest.raises(ValueError):
+        ProcessOptions(joint_model="euler")
+    s = process_bag(bags["plain"], tmp_path, ProcessOptions(weights=str(untrained_weights), joint_model="pip_euler"))
+    assert s["joint_model"] == "pip_euler"
+    js = [m for _, _, _, m in bag_io.read_bag(s["out"], ["/pip/joint_states"])]
+    assert len(js) > 0 and all(len(m.position) == 69 and np.isfinite(m.position).all() for m in js)
+
+
 def test_calibration_from_the_prefix(bags, untrained_weights, tmp_path):
     s = process_bag(bags["prefix"], tmp_path, ProcessOptions(weights=str(untrained_weights), stages=("ingest",)))
     assert s["calibration"] == "prefix"

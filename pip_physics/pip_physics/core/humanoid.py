@@ -11,6 +11,8 @@ Model (ARCHITECTURE.md §3, §6):
   offsets of ``Skeleton.offsets`` as placements. The explicit SMPL <-> Pinocchio map is ``joint_id[j]`` (Pinocchio
   joint id of SMPL joint j), ``q_slice[j]`` / ``v_slice[j]`` (its configuration / velocity slices); callers never
   assume SMPL index order in q or v.
+* ``joint_model="pip_euler"`` (:func:`make_humanoid`) builds the original's Euler-angle coordinates instead, only
+  to compare with it (:mod:`pip_physics.core.pip_euler`); everything below describes the default.
 * Body inertias: ``mass_model="de_leva"`` (default; de Leva 1996 segments on our bone lengths for ``mass_kg``,
   mapping in :mod:`pip_physics.core.anthropometry`) or ``"pip"`` (the original's 40 kg of point masses with
   0.1 kg*m^2 isotropic inertias, for comparison; ``mass_kg`` is then ignored). A body with no segment (neck,
@@ -32,14 +34,19 @@ from pip_kinematics.core import rotations
 from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
 
 from .anthropometry import Segment, de_leva_segments, pip_segments
+from .pd import PDGains, rotation_error, rotation_pd
 
-__all__ = ["HumanoidConfig", "Humanoid", "GRAVITY", "FOOT_ANKLES", "SOLE_FRAMES"]
+__all__ = ["HumanoidConfig", "Humanoid", "make_humanoid", "joint_frames_from_jacobian", "GRAVITY", "FOOT_ANKLES",
+           "SOLE_FRAMES", "JOINT_MODELS"]
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: Ankle bodies that carry the sole contact points, (left, right), SMPL indices.
 FOOT_ANKLES: tuple[int, int] = (7, 8)
 SOLE_FRAMES: tuple[str, str] = ("l_sole", "r_sole")
 MASS_MODELS = ("de_leva", "pip")
+#: "spherical": the singularity-free model (default); "pip_euler": the original's Euler-angle coordinates
+#: (:mod:`pip_physics.core.pip_euler`), only to compare with it.
+JOINT_MODELS = ("spherical", "pip_euler")
 
 
 @dataclass(frozen=True)
@@ -52,8 +59,11 @@ class HumanoidConfig:
     sex: str = "male"
     regularising_inertia: float = 1e-4   # kg*m^2, isotropic, on bodies without a segment
     anthropometry_csv: str | None = None  # None: anthropometry.default_table_path()
+    joint_model: str = "spherical"       # "spherical" | "pip_euler" (make_humanoid)
 
     def __post_init__(self) -> None:
+        if self.joint_model not in JOINT_MODELS:
+            raise ValueError(f"joint_model must be one of {JOINT_MODELS}, got {self.joint_model!r}")
         if self.mass_model not in MASS_MODELS:
             raise ValueError(f"mass_model must be one of {MASS_MODELS}, got {self.mass_model!r}")
         if not np.isfinite(self.mass_kg) or not 20.0 <= self.mass_kg <= 250.0:
@@ -66,8 +76,36 @@ class HumanoidConfig:
             raise ValueError(f"regularising_inertia must be in (0, 1e-2] kg*m^2, got {self.regularising_inertia}")
 
 
+def joint_frames_from_jacobian(J: np.ndarray, ang_v_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations (24, 3, 3) and positions (24, 3) of the joint frames from the WORLD joint Jacobian.
+
+    For a spherical joint (and the free-flyer's angular part) the WORLD Jacobian columns are
+    [p x R; R] (R: the joint frame's world rotation, p: its origin), so R = J_ang[:, cols] and
+    [p]x = J_lin[:, cols] R^T. One vectorised read instead of 24 Python accesses to ``data.oMi``.
+    """
+    cols = J[:, ang_v_index].transpose(1, 0, 2)          # (24, 6, 3)
+    R = cols[:, 3:]
+    skew = cols[:, :3] @ np.swapaxes(R, -1, -2)        # [p]x
+    pos = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
+    return R, pos
+
+
+def make_humanoid(config: "HumanoidConfig | None" = None) -> "Humanoid":
+    """The body model of ``config.joint_model``: :class:`Humanoid` or the PIP-faithful Euler model."""
+    config = config or HumanoidConfig()
+    if config.joint_model == "pip_euler":
+        from .pip_euler import PipEulerHumanoid
+
+        return PipEulerHumanoid(config)
+    return Humanoid(config)
+
+
 class Humanoid:
-    """Pinocchio model + one reusable Data, index maps and state conversions. Build once, reuse every frame."""
+    """Pinocchio model + one reusable Data, index maps and state conversions. Build once, reuse every frame.
+
+    The optimizer reaches the joint parametrisation only through the methods under "what the optimizer needs"
+    (joint frames, rotation PD targets, velocity and effort conversions), so :class:`~.pip_euler.PipEulerHumanoid`
+    can swap the coordinates."""
 
     def __init__(self, config: HumanoidConfig | None = None) -> None:
         self.config = config or HumanoidConfig()
@@ -81,25 +119,15 @@ class Humanoid:
         self.model.name = "pip_humanoid"
         self.model.gravity = pin.Motion(GRAVITY.copy(), np.zeros(3))
         self.body_inertia: list[pin.Inertia] = self._body_inertias()
-        self._total_mass = float(sum(i.mass for i in self.body_inertia))
-        joint_id = np.zeros(NUM_JOINTS, dtype=int)
-        for j in DEPTH_FIRST_ORDER:
-            parent = 0 if PARENTS[j] < 0 else int(joint_id[PARENTS[j]])
-            jm = pin.JointModelFreeFlyer() if j == 0 else pin.JointModelSpherical()
-            placement = pin.SE3(np.eye(3), np.zeros(3) if j == 0 else self.skeleton.offsets[j].copy())
-            jid = self.model.addJoint(parent, jm, placement, JOINT_NAMES[j])
-            self.model.appendBodyToJoint(jid, self.body_inertia[j], pin.SE3.Identity())
-            self.model.addFrame(pin.Frame(JOINT_NAMES[j], jid, pin.SE3.Identity(), pin.FrameType.BODY))
-            joint_id[j] = jid
-        #: joint_id[j] = Pinocchio joint id of SMPL joint j (universe = 0).
+        joint_id = self._add_joints()
+        self._total_mass = float(sum(i.mass for i in self.model.inertias))
+        #: joint_id[j] = Pinocchio joint id of SMPL joint j (universe = 0): the joint whose body carries segment j.
         self.joint_id = joint_id
         #: smpl_of_joint_id[jid] = SMPL index (entry 0, the universe, is -1).
         self.smpl_of_joint_id = np.full(self.model.njoints, -1, dtype=int)
         self.smpl_of_joint_id[joint_id] = np.arange(NUM_JOINTS)
-        self.q_slice = [slice(self.model.idx_qs[int(i)], self.model.idx_qs[int(i)] + self.model.nqs[int(i)]) for i in joint_id]
-        self.v_slice = [slice(self.model.idx_vs[int(i)], self.model.idx_vs[int(i)] + self.model.nvs[int(i)]) for i in joint_id]
-        #: quat_q_index (24, 4): positions in q of each joint's quaternion (x, y, z, w) (root: q[3:7]).
-        self.quat_q_index = np.array([np.arange(s.stop - 4, s.stop) for s in self.q_slice])
+        #: q_slice[j] / v_slice[j]: SMPL joint j's configuration / velocity slices
+        self._init_slices()
         #: ang_v_index (24, 3): positions in v of each joint's angular velocity (root: v[3:6], pelvis frame).
         self.ang_v_index = np.array([np.arange(s.stop - 3, s.stop) for s in self.v_slice])
         self.root_lin_v = slice(0, 3)
@@ -121,6 +149,26 @@ class Humanoid:
         self.data = self.model.createData()
 
     # --- mass properties ---------------------------------------------------------------------------
+
+    def _add_joints(self) -> np.ndarray:
+        """Add the joints and bodies in DEPTH_FIRST_ORDER; returns the Pinocchio joint id of each SMPL joint."""
+        joint_id = np.zeros(NUM_JOINTS, dtype=int)
+        for j in DEPTH_FIRST_ORDER:
+            parent = 0 if PARENTS[j] < 0 else int(joint_id[PARENTS[j]])
+            jm = pin.JointModelFreeFlyer() if j == 0 else pin.JointModelSpherical()
+            placement = pin.SE3(np.eye(3), np.zeros(3) if j == 0 else self.skeleton.offsets[j].copy())
+            jid = self.model.addJoint(parent, jm, placement, JOINT_NAMES[j])
+            self.model.appendBodyToJoint(jid, self.body_inertia[j], pin.SE3.Identity())
+            self.model.addFrame(pin.Frame(JOINT_NAMES[j], jid, pin.SE3.Identity(), pin.FrameType.BODY))
+            joint_id[j] = jid
+        return joint_id
+
+    def _init_slices(self) -> None:
+        m = self.model
+        self.q_slice = [slice(m.idx_qs[int(i)], m.idx_qs[int(i)] + m.nqs[int(i)]) for i in self.joint_id]
+        self.v_slice = [slice(m.idx_vs[int(i)], m.idx_vs[int(i)] + m.nvs[int(i)]) for i in self.joint_id]
+        #: quat_q_index (24, 4): positions in q of each joint's quaternion (x, y, z, w) (root: q[3:7]).
+        self.quat_q_index = np.array([np.arange(s.stop - 4, s.stop) for s in self.q_slice])
 
     def _body_inertias(self) -> list[pin.Inertia]:
         rest = self.skeleton.rest_positions
@@ -192,6 +240,41 @@ class Humanoid:
         """Generalised forces (nv,) -> per-joint (24, 3): row 0 = root torque (pelvis frame, N*m), row j = the
         spherical joint torque in joint j's frame (N*m). The root force is tau_v[0:3] (pelvis frame)."""
         return np.array(tau_v[self.ang_v_index])
+
+    # --- what the optimizer needs (overridden by the Euler model) ------------------------------------------
+
+    def joint_frames(self, J: np.ndarray, data: pin.Data) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations (24, 3, 3) and origins (24, 3) of the SMPL joint frames, after
+        ``computeJointJacobiansTimeVariation`` filled ``data`` and gave the WORLD Jacobian ``J`` (6, nv)."""
+        return joint_frames_from_jacobian(J, self.ang_v_index)
+
+    def rotation_targets(self, q: np.ndarray, v: np.ndarray, R_local: np.ndarray, R_ref: np.ndarray,
+                         gains: PDGains) -> np.ndarray:
+        """Desired accelerations (24, 3) of the angular DoFs ``v[ang_v_index]``: the SO(3) rotation PD."""
+        return rotation_pd(R_local, v[self.ang_v_index], R_ref, gains)
+
+    def reference_velocity(self, pose_0: np.ndarray, pose_1: np.ndarray, root_linear_velocity_world: np.ndarray,
+                           dt: float) -> np.ndarray:
+        """v (nv,) of a reference moving from ``pose_0`` to ``pose_1`` (local rotations) in ``dt`` s."""
+        return self.velocity_to_v(self.pose_to_q(pose_0), root_linear_velocity_world,
+                                  rotation_error(pose_0, pose_1) / dt)
+
+    def root_velocity_world(self, root_rotation: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Pelvis linear velocity (3,) in world from v (``root_rotation``: the pelvis' world rotation)."""
+        return root_rotation @ v[0:3]
+
+    def angular_velocity(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Angular velocities (24, 3) rad/s: root in the pelvis frame, joint j relative to its parent in its frame."""
+        return v[self.ang_v_index]
+
+    def joint_torques(self, q: np.ndarray, tau_angular: np.ndarray) -> np.ndarray:
+        """Generalised forces of the angular DoFs (24, 3) -> torques (24, 3) N*m in each joint's frame (root row:
+        pelvis frame)."""
+        return tau_angular
+
+    def root_wrench(self, q: np.ndarray, root_rotation: np.ndarray, tau_root: np.ndarray) -> np.ndarray:
+        """Generalised forces of the root DoFs (6,) -> [force, torque] (6,) on the pelvis, pelvis frame."""
+        return tau_root
 
     def neutral(self) -> np.ndarray:
         """T-pose standing on the floor: q with the pelvis at its rest height."""

@@ -61,8 +61,8 @@ from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 from .config import PhysicsConfig
 from .contact import NONFOOT_CANDIDATES, ContactSelector
 from .friction import LinearizedFrictionCone
-from .humanoid import FOOT_ANKLES, Humanoid
-from .pd import POSITION_PD_JOINTS, position_pd, rotation_pd
+from .humanoid import FOOT_ANKLES, Humanoid, joint_frames_from_jacobian, make_humanoid  # noqa: F401 (re-export)
+from .pd import POSITION_PD_JOINTS, position_pd
 from .qp_layout import BlockLayout, ContactQP
 from .solvers import QPSolver, make_solver, solve_equality_only
 from .zmp import centre_of_pressure, zmp_from_root_wrench
@@ -137,27 +137,13 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def joint_frames_from_jacobian(J: np.ndarray, ang_v_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World rotations (24, 3, 3) and positions (24, 3) of the joint frames from the WORLD joint Jacobian.
-
-    For a spherical joint (and the free-flyer's angular part) the WORLD Jacobian columns are
-    [p x R; R] (R: the joint frame's world rotation, p: its origin), so R = J_ang[:, cols] and
-    [p]x = J_lin[:, cols] R^T. One vectorised read instead of 24 Python accesses to ``data.oMi``.
-    """
-    cols = J[:, ang_v_index].transpose(1, 0, 2)          # (24, 6, 3)
-    R = cols[:, 3:]
-    skew = cols[:, :3] @ np.swapaxes(R, -1, -2)        # [p]x
-    pos = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
-    return R, pos
-
-
 class PhysicsOptimizer:
     """``reset(first_pose)`` then ``step(local_rot, joint_velocity_world, contact_probability)`` per frame."""
 
     def __init__(self, config: PhysicsConfig | None = None, humanoid: Humanoid | None = None,
                  solver: QPSolver | None = None) -> None:
         self.config = config or PhysicsConfig()
-        self.humanoid = humanoid or Humanoid(self.config.humanoid)
+        self.humanoid = humanoid or make_humanoid(self.config.humanoid)
         h = self.humanoid
         self.model, self.data = h.model, h.data
         self.nv = h.nv
@@ -292,7 +278,7 @@ class PhysicsOptimizer:
         pin.computeJointJacobiansTimeVariation(model, data, q, v)
         Jw = np.array(data.J)
         dJ = np.array(data.dJ)
-        R, pos = joint_frames_from_jacobian(Jw, h.ang_v_index)
+        R, pos = h.joint_frames(Jw, data)
         R_local = np.empty_like(R)
         R_local[0] = R[0]
         R_local[1:] = np.swapaxes(R[self._parents], -1, -2) @ R[1:]
@@ -332,12 +318,8 @@ class PhysicsOptimizer:
         """Generalised velocity v (nv,) of a reference moving from ``pose_0`` to ``pose_1`` (24, 3, 3) local
         rotations in one step dt: angular parts log(R0^T R1) / dt (Pinocchio's convention, see pd.py), root linear
         velocity from the given world velocity (m/s) in the pelvis frame. For :meth:`reset` ``velocity``."""
-        from .pd import rotation_error
-
-        R0 = np.asarray(pose_0, dtype=float)
-        R1 = np.asarray(pose_1, dtype=float)
-        q0 = self.humanoid.pose_to_q(R0)
-        return self.humanoid.velocity_to_v(q0, root_linear_velocity_world, rotation_error(R0, R1) / self.dt)
+        return self.humanoid.reference_velocity(np.asarray(pose_0, dtype=float), np.asarray(pose_1, dtype=float),
+                                                root_linear_velocity_world, self.dt)
 
     def reset(self, first_pose: np.ndarray, root_translation: np.ndarray | None = None,
               velocity: np.ndarray | None = None) -> PhysicsOutput:
@@ -472,7 +454,7 @@ class PhysicsOptimizer:
         w, gains, vb, dt, nv = cfg.weights, cfg.gains, cfg.velocity, self.dt, self.nv
         Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         # targets (pd.py) and the tracking cost on ddq
-        rot_des = rotation_pd(T["R_local"], v[h.ang_v_index], R_ref, gains)
+        rot_des = h.rotation_targets(q, v, T["R_local"], R_ref, gains)
         g = np.zeros(nv)
         g[self.rot_idx] = -w.rotation * rot_des.ravel()
         if gains.dual and w.position > 0.0:
@@ -638,9 +620,11 @@ class PhysicsOptimizer:
         lam = x[V["lambda"]].reshape(self.num_slots, 3)
         ddq = x[V["ddq"]]
         joint_torque = np.zeros((NUM_JOINTS, 3))
-        joint_torque[1:] = x[self._tau_x_index]                   # spherical-joint torques, SMPL order
-        tau_root = np.array(x[V["tau_root"]])
+        joint_torque[1:] = x[self._tau_x_index]                   # joint DoF torques, SMPL order
         R_prev = T["R"]
+        q_state = T["state"][0]
+        joint_torque = h.joint_torques(q_state, joint_torque)
+        tau_root = np.array(h.root_wrench(q_state, R_prev[0], x[V["tau_root"]]))
         residual_world = (R_prev[0] @ tau_root.reshape(2, 3).T).T.ravel()
         Pw = T["P"]
         pts = Pw[self.slot_point]
@@ -659,7 +643,8 @@ class PhysicsOptimizer:
         cop = centre_of_pressure(pts, lam)
         if self.config.compute_zmp and status != SolverStatus.FAILED:
             # the contact wrench the motion requires = free-flyer rows of M ddq + h (== zmp_from_state, tested)
-            zmp = zmp_from_root_wrench(R_prev[0], T["pos"][0], T["M"][:6] @ ddq + T["h"][:6])
+            zmp = zmp_from_root_wrench(R_prev[0], T["pos"][0],
+                                       h.root_wrench(q_state, R_prev[0], T["M"][:6] @ ddq + T["h"][:6]))
         else:
             zmp = np.full(3, np.nan)
         # new state: pose, velocities and joint positions from the NEXT frame's terms (computed once, reused)
@@ -667,7 +652,8 @@ class PhysicsOptimizer:
         self._next_terms = Tn
         return PhysicsOutput(
             local_rotation=Tn["R_local"].copy(), root_translation=np.array(q_new[0:3]),
-            root_linear_velocity=Tn["R"][0] @ v_new[0:3], angular_velocity=v_new[h.ang_v_index],
+            root_linear_velocity=h.root_velocity_world(Tn["R"][0], v_new),
+            angular_velocity=h.angular_velocity(q_new, v_new),
             joint_positions=Tn["pos"].copy(), joint_torque=joint_torque, root_residual=tau_root,
             root_residual_world=residual_world, contact_names=self.contact_names, contact_points=pts,
             contact_forces=lam.copy(), in_contact=np.asarray(slot_active, bool), foot_in_contact=feet.copy(),

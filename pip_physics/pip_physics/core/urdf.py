@@ -20,8 +20,9 @@ wrists, hand ends                            x z y   flexion (x) first, radial/u
 
 (The original PIP uses intrinsic XYZ in SMPL axes, i.e. "y z x" in ROS axes, for every joint and for the root:
 its middle axis is vertical, so its root locks at a heading of +-90 deg. ``pip_faithful=True`` writes that
-layout, with the root as 3 prismatic + 3 revolute joints, ONLY for comparison. The physics itself runs on the
-singularity-free model; a PIP-faithful *physics* mode (Euler-angle DoFs in the QP) is not implemented.)
+layout, with the root as 3 prismatic + 3 revolute joints, ONLY for comparison; the physics runs on the same
+coordinates with ``HumanoidConfig(joint_model="pip_euler")`` (:mod:`.pip_euler`). By default the physics runs on
+the singularity-free model.)
 
 The root link is ``pelvis`` (the odometry child frame, REP 105/120); ``l_sole``/``r_sole`` hang from the ankle
 links at the centre of the four sole contact points (z at the sole). Each body link carries the humanoid's body

@@ -73,6 +73,8 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
     "humanoid.sex": "de Leva table: male or female",
     "humanoid.regularising_inertia": "isotropic inertia of massless bodies, kg*m^2",
     "humanoid.anthropometry_csv": "de Leva CSV file; empty: the shared data's table",
+    "humanoid.joint_model": "body coordinates: spherical (singularity-free) or pip_euler (the original's Euler "
+                            "angles, to compare with it)",
     "gains.kp_rot": "rotation PD stiffness, 1/s^2",
     "gains.kd_rot": "rotation PD damping, 1/s",
     "gains.kp_lin": "position PD stiffness, 1/s^2",
@@ -126,6 +128,7 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
 CONFIG_CHOICES: dict[str, tuple] = {
     "humanoid.mass_model": ("de_leva", "pip"),
     "humanoid.sex": ("male", "female"),
+    "humanoid.joint_model": ("spherical", "pip_euler"),
     "solver.name": ("daqp", "osqp", "quadprog"),
     "velocity.foot_anchor": ("ball", "sole_centre", "edge"),
     "solver.fallback_solver": ("", "daqp", "osqp", "quadprog"),
