@@ -51,8 +51,10 @@
     # --- weights
     # QP weight of the rotation tracking term
     weights.rotation: 1.0
-    # QP weight of the joint-position tracking term
-    weights.position: 5.0
+    # QP weight of the joint-position tracking term (root, trunk, legs)
+    weights.position: 8.0
+    # QP weight of the joint-position tracking term of the arm joints
+    weights.position_arms: 1.0
     # QP weight of the height-weighted contact force penalty, 1/m^2
     weights.force: 100.0
     # smallest height used in the force penalty, m

@@ -72,6 +72,22 @@ def test_original_weights_leave_about_three_percent_on_the_residual():
     assert 0.02 < ratio < 0.04
 
 
+def test_position_weights_split_arms_from_the_rest():
+    """QPWeights.position weighs the root, trunk and legs, position_arms the arm joints (both validated >= 0)."""
+    from pip_physics.core.pd import ARM_JOINTS
+
+    opt = PhysicsOptimizer(PhysicsConfig(weights=QPWeights(position=8.0, position_arms=1.0)))
+    w = opt._position_sqrt_w.reshape(-1, 3)[:, 0] ** 2
+    arms = np.isin(opt.pd_joints, ARM_JOINTS)
+    assert arms.sum() == 8 and np.allclose(w[arms], 1.0) and np.allclose(w[~arms], 8.0)
+    assert 0 in opt.pd_joints[~arms]                                   # the root is driven by the heavy weight
+    for bad in ({"position": -1.0}, {"position_arms": float("nan")}):
+        with pytest.raises(ValueError):
+            QPWeights(**bad)
+    off = PhysicsOptimizer(PhysicsConfig(weights=QPWeights(position=0.0, position_arms=0.0)))
+    assert not off._position_sqrt_w.any()
+
+
 def test_nan_frame_falls_back_and_recovers():
     opt = PhysicsOptimizer()
     pose = opt.humanoid.standing_pose()

@@ -11,7 +11,7 @@ effective weights are the squares of its parameters; ``QPWeights.pip_original()`
 term                residual (units)             PIP (eff.)   ours (default)  why
 ==================  ===========================  ===========  ==============  =====================================
 rotation            ddq_ang - dw_des (rad/s^2)   1            1               unchanged
-position            J ddq + dJ v - a_des (m/s^2) 1            5               see below
+position            J ddq + dJ v - a_des (m/s^2) 1            8 (arms 1)      see below
 force               max(d, d_min) lambda (N*m)   100          100             unchanged
 force_min_height    d_min (m)                    0.005        0.001           see below
 root_residual       tau_root (N, N*m)            0.01         0.1             see below
@@ -28,17 +28,20 @@ floor points cost; 5 cm above, 2500x more than ours on the floor) and w_res = 0.
 r = m g / 8001. Measured in 10 s of quiet standing (test_optimizer.py): GRF error 0.014 %, residual 0.04 % of
 m*g and 0.26 N*m, root drift 0.32 mm, |ZMP - CoP| < 1 mm.
 
-Position PD weight 5 (PIP: 1). With held feet the distance walked is set by the stride the reference ROTATIONS
-give the legs; the reference VELOCITIES only enter through the position PD. At weight 1 the rotations win: driven
-by the shipped networks (whose leg rotations under-swing, like every regressed pose) the physics walked 15-25 %
-short of the ground truth and ended 0.81-1.43 m off on the six walking test takes, worse than the kinematics'
-own integrated root velocity (0.22-0.89 m); driven by the ground truth, 39_03 ended 30.5 cm off. At weight 5
-(test_reference_tracking.py prints them): GT-driven end errors 1.3-8.6 cm on the six
-walks (was 3.2-30.5), joint-position error 0.82-1.22 cm (0.99-1.25), torque peaks 3.3-4.9x the median
-(4.0-14.5x); network-driven end errors 0.35-0.93 m, on par with the kinematics. The price: the pose follows the
-rotations a little less (network-driven SIP error +0.3 to +1.3 deg) and the non-physical root residual force,
-which carries what the contacts cannot explain, averages 19-22 % of m*g on the cmu_bvh walks (8-11 % at weight
-1; 5-8 % on the AMC walks and turns). Quiet standing is unchanged (a still reference has no velocity to track).
+Position PD weights 8 (root, trunk, legs) and 1 (arms) (PIP: 1 everywhere). With held feet the distance walked
+is set by the stride the reference ROTATIONS give the legs; the reference VELOCITIES only enter through the
+position PD. At weight 1 the rotations win: driven by the shipped networks (whose leg rotations under-swing, like
+every regressed pose) the physics walked 15-25 % short of the ground truth and ended 0.81-1.43 m off on the six
+walking test takes, worse than the kinematics' own integrated root velocity (0.22-0.89 m); driven by the ground
+truth, 39_03 ended 30.5 cm off. The arms do not carry the body: tracking their estimated velocities harder only
+pulls them off the estimated rotations (network-driven SIP error +0.5 to +1.3 deg at 5 everywhere), so they keep
+PIP's 1. Measured with these defaults (test_reference_tracking.py prints the GT-driven table; pip-process +
+pip-evaluate the network-driven one): GT-driven end errors 1.5-6.4 cm on the six walks (3.2-30.5 at 1),
+joint-position error 0.73-1.34 cm, torque peaks 3.1-4.8x the median (4.0-14.5x at 1); network-driven end errors
+0.33-0.96 m (kinematics 0.36-0.89 m), SIP error 4.9-10.2 deg (kinematics 4.6-8.1; 5.2-10.2 at 1). The price: the
+non-physical root residual force, which carries what the contacts cannot explain, averages 19-22 % of m*g on the
+cmu_bvh walks driven by ground truth (8-11 % at 1; 5-9 % on the AMC walks and the turns). Quiet standing is
+unchanged (a still reference has no velocity to track).
 """
 from __future__ import annotations
 
@@ -64,7 +67,8 @@ def _positive(obj, names, allow_zero=False):
 @dataclass(frozen=True)
 class QPWeights:
     rotation: float = 1.0
-    position: float = 5.0             # PIP: 1 (see the table)
+    position: float = 8.0             # PIP: 1 (see the table); root, trunk and legs
+    position_arms: float = 1.0        # PIP: 1; the arm joints (pd.ARM_JOINTS)
     force: float = 100.0              # 1/m^2: cost w * max(height, force_min_height)^2 * |lambda|^2
     force_min_height: float = 0.001   # m (PIP: 0.005)
     root_residual: float = 0.1
@@ -74,13 +78,13 @@ class QPWeights:
     def __post_init__(self) -> None:
         _positive(self, ("rotation", "force", "force_min_height", "root_residual", "joint_torque",
                          "acceleration_regulariser"))
-        _positive(self, ("position",), allow_zero=True)
+        _positive(self, ("position", "position_arms"), allow_zero=True)
 
     @classmethod
     def pip_original(cls) -> "QPWeights":
         """PIP's released weights as effective quadratic weights (coefficients squared)."""
-        return cls(rotation=1.0, position=1.0, force=100.0, force_min_height=0.005, root_residual=0.01,
-                   joint_torque=1e-4)
+        return cls(rotation=1.0, position=1.0, position_arms=1.0, force=100.0, force_min_height=0.005,
+                   root_residual=0.01, joint_torque=1e-4)
 
 
 @dataclass(frozen=True)
@@ -90,9 +94,9 @@ class VelocityBounds:
     ``foot_anchor``: the point whose horizontal velocity a foot's rows bound -- "ball" (toe base, SMPL 10/11:
     PIP's contact joint; default), "sole_centre" or "edge" (the sole edge the foot stands on, blending in over
     ``foot_edge_height``). Driven by ground truth (test_reference_tracking.py, default weights) "ball" keeps
-    the root within 1.3-8.6 cm of the GT on the six walks and the toe base within 0.3-1.7 mm a frame, but lets the
-    rigid toe tips slide 5-11 mm a frame in toe-off; "edge" holds the sole corners on the floor to 1.3-2.7 mm a
-    frame, but then the toe base slides 4-11 mm a frame and 39_03 ends 11.3 cm off (the GT's rigid toe tips
+    the root within 1.5-6.4 cm of the GT on the six walks and the toe base within 0.3-1.7 mm a frame, but lets the
+    rigid toe tips slide 5-12 mm a frame in toe-off; "edge" holds the sole corners on the floor to 1.5-2.1 mm a
+    frame and the root within 0.5-9.5 cm, but then the toe base slides 4-11 mm a frame (the GT's rigid toe tips
     themselves slide back 5-21 cm a take: a rigid foot cannot hold both). ``foot_roll_height`` /
     ``foot_roll_speed``: a held foot's heel (toe) corners may rise at up to foot_roll_speed when the reference
     foot's heel (toe) is higher than its toe (heel) by foot_roll_height (linear below; 0 disables rolling).

@@ -62,7 +62,7 @@ from .config import PhysicsConfig
 from .contact import NONFOOT_CANDIDATES, ContactSelector
 from .friction import LinearizedFrictionCone
 from .humanoid import FOOT_ANKLES, Humanoid, joint_frames_from_jacobian, make_humanoid  # noqa: F401 (re-export)
-from .pd import POSITION_PD_JOINTS, position_pd
+from .pd import ARM_JOINTS, POSITION_PD_JOINTS, position_pd
 from .qp_layout import BlockLayout, ContactQP
 from .solvers import QPSolver, make_solver, solve_equality_only
 from .zmp import centre_of_pressure, zmp_from_root_wrench
@@ -222,6 +222,9 @@ class PhysicsOptimizer:
         self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
         self._leg_hips, self._leg_knees, self._leg_ankles = np.array([1, 2]), np.array([4, 5]), np.array([7, 8])
         self.pd_joints = np.array(POSITION_PD_JOINTS)
+        w = self.config.weights
+        arms = np.isin(self.pd_joints, ARM_JOINTS)
+        self._position_sqrt_w = np.sqrt(np.repeat(np.where(arms, w.position_arms, w.position), 3))
         self.rot_idx = h.ang_v_index.ravel()
         self.rot_mask = np.zeros(self.nv)
         self.rot_mask[self.rot_idx] = 1.0
@@ -457,15 +460,14 @@ class PhysicsOptimizer:
         rot_des = h.rotation_targets(q, v, T["R_local"], R_ref, gains)
         g = np.zeros(nv)
         g[self.rot_idx] = -w.rotation * rot_des.ravel()
-        if gains.dual and w.position > 0.0:
+        if gains.dual and self._position_sqrt_w.any():
             pj = self.pd_joints
-            Jpd = Jp[pj].reshape(-1, nv)
+            sw = self._position_sqrt_w                                      # per row: sqrt(weight)
+            Jpd = Jp[pj].reshape(-1, nv) * sw[:, None]
             a_des = position_pd(Vp[pj], vel_ref[pj], dt, gains)
-            rhs = (a_des - T["Ap"][pj]).ravel()
+            rhs = (a_des - T["Ap"][pj]).ravel() * sw
             P = Jpd.T @ Jpd
-            if w.position != 1.0:
-                P *= w.position
-            g -= w.position * (Jpd.T @ rhs)
+            g -= Jpd.T @ rhs
         else:
             P = np.zeros((nv, nv))
         P[self._diag] += self._P_diag_add

@@ -27,10 +27,12 @@ import pinocchio as pin
 
 from pip_kinematics.core import rotations
 
-__all__ = ["PDGains", "POSITION_PD_JOINTS", "rotation_error", "rotation_pd", "rotation_pd_pinocchio", "position_pd"]
+__all__ = ["PDGains", "POSITION_PD_JOINTS", "ARM_JOINTS", "rotation_error", "rotation_pd", "rotation_pd_pinocchio", "position_pd"]
 
 #: SMPL joints driven by the position PD (0..21 without the toe bases 10, 11).
 POSITION_PD_JOINTS: tuple[int, ...] = tuple(j for j in range(22) if j not in (10, 11))
+#: Of those, the arm joints (collars, shoulders, elbows, wrists): ``QPWeights.position_arms`` weighs them.
+ARM_JOINTS: tuple[int, ...] = (13, 14, 16, 17, 18, 19, 20, 21)
 
 
 @dataclass(frozen=True)
