@@ -4,10 +4,12 @@ Wall time (``perf_counter``) and the thread's CPU time (``thread_time``: what th
 machine is shared) are both reported. ``bench_physics(n_frames=1000)`` drives the optimizer with a synthetic, contact-rich reference (squats, weight
 shifts with the contact probability of one foot dropping to 0.3, arm swings, a +-0.3 rad heading oscillation;
 see :func:`synthetic_reference`) once per solver and reports the median / p99 of the whole ``step()`` and of the
-QP alone. On the default solver's run every frame's QP is also handed to the other solvers, which gives their
-solve times on IDENTICAL problems and their deviation from the reference (quadprog) solution: max |lambda|
-difference (N) and max |ddq| difference. Pin the process to one core for the figures (``taskset -c 0``);
-BLAS threads are limited to one here.
+QP alone; each of these timed runs runs nothing else. A separate, untimed replay with the default solver hands
+every ``compare_every``-th QP to the other solvers too, which gives their solve times on IDENTICAL problems and
+their deviation from the reference (quadprog) solution: max |lambda| difference (N) and max |ddq| difference.
+(Until this was split, the comparison solves ran inside the default solver's timed loop and their cache traffic
+inflated its step median by ~25 %.) Pin the process to one core for the figures (``taskset -c 0``); BLAS threads
+are limited to one here.
 """
 from __future__ import annotations
 
@@ -118,13 +120,8 @@ def bench_physics(n_frames: int = 1000, solvers: tuple[str, ...] = ("daqp", "osq
     ``compare_every``-th frame. OSQP needs thousands of ADMM iterations on this problem: ~2 min in all."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     default = default or PhysicsConfig().solver.name
-    runs, comparison = {}, {}
-    for name in solvers:
-        res, cmp = _run(name, n_frames, seed, compare=tuple(solvers) if name == default else (),
-                        compare_every=compare_every)
-        runs[name] = res
-        if cmp:
-            comparison = cmp
+    runs = {name: _run(name, n_frames, seed)[0] for name in solvers}
+    _, comparison = _run(default, n_frames, seed, compare=tuple(solvers), compare_every=compare_every)
     try:
         aff = sorted(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - non-Linux
