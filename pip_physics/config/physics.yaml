@@ -75,7 +75,7 @@
     # lowest sole point height above which a foot leaves contact, m
     contact.foot_height_off: 0.04
     # a sole point at or below this height is always in contact, m
-    contact.penetration_height: 0.0
+    contact.penetration_height: 0.002
     # non-foot joint height at or below which it touches the floor, m
     contact.joint_height_on: 0.0
     # non-foot joint height above which it leaves the floor, m

@@ -156,7 +156,7 @@ def test_walking_root_translation_at_the_end(tracked, take):
 @pytest.mark.xfail(strict=True, reason=(
     "the foot is one rigid body (toe bases at identity) with its sole corners at the toe tips: in toe-off it rolls "
     "on the toe tips while the held toe base stays put, so the tips slide back ~5-11 mm per frame (a toe segment "
-    "would remove this; velocity.foot_anchor='edge' keeps the corners at 1.5-2.1 mm but lets the toe base slide "
+    "would remove this; velocity.foot_anchor='edge' keeps the corners at 0.9-2.0 mm but lets the toe base slide "
     "4-11 mm a frame, since the GT's rigid toe tips themselves slide back 5-21 cm a take)"))
 def test_held_feet_sole_corners_on_the_floor_do_not_slide(tracked):
     assert max(tracked[t]["fig"]["corner_slide_max_mm"] for t in WALKS) < 2.0

@@ -32,16 +32,16 @@ Position PD weights 8 (root, trunk, legs) and 1 (arms) (PIP: 1 everywhere). With
 is set by the stride the reference ROTATIONS give the legs; the reference VELOCITIES only enter through the
 position PD. At weight 1 the rotations win: driven by the shipped networks (whose leg rotations under-swing, like
 every regressed pose) the physics walked 15-25 % short of the ground truth and ended 0.81-1.43 m off on the six
-walking test takes, worse than the kinematics' own integrated root velocity (0.22-0.89 m); driven by the ground
-truth, 39_03 ended 30.5 cm off. The arms do not carry the body: tracking their estimated velocities harder only
-pulls them off the estimated rotations (network-driven SIP error +0.5 to +1.3 deg at 5 everywhere), so they keep
-PIP's 1. Measured with these defaults (test_reference_tracking.py prints the GT-driven table; pip-process +
-pip-evaluate the network-driven one): GT-driven end errors 1.5-6.4 cm on the six walks (3.2-30.5 at 1),
-joint-position error 0.73-1.34 cm, torque peaks 3.1-4.8x the median (4.0-14.5x at 1); network-driven end errors
-0.33-0.96 m (kinematics 0.36-0.89 m), SIP error 4.9-10.2 deg (kinematics 4.6-8.1; 5.2-10.2 at 1). The price: the
-non-physical root residual force, which carries what the contacts cannot explain, averages 19-22 % of m*g on the
-cmu_bvh walks driven by ground truth (8-11 % at 1; 5-9 % on the AMC walks and the turns). Quiet standing is
-unchanged (a still reference has no velocity to track).
+walking test takes, worse than the kinematics' own integrated root velocity (0.36-0.89 m); driven by the ground
+truth, 02_01 and 39_03 end 18.1 and 10.5 cm off. The arms do not carry the body: tracking their estimated
+velocities harder only pulls them off the estimated rotations (network-driven SIP error +0.5 to +1.3 deg at a
+uniform 5), so they keep PIP's 1. Measured with these defaults (test_reference_tracking.py prints the GT-driven
+table; pip-process + pip-evaluate give the network-driven figures): GT-driven end errors 1.0-5.0 cm on the six
+walks, joint-position error 0.79-1.34 cm, torque peaks 2.9-5.3x the median; network-driven end errors 0.30-0.97 m
+(kinematics 0.36-0.89 m), SIP error 4.9-10.1 deg (kinematics 4.6-8.1; 5.2-10.2 at weight 1). The price: the
+non-physical root residual force, which carries what the contacts cannot explain, averages 13.7-14.7 % of m*g on
+the cmu_bvh walks driven by ground truth (4.8-5.6 % at weight 1) and 4.4-8.4 % on the AMC walks and the turns.
+Quiet standing is unchanged (a still reference has no velocity to track).
 """
 from __future__ import annotations
 
@@ -94,10 +94,10 @@ class VelocityBounds:
     ``foot_anchor``: the point whose horizontal velocity a foot's rows bound -- "ball" (toe base, SMPL 10/11:
     PIP's contact joint; default), "sole_centre" or "edge" (the sole edge the foot stands on, blending in over
     ``foot_edge_height``). Driven by ground truth (test_reference_tracking.py, default weights) "ball" keeps
-    the root within 1.5-6.4 cm of the GT on the six walks and the toe base within 0.3-1.7 mm a frame, but lets the
-    rigid toe tips slide 5-12 mm a frame in toe-off; "edge" holds the sole corners on the floor to 1.5-2.1 mm a
-    frame and the root within 0.5-9.5 cm, but then the toe base slides 4-11 mm a frame (the GT's rigid toe tips
-    themselves slide back 5-21 cm a take: a rigid foot cannot hold both). ``foot_roll_height`` /
+    the root within 1.0-5.0 cm of the GT on the six walks and the toe base within 0.3-1.6 mm a frame, but lets the
+    rigid toe tips slide 5-11 mm a frame in toe-off; "edge" holds the sole corners on the floor to 0.9-2.0 mm a
+    frame on the walks (2.3-4.2 in the turns) and the root within 1.6-7.0 cm, but then the toe base slides 4-11 mm
+    a frame (the GT's rigid toe tips themselves slide back 5-21 cm a take: a rigid foot cannot hold both). ``foot_roll_height`` /
     ``foot_roll_speed``: a held foot's heel (toe) corners may rise at up to foot_roll_speed when the reference
     foot's heel (toe) is higher than its toe (heel) by foot_roll_height (linear below; 0 disables rolling).
     ``foot_pivot_rate`` / ``foot_pivot_angle``: a held foot may yaw (pivot about its anchor, the ball of the foot)

@@ -4,7 +4,9 @@ Feet (the 4 sole points of each ankle body) and 14 non-foot candidate joints (PI
 shoulders, head, elbows, hand ends; NOT the pelvis, ankles, neck, collars, wrists, toe bases) can take ground
 reaction forces. A foot is IN contact when
 
-    its lowest sole point is at or below ``penetration_height`` (default 0 m: touching or below the floor), or
+    its lowest sole point is at or below ``penetration_height`` (default 2 mm: touching the floor -- the foot
+    rows put a landing sole exactly on z = 0, so 0 m made touching a matter of round-off; a touching foot with a
+    low probability may push but not lock: its velocity bound stays wide), or
     its contact probability > ``foot_prob_on`` and its lowest sole point <= ``foot_height_on`` (3 cm, PIP),
 
 and, once in contact, it stays in contact until its probability drops below ``foot_prob_off`` or its lowest point
@@ -31,7 +33,7 @@ class ContactConfig:
     foot_prob_off: float = 0.45
     foot_height_on: float = 0.03     # m
     foot_height_off: float = 0.04    # m
-    penetration_height: float = 0.0  # m: a foot point at/below this is always in contact
+    penetration_height: float = 0.002  # m: a foot whose lowest sole point is at/below this is in contact
     joint_height_on: float = 0.0     # m
     joint_height_off: float = 0.01   # m
 
