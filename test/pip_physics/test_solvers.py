@@ -44,6 +44,31 @@ def test_daqp_matches_quadprog_reference(qps):
         assert np.abs(qp.dynamics_residual(x)).max() < 1e-6
 
 
+def test_condensed_violations_equal_the_full_problem_check(qps):
+    """DAQP's solution is checked on the condensed rows (A y); that must equal ContactQP.violations of the expanded
+    solution, also for a perturbed (infeasible) y."""
+    from pip_physics.core.solvers import condense
+
+    standing, moving = qps
+    daqp = make_solver("daqp")
+    rng = np.random.default_rng(2)
+    for qp in [standing] + moving:
+        x, st = daqp.solve(qp)
+        assert st == "solved"
+        fast, full = daqp.violations(qp, x), qp.violations(x)
+        assert fast.keys() == full.keys()
+        for k in fast:
+            assert fast[k] == pytest.approx(full[k], abs=1e-7), k
+        cq = condense(qp)
+        y = np.concatenate([x[:qp.nv], x[qp.variables["lambda"]].reshape(-1, 3)[cq.active].ravel()])
+        y_bad = y + rng.normal(scale=0.5, size=y.size)
+        fast, full = cq.violations(y_bad), qp.violations(cq.expand(y_bad))
+        for k in fast:
+            assert fast[k] == pytest.approx(full[k], rel=1e-9, abs=1e-7), k
+        assert max(fast.values()) > 1e-3
+    assert daqp.violations(standing, x.copy()) == standing.violations(x)       # not its own solution: full check
+
+
 def test_osqp_fixed_pattern_and_standing_accuracy(qps):
     standing, moving = qps
     osqp = make_solver("osqp", eps_abs=1e-6, eps_rel=1e-6)

@@ -408,7 +408,7 @@ class PhysicsOptimizer:
         qp = self.qp
         x, sstat = self.solver.solve(qp)
         solve_time = self.solver.last_info.get("wall_time", 0.0)
-        ok, why = self._check(x, sstat)
+        ok, why = self._check(x, sstat, self.solver)
         status = SolverStatus.OK
         solver_status = f"{self.solver.name}:{sstat}"
         if not ok:
@@ -419,7 +419,7 @@ class PhysicsOptimizer:
                 self.counters["fallback_solver"] += 1
                 x, fstat = self.fallback_solver.solve(qp)
                 solve_time += self.fallback_solver.last_info.get("wall_time", 0.0)
-                ok, why = self._check(x, fstat)
+                ok, why = self._check(x, fstat, self.fallback_solver)
                 solver_status += f",{self.fallback_solver.name}:{fstat}"
                 if ok:
                     notes.append(f"solved by fallback solver {self.fallback_solver.name}")
@@ -568,7 +568,7 @@ class PhysicsOptimizer:
             return np.zeros(2)
         return ((G_ref[:, 2, :] @ self.heel_minus_toe) / h_roll).clip(-1.0, 1.0)
 
-    def _check(self, x, status: str) -> tuple[bool, str]:
+    def _check(self, x, status: str, solver: QPSolver) -> tuple[bool, str]:
         fb = self.config.fallback
         if x is None or status not in ("solved", "inaccurate"):
             return False, f"status {status}"
@@ -577,7 +577,7 @@ class PhysicsOptimizer:
         nrm = np.abs(x).max()
         if nrm > fb.max_solution_norm:
             return False, f"|x| = {nrm:.3g}"
-        viol = self.qp.violations(x)
+        viol = solver.violations(self.qp, x)
         lim = self._violation_limits
         for key, val in viol.items():
             if val > lim[key]:

@@ -66,6 +66,10 @@ class QPSolver:
     def reset(self) -> None:
         """Forget warm-start data (new sequence)."""
 
+    def violations(self, qp: ContactQP, x: np.ndarray) -> dict[str, float]:
+        """Constraint violations of this solver's solution ``x`` of ``qp`` (``ContactQP.violations``)."""
+        return qp.violations(x)
+
     def _solve(self, qp: ContactQP) -> tuple[np.ndarray | None, str]:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -83,6 +87,29 @@ class CondensedQP:
     hi: np.ndarray
     active: np.ndarray
     qp: ContactQP
+    rows: np.ndarray | None = None     # the ContactQP velocity rows kept as A's first rows (finite bounds)
+
+    def violations(self, y: np.ndarray) -> dict[str, float]:
+        """``ContactQP.violations`` of ``expand(y)``, computed on A y: the velocity rows per block and the friction
+        rows. The equation of motion holds by construction (``expand`` takes tau from it) and inactive slots get
+        no force, so those two entries are 0."""
+        qp = self.qp
+        out = {"dynamics": 0.0, "friction": 0.0, "bounds": 0.0}
+        for name in qp.velocity_rows.names:
+            out[name] = 0.0
+        if self.A.shape[0] == 0:
+            return out
+        Ay = self.A @ y
+        viol = np.maximum(np.maximum(self.lo - Ay, Ay - self.hi), 0.0)
+        mg = self.rows.size
+        if mg < viol.size:
+            out["friction"] = float(viol[mg:].max())
+        for name in qp.velocity_rows.names:
+            s = qp.velocity_rows[name]
+            sel = viol[:mg][(self.rows >= s.start) & (self.rows < s.stop)]
+            if sel.size:
+                out[name] = float(sel.max())
+        return out
 
     def expand(self, y: np.ndarray) -> np.ndarray:
         qp, nv = self.qp, self.qp.nv
@@ -148,7 +175,8 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
             A[mg:, nv:] = _friction_block(qp.cone_A, na)
     else:
         A, lo, hi = np.zeros((0, ny)), np.zeros(0), np.zeros(0)
-    return CondensedQP(H, f, A, lo, hi, act, qp)
+        rows = np.zeros(0, dtype=int)
+    return CondensedQP(H, f, A, lo, hi, act, qp, rows)
 
 
 def _cholesky(H: np.ndarray) -> np.ndarray:
@@ -192,6 +220,7 @@ class DaqpSolver(QPSolver):
     def _solve(self, qp):
         import daqp
 
+        self._last = None
         cq = condense(qp)
         L = _cholesky(cq.H)
         y0, _ = lapack.dpotrs(L, -cq.f, lower=1)
@@ -199,12 +228,12 @@ class DaqpSolver(QPSolver):
         info = {"iterations": 0, "rows": m}
         if m == 0:
             self.last_info.update(info)
-            return cq.expand(y0), "solved"
+            return self._expand(cq, y0), "solved"
         Ay0 = cq.A @ y0
         lo, hi = cq.lo - Ay0, cq.hi - Ay0
         if (lo <= self.primal_tol).all() and (hi >= -self.primal_tol).all():
             self.last_info.update(info)
-            return cq.expand(y0), "solved"
+            return self._expand(cq, y0), "solved"
         Bt, _ = lapack.dtrtrs(L, cq.A.T, lower=1)                                    # L^-1 A^T
         B = np.ascontiguousarray(Bt.T)                                                # A L^-T
         k = B.shape[1]
@@ -217,8 +246,19 @@ class DaqpSolver(QPSolver):
         if flag not in (1, 2):
             return None, {-1: "infeasible", -4: "max_iter"}.get(int(flag), "failed")
         dy, _ = lapack.dtrtrs(L, np.asarray(w), lower=1, trans=1)                     # L^-T w
-        y = y0 + dy
-        return cq.expand(y), "solved" if flag == 1 else "inaccurate"
+        return self._expand(cq, y0 + dy), "solved" if flag == 1 else "inaccurate"
+
+    def _expand(self, cq: CondensedQP, y: np.ndarray) -> np.ndarray:
+        x = cq.expand(y)
+        self._last = (x, cq, y)
+        return x
+
+    def violations(self, qp: ContactQP, x: np.ndarray) -> dict[str, float]:
+        """On the condensed problem's rows (A y) when ``x`` is this solver's last solution (same constraints)."""
+        last = getattr(self, "_last", None)
+        if last is not None and last[0] is x and last[1].qp is qp:
+            return last[1].violations(last[2])
+        return qp.violations(x)
 
 
 # --- quadprog (reference) ----------------------------------------------------------------------------------
