@@ -125,6 +125,8 @@ class PhysicsOutput:
 
 
 _EYE3 = np.eye(3)
+#: _KEEP_THREE[i]: the three sole corners other than corner i, in order
+_KEEP_THREE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
 _CORNER_NAMES = ("heel_right_edge", "heel_left_edge", "toe_right_edge", "toe_left_edge")
 
 
@@ -513,7 +515,8 @@ class PhysicsOptimizer:
         # fix a rigid sole's height, roll and pitch: full rank); the fourth cannot reach the floor in one step
         # unless the sole is level, and then the prediction drops the corner that is moving up
         z_pred = corner_z + dt * Vp[self.foot_corner_points, 2]
-        keep = np.sort(np.argsort(z_pred, axis=1, kind="stable")[:, :3], axis=1)          # (2, 3) corner index
+        # the corner left out: the highest prediction (ties: the last index, as a stable sort would leave out)
+        keep = _KEEP_THREE[3 - np.argmax(z_pred[:, ::-1], axis=1)]                          # (2, 3) corner index
         vpts = self.foot_corner_points[self._foot_index, keep].ravel()
         G[self.vertical_rows] = dt * Jp[vpts, 2]
         cur[self.vertical_rows] = Vp[vpts, 2]
@@ -637,7 +640,7 @@ class PhysicsOptimizer:
         arm = pts[:8] - centre[self._corner_foot]
         tq = _cross(arm, lam[:8]).reshape(2, 4, 3).sum(axis=1)
         Rs = R_prev[self.foot_ankles]
-        wrench = np.matmul(np.stack([F, tq], axis=1), Rs).reshape(2, 6)       # R^T f, R^T n per foot
+        wrench = np.matmul(np.concatenate((F, tq), axis=1).reshape(2, 2, 3), Rs).reshape(2, 6)   # R^T f, R^T n
         sole_pose = self._sole_pose_template.copy()
         sole_pose[:, :3, :3] = Rs
         sole_pose[:, :3, 3] = centre

@@ -63,9 +63,10 @@ def rotation_error(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     Equals the angular part of ``pinocchio.difference`` (tested).
     """
     E = np.matmul(np.swapaxes(R, -1, -2), R_ref).reshape(-1, 9)
-    vee = E[:, _VEE_PLUS] - E[:, _VEE_MINUS]                       # 2 sin(theta) * axis
-    c = 0.5 * (E[:, _DIAG].sum(axis=1) - 1.0)
-    theta = np.arccos(np.clip(c, -1.0, 1.0))
+    G = E[:, _GATHER]                                              # E21 E02 E10 | E12 E20 E01 | diagonal
+    vee = G[:, 0:3] - G[:, 3:6]                                    # 2 sin(theta) * axis
+    c = 0.5 * (G[:, 6:9].sum(axis=1) - 1.0)
+    theta = np.arccos(np.minimum(np.maximum(c, -1.0), 1.0))
     # theta / (2 sin theta) (-> 1/2 as theta -> 0; sin evaluated at >= 1e-300 so theta = 0 gives exactly 1/2)
     tm = np.maximum(theta, 1e-300)
     out = (0.5 * tm / np.sin(tm))[:, None] * vee
@@ -78,6 +79,7 @@ def rotation_error(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
 _VEE_PLUS = np.array([7, 2, 3])    # E21, E02, E10 of the row-major 3x3
 _VEE_MINUS = np.array([5, 6, 1])   # E12, E20, E01
 _DIAG = np.array([0, 4, 8])
+_GATHER = np.concatenate([_VEE_PLUS, _VEE_MINUS, _DIAG])
 
 
 def rotation_pd(R_local: np.ndarray, omega: np.ndarray, R_ref: np.ndarray, gains: PDGains) -> np.ndarray:
