@@ -7,7 +7,9 @@ Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant)
    frames (rotations, origins) are read from the WORLD Jacobian columns in one vectorised step. Point Jacobians are LOCAL_WORLD_ALIGNED: J_p = mask_b * (J_lin -
    [p]x J_ang) from the WORLD Jacobian, and the classical point accelerations at ddq = 0 (J-dot v) are
    a_p = a_O + alpha x p + w x v_p from the WORLD spatial acceleration bias (dJ v).
-2. Targets (pd.py): rotation PD on SO(3) for all 24 joints, position PD for the 20 joints 0..21 without 10/11.
+2. Targets (pd.py): rotation PD on SO(3) for all 24 joints (``Humanoid.rotation_targets``; the PIP-faithful Euler
+   model of pip_euler.py uses the original's Euler-angle PD instead), position PD for the 20 joints 0..21 without
+   10/11, weighted ``weights.position`` (root, trunk, legs) and ``weights.position_arms`` (arms; config.py).
 3. Contact selection (contact.py): feet from contact probability + sole height (hysteresis), non-foot joints
    from height. Contact SLOTS are fixed: 4 sole corners per foot (8) + 14 non-foot joint origins = 22 slots.
 4. QP (named blocks, qp_layout.py):  x = [ddq (75) | lambda (66) | tau (69) | tau_root (6)]
@@ -36,7 +38,8 @@ Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant)
        flat to the floor and a walking reference cannot roll over it (measured: 1.2 m of root lag on 07_09).
    Next-step velocity v+ = v + dt J ddq.
    Non-foot in-contact joints: horizontal |v+| <= 0.1 m/s, vertical in [-z/dt, 100] m/s.
-5. Solve (solvers.py), check (finite, |x| bounded, equation-of-motion residual, constraint violations), and
+5. Solve (solvers.py), check (finite, |x| bounded, equation-of-motion residual, constraint violations -- for
+   DAQP on the condensed rows A y, where the equation of motion holds by construction), and
    fall back when a check fails -- never silently:
      a. the ``solver.fallback_solver`` (default quadprog) on the same QP          -> status FALLBACK
      b. the QP with the equality only (inequalities dropped, PIP livedemo)       -> status FALLBACK
