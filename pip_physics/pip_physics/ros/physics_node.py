@@ -421,9 +421,14 @@ class PhysicsNode(Node):
         h = optimizer.humanoid
         self.health.set_value("mass_kg", f"{h.total_mass:.2f}")
         self.health.set_value("solver", optimizer.solver.name)
+        joint_model = self.config.humanoid.joint_model
+        self.health.set_value("joint_model", joint_model)
         self.get_logger().info(f"model built and warmed up in {time.perf_counter() - t0:.2f} s "
                                f"({h.total_mass:.1f} kg, {self.config.humanoid.height_m:.2f} m, "
-                               f"solver {optimizer.solver.name})")
+                               f"solver {optimizer.solver.name}, joints {joint_model})")
+        if joint_model != "spherical":
+            self.get_logger().warning(f"humanoid.joint_model={joint_model}: the original's Euler-angle coordinates, "
+                                      "for comparison only (the root locks at a heading of +-90 deg)")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
 
