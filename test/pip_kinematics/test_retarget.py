@@ -18,7 +18,7 @@ from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.datasets import MotionFileError, load_motion, load_source
 from pip_kinematics.core.datasets.registry import register_reader, take_name
 from pip_kinematics.core.datasets.resample import resample_linear, resample_rotations, resample_times
-from pip_kinematics.core.datasets.retarget import (SkeletonMap, _smooth, find_skeleton_map, register_skeleton_map,
+from pip_kinematics.core.datasets.retarget import (SkeletonMap, _runs, _smooth, find_skeleton_map, register_skeleton_map,
                                                    retarget, skeleton_maps, sole_points, unregister_skeleton_map)
 from pip_kinematics.core.datasets.source import axes_to_ros, source_fk
 from pip_kinematics.core.skeleton import JOINT_NAMES
@@ -50,20 +50,7 @@ def _source_points(src, names: dict[str, str]) -> dict[str, np.ndarray]:
 
 
 def _segments(mask: np.ndarray, min_len: int, merge_gap: int) -> list[tuple[int, int]]:
-    runs, k, n = [], 0, len(mask)
-    while k < n:
-        if mask[k]:
-            e = k
-            while e < n and mask[e]:
-                e += 1
-            if runs and k - runs[-1][1] <= merge_gap:
-                runs[-1][1] = e
-            else:
-                runs.append([k, e])
-            k = e
-        else:
-            k += 1
-    return [(a, b) for a, b in runs if b - a >= min_len]
+    return [(a, b) for a, b in _runs(mask, merge_gap) if b - a >= min_len]
 
 
 def foot_slides(seq, *, u: float = U_CONTACT, band: float = 0.025, sigma: float = 1.5, min_len: int = 4,

@@ -37,7 +37,7 @@ from .anthropometry import Segment, de_leva_segments, pip_segments
 from .pd import PDGains, rotation_error, rotation_pd
 
 __all__ = ["HumanoidConfig", "Humanoid", "make_humanoid", "joint_frames_from_jacobian", "GRAVITY", "FOOT_ANKLES",
-           "SOLE_FRAMES", "JOINT_MODELS"]
+           "SOLE_FRAMES", "JOINT_MODELS", "MASS_MODELS"]
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: Ankle bodies that carry the sole contact points, (left, right), SMPL indices.

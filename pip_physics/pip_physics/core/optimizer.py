@@ -230,6 +230,7 @@ class PhysicsOptimizer:
         w = self.config.weights
         arms = np.isin(self.pd_joints, ARM_JOINTS)
         self._position_sqrt_w = np.sqrt(np.repeat(np.where(arms, w.position_arms, w.position), 3))
+        self._position_pd = self.config.gains.dual and bool(self._position_sqrt_w.any())
         self.rot_idx = h.ang_v_index.ravel()
         self.rot_mask = np.zeros(self.nv)
         self.rot_mask[self.rot_idx] = 1.0
@@ -465,7 +466,7 @@ class PhysicsOptimizer:
         rot_des = h.rotation_targets(q, v, T["R_local"], R_ref, gains)
         g = np.zeros(nv)
         g[self.rot_idx] = -w.rotation * rot_des.ravel()
-        if gains.dual and self._position_sqrt_w.any():
+        if self._position_pd:
             pj = self.pd_joints
             sw = self._position_sqrt_w                                      # per row: sqrt(weight)
             Jpd = Jp[pj].reshape(-1, nv) * sw[:, None]

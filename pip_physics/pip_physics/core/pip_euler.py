@@ -78,11 +78,10 @@ class PipEulerHumanoid(Humanoid):
     def _init_slices(self) -> None:
         """q_slice / v_slice of each SMPL joint span its three revolutes (the root: translation + three)."""
         m = self.model
-        first = {0: 1}
-        for j in range(1, NUM_JOINTS):
-            first[j] = int(self.joint_id[j]) - 2
-        self.q_slice = [slice(m.idx_qs[first[j]], m.idx_qs[int(self.joint_id[j])] + 1) for j in range(NUM_JOINTS)]
-        self.v_slice = [slice(m.idx_vs[first[j]], m.idx_vs[int(self.joint_id[j])] + 1) for j in range(NUM_JOINTS)]
+        first = [1] + [int(i) - 2 for i in self.joint_id[1:]]          # the translation / the "a" revolute
+        last = [int(i) for i in self.joint_id]
+        self.q_slice = [slice(m.idx_qs[a], m.idx_qs[b] + 1) for a, b in zip(first, last)]
+        self.v_slice = [slice(m.idx_vs[a], m.idx_vs[b] + 1) for a, b in zip(first, last)]
 
     # --- conversions ------------------------------------------------------------------------------------
 
@@ -118,15 +117,6 @@ class PipEulerHumanoid(Humanoid):
 
     def v_to_velocity(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.array(v[0:3]), self.angular_velocity(q, v)
-
-    def joint_efforts(self, tau_v: np.ndarray) -> np.ndarray:
-        """Generalised forces (nv,) -> per-joint Euler-angle torques (24, 3) (N*m per rad of each angle)."""
-        return np.array(tau_v[self.ang_v_index])
-
-    def neutral(self) -> np.ndarray:
-        q = pin.neutral(self.model)
-        q[2] = self.skeleton.pelvis_height
-        return q
 
     # --- what the optimizer needs ------------------------------------------------------------------------
 

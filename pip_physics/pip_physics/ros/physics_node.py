@@ -58,7 +58,7 @@ from pip_kinematics.ros.node_common import (
 )
 from pip_physics.core import urdf
 from pip_physics.core.config import PhysicsConfig
-from pip_physics.core.humanoid import SOLE_FRAMES
+from pip_physics.core.humanoid import JOINT_MODELS, MASS_MODELS, SOLE_FRAMES
 from pip_physics.core.optimizer import PhysicsOptimizer, PhysicsOutput, SolverStatus
 
 # ------------------------------------------------------------------------------ config <-> ROS parameters
@@ -127,9 +127,9 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
 }
 
 CONFIG_CHOICES: dict[str, tuple] = {
-    "humanoid.mass_model": ("de_leva", "pip"),
+    "humanoid.mass_model": MASS_MODELS,
     "humanoid.sex": ("male", "female"),
-    "humanoid.joint_model": ("spherical", "pip_euler"),
+    "humanoid.joint_model": JOINT_MODELS,
     "solver.name": ("daqp", "osqp", "quadprog"),
     "velocity.foot_anchor": ("ball", "sole_centre", "edge"),
     "solver.fallback_solver": ("", "daqp", "osqp", "quadprog"),
