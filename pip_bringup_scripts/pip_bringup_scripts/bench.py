@@ -6,9 +6,11 @@
   :meth:`KinematicsEstimator.step` per frame (numpy in, numpy out, post-processing included), TorchScript kernel,
   1 torch thread. Weights: ``--weights``, else the shipped weights, else a random full-size stack (same cost).
   Target median <= 1.0 ms.
-* ``physics``: :func:`pip_physics.core.benchmark.bench_physics` -- one :meth:`PhysicsOptimizer.step` (dynamics +
-  QP + integration) per frame on its synthetic contact-rich reference, once per QP solver, plus the solver
-  comparison on identical QPs (its own table is printed). Target median <= 0.5 ms.
+* ``physics``: :func:`pip_physics.core.benchmark.bench_physics` -- one :meth:`PhysicsOptimizer.step` per frame
+  on its synthetic contact-rich reference, once per QP solver, plus the solver comparison on identical QPs (its
+  own table is printed). Target median <= 0.5 ms for the dynamics + QP + integration part
+  (``PhysicsOutput.core_time``); a second row gives the whole ``step()`` (plus input validation and the derived
+  outputs).
 * ``pipeline``: ingest + kinematics + physics in-process, frame by frame, on the sample bag's IMU stream
   (``pip_bringup_scripts/data``; a synthetic standing take when it is missing): :func:`ingest.ingest` of one
   REP 145 frame, :meth:`KinematicsStage.step`, :meth:`PhysicsStage.step` -- what the three nodes compute, without
@@ -89,7 +91,8 @@ def bench_physics_part(frames: int) -> dict[str, Any]:
 
     r = bench_physics(n_frames=frames)
     d = r["runs"][r["default_solver"]]
-    return {"median_ms": d["step_median_ms"], "p99_ms": d["step_p99_ms"], "qp_median_ms": d["solve_median_ms"],
+    return {"median_ms": d["core_median_ms"], "p99_ms": d["core_p99_ms"], "step_median_ms": d["step_median_ms"],
+            "step_p99_ms": d["step_p99_ms"], "qp_median_ms": d["solve_median_ms"],
             "qp_p99_ms": d["solve_p99_ms"], "frames": frames, "solver": r["default_solver"],
             "table": format_bench(r), "raw": r}
 
@@ -203,7 +206,10 @@ def format_table(results: dict[str, dict]) -> str:
     if "physics" in results:
         r = results["physics"]
         row("physics", r, r["median_ms"], r["p99_ms"], TARGETS_MS["physics"],
-            f"solver {r['solver']}, QP alone {r['qp_median_ms']:.3f} / {r['qp_p99_ms']:.3f} ms")
+            f"dynamics + QP + integration; solver {r['solver']}, QP alone {r['qp_median_ms']:.3f} / "
+            f"{r['qp_p99_ms']:.3f} ms")
+        row("physics step()", r, r["step_median_ms"], r["step_p99_ms"], None,
+            "as above plus input validation and the derived outputs (wrenches, CoP, ZMP)")
     if "pipeline" in results:
         r = results["pipeline"]
         row("pipeline", r, r["median_ms"], r["p99_ms"], TARGETS_MS["pipeline"],

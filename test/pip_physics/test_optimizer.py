@@ -58,7 +58,7 @@ def test_standing_outputs_are_consistent(standing_run):
     for f in range(2):                                         # sole-frame wrench = rotated world force
         assert np.allclose(o.sole_pose[f, :3, :3] @ o.foot_wrench_sole[f, :3], o.foot_force[f])
     assert len(o.contact_names) == 22 and o.contact_names[0].startswith("left_heel")
-    assert o.solve_time > 0 and o.step_time >= o.solve_time
+    assert 0 < o.solve_time <= o.core_time <= o.step_time
 
 
 def test_original_weights_leave_about_three_percent_on_the_residual():
@@ -191,3 +191,17 @@ def test_run_reference_lengths():
     assert len(outs) == n and outs[0].status_detail == "reset"
     with pytest.raises(ValueError):
         run_reference(np.repeat(pose[None], n, 0), np.zeros((n - 1, 24, 3)), np.ones((n, 2)))
+
+
+def test_terms_of_two_states_do_not_share_arrays():
+    """The previous step's terms are reused after Pinocchio has run again: its arrays must be new ones."""
+    opt = PhysicsOptimizer()
+    q0 = opt.humanoid.neutral()
+    T0 = opt._terms(q0, np.zeros(opt.nv))
+    saved = {k: np.array(T0[k]) for k in ("M", "h", "Jp", "R", "P", "Ap")}
+    q1 = q0.copy()
+    q1[7:11] = [np.sin(0.2), 0.0, 0.0, np.cos(0.2)]          # bend the first spherical joint
+    T1 = opt._terms(q1, np.full(opt.nv, 0.3))
+    for k, a in saved.items():
+        assert np.array_equal(T0[k], a), k
+        assert not np.array_equal(T1[k], a), k

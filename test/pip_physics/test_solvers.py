@@ -109,5 +109,50 @@ def test_bench_physics_smoke():
 
     r = bench_physics(n_frames=6, solvers=("daqp", "quadprog"), compare_every=2)
     assert set(r["runs"]) == {"daqp", "quadprog"} and r["default_solver"] == "daqp"
-    assert r["runs"]["daqp"]["step_median_ms"] > 0 and r["same_problem"]["quadprog"]["max_force_diff_N"] == 0.0
+    assert 0 < r["runs"]["daqp"]["core_median_ms"] < r["runs"]["daqp"]["step_median_ms"]
+    assert r["same_problem"]["quadprog"]["max_force_diff_N"] == 0.0
     assert "QP median" in format_bench(r)
+
+
+def test_ldp_rows_by_blocks_equal_the_dense_product(qps):
+    """A L^-T formed by blocks (velocity rows against the whole factor, friction rows against the lambda block)
+    equals the dense triangular solve."""
+    from pip_physics.core.solvers import _cholesky, _ldp_rows, condense
+
+    standing, moving = qps
+    for qp in [standing] + moving:
+        cq = condense(qp)
+        L = np.tril(_cholesky(cq.H))
+        assert cq.A.shape[0] > cq.rows.size                                   # both blocks present
+        dense = np.linalg.solve(L, cq.A.T).T
+        assert np.abs(_ldp_rows(cq, L) - dense).max() < 1e-9 * max(1.0, np.abs(dense).max())
+
+
+def test_daqp_warm_start_gives_the_cold_solution_and_resets(qps):
+    standing, moving = qps
+    warm, cold = make_solver("daqp"), make_solver("daqp")
+    for qp in moving:
+        x_w, st_w = warm.solve(qp)
+        warm.solve(qp)                                   # same rows: starts from its own active set
+        x_w2, _ = warm.solve(qp)
+        cold.reset()
+        x_c, st_c = cold.solve(qp)
+        assert st_w == st_c == "solved"
+        assert np.abs(x_w - x_c).max() < 1e-6 and np.abs(x_w2 - x_c).max() < 1e-6
+    assert warm._warm is not None and (warm._warm[2] != 0).any()
+    warm.reset()
+    assert warm._warm is None
+
+
+def test_max_violation_is_the_largest_block_violation(qps):
+    from pip_physics.core.solvers import condense
+
+    standing, moving = qps
+    daqp = make_solver("daqp")
+    rng = np.random.default_rng(3)
+    for qp in [standing] + moving:
+        x, _ = daqp.solve(qp)
+        assert daqp.max_violation(qp, x) == pytest.approx(max(daqp.violations(qp, x).values()), abs=1e-12)
+        cq = condense(qp)
+        y_bad = rng.normal(scale=0.5, size=cq.H.shape[0])
+        assert cq.max_violation(y_bad) == pytest.approx(max(cq.violations(y_bad).values()), rel=1e-12)

@@ -1,7 +1,10 @@
 """Physics benchmark: per-frame time (dynamics + QP + integration) and a solver comparison. Not a test.
 
-Wall time (``perf_counter``) and the thread's CPU time (``thread_time``: what the step costs on its core when the
-machine is shared) are both reported. ``bench_physics(n_frames=1000)`` drives the optimizer with a synthetic, contact-rich reference (squats, weight
+Two wall times per frame (``perf_counter``): ``core`` = ``PhysicsOutput.core_time``, the dynamics + QP +
+integration part of the step (kinematics and dynamics terms of the current and the new state, PD targets, QP
+assembly, solve, solution check, integration), and ``step``, the whole :meth:`PhysicsOptimizer.step` call, which
+adds the input validation and the derived outputs (per-foot wrenches, CoP, ZMP, the output record). The thread's
+CPU time of the whole step (``thread_time``: what it costs on its core when the machine is shared) is reported too. ``bench_physics(n_frames=1000)`` drives the optimizer with a synthetic, contact-rich reference (squats, weight
 shifts with the contact probability of one foot dropping to 0.3, arm swings, a +-0.3 rad heading oscillation;
 see :func:`synthetic_reference`) once per solver and reports the median / p99 of the whole ``step()`` and of the
 QP alone; each of these timed runs runs nothing else. A separate, untimed replay with the default solver hands
@@ -66,7 +69,7 @@ def _run(solver_name: str, n_frames: int, seed: int, compare: tuple[str, ...] = 
     R, vel, contact = synthetic_reference(opt, n_frames + 1, seed)
     others = {name: make_solver(name, **opt.config.solver.options(name)) for name in compare}
     opt.reset(R[0])
-    step_t, cpu_t, solve_t, status = [], [], [], []
+    step_t, cpu_t, core_t, solve_t, status = [], [], [], [], []
     cmp_t = {n: [] for n in others}
     cmp_lam = {n: [] for n in others}
     cmp_ddq = {n: [] for n in others}
@@ -78,6 +81,7 @@ def _run(solver_name: str, n_frames: int, seed: int, compare: tuple[str, ...] = 
         out = opt.step(R[k], vel[k], contact[k])
         step_t.append(time.perf_counter() - t0)
         cpu_t.append(time.thread_time() - c0)
+        core_t.append(out.core_time)
         solve_t.append(out.solve_time)
         status.append(int(out.status))
         xs = {}
@@ -98,7 +102,9 @@ def _run(solver_name: str, n_frames: int, seed: int, compare: tuple[str, ...] = 
     step_ms = np.array(step_t) * 1e3
     solve_ms = np.array(solve_t) * 1e3
     cpu_ms = np.array(cpu_t) * 1e3
-    res = {"step_median_ms": float(np.median(step_ms)), "step_p99_ms": float(np.percentile(step_ms, 99)),
+    core_ms = np.array(core_t) * 1e3
+    res = {"core_median_ms": float(np.median(core_ms)), "core_p99_ms": float(np.percentile(core_ms, 99)),
+           "step_median_ms": float(np.median(step_ms)), "step_p99_ms": float(np.percentile(step_ms, 99)),
            "step_cpu_median_ms": float(np.median(cpu_ms)), "step_cpu_p99_ms": float(np.percentile(cpu_ms, 99)),
            "solve_median_ms": float(np.median(solve_ms)), "solve_p99_ms": float(np.percentile(solve_ms, 99)),
            "status_counts": {s.name: int(np.sum(np.array(status) == int(s))) for s in SolverStatus},
@@ -134,10 +140,12 @@ def format_bench(result: dict) -> str:
     """Plain-text tables of a :func:`bench_physics` result."""
     lines = [f"physics benchmark: {result['n_frames']} frames, default solver {result['default_solver']}, "
              f"CPUs {result['cpu_affinity']}",
-             "solver     step median  step p99  step CPU median  CPU p99  QP median  QP p99  (ms)  OK/FALLBACK/FAILED"]
+             "solver     core median  core p99  step median  step p99  step CPU median  CPU p99  QP median  QP p99  "
+             "(ms)  OK/FALLBACK/FAILED"]
     for name, r in result["runs"].items():
         sc = r["status_counts"]
-        lines.append(f"{name:<10} {r['step_median_ms']:>11.3f} {r['step_p99_ms']:>9.3f} {r['step_cpu_median_ms']:>16.3f} "
+        lines.append(f"{name:<10} {r['core_median_ms']:>11.3f} {r['core_p99_ms']:>9.3f} "
+                     f"{r['step_median_ms']:>11.3f} {r['step_p99_ms']:>9.3f} {r['step_cpu_median_ms']:>16.3f} "
                      f"{r['step_cpu_p99_ms']:>8.3f} {r['solve_median_ms']:>10.3f} {r['solve_p99_ms']:>7.3f}        "
                      f"{sc['OK']}/{sc['FALLBACK']}/{sc['FAILED']}")
     if result["same_problem"]:

@@ -64,11 +64,13 @@ class ContactSelector:
         """One frame: probabilities (2,) left/right in [0, 1]; lowest sole point height per foot (2,) m;
         non-foot candidate heights (k,) m. Returns (feet (2,) bool, joints (k,) bool) (copies)."""
         c = self.config
-        p = np.asarray(contact_probability, dtype=float)
-        h = np.asarray(foot_min_height, dtype=float)
-        on = (p > c.foot_prob_on) & (h <= c.foot_height_on)
-        stay = self.feet & (p >= c.foot_prob_off) & (h <= c.foot_height_off)
-        self.feet = on | stay | (h <= c.penetration_height)
+        # two feet: plain floats (numpy's per-call cost dominates on 2-element arrays)
+        feet = []
+        for was, p, h in zip(self.feet.tolist(), np.asarray(contact_probability, dtype=float).tolist(),
+                             np.asarray(foot_min_height, dtype=float).tolist()):
+            feet.append((p > c.foot_prob_on and h <= c.foot_height_on)
+                        or (was and p >= c.foot_prob_off and h <= c.foot_height_off) or h <= c.penetration_height)
+        self.feet = np.array(feet)
         hj = np.asarray(joint_height, dtype=float)
         self.joints = (hj <= c.joint_height_on) | (self.joints & (hj <= c.joint_height_off))
         return self.feet.copy(), self.joints.copy()

@@ -83,11 +83,15 @@ def joint_frames_from_jacobian(J: np.ndarray, ang_v_index: np.ndarray) -> tuple[
     [p x R; R] (R: the joint frame's world rotation, p: its origin), so R = J_ang[:, cols] and
     [p]x = J_lin[:, cols] R^T. One vectorised read instead of 24 Python accesses to ``data.oMi``.
     """
-    cols = J[:, ang_v_index].transpose(1, 0, 2)          # (24, 6, 3)
-    R = cols[:, 3:]
-    skew = cols[:, :3] @ np.swapaxes(R, -1, -2)        # [p]x
-    pos = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
+    cols = J[:, ang_v_index]                             # (6, 24, 3): cols[r, j] = row r of joint j's columns
+    R = np.ascontiguousarray(cols[3:].transpose(1, 0, 2))
+    # the three entries of [p]x = J_lin R^T that hold p: (2, 1), (0, 2), (1, 0)
+    pos = (cols[_SKEW_LIN] * cols[_SKEW_ANG]).sum(axis=2).T
     return R, pos
+
+
+_SKEW_LIN = np.array([2, 0, 1])       # J_lin rows ...
+_SKEW_ANG = np.array([4, 5, 3])       # ... dotted with R rows 1, 2, 0 (J rows 3 + i)
 
 
 def make_humanoid(config: "HumanoidConfig | None" = None) -> "Humanoid":

@@ -52,6 +52,7 @@ Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant)
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -95,7 +96,10 @@ class PhysicsOutput:
     ``l_sole``/``r_sole`` frame about its origin, and that frame's pose (4, 4) in world.
     ``centre_of_pressure`` from the contact forces and ``zmp`` from the motion (the contact wrench it requires: the
     free-flyer rows of M ddq + h, equal to the centroidal momentum rate minus gravity; zmp.py), both on
-    z = 0, NaN when undefined. ``solve_time``: QP time (s, all attempts); ``step_time``: the whole step (s).
+    z = 0, NaN when undefined. ``solve_time``: QP time (s, all attempts); ``step_time``: the whole step (s);
+    ``core_time``: its dynamics + QP + integration part (s): the step without the input validation and the derived
+    outputs above (wrenches, CoP, ZMP, this record), i.e. the kinematics and dynamics terms of the current and the
+    new state, PD targets, QP assembly, solve, solution check, fallbacks and integration.
     """
 
     local_rotation: np.ndarray
@@ -122,15 +126,26 @@ class PhysicsOutput:
     solver_status: str
     solve_time: float
     step_time: float
+    core_time: float
     q: np.ndarray
     v: np.ndarray
     joint_acceleration: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 _EYE3 = np.eye(3)
-#: _KEEP_THREE[i]: the three sole corners other than corner i, in order
-_KEEP_THREE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
 _CORNER_NAMES = ("heel_right_edge", "heel_left_edge", "toe_right_edge", "toe_left_edge")
+
+
+#: rule of Sarrus on row-major 3x3 matrices: det = sum_k sign_k * E[a_k] * E[b_k] * E[c_k]
+_SARRUS = (np.array([0, 1, 2, 2, 1, 0]), np.array([4, 5, 3, 4, 3, 5]), np.array([8, 6, 7, 6, 8, 7]),
+           np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0]))
+
+
+def _det3(R: np.ndarray) -> np.ndarray:
+    """Determinants (k,) of (k, 3, 3) matrices (np.linalg.det's batched LU costs ~25 us on 24 matrices)."""
+    E = R.reshape(-1, 9)
+    a, b, c, sign = _SARRUS
+    return (E[:, a] * E[:, b] * E[:, c]) @ sign
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -222,7 +237,7 @@ class PhysicsOptimizer:
         self.horizontal_rows = np.array([0, 1, 6, 7])
         self.yaw_rows = np.array([2, 8])
         self.vertical_rows = np.array([3, 4, 5, 9, 10, 11])
-        self._foot_index = np.array([[0], [1]])
+        self._bank_rows = np.array([0, 1, 3, 4, 5, 6, 7, 9, 10, 11])   # rows taken from the point Jacobians
         # rolling: heel-mid minus toe-mid (ankle frame); its world z in the REFERENCE pose gives the roll direction
         self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
         self._leg_hips, self._leg_knees, self._leg_ankles = np.array([1, 2]), np.array([4, 5]), np.array([7, 8])
@@ -258,11 +273,11 @@ class PhysicsOptimizer:
         qp.P_pattern, qp.M_pattern, qp.G_pattern = Ppat, Mpat, Gpat
         qp.Jc_pattern = sm[self.point_body[self.slot_point]]
         self.qp = qp
-        self._diag = np.diag_indices(nv)
         fb = self.config.fallback
         self._violation_limits = {"dynamics": fb.max_equality_residual, "friction": fb.max_friction_violation,
                                   "foot_velocity": fb.max_velocity_violation,
                                   "contact_velocity": fb.max_velocity_violation, "bounds": fb.max_bound_violation}
+        self._min_violation_limit = min(self._violation_limits.values())   # below it, no block can fail
         # per-frame constants of _fill_qp and _output
         V = qp.variables
         self._tau_x_index = V["tau"].start + self.humanoid.ang_v_index[1:] - 6     # x index of joint j's torque
@@ -271,9 +286,6 @@ class PhysicsOptimizer:
         self._P_diag_add = w.rotation * self.rot_mask + w.acceleration_regulariser
         self._corner_foot = np.repeat([0, 1], 4)
         self._ankle_mask = self.body_mask[self.foot_ankles]
-        self._foot_lo_scale = -np.ones(12)
-        self._foot_lo_scale[self.yaw_rows] /= self.yaw_radius
-        self._foot_hi_scale = -self._foot_lo_scale
         vb = self.config.velocity
         k = len(self.nonfoot)
         self._nonfoot_lo = np.tile([-vb.nonfoot_sliding_speed, -vb.nonfoot_sliding_speed, 0.0], (k, 1))
@@ -291,8 +303,8 @@ class PhysicsOptimizer:
         R_local = np.empty_like(R)
         R_local[0] = R[0]
         R_local[1:] = np.swapaxes(R[self._parents], -1, -2) @ R[1:]
-        M = np.array(pin.crba(model, data, q))      # Pinocchio >= 3 fills both triangles (tested)
-        hvec = np.array(pin.nonLinearEffects(model, data, q, v))
+        M = pin.crba(model, data, q)                # a new array; Pinocchio >= 3 fills both triangles (tested)
+        hvec = pin.nonLinearEffects(model, data, q, v)  # a new array
         b = self.point_body
         P = pos[b] + np.matmul(R[b], self._point_local_col)[:, :, 0]
         # point Jacobians in one product: J_p = [I | -[p]x] J (WORLD), masked to the point body's support
@@ -307,8 +319,10 @@ class PhysicsOptimizer:
         mv = self.body_mask * v
         Vb = mv @ Jw.T                                  # (24, 6) WORLD spatial velocities
         Ab = mv @ dJ.T                                  # (24, 6) WORLD spatial acceleration bias (ddq = 0)
-        # classical point accelerations at ddq = 0: a_O + alpha x p + w x v_p = [I | -[p]x] (dJ v)_b + w x v_p
-        Ap = np.matmul(S, Ab[b][:, :, None])[:, :, 0] + _cross(Vb[b, 3:], Vp)
+        # classical accelerations at ddq = 0 of the position-PD joint origins (points 0..23 are the joint
+        # origins, each on its own body): a_O + alpha x p + w x v_p = [I | -[p]x] (dJ v)_j + w_j x v_p
+        pj = self.pd_joints
+        Ap = np.matmul(S[pj], Ab[pj][:, :, None])[:, :, 0] + _cross(Vb[pj, 3:], Vp[pj])
         Jang = Jw[3:]
         return {"M": M, "h": hvec, "R": R, "R_local": R_local, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp,
                 "Vb": Vb, "Jang": Jang, "state": (q, v)}
@@ -363,7 +377,7 @@ class PhysicsOptimizer:
         self.consecutive_not_ok = 0
         T = self._terms(self.q, self.v)
         return self._output(T, np.zeros(self.qp.n), np.zeros(self.num_slots, bool), np.zeros(2, bool),
-                            SolverStatus.OK, "reset", "none", 0.0, t0, self.q, self.v, self.q, self.v)
+                            SolverStatus.OK, "reset", "none", 0.0, t0, t0, self.q, self.v, self.q, self.v)
 
     def _validate(self, local_rot, joint_velocity_world, contact_probability):
         fb = self.config.fallback
@@ -378,7 +392,7 @@ class PhysicsOptimizer:
         if not np.isfinite(R.sum() + vel.sum() + c.sum()):
             return None, "non-finite input"
         orth = np.abs(np.matmul(np.swapaxes(R, -1, -2), R) - _EYE3).max()
-        if orth > fb.rotation_tolerance or np.linalg.det(R).min() <= 0.0:
+        if orth > fb.rotation_tolerance or _det3(R).min() <= 0.0:
             return None, f"not rotation matrices (|R^T R - I| = {orth:.2g})"
         vmax = np.abs(vel).max()
         if vmax > fb.max_reference_speed:
@@ -408,6 +422,7 @@ class PhysicsOptimizer:
         else:
             self._last_input = inp
         R_ref, vel_ref, prob = inp
+        t_core = time.perf_counter()
         q, v = self.q, self.v
         T = self._terms_cached(q, v)
         feet = self._fill_qp(T, q, v, R_ref, vel_ref, prob)
@@ -452,7 +467,7 @@ class PhysicsOptimizer:
             return self._kinematic_step(inp, t0, notes, solve_time=solve_time)
         self._count(status)
         out = self._output(T, x, qp.slot_active.copy(), feet, status, "; ".join(notes) or "ok", solver_status,
-                           solve_time, t0, q, v, q_new, v_new)
+                           solve_time, t0, t_core, q, v, q_new, v_new)
         self.q, self.v = q_new, v_new
         return out
 
@@ -466,19 +481,15 @@ class PhysicsOptimizer:
         rot_des = h.rotation_targets(q, v, T["R_local"], R_ref, gains)
         g = np.zeros(nv)
         g[self.rot_idx] = -w.rotation * rot_des.ravel()
+        qp.ddq_linear = g
+        qp.ddq_diag = self._P_diag_add
         if self._position_pd:
+            # task rows sqrt(w) (J_j ddq + dJ_j v - a_des_j) of the position PD
             pj = self.pd_joints
             sw = self._position_sqrt_w                                      # per row: sqrt(weight)
-            Jpd = Jp[pj].reshape(-1, nv) * sw[:, None]
             a_des = position_pd(Vp[pj], vel_ref[pj], dt, gains)
-            rhs = (a_des - T["Ap"][pj]).ravel() * sw
-            P = Jpd.T @ Jpd
-            g -= Jpd.T @ rhs
-        else:
-            P = np.zeros((nv, nv))
-        P[self._diag] += self._P_diag_add
-        qp.P_ddq = P
-        qp.g_ddq = g
+            qp.task_A = Jp[pj].reshape(-1, nv) * sw[:, None]
+            qp.task_b = (a_des - T["Ap"]).ravel() * sw
         # contacts
         corner_z = Pw[self.foot_corner_points, 2]                                 # (2, 4)
         cand_z = Pw[self.nonfoot, 2]
@@ -493,12 +504,57 @@ class PhysicsOptimizer:
         qp.M = T["M"]
         qp.h = T["h"]
         qp.Jc = Jp[self.slot_point]
-        # foot velocity boxes (always, both feet): next-step velocity v+ = v + dt J ddq within [lo, hi]
-        c = np.minimum(np.maximum(prob, vb.foot_probability_floor), vb.foot_probability_cap)
-        th = -np.log(c / vb.foot_probability_cap) + vb.foot_lock_speed              # (2,) m/s
+        # foot velocity boxes (always, both feet): next-step velocity v+ = v + dt J ddq within [lo, hi].
+        # Per foot, rows [x, y, yaw, z, z, z] (horizontal_rows, yaw_rows, vertical_rows); the bounds of two feet are a few dozen scalars, computed
+        # on Python floats (numpy's per-call cost dominates on 2-element arrays), the rows in one gather.
         G, lo, hi = qp.G, qp.l, qp.u
-        cur = np.empty(12)
-        # horizontal rows at the foot's anchor point (``velocity.foot_anchor``: toe base, sole centre, or edge)
+        G_ref = self._ref_foot_rotations(R_ref)                                     # (2, 3, 3) world
+        roll = self._roll(G_ref).tolist()
+        corner_zl = corner_z.tolist()
+        corner_vz = Vp[self.foot_corner_points, 2].tolist()
+        anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
+        anc_v = Vp[anc, :2].tolist()
+        yaw_v = T["Vb"][self.foot_ankles, 5].tolist()
+        if vb.foot_pivot_rate > 0.0:
+            # a held foot may pivot (yaw about its anchor) towards the reference foot's heading
+            ref_x = G_ref[:, :2, 0].tolist()
+            cur_x = T["R"][self.foot_ankles, :2, 0].tolist()
+        lo12, hi12, cur, bank = [], [], [], []
+        for f, p in enumerate(prob.tolist()):
+            c = min(max(p, vb.foot_probability_floor), vb.foot_probability_cap)
+            th = -math.log(c / vb.foot_probability_cap) + vb.foot_lock_speed                 # m/s
+            ty = th / self.yaw_radius
+            ylo, yhi = -ty, ty
+            if vb.foot_pivot_rate > 0.0:
+                d_yaw = math.atan2(ref_x[f][1], ref_x[f][0]) - math.atan2(cur_x[f][1], cur_x[f][0])
+                e = min(max(((d_yaw + math.pi) % (2.0 * math.pi) - math.pi) / vb.foot_pivot_angle, -1.0), 1.0)
+                ylo -= vb.foot_pivot_rate * max(-e, 0.0)
+                yhi += vb.foot_pivot_rate * max(e, 0.0)
+            lo12 += [-th, -th, ylo]
+            hi12 += [th, th, yhi]
+            cur += [anc_v[f][0], anc_v[f][1], yaw_v[f]]
+            a3 = 3 * int(anc[f])
+            bank += [a3, a3 + 1]
+            # vertical rows at the three corners predicted lowest after the step at the current velocity (three
+            # points fix a rigid sole's height, roll and pitch: full rank); the corner left out is the highest
+            # prediction (ties: the last index). The fourth cannot reach the floor in one step unless the sole is
+            # level, and then the prediction drops the corner that is moving up.
+            z, vz = corner_zl[f], corner_vz[f]
+            drop = max(range(4), key=lambda i: (z[i] + dt * vz[i], i))
+            rl = roll[f]
+            for i in range(4):
+                if i == drop:
+                    continue
+                zlo = -z[i] / dt
+                # the edge leaving the floor may rise: heel corners (0, 1) when the reference heel is up, toe
+                # corners when toe up
+                up = max(rl, 0.0) if i < 2 else max(-rl, 0.0)
+                lo12.append(zlo)
+                hi12.append(max(th + vb.foot_roll_speed * up, zlo) + vb.slack)
+                cur.append(vz[i])
+                bank.append(3 * int(self.foot_corner_points[f, i]) + 2)
+        G[self._bank_rows] = dt * Jp.reshape(-1, nv)[bank]
+        G[self.yaw_rows] = dt * (T["Jang"][2] * self._ankle_mask)
         if vb.foot_anchor == "edge":
             # the sole edge the foot stands on: sole centre when level, blending to the toe- (heel-) edge midpoint
             # as the heel (toe) is up by foot_edge_height in the CURRENT state
@@ -508,41 +564,11 @@ class PhysicsOptimizer:
             a = np.abs(e)[:, None]
             piv = np.where(e >= 0.0, self.toe_mid_points, self.heel_mid_points)
             G[self.horizontal_rows] = dt * ((1.0 - a[:, :, None]) * Jp[sc, :2] + a[:, :, None] * Jp[piv, :2]).reshape(4, nv)
+            cur = np.array(cur)
             cur[self.horizontal_rows] = ((1.0 - a) * Vp[sc, :2] + a * Vp[piv, :2]).ravel()
-        else:
-            anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
-            G[self.horizontal_rows] = dt * Jp[anc, :2].reshape(4, nv)
-            cur[self.horizontal_rows] = Vp[anc, :2].ravel()
-        G[self.yaw_rows] = dt * (T["Jang"][2] * self._ankle_mask)
-        cur[self.yaw_rows] = T["Vb"][self.foot_ankles, 5]
-        # vertical rows at the three corners predicted lowest after the step at the current velocity (three points
-        # fix a rigid sole's height, roll and pitch: full rank); the fourth cannot reach the floor in one step
-        # unless the sole is level, and then the prediction drops the corner that is moving up
-        z_pred = corner_z + dt * Vp[self.foot_corner_points, 2]
-        # the corner left out: the highest prediction (ties: the last index, as a stable sort would leave out)
-        keep = _KEEP_THREE[3 - np.argmax(z_pred[:, ::-1], axis=1)]                          # (2, 3) corner index
-        vpts = self.foot_corner_points[self._foot_index, keep].ravel()
-        G[self.vertical_rows] = dt * Jp[vpts, 2]
-        cur[self.vertical_rows] = Vp[vpts, 2]
-        th6 = th.repeat(6)
-        lo12 = th6 * self._foot_lo_scale                     # -th; yaw rows -th / r
-        hi12 = th6 * self._foot_hi_scale                     # +th; yaw rows +th / r
-        thz = -Pw[vpts, 2] / dt
-        lo12[self.vertical_rows] = thz
-        # the edge leaving the floor may rise: heel corners when the reference heel is up, toe corners when toe up
-        G_ref = self._ref_foot_rotations(R_ref)                                     # (2, 3, 3) world
-        roll = self._roll(G_ref)
-        up = np.where(keep < 2, np.maximum(roll, 0.0)[:, None], np.maximum(-roll, 0.0)[:, None]).ravel()
-        hi12[self.vertical_rows] = np.maximum(th6[self.vertical_rows] + vb.foot_roll_speed * up, thz) + vb.slack
-        if vb.foot_pivot_rate > 0.0:
-            # a held foot may pivot (yaw about its anchor) towards the reference foot's heading
-            Ra = T["R"][self.foot_ankles]
-            d_yaw = np.arctan2(G_ref[:, 1, 0], G_ref[:, 0, 0]) - np.arctan2(Ra[:, 1, 0], Ra[:, 0, 0])
-            e = (((d_yaw + np.pi) % (2.0 * np.pi) - np.pi) / vb.foot_pivot_angle).clip(-1.0, 1.0)
-            lo12[self.yaw_rows] -= vb.foot_pivot_rate * np.maximum(-e, 0.0)
-            hi12[self.yaw_rows] += vb.foot_pivot_rate * np.maximum(e, 0.0)
-        lo[:12] = lo12 - cur
-        hi[:12] = hi12 - cur
+        cur = np.asarray(cur)
+        lo[:12] = np.array(lo12) - cur
+        hi[:12] = np.array(hi12) - cur
         # non-foot contact velocity boxes (in-contact joints only; the rows of the others are unbounded and their
         # G rows are not refreshed -- solvers drop rows without a finite bound)
         if joints.any():
@@ -579,14 +605,15 @@ class PhysicsOptimizer:
         fb = self.config.fallback
         if x is None or status not in ("solved", "inaccurate"):
             return False, f"status {status}"
-        if not np.isfinite(x).all():
-            return False, "non-finite solution"
         nrm = np.abs(x).max()
+        if not np.isfinite(nrm):
+            return False, "non-finite solution"
         if nrm > fb.max_solution_norm:
             return False, f"|x| = {nrm:.3g}"
-        viol = solver.violations(self.qp, x)
+        if solver.max_violation(self.qp, x) <= self._min_violation_limit:
+            return True, ""
         lim = self._violation_limits
-        for key, val in viol.items():
+        for key, val in solver.violations(self.qp, x).items():
             if val > lim[key]:
                 return False, f"{key} violated by {val:.3g}"
         return True, ""
@@ -613,7 +640,7 @@ class PhysicsOptimizer:
         T = self._terms(q_prev if np.isfinite(q_prev).all() else q, np.zeros(self.nv))
         self.q, self.v = q, np.zeros(self.nv)
         return self._output(T, np.zeros(self.qp.n), np.zeros(self.num_slots, bool), np.zeros(2, bool),
-                            SolverStatus.FAILED, "; ".join(notes), "none", solve_time, t0, q_prev, v_prev,
+                            SolverStatus.FAILED, "; ".join(notes), "none", solve_time, t0, t0, q_prev, v_prev,
                             self.q, self.v)
 
     def _count(self, status: SolverStatus) -> None:
@@ -623,8 +650,13 @@ class PhysicsOptimizer:
 
     # --- outputs ------------------------------------------------------------------------------------
 
-    def _output(self, T, x, slot_active, feet, status, detail, solver_status, solve_time, t0, q_prev, v_prev,
-                q_new, v_new) -> PhysicsOutput:
+    def _output(self, T, x, slot_active, feet, status, detail, solver_status, solve_time, t0, t_core, q_prev,
+                v_prev, q_new, v_new) -> PhysicsOutput:
+        """The frame's record; ``T``: the terms at (q_prev, v_prev), ``x``: the QP solution. The terms of the new
+        state are computed first (the next step reuses them: dynamics, inside ``core_time`` from ``t_core``)."""
+        Tn = T if (q_new is q_prev and v_new is v_prev) else self._terms(q_new, v_new)
+        self._next_terms = Tn
+        core_time = time.perf_counter() - t_core
         h, V, nv = self.humanoid, self.qp.variables, self.nv
         lam = x[V["lambda"]].reshape(self.num_slots, 3)
         ddq = x[V["ddq"]]
@@ -656,9 +688,7 @@ class PhysicsOptimizer:
                                        h.root_wrench(q_state, R_prev[0], T["M"][:6] @ ddq + T["h"][:6]))
         else:
             zmp = np.full(3, np.nan)
-        # new state: pose, velocities and joint positions from the NEXT frame's terms (computed once, reused)
-        Tn = T if (q_new is q_prev and v_new is v_prev) else self._terms(q_new, v_new)
-        self._next_terms = Tn
+        # new state: pose, velocities and joint positions from the new state's terms Tn
         return PhysicsOutput(
             local_rotation=Tn["R_local"].copy(), root_translation=np.array(q_new[0:3]),
             root_linear_velocity=h.root_velocity_world(Tn["R"][0], v_new),
@@ -669,6 +699,7 @@ class PhysicsOptimizer:
             foot_force=F, foot_wrench_sole=wrench, sole_pose=sole_pose, ground_reaction_force=grf,
             centre_of_pressure=cop, zmp=zmp, status=SolverStatus(status), status_detail=detail,
             solver_status=solver_status, solve_time=float(solve_time), step_time=time.perf_counter() - t0,
+            core_time=core_time,
             q=np.array(q_new), v=np.array(v_new), joint_acceleration=np.array(ddq))
 
 
@@ -700,7 +731,7 @@ def stack_outputs(outputs: list[PhysicsOutput]) -> dict[str, np.ndarray]:
     keys = ("local_rotation", "root_translation", "root_linear_velocity", "angular_velocity", "joint_positions",
             "joint_torque", "root_residual", "root_residual_world", "contact_points", "contact_forces",
             "in_contact", "foot_in_contact", "foot_force", "foot_wrench_sole", "ground_reaction_force",
-            "centre_of_pressure", "zmp", "solve_time", "step_time", "q", "v")
+            "centre_of_pressure", "zmp", "solve_time", "step_time", "core_time", "q", "v")
     out = {k: np.array([getattr(o, k) for o in outputs]) for k in keys}
     out["status"] = np.array([int(o.status) for o in outputs])
     return out

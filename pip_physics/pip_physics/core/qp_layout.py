@@ -3,13 +3,18 @@
 The physics QP (optimizer.py; PIP_REFERENCE.md §3.7) over x = [ddq (nv) | lambda (3 * slots) | tau (nv - 6) |
 tau_root (6)]:
 
-    minimise   1/2 ddq^T P_ddq ddq + g_ddq^T ddq + 1/2 sum_c w_lambda_c |lambda_c|^2
-               + 1/2 tau^T diag(w_tau) tau + 1/2 tau_root^T diag(w_root) tau_root
+    minimise   1/2 |task_A ddq - task_b|^2 + 1/2 ddq^T diag(ddq_diag) ddq + ddq_linear^T ddq
+               + 1/2 sum_c w_lambda_c |lambda_c|^2 + 1/2 tau^T diag(w_tau) tau + 1/2 tau_root^T diag(w_root) tau_root
     subject to M ddq + h = S^T tau + [tau_root; 0] + sum_c Jc_c^T lambda_c      (eq rows "dynamics", nv)
                cone_A lambda_c <= 0                  for active slots c          (rows "friction", nf per slot)
                lambda_c = 0                          for inactive slots c        (variable bounds)
                l <= G ddq <= u                                                   (rows "foot_velocity",
                                                                                   "contact_velocity")
+
+The ddq cost is kept in least-squares form (task rows, pre-scaled by the square roots of their weights, TSID's
+tasks): a dense solver stacks the task rows under the equation of motion and forms its Hessian in one product;
+``P_ddq`` = task_A^T task_A + diag(ddq_diag) and ``g_ddq`` = ddq_linear - task_A^T task_b give the usual form
+(the constant 1/2 |task_b|^2 is dropped).
 
 :class:`ContactQP` holds exactly these BLOCKS with fixed shapes (contact slots are reserved up front, so sparse
 solvers keep one sparsity pattern); solvers build their own form from them (condensed dense for DAQP, fixed
@@ -137,8 +142,10 @@ class ContactQP:
     num_slots: int
     cone_A: np.ndarray                       # (nf, 3) friction pyramid, A f <= 0
     velocity_rows: BlockLayout               # rows of G
-    P_ddq: np.ndarray = field(init=False)
-    g_ddq: np.ndarray = field(init=False)
+    task_A: np.ndarray = field(init=False)    # (k, nv) weighted task rows on ddq
+    task_b: np.ndarray = field(init=False)    # (k,)
+    ddq_diag: np.ndarray = field(init=False)  # (nv,) diagonal ddq cost
+    ddq_linear: np.ndarray = field(init=False)  # (nv,) linear ddq cost
     w_lambda: np.ndarray = field(init=False)  # (slots,) isotropic weight per slot
     w_tau: np.ndarray = field(init=False)     # (nv - 6,)
     w_root: np.ndarray = field(init=False)    # (6,)
@@ -158,8 +165,10 @@ class ContactQP:
     def __post_init__(self) -> None:
         nv, ns, mv = self.nv, self.num_slots, self.velocity_rows.size
         self.variables = BlockLayout([("ddq", nv), ("lambda", 3 * ns), ("tau", nv - 6), ("tau_root", 6)])
-        self.P_ddq = np.zeros((nv, nv))
-        self.g_ddq = np.zeros(nv)
+        self.task_A = np.zeros((0, nv))
+        self.task_b = np.zeros(0)
+        self.ddq_diag = np.zeros(nv)
+        self.ddq_linear = np.zeros(nv)
         self.w_lambda = np.ones(ns)
         self.w_tau = np.ones(nv - 6)
         self.w_root = np.ones(6)
@@ -174,6 +183,18 @@ class ContactQP:
     @property
     def n(self) -> int:
         return self.variables.size
+
+    @property
+    def P_ddq(self) -> np.ndarray:
+        """Hessian (nv, nv) of the ddq cost."""
+        P = self.task_A.T @ self.task_A
+        P[np.diag_indices(self.nv)] += self.ddq_diag
+        return P
+
+    @property
+    def g_ddq(self) -> np.ndarray:
+        """Linear term (nv,) of the ddq cost."""
+        return self.ddq_linear - self.task_A.T @ self.task_b
 
     @property
     def num_facets(self) -> int:

@@ -12,9 +12,10 @@ Backends (the default is chosen by measurement: ``pip_physics.core.benchmark.ben
   (tau_full = M ddq + h - Jc^T lambda); inactive contact slots are dropped. The remaining dense QP in
   y = [ddq; active lambda] (min 1/2 y^T H y + f^T y, lo <= A y <= hi) is turned into a least-distance problem with
   LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, so DAQP solves min 1/2 |w|^2 s.t.
-  lo - A y0 <= (A L^-T) w <= hi - A y0 with an identity Hessian (measured: DAQP's own factorisation of the dense
-  ~100-variable H costs ~0.3 ms per frame, the identity-Hessian problem ~0.03 ms). If y0 already satisfies every
-  row, DAQP is not called.
+  lo - A y0 <= (A L^-T) w <= hi - A y0 in its least-distance mode (H = None; measured: DAQP's own factorisation
+  of the dense ~100-variable H costs ~0.3 ms per frame, the least-distance problem ~0.02 ms; an explicit identity
+  Hessian ~0.03 ms). A L^-T is formed by blocks (:func:`_ldp_rows`). If y0 already satisfies every row, DAQP is
+  not called.
 * ``osqp``     -- OSQP (ADMM) through its own API on the FULL problem with a FIXED sparsity pattern (from the
   ContactQP's structural masks): ``setup()`` once, then ``update(q, l, u, Px, Ax)`` and a warm-started ``solve()``
   every frame. eps_abs = eps_rel = 1e-6 by default, polishing on.
@@ -31,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from .qp_layout import ContactQP, QPProblem
 
@@ -69,6 +70,10 @@ class QPSolver:
     def violations(self, qp: ContactQP, x: np.ndarray) -> dict[str, float]:
         """Constraint violations of this solver's solution ``x`` of ``qp`` (``ContactQP.violations``)."""
         return qp.violations(x)
+
+    def max_violation(self, qp: ContactQP, x: np.ndarray) -> float:
+        """The largest entry of :meth:`violations` (a cheaper single figure where a solver has one)."""
+        return max(self.violations(qp, x).values())
 
     def _solve(self, qp: ContactQP) -> tuple[np.ndarray | None, str]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -111,6 +116,13 @@ class CondensedQP:
                 out[name] = float(sel.max())
         return out
 
+    def max_violation(self, y: np.ndarray) -> float:
+        """The largest entry of :meth:`violations` (one pass over A y)."""
+        if self.A.shape[0] == 0:
+            return 0.0
+        Ay = self.A @ y
+        return max(float((self.lo - Ay).max()), float((Ay - self.hi).max()), 0.0)
+
     def expand(self, y: np.ndarray) -> np.ndarray:
         qp, nv = self.qp, self.qp.nv
         V = qp.variables
@@ -144,8 +156,9 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
     """Eliminate tau, tau_root and inactive slots exactly (see the module docstring).
 
     With E = sqrt(W) [M, -Jc_a^T] (W = diag(w_root, w_tau), one weight per equation-of-motion row) the eliminated
-    torque cost is |E y + sqrt(W) h|^2, so H = blockdiag(P_ddq, w_lambda) + E^T E and f = [g_ddq; 0] + E^T sqrt(W) h
-    (one matrix product)."""
+    torque cost is |E y + sqrt(W) h|^2, so H = E^T E + blockdiag(task_A^T task_A + diag(ddq_diag), diag(w_lambda))
+    and f = E^T sqrt(W) h + [ddq_linear - task_A^T task_b; 0]. (Stacking the task rows under E would make this one
+    product, but one with a zero block: 25 % more multiply-adds, measured slower.)"""
     nv = qp.nv
     act = np.flatnonzero(qp.slot_active)
     na = act.size
@@ -156,12 +169,11 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
     if na:
         np.multiply(-sw[:, None], qp.Jc[act].reshape(-1, nv).T, out=E[:, nv:])
     H = E.T @ E
-    H[:nv, :nv] += qp.P_ddq
-    if na:
-        d = np.arange(nv, ny)
-        H[d, d] += qp.w_lambda[act].repeat(3)
+    T = qp.task_A
+    H[:nv, :nv] += T.T @ T
+    H.flat[::ny + 1] += np.concatenate([qp.ddq_diag, qp.w_lambda[act].repeat(3)])
     f = E.T @ (sw * qp.h)
-    f[:nv] += qp.g_ddq
+    f[:nv] += qp.ddq_linear - T.T @ qp.task_b
     if inequalities:
         rows = np.flatnonzero(np.isfinite(qp.l) | np.isfinite(qp.u))
         nf, mg = qp.num_facets, rows.size
@@ -187,6 +199,20 @@ def _cholesky(H: np.ndarray) -> np.ndarray:
     return L
 
 
+def _ldp_rows(cq: CondensedQP, L: np.ndarray) -> np.ndarray:
+    """B = A L^-T (C order) for the least-distance form, by blocks: the velocity rows of A touch only the ddq
+    columns but need the whole L^-T; the friction rows [0, F] touch only the lambda columns and, L^-T being block
+    upper triangular, give [0, F L22^-T] with L22 the lambda block of L (a 3na x 3na solve instead of ny x ny)."""
+    nv, mg = cq.qp.nv, cq.rows.size
+    A = cq.A
+    B = np.zeros(A.shape)
+    if mg:
+        B[:mg] = blas.dtrsm(1.0, L, A[:mg].T, lower=1).T
+    if A.shape[0] > mg:
+        B[mg:, nv:] = blas.dtrsm(1.0, L[nv:, nv:], A[mg:, nv:].T, lower=1).T
+    return B
+
+
 def solve_equality_only(qp: ContactQP) -> np.ndarray:
     """Minimiser of the QP with the equation of motion only (no friction, velocity boxes): a linear solve.
     Raises numpy.linalg.LinAlgError if H is not positive definite."""
@@ -208,14 +234,19 @@ class DaqpSolver(QPSolver):
 
         self.primal_tol = primal_tol
         self.iter_limit = iter_limit
-        self._eye: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._warm = None      # (rows, active slots, sense) of the last solve: DAQP's warm start
 
-    def _identity(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(I_k, 0_k), cached per size (DAQP only reads them)."""
-        pair = self._eye.get(k)
-        if pair is None:
-            pair = self._eye[k] = (np.eye(k), np.zeros(k))
-        return pair
+    def reset(self) -> None:
+        self._warm = None
+
+    def _warm_sense(self, cq: CondensedQP) -> np.ndarray:
+        """DAQP's ``sense`` flags: the last solve's active set (ACTIVE = 1, | LOWER = 2) when this QP has the same
+        rows (same finite velocity rows, same active contact slots), else all inactive. Only a starting guess:
+        measured on the benchmark, 9.3 -> 1.5 iterations and the same solutions (1e-13)."""
+        w = self._warm
+        if w is not None and np.array_equal(w[0], cq.rows) and np.array_equal(w[1], cq.active):
+            return w[2].copy()
+        return np.zeros(cq.A.shape[0], dtype=np.int32)
 
     def _solve(self, qp):
         import daqp
@@ -234,17 +265,17 @@ class DaqpSolver(QPSolver):
         if (lo <= self.primal_tol).all() and (hi >= -self.primal_tol).all():
             self.last_info.update(info)
             return self._expand(cq, y0), "solved"
-        Bt, _ = lapack.dtrtrs(L, cq.A.T, lower=1)                                    # L^-1 A^T
-        B = np.ascontiguousarray(Bt.T)                                                # A L^-T
-        k = B.shape[1]
-        eye_k, zeros_k = self._identity(k)
-        w, _fval, flag, dinfo = daqp.solve(eye_k, zeros_k, B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
-                                           np.zeros(m, dtype=np.int32), primal_tol=self.primal_tol,
+        B = _ldp_rows(cq, L)
+        w, _fval, flag, dinfo = daqp.solve(None, None, B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
+                                           self._warm_sense(cq), primal_tol=self.primal_tol,
                                            iter_limit=self.iter_limit)
         info.update(iterations=int(dinfo.get("iterations", -1)), exitflag=int(flag))
         self.last_info.update(info)
         if flag not in (1, 2):
+            self._warm = None
             return None, {-1: "infeasible", -4: "max_iter"}.get(int(flag), "failed")
+        lam = np.asarray(dinfo["lam"])
+        self._warm = (cq.rows, cq.active, np.where(lam > 0.0, 1, np.where(lam < 0.0, 3, 0)).astype(np.int32))
         dy, _ = lapack.dtrtrs(L, np.asarray(w), lower=1, trans=1)                     # L^-T w
         return self._expand(cq, y0 + dy), "solved" if flag == 1 else "inaccurate"
 
@@ -255,10 +286,16 @@ class DaqpSolver(QPSolver):
 
     def violations(self, qp: ContactQP, x: np.ndarray) -> dict[str, float]:
         """On the condensed problem's rows (A y) when ``x`` is this solver's last solution (same constraints)."""
+        last = self._condensed_of(qp, x)
+        return qp.violations(x) if last is None else last[1].violations(last[2])
+
+    def max_violation(self, qp: ContactQP, x: np.ndarray) -> float:
+        last = self._condensed_of(qp, x)
+        return max(qp.violations(x).values()) if last is None else last[1].max_violation(last[2])
+
+    def _condensed_of(self, qp: ContactQP, x: np.ndarray):
         last = getattr(self, "_last", None)
-        if last is not None and last[0] is x and last[1].qp is qp:
-            return last[1].violations(last[2])
-        return qp.violations(x)
+        return last if last is not None and last[0] is x and last[1].qp is qp else None
 
 
 # --- quadprog (reference) ----------------------------------------------------------------------------------
