@@ -56,13 +56,14 @@ class ContactSelector:
         self.joints = np.zeros(num_nonfoot, dtype=bool)
 
     def reset(self) -> None:
-        self.feet[:] = False
-        self.joints[:] = False
+        self.feet = np.zeros(2, dtype=bool)
+        self.joints = np.zeros_like(self.joints)
 
     def update(self, contact_probability: np.ndarray, foot_min_height: np.ndarray,
                joint_height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One frame: probabilities (2,) left/right in [0, 1]; lowest sole point height per foot (2,) m;
-        non-foot candidate heights (k,) m. Returns (feet (2,) bool, joints (k,) bool) (copies)."""
+        non-foot candidate heights (k,) m. Returns (feet (2,) bool, joints (k,) bool): new arrays every call, never
+        modified afterwards."""
         c = self.config
         # two feet: plain floats (numpy's per-call cost dominates on 2-element arrays)
         feet = []
@@ -73,4 +74,4 @@ class ContactSelector:
         self.feet = np.array(feet)
         hj = np.asarray(joint_height, dtype=float)
         self.joints = (hj <= c.joint_height_on) | (self.joints & (hj <= c.joint_height_off))
-        return self.feet.copy(), self.joints.copy()
+        return self.feet, self.joints

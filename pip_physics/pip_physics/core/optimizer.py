@@ -240,7 +240,7 @@ class PhysicsOptimizer:
         self._bank_rows = np.array([0, 1, 3, 4, 5, 6, 7, 9, 10, 11])   # rows taken from the point Jacobians
         # rolling: heel-mid minus toe-mid (ankle frame); its world z in the REFERENCE pose gives the roll direction
         self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
-        self._leg_hips, self._leg_knees, self._leg_ankles = np.array([1, 2]), np.array([4, 5]), np.array([7, 8])
+        self._leg_chain = np.array([[1, 4, 7], [2, 5, 8]])        # hip, knee, ankle per leg
         self.pd_joints = np.array(POSITION_PD_JOINTS)
         w = self.config.weights
         arms = np.isin(self.pd_joints, ARM_JOINTS)
@@ -321,8 +321,10 @@ class PhysicsOptimizer:
         Ab = mv @ dJ.T                                  # (24, 6) WORLD spatial acceleration bias (ddq = 0)
         # classical accelerations at ddq = 0 of the position-PD joint origins (points 0..23 are the joint
         # origins, each on its own body): a_O + alpha x p + w x v_p = [I | -[p]x] (dJ v)_j + w_j x v_p
+        # (-[p]x alpha = alpha x p; both cross products in one call)
         pj = self.pd_joints
-        Ap = np.matmul(S[pj], Ab[pj][:, :, None])[:, :, 0] + _cross(Vb[pj, 3:], Vp[pj])
+        c = _cross(np.concatenate((Ab[pj, 3:], Vb[pj, 3:])), np.concatenate((P[pj], Vp[pj])))
+        Ap = Ab[pj, :3] + c[:pj.size] + c[pj.size:]
         Jang = Jw[3:]
         return {"M": M, "h": hvec, "R": R, "R_local": R_local, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp,
                 "Vb": Vb, "Jang": Jang, "state": (q, v)}
@@ -466,7 +468,7 @@ class PhysicsOptimizer:
             notes.append("non-finite state after integration")
             return self._kinematic_step(inp, t0, notes, solve_time=solve_time)
         self._count(status)
-        out = self._output(T, x, qp.slot_active.copy(), feet, status, "; ".join(notes) or "ok", solver_status,
+        out = self._output(T, x, qp.slot_active, feet, status, "; ".join(notes) or "ok", solver_status,
                            solve_time, t0, t_core, q, v, q_new, v_new)
         self.q, self.v = q_new, v_new
         return out
@@ -494,10 +496,7 @@ class PhysicsOptimizer:
         corner_z = Pw[self.foot_corner_points, 2]                                 # (2, 4)
         cand_z = Pw[self.nonfoot, 2]
         feet, joints = self.selector.update(prob, corner_z.min(axis=1), cand_z)
-        act = np.empty(self.num_slots, dtype=bool)
-        act[:8] = feet[self._corner_foot]
-        act[8:] = joints
-        qp.slot_active = act
+        qp.slot_active = np.concatenate((feet.repeat(4), joints))
         d = np.maximum(Pw[self.slot_point, 2], w.force_min_height)
         qp.w_lambda = w.force * d * d
         # equation of motion
@@ -589,9 +588,8 @@ class PhysicsOptimizer:
 
     def _ref_foot_rotations(self, R_ref: np.ndarray) -> np.ndarray:
         """World rotations (2, 3, 3) of the ankle bodies in the reference pose (reference root orientation)."""
-        G = np.matmul(R_ref[0], R_ref[self._leg_hips])
-        G = np.matmul(G, R_ref[self._leg_knees])
-        return np.matmul(G, R_ref[self._leg_ankles])
+        C = R_ref[self._leg_chain]                                                  # (2, 3, 3, 3)
+        return R_ref[0] @ C[:, 0] @ C[:, 1] @ C[:, 2]
 
     def _roll(self, G_ref: np.ndarray) -> np.ndarray:
         """Roll direction (2,) in [-1, 1] per foot from the REFERENCE foot rotations ``G_ref`` (2, 3, 3) world:
@@ -695,7 +693,7 @@ class PhysicsOptimizer:
             angular_velocity=h.angular_velocity(q_new, v_new),
             joint_positions=Tn["pos"].copy(), joint_torque=joint_torque, root_residual=tau_root,
             root_residual_world=residual_world, contact_names=self.contact_names, contact_points=pts,
-            contact_forces=lam.copy(), in_contact=np.asarray(slot_active, bool), foot_in_contact=feet.copy(),
+            contact_forces=lam.copy(), in_contact=np.asarray(slot_active, bool), foot_in_contact=feet,
             foot_force=F, foot_wrench_sole=wrench, sole_pose=sole_pose, ground_reaction_force=grf,
             centre_of_pressure=cop, zmp=zmp, status=SolverStatus(status), status_detail=detail,
             solver_status=solver_status, solve_time=float(solve_time), step_time=time.perf_counter() - t0,

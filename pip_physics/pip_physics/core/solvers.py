@@ -93,6 +93,7 @@ class CondensedQP:
     active: np.ndarray
     qp: ContactQP
     rows: np.ndarray | None = None     # the ContactQP velocity rows kept as A's first rows (finite bounds)
+    Jc_active: np.ndarray | None = None  # (3 na, nv) contact Jacobian rows of the active slots
 
     def violations(self, y: np.ndarray) -> dict[str, float]:
         """``ContactQP.violations`` of ``expand(y)``, computed on A y: the velocity rows per block and the friction
@@ -132,7 +133,8 @@ class CondensedQP:
         x[V["ddq"]] = ddq
         lam = x[V["lambda"]].reshape(qp.num_slots, 3)
         lam[self.active] = lam_a.reshape(-1, 3)
-        tau_full = qp.M @ ddq + qp.h - qp.Jc[self.active].reshape(-1, nv).T @ lam_a
+        Jc_a = qp.Jc[self.active].reshape(-1, nv) if self.Jc_active is None else self.Jc_active
+        tau_full = qp.M @ ddq + qp.h - Jc_a.T @ lam_a
         x[V["tau_root"]] = tau_full[:6]
         x[V["tau"]] = tau_full[6:]
         return x
@@ -166,8 +168,9 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
     sw = np.sqrt(np.concatenate([qp.w_root, qp.w_tau]))   # per equation-of-motion row
     E = np.empty((nv, ny))
     np.multiply(sw[:, None], qp.M, out=E[:, :nv])
+    Jc_a = qp.Jc[act].reshape(-1, nv)
     if na:
-        np.multiply(-sw[:, None], qp.Jc[act].reshape(-1, nv).T, out=E[:, nv:])
+        np.multiply(-sw[:, None], Jc_a.T, out=E[:, nv:])
     H = E.T @ E
     T = qp.task_A
     H[:nv, :nv] += T.T @ T
@@ -188,7 +191,7 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
     else:
         A, lo, hi = np.zeros((0, ny)), np.zeros(0), np.zeros(0)
         rows = np.zeros(0, dtype=int)
-    return CondensedQP(H, f, A, lo, hi, act, qp, rows)
+    return CondensedQP(H, f, A, lo, hi, act, qp, rows, Jc_a)
 
 
 def _cholesky(H: np.ndarray) -> np.ndarray:
