@@ -4,10 +4,12 @@ Two wall times per frame (``perf_counter``): ``core`` = ``PhysicsOutput.core_tim
 integration part of the step (kinematics and dynamics terms of the current and the new state, PD targets, QP
 assembly, solve, solution check, integration), and ``step``, the whole :meth:`PhysicsOptimizer.step` call, which
 adds the input validation and the derived outputs (per-foot wrenches, CoP, ZMP, the output record). The thread's
-CPU time of the whole step (``thread_time``: what it costs on its core when the machine is shared) is reported too. ``bench_physics(n_frames=1000)`` drives the optimizer with a synthetic, contact-rich reference (squats, weight
+CPU time of the whole step (``thread_time``: what it costs on its core when the machine is shared) is reported too.
+
+``bench_physics(n_frames=1000)`` drives the optimizer with a synthetic, contact-rich reference (squats, weight
 shifts with the contact probability of one foot dropping to 0.3, arm swings, a +-0.3 rad heading oscillation;
-see :func:`synthetic_reference`) once per solver and reports the median / p99 of the whole ``step()`` and of the
-QP alone; each of these timed runs runs nothing else. A separate, untimed replay with the default solver hands
+see :func:`synthetic_reference`) once per solver and reports the median / p99 of the core, of the whole ``step()``
+and of the QP alone; each of these timed runs runs nothing else. A separate, untimed replay with the default solver hands
 every ``compare_every``-th QP to the other solvers too, which gives their solve times on IDENTICAL problems and
 their deviation from the reference (quadprog) solution: max |lambda| difference (N) and max |ddq| difference.
 (Until this was split, the comparison solves ran inside the default solver's timed loop and their cache traffic

@@ -238,6 +238,7 @@ class PhysicsOptimizer:
         self.yaw_rows = np.array([2, 8])
         self.vertical_rows = np.array([3, 4, 5, 9, 10, 11])
         self._bank_rows = np.array([0, 1, 3, 4, 5, 6, 7, 9, 10, 11])   # rows taken from the point Jacobians
+        self._corner_z_rows = (3 * self.foot_corner_points + 2).tolist()  # z rows of the corners in Jp (flat)
         # rolling: heel-mid minus toe-mid (ankle frame); its world z in the REFERENCE pose gives the roll direction
         self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
         self._leg_chain = np.array([[1, 4, 7], [2, 5, 8]])        # hip, knee, ankle per leg
@@ -477,7 +478,7 @@ class PhysicsOptimizer:
 
     def _fill_qp(self, T, q, v, R_ref, vel_ref, prob) -> np.ndarray:
         cfg, h, qp = self.config, self.humanoid, self.qp
-        w, gains, vb, dt, nv = cfg.weights, cfg.gains, cfg.velocity, self.dt, self.nv
+        w, gains, dt, nv = cfg.weights, cfg.gains, self.dt, self.nv
         Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         # targets (pd.py) and the tracking cost on ddq
         rot_des = h.rotation_targets(q, v, T["R_local"], R_ref, gains)
@@ -503,15 +504,40 @@ class PhysicsOptimizer:
         qp.M = T["M"]
         qp.h = T["h"]
         qp.Jc = Jp[self.slot_point]
-        # foot velocity boxes (always, both feet): next-step velocity v+ = v + dt J ddq within [lo, hi].
-        # Per foot, rows [x, y, yaw, z, z, z] (horizontal_rows, yaw_rows, vertical_rows); the bounds of two feet are a few dozen scalars, computed
-        # on Python floats (numpy's per-call cost dominates on 2-element arrays), the rows in one gather.
+        self._fill_foot_rows(T, R_ref, prob, corner_z)
+        G, lo, hi = qp.G, qp.l, qp.u
+        # non-foot contact velocity boxes (in-contact joints only; the rows of the others are unbounded and their
+        # G rows are not refreshed -- solvers drop rows without a finite bound)
+        if joints.any():
+            nf_act = self.nonfoot[joints]
+            act3 = joints.repeat(3)
+            G[12:][act3] = dt * Jp[nf_act].reshape(-1, nv)
+            vcur = Vp[nf_act]
+            lo_c = self._nonfoot_lo[joints]                                    # (a, 3): [-s, -s, .]
+            lo_c[:, 2] = -cand_z[joints] / dt
+            lo[12:] = -np.inf
+            hi[12:] = np.inf
+            lo[12:][act3] = (lo_c - vcur).ravel()
+            hi[12:][act3] = (self._nonfoot_hi[joints] - vcur).ravel()
+        else:
+            lo[12:] = -np.inf
+            hi[12:] = np.inf
+        return feet
+
+    def _fill_foot_rows(self, T, R_ref, prob, corner_z) -> None:
+        """Foot velocity boxes (always, both feet; module docstring, step 4): next-step velocity v+ = v + dt J ddq
+        within [lo, hi], rows 0..11 of ``qp.G``, ``qp.l``, ``qp.u``; per foot [x, y, yaw, z, z, z]
+        (``horizontal_rows``, ``yaw_rows``, ``vertical_rows``). The bounds of two feet are a few dozen scalars,
+        computed on Python floats (numpy's per-call cost dominates on 2-element arrays); the rows in one gather."""
+        vb, dt, nv, qp = self.config.velocity, self.dt, self.nv, self.qp
+        Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         G, lo, hi = qp.G, qp.l, qp.u
         G_ref = self._ref_foot_rotations(R_ref)                                     # (2, 3, 3) world
         roll = self._roll(G_ref).tolist()
         corner_zl = corner_z.tolist()
         corner_vz = Vp[self.foot_corner_points, 2].tolist()
         anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
+        anc_row = (3 * anc).tolist()
         anc_v = Vp[anc, :2].tolist()
         yaw_v = T["Vb"][self.foot_ankles, 5].tolist()
         if vb.foot_pivot_rate > 0.0:
@@ -532,8 +558,7 @@ class PhysicsOptimizer:
             lo12 += [-th, -th, ylo]
             hi12 += [th, th, yhi]
             cur += [anc_v[f][0], anc_v[f][1], yaw_v[f]]
-            a3 = 3 * int(anc[f])
-            bank += [a3, a3 + 1]
+            bank += [anc_row[f], anc_row[f] + 1]
             # vertical rows at the three corners predicted lowest after the step at the current velocity (three
             # points fix a rigid sole's height, roll and pitch: full rank); the corner left out is the highest
             # prediction (ties: the last index). The fourth cannot reach the floor in one step unless the sole is
@@ -551,7 +576,7 @@ class PhysicsOptimizer:
                 lo12.append(zlo)
                 hi12.append(max(th + vb.foot_roll_speed * up, zlo) + vb.slack)
                 cur.append(vz[i])
-                bank.append(3 * int(self.foot_corner_points[f, i]) + 2)
+                bank.append(self._corner_z_rows[f][i])
         G[self._bank_rows] = dt * Jp.reshape(-1, nv)[bank]
         G[self.yaw_rows] = dt * (T["Jang"][2] * self._ankle_mask)
         if vb.foot_anchor == "edge":
@@ -568,23 +593,6 @@ class PhysicsOptimizer:
         cur = np.asarray(cur)
         lo[:12] = np.array(lo12) - cur
         hi[:12] = np.array(hi12) - cur
-        # non-foot contact velocity boxes (in-contact joints only; the rows of the others are unbounded and their
-        # G rows are not refreshed -- solvers drop rows without a finite bound)
-        if joints.any():
-            nf_act = self.nonfoot[joints]
-            act3 = joints.repeat(3)
-            G[12:][act3] = dt * Jp[nf_act].reshape(-1, nv)
-            vcur = Vp[nf_act]
-            lo_c = self._nonfoot_lo[joints]                                    # (a, 3): [-s, -s, .]
-            lo_c[:, 2] = -cand_z[joints] / dt
-            lo[12:] = -np.inf
-            hi[12:] = np.inf
-            lo[12:][act3] = (lo_c - vcur).ravel()
-            hi[12:][act3] = (self._nonfoot_hi[joints] - vcur).ravel()
-        else:
-            lo[12:] = -np.inf
-            hi[12:] = np.inf
-        return feet
 
     def _ref_foot_rotations(self, R_ref: np.ndarray) -> np.ndarray:
         """World rotations (2, 3, 3) of the ankle bodies in the reference pose (reference root orientation)."""
