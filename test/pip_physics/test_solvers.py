@@ -139,7 +139,7 @@ def test_daqp_warm_start_gives_the_cold_solution_and_resets(qps):
         x_c, st_c = cold.solve(qp)
         assert st_w == st_c == "solved"
         assert np.abs(x_w - x_c).max() < 1e-6 and np.abs(x_w2 - x_c).max() < 1e-6
-    assert warm._warm is not None and (warm._warm[2] != 0).any()
+    assert warm._warm is not None and (warm._warm[1] != 0).any()
     warm.reset()
     assert warm._warm is None
 

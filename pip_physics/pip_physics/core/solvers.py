@@ -194,9 +194,11 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
     return CondensedQP(H, f, A, lo, hi, act, qp, rows, Jc_a)
 
 
-def _cholesky(H: np.ndarray) -> np.ndarray:
-    """Lower Cholesky factor (LAPACK dpotrf; the upper triangle is left as is). LinAlgError if not PD."""
-    L, info = lapack.dpotrf(H, lower=1, clean=0)
+def _cholesky(H: np.ndarray, overwrite: bool = False) -> np.ndarray:
+    """Lower Cholesky factor (LAPACK dpotrf; the upper triangle is left as is). LinAlgError if not PD.
+    ``overwrite``: factorise the symmetric C-ordered ``H`` in place (its transpose is the same matrix in Fortran
+    order, so LAPACK takes it without a copy); ``H`` is consumed."""
+    L, info = lapack.dpotrf(H.T if overwrite else H, lower=1, clean=0, overwrite_a=int(overwrite))
     if info != 0:
         raise np.linalg.LinAlgError(f"Hessian not positive definite (dpotrf info {info})")
     return L
@@ -237,26 +239,30 @@ class DaqpSolver(QPSolver):
 
         self.primal_tol = primal_tol
         self.iter_limit = iter_limit
-        self._warm = None      # (rows, active slots, sense) of the last solve: DAQP's warm start
+        self._warm = None      # (row key, duals) of the last solve: DAQP's warm start
 
     def reset(self) -> None:
         self._warm = None
 
-    def _warm_sense(self, cq: CondensedQP) -> np.ndarray:
-        """DAQP's ``sense`` flags: the last solve's active set (ACTIVE = 1, | LOWER = 2) when this QP has the same
-        rows (same finite velocity rows, same active contact slots), else all inactive. Only a starting guess:
-        measured on the benchmark, 9.3 -> 1.5 iterations and the same solutions (1e-13)."""
+    @staticmethod
+    def _row_key(cq: CondensedQP) -> tuple[bytes, bytes]:
+        """What the rows of the condensed QP mean: its finite velocity rows and its active contact slots."""
+        return cq.rows.tobytes(), cq.active.tobytes()
+
+    def _dual_start(self, cq: CondensedQP) -> np.ndarray | None:
+        """The last solve's duals (DAQP's ``dual_start``: its active set) when this QP has the same rows, else
+        None (a cold start). Only a starting guess: measured on the benchmark, 9.3 -> 1.7 iterations and the same
+        solutions."""
         w = self._warm
-        if w is not None and np.array_equal(w[0], cq.rows) and np.array_equal(w[1], cq.active):
-            return w[2].copy()
-        return np.zeros(cq.A.shape[0], dtype=np.int32)
+        return w[1] if w is not None and w[0] == self._row_key(cq) else None
 
     def _solve(self, qp):
         import daqp
 
         self._last = None
         cq = condense(qp)
-        L = _cholesky(cq.H)
+        L = _cholesky(cq.H, overwrite=True)
+        cq.H = None                                      # consumed by the factorisation
         y0, _ = lapack.dpotrs(L, -cq.f, lower=1)
         m = cq.A.shape[0]
         info = {"iterations": 0, "rows": m}
@@ -270,15 +276,14 @@ class DaqpSolver(QPSolver):
             return self._expand(cq, y0), "solved"
         B = _ldp_rows(cq, L)
         w, _fval, flag, dinfo = daqp.solve(None, None, B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
-                                           self._warm_sense(cq), primal_tol=self.primal_tol,
+                                           dual_start=self._dual_start(cq), primal_tol=self.primal_tol,
                                            iter_limit=self.iter_limit)
         info.update(iterations=int(dinfo.get("iterations", -1)), exitflag=int(flag))
         self.last_info.update(info)
         if flag not in (1, 2):
             self._warm = None
             return None, {-1: "infeasible", -4: "max_iter"}.get(int(flag), "failed")
-        lam = np.asarray(dinfo["lam"])
-        self._warm = (cq.rows, cq.active, np.where(lam > 0.0, 1, np.where(lam < 0.0, 3, 0)).astype(np.int32))
+        self._warm = (self._row_key(cq), np.asarray(dinfo["lam"]))
         dy, _ = lapack.dtrtrs(L, np.asarray(w), lower=1, trans=1)                     # L^-T w
         return self._expand(cq, y0 + dy), "solved" if flag == 1 else "inaccurate"
 
