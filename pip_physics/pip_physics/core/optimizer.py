@@ -39,7 +39,8 @@ Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant)
    Next-step velocity v+ = v + dt J ddq.
    Non-foot in-contact joints: horizontal |v+| <= 0.1 m/s, vertical in [-z/dt, 100] m/s.
 5. Solve (solvers.py), check (finite, |x| bounded, equation-of-motion residual, constraint violations -- for
-   DAQP on the condensed rows A y, where the equation of motion holds by construction), and
+   DAQP on the condensed rows A y, where the equation of motion holds by construction; the largest violation is
+   compared first, the per-block limits only when it exceeds the smallest of them), and
    fall back when a check fails -- never silently:
      a. the ``solver.fallback_solver`` (default quadprog) on the same QP          -> status FALLBACK
      b. the QP with the equality only (inequalities dropped, PIP livedemo)       -> status FALLBACK

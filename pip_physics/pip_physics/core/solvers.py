@@ -15,7 +15,8 @@ Backends (the default is chosen by measurement: ``pip_physics.core.benchmark.ben
   lo - A y0 <= (A L^-T) w <= hi - A y0 in its least-distance mode (H = None; measured: DAQP's own factorisation
   of the dense ~100-variable H costs ~0.3 ms per frame, the least-distance problem ~0.02 ms; an explicit identity
   Hessian ~0.03 ms). A L^-T is formed by blocks (:func:`_ldp_rows`). If y0 already satisfies every row, DAQP is
-  not called.
+  not called. Each solve is warm-started with the previous solve's duals when the rows mean the same constraints
+  (:meth:`DaqpSolver._dual_start`; ``reset()`` forgets them).
 * ``osqp``     -- OSQP (ADMM) through its own API on the FULL problem with a FIXED sparsity pattern (from the
   ContactQP's structural masks): ``setup()`` once, then ``update(q, l, u, Px, Ax)`` and a warm-started ``solve()``
   every frame. eps_abs = eps_rel = 1e-6 by default, polishing on.
