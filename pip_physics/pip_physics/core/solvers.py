@@ -86,15 +86,15 @@ class QPSolver:
 class CondensedQP:
     """min 1/2 y^T H y + f^T y s.t. lo <= A y <= hi, y = [ddq; lambda of active slots]; ``expand(y)`` -> x."""
 
-    H: np.ndarray
+    H: np.ndarray | None                # None once a solver has factorised it in place
     f: np.ndarray
     A: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
     active: np.ndarray
     qp: ContactQP
-    rows: np.ndarray | None = None     # the ContactQP velocity rows kept as A's first rows (finite bounds)
-    Jc_active: np.ndarray | None = None  # (3 na, nv) contact Jacobian rows of the active slots
+    rows: np.ndarray                    # the ContactQP velocity rows kept as A's first rows (finite bounds)
+    Jc_active: np.ndarray               # (3 na, nv) contact Jacobian rows of the active slots
 
     def violations(self, y: np.ndarray) -> dict[str, float]:
         """``ContactQP.violations`` of ``expand(y)``, computed on A y: the velocity rows per block and the friction
@@ -134,8 +134,7 @@ class CondensedQP:
         x[V["ddq"]] = ddq
         lam = x[V["lambda"]].reshape(qp.num_slots, 3)
         lam[self.active] = lam_a.reshape(-1, 3)
-        Jc_a = qp.Jc[self.active].reshape(-1, nv) if self.Jc_active is None else self.Jc_active
-        tau_full = qp.M @ ddq + qp.h - Jc_a.T @ lam_a
+        tau_full = qp.M @ ddq + qp.h - self.Jc_active.T @ lam_a
         x[V["tau_root"]] = tau_full[:6]
         x[V["tau"]] = tau_full[6:]
         return x
