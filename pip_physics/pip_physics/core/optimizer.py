@@ -158,6 +158,20 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _acc_cross_table() -> np.ndarray:
+    """(72, 3) table T with (x y^T).ravel() @ T = alpha x p + w x v_p for x = [v, w, a, alpha] (12,), y = [p, v_p]
+    (6,): the two cross products of the classical acceleration, contracted with the Levi-Civita symbol."""
+    T = np.zeros((12, 6, 3))
+    for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        for xi, yi in ((9, 0), (3, 3)):                   # alpha x p, w x v_p
+            T[xi + a, yi + b, c] += 1.0
+            T[xi + b, yi + a, c] -= 1.0
+    return T.reshape(72, 3)
+
+
+_ACC_CROSS = _acc_cross_table()
+
+
 class PhysicsOptimizer:
     """``reset(first_pose)`` then ``step(local_rot, joint_velocity_world, contact_probability)`` per frame."""
 
@@ -299,8 +313,8 @@ class PhysicsOptimizer:
         """Kinematics and dynamics at (q, v, ddq = 0); see the module docstring (step 1)."""
         model, data, h = self.model, self.data, self.humanoid
         pin.computeJointJacobiansTimeVariation(model, data, q, v)
-        Jw = np.array(data.J)
-        dJ = np.array(data.dJ)
+        JdJ = np.concatenate((data.J, data.dJ))      # (12, nv): WORLD joint Jacobian J, then its derivative dJ
+        Jw = JdJ[:6]
         R, pos = h.joint_frames(Jw, data)
         R_local = np.empty_like(R)
         R_local[0] = R[0]
@@ -318,15 +332,16 @@ class PhysicsOptimizer:
         Jp = (S.reshape(3 * k, 6) @ Jw).reshape(k, 3, self.nv)
         Jp *= self.point_mask[:, None, :]
         Vp = (Jp.reshape(3 * k, self.nv) @ v).reshape(k, 3)        # point velocities (world)
-        mv = self.body_mask * v
-        Vb = mv @ Jw.T                                  # (24, 6) WORLD spatial velocities
-        Ab = mv @ dJ.T                                  # (24, 6) WORLD spatial acceleration bias (ddq = 0)
+        VA = (self.body_mask * v) @ JdJ.T               # (24, 12) WORLD spatial velocity | acceleration bias
+        Vb = VA[:, :6]                                  #   (ddq = 0) per body: [v, w | a, alpha]
         # classical accelerations at ddq = 0 of the position-PD joint origins (points 0..23 are the joint
         # origins, each on its own body): a_O + alpha x p + w x v_p = [I | -[p]x] (dJ v)_j + w_j x v_p
-        # (-[p]x alpha = alpha x p; both cross products in one call)
+        # (-[p]x alpha = alpha x p); both cross products as one contraction of the outer products with
+        # the Levi-Civita table _ACC_CROSS
         pj = self.pd_joints
-        c = _cross(np.concatenate((Ab[pj, 3:], Vb[pj, 3:])), np.concatenate((P[pj], Vp[pj])))
-        Ap = Ab[pj, :3] + c[:pj.size] + c[pj.size:]
+        X = VA[pj]
+        Y = np.concatenate((P, Vp), axis=1)[pj]
+        Ap = X[:, 6:9] + (X[:, :, None] * Y[:, None, :]).reshape(pj.size, 72) @ _ACC_CROSS
         Jang = Jw[3:]
         return {"M": M, "h": hvec, "R": R, "R_local": R_local, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp,
                 "Vb": Vb, "Jang": Jang, "state": (q, v)}
@@ -534,7 +549,7 @@ class PhysicsOptimizer:
         Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         G, lo, hi = qp.G, qp.l, qp.u
         G_ref = self._ref_foot_rotations(R_ref)                                     # (2, 3, 3) world
-        roll = self._roll(G_ref).tolist()
+        roll = self._roll(G_ref)
         corner_zl = corner_z.tolist()
         corner_vz = Vp[self.foot_corner_points, 2].tolist()
         anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
@@ -600,13 +615,13 @@ class PhysicsOptimizer:
         C = R_ref[self._leg_chain]                                                  # (2, 3, 3, 3)
         return R_ref[0] @ C[:, 0] @ C[:, 1] @ C[:, 2]
 
-    def _roll(self, G_ref: np.ndarray) -> np.ndarray:
-        """Roll direction (2,) in [-1, 1] per foot from the REFERENCE foot rotations ``G_ref`` (2, 3, 3) world:
-        s = clip(dz / foot_roll_height), dz = world height of the heel-mid above the toe-mid (m)."""
+    def _roll(self, G_ref: np.ndarray) -> list[float]:
+        """Roll direction per foot (2 floats in [-1, 1]) from the REFERENCE foot rotations ``G_ref`` (2, 3, 3)
+        world: s = clip(dz / foot_roll_height), dz = world height of the heel-mid above the toe-mid (m)."""
         h_roll = self.config.velocity.foot_roll_height
         if h_roll <= 0.0:
-            return np.zeros(2)
-        return ((G_ref[:, 2, :] @ self.heel_minus_toe) / h_roll).clip(-1.0, 1.0)
+            return [0.0, 0.0]
+        return [min(max(dz / h_roll, -1.0), 1.0) for dz in (G_ref[:, 2, :] @ self.heel_minus_toe).tolist()]
 
     def _check(self, x, status: str, solver: QPSolver) -> tuple[bool, str]:
         fb = self.config.fallback

@@ -159,24 +159,30 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
 
     With E = sqrt(W) [M, -Jc_a^T] (W = diag(w_root, w_tau), one weight per equation-of-motion row) the eliminated
     torque cost is |E y + sqrt(W) h|^2, so H = E^T E + blockdiag(task_A^T task_A + diag(ddq_diag), diag(w_lambda))
-    and f = E^T sqrt(W) h + [ddq_linear - task_A^T task_b; 0]. (Stacking the task rows under E would make this one
-    product, but one with a zero block: 25 % more multiply-adds, measured slower.)"""
+    and f = E^T sqrt(W) h + [ddq_linear - task_A^T task_b; 0]. H is written by blocks: the ddq block as one product
+    of [sqrt(W) M; task_A] with itself, the ddq-lambda block once (its transpose copied), the lambda block."""
     nv = qp.nv
     act = np.flatnonzero(qp.slot_active)
     na = act.size
     ny = nv + 3 * na
-    sw = np.sqrt(np.concatenate([qp.w_root, qp.w_tau]))   # per equation-of-motion row
-    E = np.empty((nv, ny))
-    np.multiply(sw[:, None], qp.M, out=E[:, :nv])
-    Jc_a = qp.Jc[act].reshape(-1, nv)
-    if na:
-        np.multiply(-sw[:, None], Jc_a.T, out=E[:, nv:])
-    H = E.T @ E
     T = qp.task_A
-    H[:nv, :nv] += T.T @ T
+    sw = np.sqrt(np.concatenate([qp.w_root, qp.w_tau]))   # per equation-of-motion row
+    Z = np.empty((nv + T.shape[0], nv))                   # [sqrt(W) M; task_A]: the ddq block in one product
+    np.multiply(sw[:, None], qp.M, out=Z[:nv])
+    Z[nv:] = T
+    Jc_a = qp.Jc[act].reshape(-1, nv)
+    H = np.empty((ny, ny))
+    np.matmul(Z.T, Z, out=H[:nv, :nv])
+    swh = sw * qp.h
+    f = np.empty(ny)
+    f[:nv] = Z[:nv].T @ swh + qp.ddq_linear - T.T @ qp.task_b
+    if na:
+        El = Jc_a.T * -sw[:, None]                        # the lambda block of E
+        np.matmul(Z[:nv].T, El, out=H[:nv, nv:])
+        H[nv:, :nv] = H[:nv, nv:].T
+        np.matmul(El.T, El, out=H[nv:, nv:])
+        f[nv:] = El.T @ swh
     H.flat[::ny + 1] += np.concatenate([qp.ddq_diag, qp.w_lambda[act].repeat(3)])
-    f = E.T @ (sw * qp.h)
-    f[:nv] += qp.ddq_linear - T.T @ qp.task_b
     if inequalities:
         rows = np.flatnonzero(np.isfinite(qp.l) | np.isfinite(qp.u))
         nf, mg = qp.num_facets, rows.size
