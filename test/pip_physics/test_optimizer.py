@@ -205,3 +205,23 @@ def test_terms_of_two_states_do_not_share_arrays():
     for k, a in saved.items():
         assert np.array_equal(T0[k], a), k
         assert not np.array_equal(T1[k], a), k
+
+
+def test_position_pd_bias_accelerations_are_pinocchio_classical_accelerations():
+    """T["Ap"] (the ddq = 0 classical accelerations of the position-PD joint origins, world frame, built from one
+    contraction with a Levi-Civita table) equals Pinocchio's classical acceleration at a = 0."""
+    import pinocchio as pin
+
+    opt = PhysicsOptimizer()
+    rng = np.random.default_rng(7)
+    q = pin.randomConfiguration(opt.model, -np.ones(opt.model.nq), np.ones(opt.model.nq))
+    q[3:7] /= np.linalg.norm(q[3:7])
+    v = rng.normal(scale=1.5, size=opt.nv)
+    T = opt._terms(q, v)
+    data = opt.model.createData()
+    pin.forwardKinematics(opt.model, data, q, v, np.zeros(opt.nv))
+    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    expected = np.array([pin.getClassicalAcceleration(opt.model, data, int(opt.humanoid.joint_id[j]), frame).linear
+                         for j in opt.pd_joints])
+    assert np.abs(expected).max() > 1.0                       # a non-trivial case
+    np.testing.assert_allclose(T["Ap"], expected, atol=1e-9)
