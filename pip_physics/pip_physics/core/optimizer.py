@@ -236,6 +236,7 @@ class PhysicsOptimizer:
         self.point_body = np.array(bodies)
         self.point_local = np.array(local)
         self.point_mask = h.support_mask[self.point_body].astype(float)           # (k, nv)
+        self._point_mask_rows = np.repeat(self.point_mask, 3, axis=0)              # (3k, nv): per Jacobian row
         self._point_local_col = self.point_local[:, :, None].copy()              # (k, 3, 1) for matmul
         self._point_S = np.zeros((len(self.point_body), 3, 6))                    # [I | -[p]x] scratch (_terms)
         self._point_S[:, :, :3] = np.eye(3)
@@ -329,9 +330,10 @@ class PhysicsOptimizer:
         S[:, 0, 4], S[:, 0, 5], S[:, 1, 3] = pz, -py, -pz
         S[:, 1, 5], S[:, 2, 3], S[:, 2, 4] = px, py, -px
         k = len(b)
-        Jp = (S.reshape(3 * k, 6) @ Jw).reshape(k, 3, self.nv)
-        Jp *= self.point_mask[:, None, :]
-        Vp = (Jp.reshape(3 * k, self.nv) @ v).reshape(k, 3)        # point velocities (world)
+        Jp = S.reshape(3 * k, 6) @ Jw
+        Jp *= self._point_mask_rows
+        Vp = (Jp @ v).reshape(k, 3)                                 # point velocities (world)
+        Jp = Jp.reshape(k, 3, self.nv)
         VA = (self.body_mask * v) @ JdJ.T               # (24, 12) WORLD spatial velocity | acceleration bias
         Vb = VA[:, :6]                                  #   (ddq = 0) per body: [v, w | a, alpha]
         # classical accelerations at ddq = 0 of the position-PD joint origins (points 0..23 are the joint

@@ -182,16 +182,16 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
         H[nv:, :nv] = H[:nv, nv:].T
         np.matmul(El.T, El, out=H[nv:, nv:])
         f[nv:] = El.T @ swh
-    H.flat[::ny + 1] += np.concatenate([qp.ddq_diag, qp.w_lambda[act].repeat(3)])
+    H.reshape(-1)[::ny + 1] += np.concatenate([qp.ddq_diag, qp.w_lambda[act].repeat(3)])   # the diagonal (a view)
     if inequalities:
         rows = np.flatnonzero(np.isfinite(qp.l) | np.isfinite(qp.u))
-        nf, mg = qp.num_facets, rows.size
-        A = np.zeros((mg + nf * na, ny))
+        mg = rows.size
+        m = mg + qp.num_facets * na
+        A = np.zeros((m, ny))
         A[:mg, :nv] = qp.G[rows]
-        lo = np.full(mg + nf * na, -np.inf)
-        hi = np.zeros(mg + nf * na)
-        lo[:mg] = qp.l[rows]
-        hi[:mg] = qp.u[rows]
+        lo, hi = np.empty(m), np.empty(m)
+        lo[:mg], lo[mg:] = qp.l[rows], -np.inf
+        hi[:mg], hi[mg:] = qp.u[rows], 0.0
         if na:
             A[mg:, nv:] = _friction_block(qp.cone_A, na)
     else:
