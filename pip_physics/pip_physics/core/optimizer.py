@@ -334,8 +334,9 @@ class PhysicsOptimizer:
         Jp *= self._point_mask_rows
         Vp = (Jp @ v).reshape(k, 3)                                 # point velocities (world)
         Jp = Jp.reshape(k, 3, self.nv)
-        VA = (self.body_mask * v) @ JdJ.T               # (24, 12) WORLD spatial velocity | acceleration bias
-        Vb = VA[:, :6]                                  #   (ddq = 0) per body: [v, w | a, alpha]
+        # per body (24, 12), WORLD: spatial velocity [v, w], then spatial acceleration bias at ddq = 0 [a, alpha]
+        VA = (self.body_mask * v) @ JdJ.T
+        Vb = VA[:, :6]
         # classical accelerations at ddq = 0 of the position-PD joint origins (points 0..23 are the joint
         # origins, each on its own body): a_O + alpha x p + w x v_p = [I | -[p]x] (dJ v)_j + w_j x v_p
         # (-[p]x alpha = alpha x p); both cross products as one contraction of the outer products with
