@@ -12,7 +12,7 @@ tau_root (6)]:
                                                                                   "contact_velocity")
 
 The ddq cost is kept in least-squares form (task rows, pre-scaled by the square roots of their weights, TSID's
-tasks): a dense solver stacks the task rows under the equation of motion and forms its Hessian in one product;
+tasks): the condensed DAQP form stacks them under sqrt(W) M and forms its ddq Hessian block in one product;
 ``P_ddq`` = task_A^T task_A + diag(ddq_diag) and ``g_ddq`` = ddq_linear - task_A^T task_b give the usual form
 (the constant 1/2 |task_b|^2 is dropped).
 

@@ -246,6 +246,7 @@ class DaqpSolver(QPSolver):
         self.primal_tol = primal_tol
         self.iter_limit = iter_limit
         self._warm = None      # (row key, duals) of the last solve: DAQP's warm start
+        self._last = None      # (x, condensed QP, y) of the last solution, for the violation checks
 
     def reset(self) -> None:
         self._warm = None
@@ -255,12 +256,12 @@ class DaqpSolver(QPSolver):
         """What the rows of the condensed QP mean: its finite velocity rows and its active contact slots."""
         return cq.rows.tobytes(), cq.active.tobytes()
 
-    def _dual_start(self, cq: CondensedQP) -> np.ndarray | None:
-        """The last solve's duals (DAQP's ``dual_start``: its active set) when this QP has the same rows, else
-        None (a cold start). Only a starting guess: measured on the benchmark, 9.3 -> 1.7 iterations and the same
-        solutions."""
+    def _dual_start(self, key: tuple[bytes, bytes]) -> np.ndarray | None:
+        """The last solve's duals (DAQP's ``dual_start``: its active set) when this QP has the same rows (``key``,
+        :meth:`_row_key`), else None (a cold start). Only a starting guess: measured on the benchmark, 9.3 -> 1.7
+        iterations and the same solutions."""
         w = self._warm
-        return w[1] if w is not None and w[0] == self._row_key(cq) else None
+        return w[1] if w is not None and w[0] == key else None
 
     def _solve(self, qp):
         import daqp
@@ -281,15 +282,16 @@ class DaqpSolver(QPSolver):
             self.last_info.update(info)
             return self._expand(cq, y0), "solved"
         B = _ldp_rows(cq, L)
+        key = self._row_key(cq)
         w, _fval, flag, dinfo = daqp.solve(None, None, B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
-                                           dual_start=self._dual_start(cq), primal_tol=self.primal_tol,
+                                           dual_start=self._dual_start(key), primal_tol=self.primal_tol,
                                            iter_limit=self.iter_limit)
         info.update(iterations=int(dinfo.get("iterations", -1)), exitflag=int(flag))
         self.last_info.update(info)
         if flag not in (1, 2):
             self._warm = None
             return None, {-1: "infeasible", -4: "max_iter"}.get(int(flag), "failed")
-        self._warm = (self._row_key(cq), np.asarray(dinfo["lam"]))
+        self._warm = (key, np.asarray(dinfo["lam"]))
         dy, _ = lapack.dtrtrs(L, np.asarray(w), lower=1, trans=1)                     # L^-T w
         return self._expand(cq, y0 + dy), "solved" if flag == 1 else "inaccurate"
 
@@ -305,10 +307,10 @@ class DaqpSolver(QPSolver):
 
     def max_violation(self, qp: ContactQP, x: np.ndarray) -> float:
         last = self._condensed_of(qp, x)
-        return max(qp.violations(x).values()) if last is None else last[1].max_violation(last[2])
+        return super().max_violation(qp, x) if last is None else last[1].max_violation(last[2])
 
     def _condensed_of(self, qp: ContactQP, x: np.ndarray):
-        last = getattr(self, "_last", None)
+        last = self._last
         return last if last is not None and last[0] is x and last[1].qp is qp else None
 
 
