@@ -7,10 +7,13 @@
     Humanoid body model, dual PD controller and QP physics optimizer of the PIP ROS 2 suite.
     Node: physics (pip_msgs/BodyKinematics -> sensor_msgs/JointState, nav_msgs/Odometry,
     geometry_msgs/WrenchStamped, pip_msgs/ContactForces, pip_msgs/BodyPose).
-    The core (pip_physics.core) is plain Python + numpy + Pinocchio + QP solvers and never imports ROS.
+    The core (pip_physics.core) is Python + numpy + Pinocchio + QP solvers, with a few fixed-size kernels of
+    the physics step in plain C (pip_physics/core/_kernels.c, built by setup.py), and never imports ROS.
   </description>
   <maintainer email="pip-ros2@example.org">PIP ROS 2 maintainers</maintainer>
   <license>BSD-3-Clause</license>
+
+  <build_depend>python3-dev</build_depend>  <!-- Python headers for the C kernels (and a C compiler) -->
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

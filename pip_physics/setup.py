@@ -2,7 +2,7 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = "pip_physics"
 
@@ -15,8 +15,12 @@ setup(
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", glob("config/*.yaml")),
     ],
+    # the physics step's fixed-size kernels (plain C, Python headers only; a C compiler is already needed for
+    # pip_msgs): built in place by the editable install of `make setup`
+    ext_modules=[Extension("pip_physics.core._kernels", ["pip_physics/core/_kernels.c"],
+                           extra_compile_args=["-O3", "-std=c99"])],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,
     maintainer="PIP ROS 2 maintainers",
     maintainer_email="pip-ros2@example.org",
     description="Humanoid model, dual PD controller and QP physics optimizer of the PIP ROS 2 suite.",

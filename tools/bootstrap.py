@@ -213,6 +213,7 @@ def python_inputs() -> list[Path]:
     for pkg in PYTHON_PACKAGES:
         d = REPO / pkg
         paths += [d / "setup.py", d / "setup.cfg", d / "package.xml", d / "resource", d / "config", d / "launch"]
+        paths += sorted((d / pkg).rglob("*.c"))   # C sources of extensions: a change rebuilds them
     return paths
 
 

@@ -114,20 +114,6 @@ def test_bench_physics_smoke():
     assert "QP median" in format_bench(r)
 
 
-def test_ldp_rows_by_blocks_equal_the_dense_product(qps):
-    """A L^-T formed by blocks (velocity rows against the whole factor, friction rows against the lambda block)
-    equals the dense triangular solve."""
-    from pip_physics.core.solvers import _cholesky, _ldp_rows, condense
-
-    standing, moving = qps
-    for qp in [standing] + moving:
-        cq = condense(qp)
-        L = np.tril(_cholesky(cq.H))
-        assert cq.A.shape[0] > cq.rows.size                                   # both blocks present
-        dense = np.linalg.solve(L, cq.A.T).T
-        assert np.abs(_ldp_rows(cq, L) - dense).max() < 1e-9 * max(1.0, np.abs(dense).max())
-
-
 def test_daqp_warm_start_gives_the_cold_solution_and_resets(qps):
     standing, moving = qps
     warm, cold = make_solver("daqp"), make_solver("daqp")

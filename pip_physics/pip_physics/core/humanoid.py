@@ -33,6 +33,7 @@ import pinocchio as pin
 from pip_kinematics.core import rotations
 from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
 
+from . import kernels
 from .anthropometry import Segment, de_leva_segments, pip_segments
 from .pd import PDGains, rotation_error, rotation_pd
 
@@ -77,21 +78,14 @@ class HumanoidConfig:
 
 
 def joint_frames_from_jacobian(J: np.ndarray, ang_v_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World rotations (24, 3, 3) and positions (24, 3) of the joint frames from the WORLD joint Jacobian.
+    """World rotations (24, 3, 3) and positions (24, 3) of the joint frames from the WORLD joint Jacobian (6, nv).
 
     For a spherical joint (and the free-flyer's angular part) the WORLD Jacobian columns are
     [p x R; R] (R: the joint frame's world rotation, p: its origin), so R = J_ang[:, cols] and
-    [p]x = J_lin[:, cols] R^T. One vectorised read instead of 24 Python accesses to ``data.oMi``.
+    [p]x = J_lin[:, cols] R^T (the compiled ``kernels.joint_frames``; one call instead of 24 Python accesses to
+    ``data.oMi``).
     """
-    cols = J[:, ang_v_index]                             # (6, 24, 3): cols[r, j] = row r of joint j's columns
-    R = np.ascontiguousarray(cols[3:].transpose(1, 0, 2))
-    # the three entries of [p]x = J_lin R^T that hold p: (2, 1), (0, 2), (1, 0)
-    pos = (cols[_SKEW_LIN] * cols[_SKEW_ANG]).sum(axis=2).T
-    return R, pos
-
-
-_SKEW_LIN = np.array([2, 0, 1])       # J_lin rows ...
-_SKEW_ANG = np.array([4, 5, 3])       # ... dotted with R rows 1, 2, 0 (J rows 3 + i)
+    return kernels.joint_frames(np.ascontiguousarray(J.T), ang_v_index)
 
 
 def make_humanoid(config: "HumanoidConfig | None" = None) -> "Humanoid":

@@ -4,9 +4,10 @@ Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant)
 
 1. Kinematics and dynamics at (q, v, ddq = 0): joint Jacobians and their time variation (WORLD frame), M (CRBA;
    Pinocchio >= 3 fills both triangles, tested against column-wise RNEA), h = C v + g (nonLinearEffects). Joint
-   frames (rotations, origins) are read from the WORLD Jacobian columns in one vectorised step. Point Jacobians are LOCAL_WORLD_ALIGNED: J_p = mask_b * (J_lin -
-   [p]x J_ang) from the WORLD Jacobian, and the classical point accelerations at ddq = 0 (J-dot v) are
-   a_p = a_O + alpha x p + w x v_p from the WORLD spatial acceleration bias (dJ v).
+   frames (rotations, origins) are read from the WORLD Jacobian columns. Point Jacobians are LOCAL_WORLD_ALIGNED:
+   J_p = mask_b * (J_lin - [p]x J_ang) from the WORLD Jacobian, and the classical point accelerations at ddq = 0
+   (J-dot v) are a_p = a_O + alpha x p + w x v_p from the WORLD spatial acceleration bias (dJ v). Both are the
+   compiled kernels of kernels.py (a few thousand multiply-adds that cost less than numpy's calls for them).
 2. Targets (pd.py): rotation PD on SO(3) for all 24 joints (``Humanoid.rotation_targets``; the PIP-faithful Euler
    model of pip_euler.py uses the original's Euler-angle PD instead), position PD for the 20 joints 0..21 without
    10/11, weighted ``weights.position`` (root, trunk, legs) and ``weights.position_arms`` (arms; config.py).
@@ -65,6 +66,7 @@ from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .config import PhysicsConfig
 from .contact import NONFOOT_CANDIDATES, ContactSelector
+from . import kernels
 from .friction import LinearizedFrictionCone
 from .humanoid import FOOT_ANKLES, Humanoid, joint_frames_from_jacobian, make_humanoid  # noqa: F401 (re-export)
 from .pd import ARM_JOINTS, POSITION_PD_JOINTS, position_pd
@@ -158,18 +160,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _acc_cross_table() -> np.ndarray:
-    """(72, 3) table T with (x y^T).ravel() @ T = alpha x p + w x v_p for x = [v, w, a, alpha] (12,), y = [p, v_p]
-    (6,): the two cross products of the classical acceleration, contracted with the Levi-Civita symbol."""
-    T = np.zeros((12, 6, 3))
-    for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-        for xi, yi in ((9, 0), (3, 3)):                   # alpha x p, w x v_p
-            T[xi + a, yi + b, c] += 1.0
-            T[xi + b, yi + a, c] -= 1.0
-    return T.reshape(72, 3)
-
-
-_ACC_CROSS = _acc_cross_table()
 
 
 class PhysicsOptimizer:
@@ -235,11 +225,6 @@ class PhysicsOptimizer:
             local.append(h.skeleton.offsets[toe].copy())
         self.point_body = np.array(bodies)
         self.point_local = np.array(local)
-        self.point_mask = h.support_mask[self.point_body].astype(float)           # (k, nv)
-        self._point_mask_rows = np.repeat(self.point_mask, 3, axis=0)              # (3k, nv): per Jacobian row
-        self._point_local_col = self.point_local[:, :, None].copy()              # (k, 3, 1) for matmul
-        self._point_S = np.zeros((len(self.point_body), 3, 6))                    # [I | -[p]x] scratch (_terms)
-        self._point_S[:, :, :3] = np.eye(3)
         self.body_mask = h.support_mask.astype(float)                             # (24, nv)
         # contact slots: 8 sole corners, then the non-foot candidates' joint origins
         self.nonfoot = np.array(NONFOOT_CANDIDATES)
@@ -311,41 +296,16 @@ class PhysicsOptimizer:
     # --- per-frame terms ------------------------------------------------------------------------------
 
     def _terms(self, q: np.ndarray, v: np.ndarray) -> dict:
-        """Kinematics and dynamics at (q, v, ddq = 0); see the module docstring (step 1)."""
+        """Kinematics and dynamics at (q, v, ddq = 0); see the module docstring (step 1). Every array is new."""
         model, data, h = self.model, self.data, self.humanoid
         pin.computeJointJacobiansTimeVariation(model, data, q, v)
-        JdJ = np.concatenate((data.J, data.dJ))      # (12, nv): WORLD joint Jacobian J, then its derivative dJ
-        Jw = JdJ[:6]
-        R, pos = h.joint_frames(Jw, data)
-        R_local = np.empty_like(R)
-        R_local[0] = R[0]
-        R_local[1:] = np.swapaxes(R[self._parents], -1, -2) @ R[1:]
+        J = data.J                                  # (6, nv) WORLD joint Jacobian: a view of Pinocchio's data
+        R, pos = h.joint_frames(J, data)
+        R_local, P, Jp, Vp, Vb, Ap = kernels.point_terms(J.T, data.dJ.T, v, self.body_mask, R, pos, self._parents,
+                                                         self.point_body, self.point_local, self.pd_joints)
+        Jang = J[3:].copy()
         M = pin.crba(model, data, q)                # a new array; Pinocchio >= 3 fills both triangles (tested)
         hvec = pin.nonLinearEffects(model, data, q, v)  # a new array
-        b = self.point_body
-        P = pos[b] + np.matmul(R[b], self._point_local_col)[:, :, 0]
-        # point Jacobians in one product: J_p = [I | -[p]x] J (WORLD), masked to the point body's support
-        S = self._point_S
-        px, py, pz = P[:, 0], P[:, 1], P[:, 2]
-        S[:, 0, 4], S[:, 0, 5], S[:, 1, 3] = pz, -py, -pz
-        S[:, 1, 5], S[:, 2, 3], S[:, 2, 4] = px, py, -px
-        k = len(b)
-        Jp = S.reshape(3 * k, 6) @ Jw
-        Jp *= self._point_mask_rows
-        Vp = (Jp @ v).reshape(k, 3)                                 # point velocities (world)
-        Jp = Jp.reshape(k, 3, self.nv)
-        # per body (24, 12), WORLD: spatial velocity [v, w], then spatial acceleration bias at ddq = 0 [a, alpha]
-        VA = (self.body_mask * v) @ JdJ.T
-        Vb = VA[:, :6]
-        # classical accelerations at ddq = 0 of the position-PD joint origins (points 0..23 are the joint
-        # origins, each on its own body): a_O + alpha x p + w x v_p = [I | -[p]x] (dJ v)_j + w_j x v_p
-        # (-[p]x alpha = alpha x p); both cross products as one contraction of the outer products with
-        # the Levi-Civita table _ACC_CROSS
-        pj = self.pd_joints
-        X = VA[pj]
-        Y = np.concatenate((P, Vp), axis=1)[pj]
-        Ap = X[:, 6:9] + (X[:, :, None] * Y[:, None, :]).reshape(pj.size, 72) @ _ACC_CROSS
-        Jang = Jw[3:]
         return {"M": M, "h": hvec, "R": R, "R_local": R_local, "pos": pos, "P": P, "Vp": Vp, "Ap": Ap, "Jp": Jp,
                 "Vb": Vb, "Jang": Jang, "state": (q, v)}
 

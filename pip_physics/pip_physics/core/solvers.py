@@ -14,8 +14,9 @@ Backends (the default is chosen by measurement: ``pip_physics.core.benchmark.ben
   LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, so DAQP solves min 1/2 |w|^2 s.t.
   lo - A y0 <= (A L^-T) w <= hi - A y0 in its least-distance mode (H = None; measured: DAQP's own factorisation
   of the dense ~100-variable H costs ~0.3 ms per frame, the least-distance problem ~0.02 ms; an explicit identity
-  Hessian ~0.03 ms). A L^-T is formed by blocks (:func:`_ldp_rows`). If y0 already satisfies every row, DAQP is
-  not called. Each solve is warm-started with the previous solve's duals when the rows mean the same constraints
+  Hessian ~0.03 ms). H, f, the factorisation and A L^-T (by blocks) are the compiled kernels of kernels.py
+  (:func:`condense`, :func:`least_distance`): BLAS/LAPACK calls and copies, without numpy's per-call cost. If y0
+  already satisfies every row, DAQP is not called. Each solve is warm-started with the previous solve's duals when the rows mean the same constraints
   (:meth:`DaqpSolver._dual_start`; ``reset()`` forgets them).
 * ``osqp``     -- OSQP (ADMM) through its own API on the FULL problem with a FIXED sparsity pattern (from the
   ContactQP's structural masks): ``setup()`` once, then ``update(q, l, u, Px, Ax)`` and a warm-started ``solve()``
@@ -33,12 +34,13 @@ from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import blas, lapack
+from scipy.linalg import lapack
 
+from . import kernels
 from .qp_layout import ContactQP, QPProblem
 
 __all__ = ["QPSolver", "DaqpSolver", "OsqpSolver", "QuadprogSolver", "make_solver", "register_solver",
-           "available_solvers", "CondensedQP", "condense", "reduce_dense", "solve_equality_only"]
+           "available_solvers", "CondensedQP", "condense", "least_distance", "reduce_dense", "solve_equality_only"]
 
 _BIG = 1e30  # DAQP's infinity
 
@@ -86,7 +88,7 @@ class QPSolver:
 class CondensedQP:
     """min 1/2 y^T H y + f^T y s.t. lo <= A y <= hi, y = [ddq; lambda of active slots]; ``expand(y)`` -> x."""
 
-    H: np.ndarray | None                # None once a solver has factorised it in place
+    H: np.ndarray | None                # None once factorised in place (least_distance)
     f: np.ndarray
     A: np.ndarray
     lo: np.ndarray
@@ -95,6 +97,7 @@ class CondensedQP:
     qp: ContactQP
     rows: np.ndarray                    # the ContactQP velocity rows kept as A's first rows (finite bounds)
     Jc_active: np.ndarray               # (3 na, nv) contact Jacobian rows of the active slots
+    L: np.ndarray | None = None         # lower Cholesky factor of H (F order) once factorised (least_distance)
 
     def violations(self, y: np.ndarray) -> dict[str, float]:
         """``ContactQP.violations`` of ``expand(y)``, computed on A y: the velocity rows per block and the friction
@@ -159,30 +162,16 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
 
     With E = sqrt(W) [M, -Jc_a^T] (W = diag(w_root, w_tau), one weight per equation-of-motion row) the eliminated
     torque cost is |E y + sqrt(W) h|^2, so H = E^T E + blockdiag(task_A^T task_A + diag(ddq_diag), diag(w_lambda))
-    and f = E^T sqrt(W) h + [ddq_linear - task_A^T task_b; 0]. H is written by blocks: the ddq block as one product
-    of [sqrt(W) M; task_A] with itself, the ddq-lambda block once (its transpose copied), the lambda block."""
+    and f = E^T sqrt(W) h + [ddq_linear - task_A^T task_b; 0]: the compiled ``kernels.condensed_hessian`` (the ddq
+    block as one product of [sqrt(W) M; task_A] with itself, the ddq-lambda block once, the lambda block)."""
     nv = qp.nv
     act = np.flatnonzero(qp.slot_active)
     na = act.size
-    ny = nv + 3 * na
-    T = qp.task_A
-    sw = np.sqrt(np.concatenate([qp.w_root, qp.w_tau]))   # per equation-of-motion row
-    Z = np.empty((nv + T.shape[0], nv))                   # [sqrt(W) M; task_A]: the ddq block in one product
-    np.multiply(sw[:, None], qp.M, out=Z[:nv])
-    Z[nv:] = T
     Jc_a = qp.Jc[act].reshape(-1, nv)
-    H = np.empty((ny, ny))
-    np.matmul(Z.T, Z, out=H[:nv, :nv])
-    swh = sw * qp.h
-    f = np.empty(ny)
-    f[:nv] = Z[:nv].T @ swh + qp.ddq_linear - T.T @ qp.task_b
-    if na:
-        El = Jc_a.T * -sw[:, None]                        # the lambda block of E
-        np.matmul(Z[:nv].T, El, out=H[:nv, nv:])
-        H[nv:, :nv] = H[:nv, nv:].T
-        np.matmul(El.T, El, out=H[nv:, nv:])
-        f[nv:] = El.T @ swh
-    H.reshape(-1)[::ny + 1] += np.concatenate([qp.ddq_diag, qp.w_lambda[act].repeat(3)])   # the diagonal (a view)
+    sw = np.sqrt(np.concatenate([qp.w_root, qp.w_tau]))   # per equation-of-motion row
+    H, f = kernels.condensed_hessian(qp.M, qp.h, sw, qp.task_A, qp.task_b, qp.ddq_diag, qp.ddq_linear, Jc_a,
+                                     qp.w_lambda[act].repeat(3))
+    ny = f.size
     if inequalities:
         rows = np.flatnonzero(np.isfinite(qp.l) | np.isfinite(qp.u))
         mg = rows.size
@@ -200,36 +189,26 @@ def condense(qp: ContactQP, inequalities: bool = True) -> CondensedQP:
     return CondensedQP(H, f, A, lo, hi, act, qp, rows, Jc_a)
 
 
-def _cholesky(H: np.ndarray, overwrite: bool = False) -> np.ndarray:
-    """Lower Cholesky factor (LAPACK dpotrf; the upper triangle is left as is). LinAlgError if not PD.
-    ``overwrite``: factorise the symmetric C-ordered ``H`` in place (its transpose is the same matrix in Fortran
-    order, so LAPACK takes it without a copy); ``H`` is consumed."""
-    L, info = lapack.dpotrf(H.T if overwrite else H, lower=1, clean=0, overwrite_a=int(overwrite))
-    if info != 0:
-        raise np.linalg.LinAlgError(f"Hessian not positive definite (dpotrf info {info})")
-    return L
-
-
-def _ldp_rows(cq: CondensedQP, L: np.ndarray) -> np.ndarray:
-    """B = A L^-T (C order) for the least-distance form, by blocks: the velocity rows of A touch only the ddq
-    columns but need the whole L^-T; the friction rows [0, F] touch only the lambda columns and, L^-T being block
-    upper triangular, give [0, F L22^-T] with L22 the lambda block of L (a 3na x 3na solve instead of ny x ny)."""
-    nv, mg = cq.qp.nv, cq.rows.size
-    A = cq.A
-    B = np.zeros(A.shape)
-    if mg:
-        B[:mg] = blas.dtrsm(1.0, L, A[:mg].T, lower=1).T
-    if A.shape[0] > mg:
-        B[mg:, nv:] = blas.dtrsm(1.0, L[nv:, nv:], A[mg:, nv:].T, lower=1).T
-    return B
+def least_distance(cq: CondensedQP, tol: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The least-distance form of ``cq`` (the compiled ``kernels.least_distance``): H = L L^T in place (``cq.H`` is
+    consumed and set to None; ``cq.L`` is the factor, lower triangle), y0 = -H^-1 f, and unless y0 satisfies every
+    row within ``tol`` (``feasible``), B = A L^-T and the shifted bounds ``lo - A y0``, ``hi - A y0`` (clipped to
+    DAQP's infinity), so y = y0 + L^-T w for min 1/2 |w|^2 s.t. lo <= B w <= hi. B is formed by blocks: the friction
+    rows [0, F] touch only the lambda columns and, L^-T being block upper triangular, need only the lambda block of
+    L. Raises numpy.linalg.LinAlgError if H is not positive definite."""
+    H = cq.H
+    cq.H = None
+    y0, B, lo, hi, feasible = kernels.least_distance(H, cq.f, cq.A, cq.lo, cq.hi, cq.qp.nv, cq.rows.size, tol,
+                                                     _BIG)
+    cq.L = H.T
+    return y0, B, lo, hi, feasible
 
 
 def solve_equality_only(qp: ContactQP) -> np.ndarray:
     """Minimiser of the QP with the equation of motion only (no friction, velocity boxes): a linear solve.
     Raises numpy.linalg.LinAlgError if H is not positive definite."""
     cq = condense(qp, inequalities=False)
-    y, _ = lapack.dpotrs(_cholesky(cq.H), -cq.f, lower=1)
-    return cq.expand(y)
+    return cq.expand(least_distance(cq)[0])
 
 
 # --- DAQP ----------------------------------------------------------------------------------------------------
@@ -268,31 +247,21 @@ class DaqpSolver(QPSolver):
 
         self._last = None
         cq = condense(qp)
-        L = _cholesky(cq.H, overwrite=True)
-        cq.H = None                                      # consumed by the factorisation
-        y0, _ = lapack.dpotrs(L, -cq.f, lower=1)
-        m = cq.A.shape[0]
-        info = {"iterations": 0, "rows": m}
-        if m == 0:
+        y0, B, lo, hi, feasible = least_distance(cq, self.primal_tol)
+        info = {"iterations": 0, "rows": cq.A.shape[0]}
+        if feasible:                                     # y0 satisfies every row (or there is none)
             self.last_info.update(info)
             return self._expand(cq, y0), "solved"
-        Ay0 = cq.A @ y0
-        lo, hi = cq.lo - Ay0, cq.hi - Ay0
-        if (lo <= self.primal_tol).all() and (hi >= -self.primal_tol).all():
-            self.last_info.update(info)
-            return self._expand(cq, y0), "solved"
-        B = _ldp_rows(cq, L)
         key = self._row_key(cq)
-        w, _fval, flag, dinfo = daqp.solve(None, None, B, np.minimum(hi, _BIG), np.maximum(lo, -_BIG),
-                                           dual_start=self._dual_start(key), primal_tol=self.primal_tol,
-                                           iter_limit=self.iter_limit)
+        w, _fval, flag, dinfo = daqp.solve(None, None, B, hi, lo, dual_start=self._dual_start(key),
+                                           primal_tol=self.primal_tol, iter_limit=self.iter_limit)
         info.update(iterations=int(dinfo.get("iterations", -1)), exitflag=int(flag))
         self.last_info.update(info)
         if flag not in (1, 2):
             self._warm = None
             return None, {-1: "infeasible", -4: "max_iter"}.get(int(flag), "failed")
         self._warm = (key, np.asarray(dinfo["lam"]))
-        dy, _ = lapack.dtrtrs(L, np.asarray(w), lower=1, trans=1)                     # L^-T w
+        dy, _ = lapack.dtrtrs(cq.L, np.asarray(w), lower=1, trans=1)                  # L^-T w
         return self._expand(cq, y0 + dy), "solved" if flag == 1 else "inaccurate"
 
     def _expand(self, cq: CondensedQP, y: np.ndarray) -> np.ndarray:

@@ -1,0 +1,510 @@
+/* Fixed-size kernels of the physics step, in C (module pip_physics.core._kernels; wrapped by kernels.py).
+ *
+ * The per-frame kinematic terms are a few thousand multiply-adds on arrays of 3 to 75 entries; in numpy each of
+ * their ~40 small operations costs more in call overhead than in arithmetic. These loops do the same arithmetic
+ * (test/pip_physics/test_kernels.py compares them with plain numpy).
+ *
+ * Conventions: float64 arrays, intp (int64) index arrays, all C-contiguous, passed through the buffer protocol
+ * and checked against the sizes they must have; outputs are preallocated by the caller and fully written. World
+ * frame = Pinocchio's WORLD (REP 103, z up). Jt is the TRANSPOSED WORLD joint Jacobian (nv, 6): row i is column i
+ * of J = [linear (3); angular (3)], i.e. Pinocchio's data.J.T (a C-contiguous view, no copy).
+ * No allocation, no numpy C API, no state; the GIL is held (the calls take microseconds).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <string.h>
+
+/* BLAS / LAPACK: scipy's (scipy.linalg.cython_blas / cython_lapack export them as capsules), so the kernels use the
+ * same OpenBLAS as numpy and scipy do, with nothing to link. Column-major, Fortran argument conventions. */
+typedef void (*dgemm_t)(char *, char *, int *, int *, int *, double *, double *, int *, double *, int *, double *,
+                        double *, int *);
+typedef void (*dgemv_t)(char *, int *, int *, double *, double *, int *, double *, int *, double *, double *, int *);
+typedef void (*dtrsm_t)(char *, char *, char *, char *, int *, int *, double *, double *, int *, double *, int *);
+typedef void (*dpotrf_t)(char *, int *, double *, int *, int *);
+typedef void (*dpotrs_t)(char *, int *, int *, double *, int *, double *, int *, int *);
+static dgemm_t dgemm_;
+static dgemv_t dgemv_;
+static dtrsm_t dtrsm_;
+static dpotrf_t dpotrf_;
+static dpotrs_t dpotrs_;
+
+typedef struct {
+    Py_buffer view;
+    int held;
+} buf_t;
+
+static void release_all(buf_t *b, int n)
+{
+    for (int i = 0; i < n; i++)
+        if (b[i].held)
+            PyBuffer_Release(&b[i].view);
+}
+
+/* Acquire a C-contiguous buffer of exactly `count` items of `itemsize` bytes (writable if asked); the item
+ * type is checked apart (check_float, check_index). */
+static int acquire(PyObject *obj, buf_t *b, Py_ssize_t count, Py_ssize_t itemsize, int writable,
+                   const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &b->view, flags) != 0) {
+        PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s array", name, writable ? " writable" : "");
+        return -1;
+    }
+    b->held = 1;
+    if (b->view.itemsize != itemsize || b->view.len != count * itemsize) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd items of %zd bytes, got %zd bytes", name, count, itemsize,
+                     b->view.len);
+        return -1;
+    }
+    return 0;
+}
+
+static int check_float(buf_t *b, const char *name)
+{
+    const char *fmt = b->view.format;
+    char code = fmt[0] == '<' || fmt[0] == '=' || fmt[0] == '@' ? fmt[1] : fmt[0];
+    if (code != 'd') {
+        PyErr_Format(PyExc_ValueError, "%s must be float64", name);
+        return -1;
+    }
+    return 0;
+}
+
+static int check_index(buf_t *b, const char *name, int64_t hi)
+{
+    const char *fmt = b->view.format;
+    char code = fmt[0] == '<' || fmt[0] == '=' || fmt[0] == '@' ? fmt[1] : fmt[0];
+    if (code != 'l' && code != 'q') {
+        PyErr_Format(PyExc_ValueError, "%s must be int64", name);
+        return -1;
+    }
+    const int64_t *ix = (const int64_t *)b->view.buf;
+    for (Py_ssize_t i = 0; i < b->view.len / 8; i++)
+        if (ix[i] < 0 || ix[i] >= hi) {
+            PyErr_Format(PyExc_IndexError, "%s[%zd] = %lld outside [0, %lld)", name, i, (long long)ix[i],
+                         (long long)hi);
+            return -1;
+        }
+    return 0;
+}
+
+/* Item count of an object's buffer (to size the others from the inputs). */
+static Py_ssize_t item_count(PyObject *obj, const char *name)
+{
+    Py_buffer v;
+    if (PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) {
+        PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous array", name);
+        return -1;
+    }
+    Py_ssize_t n = v.itemsize == 8 ? v.len / 8 : -1;
+    PyBuffer_Release(&v);
+    if (n < 0)
+        PyErr_Format(PyExc_ValueError, "%s must have 8-byte items", name);
+    return n;
+}
+
+PyDoc_STRVAR(joint_frames_doc,
+"joint_frames(Jt, ang_v_index, R, pos)\n\n"
+"World rotations R (nb, 3, 3) and origins pos (nb, 3) of spherical (and free-flyer) joint frames from the\n"
+"transposed WORLD joint Jacobian Jt (nv, 6). Joint j's three angular columns c = ang_v_index[j] (nb, 3) are\n"
+"[p x R; R] (R: its world rotation, p: its origin), so R[:, k] = J_ang[:, c_k] and p is read off\n"
+"[p]x = J_lin R^T: p_x = (J_lin R^T)[2, 1], p_y = [0, 2], p_z = [1, 0].");
+
+static PyObject *joint_frames(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *o[4];
+    if (!PyArg_ParseTuple(args, "OOOO", &o[0], &o[1], &o[2], &o[3]))
+        return NULL;
+    Py_ssize_t n6 = item_count(o[0], "Jt"), n3 = item_count(o[1], "ang_v_index");
+    if (n6 < 0 || n3 < 0)
+        return NULL;
+    Py_ssize_t nv = n6 / 6, nb = n3 / 3;
+    buf_t b[4];
+    memset(b, 0, sizeof b);
+    if (n6 != 6 * nv || n3 != 3 * nb
+        || acquire(o[0], &b[0], 6 * nv, 8, 0, "Jt") || check_float(&b[0], "Jt")
+        || acquire(o[1], &b[1], 3 * nb, 8, 0, "ang_v_index") || check_index(&b[1], "ang_v_index", nv)
+        || acquire(o[2], &b[2], 9 * nb, 8, 1, "R") || check_float(&b[2], "R")
+        || acquire(o[3], &b[3], 3 * nb, 8, 1, "pos") || check_float(&b[3], "pos")) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "Jt must be (nv, 6) and ang_v_index (nb, 3)");
+        release_all(b, 4);
+        return NULL;
+    }
+    const double *Jt = b[0].view.buf;
+    const int64_t *cols = b[1].view.buf;
+    double *R = b[2].view.buf, *pos = b[3].view.buf;
+    for (Py_ssize_t j = 0; j < nb; j++) {
+        const double *c0 = Jt + 6 * cols[3 * j], *c1 = Jt + 6 * cols[3 * j + 1], *c2 = Jt + 6 * cols[3 * j + 2];
+        const double *c[3] = {c0, c1, c2};
+        double *Rj = R + 9 * j;
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++)
+                Rj[3 * r + k] = c[k][3 + r];
+        /* [p]x = J_lin R^T: entry (a, b) = sum_k J_lin[a, c_k] R[b, k] = sum_k c_k[a] c_k[3 + b] */
+        double px = 0.0, py = 0.0, pz = 0.0;
+        for (int k = 0; k < 3; k++) {
+            px += c[k][2] * c[k][4];
+            py += c[k][0] * c[k][5];
+            pz += c[k][1] * c[k][3];
+        }
+        pos[3 * j] = px;
+        pos[3 * j + 1] = py;
+        pos[3 * j + 2] = pz;
+    }
+    release_all(b, 4);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(point_terms_doc,
+"point_terms(Jt, dJt, v, body_mask, R, pos, parents, point_body, point_local, pd_joints,\n"
+"            R_local, P, Jp, Vp, Vb, Ap)\n\n"
+"The kinematic terms of the physics step at (q, v, ddq = 0), WORLD frame, SI units. Inputs: Jt, dJt (nv, 6) the\n"
+"transposed WORLD joint Jacobian and its time derivative (Pinocchio's data.J.T, data.dJ.T after\n"
+"computeJointJacobiansTimeVariation), v (nv,), body_mask (nb, nv) 1.0 on the DoFs that move body b (its\n"
+"support), R (nb, 3, 3) / pos (nb, 3) the joint frames, parents (nb - 1,) the parent of bodies 1..nb-1,\n"
+"point_body (k,) / point_local (k, 3) the tracked points (body and offset in its frame), pd_joints (n,) the\n"
+"joints whose origins (points 0..nb-1 are the joint origins) get classical accelerations.\n"
+"Outputs:\n"
+"  R_local (nb, 3, 3)  R[parent]^T R (R_local[0] = R[0])\n"
+"  P (k, 3)            point positions pos[b] + R[b] local\n"
+"  Jp (k, 3, nv)       LOCAL_WORLD_ALIGNED point Jacobians mask_b * ([I | -[p]x] J)\n"
+"  Vp (k, 3)           point velocities Jp v\n"
+"  Vb (nb, 6)          body spatial velocities [v_O; w] (WORLD, at the world origin): (mask_b * v) . J\n"
+"  Ap (n, 3)           classical accelerations at ddq = 0 of the pd_joints origins: a_O + alpha x p + w x v_p\n"
+"                      with [a_O; alpha] = (mask_b * v) . dJ (the spatial acceleration bias).");
+
+static PyObject *point_terms(PyObject *self, PyObject *args)
+{
+    (void)self;
+    enum { NB = 16 };
+    PyObject *o[NB];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
+                          &o[8], &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15]))
+        return NULL;
+    Py_ssize_t nv = item_count(o[2], "v"), nb9 = item_count(o[4], "R"), k = item_count(o[7], "point_body"),
+               npd = item_count(o[9], "pd_joints");
+    if (nv < 0 || nb9 < 0 || k < 0 || npd < 0)
+        return NULL;
+    Py_ssize_t nb = nb9 / 9;
+    buf_t b[NB];
+    memset(b, 0, sizeof b);
+    if (nb9 != 9 * nb || nb < 1 || k < nb
+        || acquire(o[0], &b[0], 6 * nv, 8, 0, "Jt") || check_float(&b[0], "Jt")
+        || acquire(o[1], &b[1], 6 * nv, 8, 0, "dJt") || check_float(&b[1], "dJt")
+        || acquire(o[2], &b[2], nv, 8, 0, "v") || check_float(&b[2], "v")
+        || acquire(o[3], &b[3], nb * nv, 8, 0, "body_mask") || check_float(&b[3], "body_mask")
+        || acquire(o[4], &b[4], 9 * nb, 8, 0, "R") || check_float(&b[4], "R")
+        || acquire(o[5], &b[5], 3 * nb, 8, 0, "pos") || check_float(&b[5], "pos")
+        || acquire(o[6], &b[6], nb - 1, 8, 0, "parents") || check_index(&b[6], "parents", nb)
+        || acquire(o[7], &b[7], k, 8, 0, "point_body") || check_index(&b[7], "point_body", nb)
+        || acquire(o[8], &b[8], 3 * k, 8, 0, "point_local") || check_float(&b[8], "point_local")
+        || acquire(o[9], &b[9], npd, 8, 0, "pd_joints") || check_index(&b[9], "pd_joints", nb)
+        || acquire(o[10], &b[10], 9 * nb, 8, 1, "R_local") || check_float(&b[10], "R_local")
+        || acquire(o[11], &b[11], 3 * k, 8, 1, "P") || check_float(&b[11], "P")
+        || acquire(o[12], &b[12], 3 * k * nv, 8, 1, "Jp") || check_float(&b[12], "Jp")
+        || acquire(o[13], &b[13], 3 * k, 8, 1, "Vp") || check_float(&b[13], "Vp")
+        || acquire(o[14], &b[14], 6 * nb, 8, 1, "Vb") || check_float(&b[14], "Vb")
+        || acquire(o[15], &b[15], 3 * npd, 8, 1, "Ap") || check_float(&b[15], "Ap")) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "R must be (nb, 3, 3) and point_body list at least nb points");
+        release_all(b, NB);
+        return NULL;
+    }
+    const double *Jt = b[0].view.buf, *dJt = b[1].view.buf, *v = b[2].view.buf, *mask = b[3].view.buf;
+    const double *R = b[4].view.buf, *pos = b[5].view.buf, *local = b[8].view.buf;
+    const int64_t *parents = b[6].view.buf, *pbody = b[7].view.buf, *pd = b[9].view.buf;
+    double *R_local = b[10].view.buf, *P = b[11].view.buf, *Jp = b[12].view.buf, *Vp = b[13].view.buf;
+    double *Vb = b[14].view.buf, *Ap = b[15].view.buf;
+
+    /* local rotations */
+    for (int e = 0; e < 9; e++)
+        R_local[e] = R[e];
+    for (Py_ssize_t j = 1; j < nb; j++) {
+        const double *A = R + 9 * parents[j - 1], *B = R + 9 * j;
+        double *C = R_local + 9 * j;
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++)
+                C[3 * r + c] = A[r] * B[c] + A[3 + r] * B[3 + c] + A[6 + r] * B[6 + c];
+    }
+    /* points, their Jacobians and velocities */
+    for (Py_ssize_t p = 0; p < k; p++) {
+        const double *Rb = R + 9 * pbody[p], *o_ = pos + 3 * pbody[p], *l = local + 3 * p;
+        const double *m = mask + nv * pbody[p];
+        double x = o_[0] + Rb[0] * l[0] + Rb[1] * l[1] + Rb[2] * l[2];
+        double y = o_[1] + Rb[3] * l[0] + Rb[4] * l[1] + Rb[5] * l[2];
+        double z = o_[2] + Rb[6] * l[0] + Rb[7] * l[1] + Rb[8] * l[2];
+        P[3 * p] = x;
+        P[3 * p + 1] = y;
+        P[3 * p + 2] = z;
+        double *J0 = Jp + 3 * nv * p, *J1 = J0 + nv, *J2 = J1 + nv;
+        double v0 = 0.0, v1 = 0.0, v2 = 0.0;
+        for (Py_ssize_t i = 0; i < nv; i++) {
+            if (m[i] == 0.0) {          /* a DoF that does not move this body (most of them) */
+                J0[i] = J1[i] = J2[i] = 0.0;
+                continue;
+            }
+            const double *c = Jt + 6 * i;
+            double a = m[i] * (c[0] + (z * c[4] - y * c[5]));
+            double bb = m[i] * (c[1] + (x * c[5] - z * c[3]));
+            double cc = m[i] * (c[2] + (y * c[3] - x * c[4]));
+            J0[i] = a;
+            J1[i] = bb;
+            J2[i] = cc;
+            v0 += a * v[i];
+            v1 += bb * v[i];
+            v2 += cc * v[i];
+        }
+        Vp[3 * p] = v0;
+        Vp[3 * p + 1] = v1;
+        Vp[3 * p + 2] = v2;
+    }
+    /* body spatial velocities */
+    for (Py_ssize_t j = 0; j < nb; j++) {
+        const double *m = mask + nv * j;
+        double s[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+        for (Py_ssize_t i = 0; i < nv; i++) {
+            if (m[i] == 0.0)
+                continue;
+            double w = m[i] * v[i];
+            const double *c = Jt + 6 * i;
+            for (int r = 0; r < 6; r++)
+                s[r] += w * c[r];
+        }
+        for (int r = 0; r < 6; r++)
+            Vb[6 * j + r] = s[r];
+    }
+    /* classical accelerations of the pd_joints origins */
+    for (Py_ssize_t n = 0; n < npd; n++) {
+        Py_ssize_t j = pd[n];
+        const double *m = mask + nv * j;
+        double s[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+        for (Py_ssize_t i = 0; i < nv; i++) {
+            if (m[i] == 0.0)
+                continue;
+            double w = m[i] * v[i];
+            const double *c = dJt + 6 * i;
+            for (int r = 0; r < 6; r++)
+                s[r] += w * c[r];
+        }
+        const double *w_ = Vb + 6 * j + 3, *p_ = P + 3 * j, *vp = Vp + 3 * j, *al = s + 3;
+        Ap[3 * n] = s[0] + (al[1] * p_[2] - al[2] * p_[1]) + (w_[1] * vp[2] - w_[2] * vp[1]);
+        Ap[3 * n + 1] = s[1] + (al[2] * p_[0] - al[0] * p_[2]) + (w_[2] * vp[0] - w_[0] * vp[2]);
+        Ap[3 * n + 2] = s[2] + (al[0] * p_[1] - al[1] * p_[0]) + (w_[0] * vp[1] - w_[1] * vp[0]);
+    }
+    release_all(b, NB);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(condensed_hessian_doc,
+"condensed_hessian(M, h, sw, task_A, task_b, ddq_diag, ddq_linear, Jc, w_lambda, H, f)\n\n"
+"Hessian H (ny, ny) and linear term f (ny,) of the condensed physics QP in y = [ddq (nv); lambda (n3)]\n"
+"(solvers.condense): with Y = diag(sw) M, Z = [Y; task_A] and E = Jc diag(sw) (the eliminated torques' weights\n"
+"sw = sqrt(w) per equation-of-motion row),\n"
+"  H = [[Z^T Z + diag(ddq_diag), -(E Y)^T], [-E Y, E E^T + diag(w_lambda)]]   (both triangles written)\n"
+"  f = [Y^T (sw h) + ddq_linear - task_A^T task_b; -E (sw h)].\n"
+"M (nv, nv) symmetric, task_A (kt, nv), Jc (n3, nv) the active contact rows, w_lambda (n3,).");
+
+static PyObject *condensed_hessian(PyObject *self, PyObject *args)
+{
+    (void)self;
+    enum { NB = 11 };
+    PyObject *o[NB];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
+                          &o[9], &o[10]))
+        return NULL;
+    Py_ssize_t nv = item_count(o[1], "h"), kt = item_count(o[4], "task_b"), n3 = item_count(o[8], "w_lambda");
+    if (nv < 0 || kt < 0 || n3 < 0)
+        return NULL;
+    Py_ssize_t ny = nv + n3, nz = nv + kt;
+    buf_t b[NB];
+    memset(b, 0, sizeof b);
+    if (acquire(o[0], &b[0], nv * nv, 8, 0, "M") || check_float(&b[0], "M")
+        || acquire(o[1], &b[1], nv, 8, 0, "h") || check_float(&b[1], "h")
+        || acquire(o[2], &b[2], nv, 8, 0, "sw") || check_float(&b[2], "sw")
+        || acquire(o[3], &b[3], kt * nv, 8, 0, "task_A") || check_float(&b[3], "task_A")
+        || acquire(o[4], &b[4], kt, 8, 0, "task_b") || check_float(&b[4], "task_b")
+        || acquire(o[5], &b[5], nv, 8, 0, "ddq_diag") || check_float(&b[5], "ddq_diag")
+        || acquire(o[6], &b[6], nv, 8, 0, "ddq_linear") || check_float(&b[6], "ddq_linear")
+        || acquire(o[7], &b[7], n3 * nv, 8, 0, "Jc") || check_float(&b[7], "Jc")
+        || acquire(o[8], &b[8], n3, 8, 0, "w_lambda") || check_float(&b[8], "w_lambda")
+        || acquire(o[9], &b[9], ny * ny, 8, 1, "H") || check_float(&b[9], "H")
+        || acquire(o[10], &b[10], ny, 8, 1, "f") || check_float(&b[10], "f")) {
+        release_all(b, NB);
+        return NULL;
+    }
+    const double *M = b[0].view.buf, *h = b[1].view.buf, *sw = b[2].view.buf, *T = b[3].view.buf;
+    const double *tb = b[4].view.buf, *dd = b[5].view.buf, *dl = b[6].view.buf, *Jc = b[7].view.buf;
+    const double *wl = b[8].view.buf;
+    double *H = b[9].view.buf, *f = b[10].view.buf;
+    /* scratch: Z = [Y; task_A] row-major (nz x nv), i.e. the column-major Z^T, which puts the products in
+     * dgemm's (N, T) form (measured: about 1.5 x faster here than (T, N)); E column-major (n3 x nv);
+     * z = [sw h; -task_b] (nz) */
+    double *Z = PyMem_Malloc(sizeof(double) * (size_t)(nz * nv + n3 * nv + nz));
+    if (!Z) {
+        release_all(b, NB);
+        return PyErr_NoMemory();
+    }
+    double *E = Z + nz * nv, *z = E + n3 * nv;
+    for (Py_ssize_t r = 0; r < nv; r++)
+        for (Py_ssize_t c = 0; c < nv; c++)
+            Z[nv * r + c] = sw[r] * M[nv * r + c];
+    memcpy(Z + nv * nv, T, sizeof(double) * (size_t)(kt * nv));
+    for (Py_ssize_t r = 0; r < n3; r++)
+        for (Py_ssize_t i = 0; i < nv; i++)
+            E[r + n3 * i] = sw[i] * Jc[nv * r + i];
+    for (Py_ssize_t r = 0; r < nv; r++)
+        z[r] = sw[r] * h[r];
+    for (Py_ssize_t r = 0; r < kt; r++)
+        z[nv + r] = -tb[r];
+    int inv = (int)nv, inz = (int)nz, iny = (int)ny, in3 = (int)n3, one = 1;
+    double d1 = 1.0, d0 = 0.0, dm1 = -1.0;
+    char cT = 'T', cN = 'N';
+    /* H_qq = Z^T Z, f_q = Z^T z (Z^T is the column-major Z buffer, nv x nz) */
+    dgemm_(&cN, &cT, &inv, &inv, &inz, &d1, Z, &inv, Z, &inv, &d0, H, &iny);
+    dgemv_(&cN, &inv, &inz, &d1, Z, &inv, z, &one, &d0, f, &one);
+    for (Py_ssize_t i = 0; i < nv; i++) {
+        H[(ny + 1) * i] += dd[i];
+        f[i] += dl[i];
+    }
+    if (n3 > 0) {
+        /* H_lq = -E Y (n3 x nv; Y^T is the first nv columns of the Z buffer) into rows nv.. of the column-major H,
+         * its transpose into the block above */
+        dgemm_(&cN, &cT, &in3, &inv, &inv, &dm1, E, &in3, Z, &inv, &d0, H + nv, &iny);
+        for (Py_ssize_t c = 0; c < nv; c++)
+            for (Py_ssize_t r = 0; r < n3; r++)
+                H[c + ny * (nv + r)] = H[(nv + r) + ny * c];
+        /* H_ll = E E^T + diag(w_lambda); f_l = -E (sw h) */
+        dgemm_(&cN, &cT, &in3, &in3, &inv, &d1, E, &in3, E, &in3, &d0, H + nv + ny * nv, &iny);
+        for (Py_ssize_t r = 0; r < n3; r++)
+            H[(ny + 1) * (nv + r)] += wl[r];
+        dgemv_(&cN, &in3, &inv, &dm1, E, &in3, z, &one, &d0, f + nv, &one);
+    }
+    PyMem_Free(Z);
+    release_all(b, NB);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(least_distance_doc,
+"least_distance(H, f, A, lo, hi, nv, mg, tol, big, y0, B, lo_s, hi_s) -> (info, feasible)\n\n"
+"The least-distance form of min 1/2 y^T H y + f^T y s.t. lo <= A y <= hi (H (ny, ny) symmetric positive\n"
+"definite, A (m, ny)): H = L L^T (LAPACK dpotrf, in place: afterwards H.T holds L in its lower triangle),\n"
+"y0 = -H^-1 f, and, unless y0 satisfies every row within tol (then feasible = True and B is not written),\n"
+"B = A L^-T with lo_s = max(lo - A y0, -big), hi_s = min(hi - A y0, big), so y = y0 + L^-T w for the w of\n"
+"min 1/2 |w|^2 s.t. lo_s <= B w <= hi_s. Rows mg.. of A must be zero in the first nv columns (the friction rows:\n"
+"their solve needs only the trailing block of L). info: dpotrf's (0 = factorised, > 0 = not positive definite,\n"
+"then nothing else is written).");
+
+static PyObject *least_distance(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *o[13];
+    Py_ssize_t nv, mg;
+    double tol, big;
+    if (!PyArg_ParseTuple(args, "OOOOOnnddOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &nv, &mg, &tol, &big, &o[9],
+                          &o[10], &o[11], &o[12]))
+        return NULL;
+    Py_ssize_t ny = item_count(o[1], "f"), m = item_count(o[3], "lo");
+    if (ny < 0 || m < 0)
+        return NULL;
+    if (nv < 0 || nv > ny || mg < 0 || mg > m) {
+        PyErr_SetString(PyExc_ValueError, "need 0 <= nv <= ny and 0 <= mg <= m");
+        return NULL;
+    }
+    buf_t b[13];
+    memset(b, 0, sizeof b);
+    if (acquire(o[0], &b[0], ny * ny, 8, 1, "H") || check_float(&b[0], "H")
+        || acquire(o[1], &b[1], ny, 8, 0, "f") || check_float(&b[1], "f")
+        || acquire(o[2], &b[2], m * ny, 8, 0, "A") || check_float(&b[2], "A")
+        || acquire(o[3], &b[3], m, 8, 0, "lo") || check_float(&b[3], "lo")
+        || acquire(o[4], &b[4], m, 8, 0, "hi") || check_float(&b[4], "hi")
+        || acquire(o[9], &b[9], ny, 8, 1, "y0") || check_float(&b[9], "y0")
+        || acquire(o[10], &b[10], m * ny, 8, 1, "B") || check_float(&b[10], "B")
+        || acquire(o[11], &b[11], m, 8, 1, "lo_s") || check_float(&b[11], "lo_s")
+        || acquire(o[12], &b[12], m, 8, 1, "hi_s") || check_float(&b[12], "hi_s")) {
+        release_all(b, 13);
+        return NULL;
+    }
+    double *H = b[0].view.buf, *y0 = b[9].view.buf, *B = b[10].view.buf, *lo_s = b[11].view.buf;
+    double *hi_s = b[12].view.buf;
+    const double *f = b[1].view.buf, *A = b[2].view.buf, *lo = b[3].view.buf, *hi = b[4].view.buf;
+    int iny = (int)ny, im = (int)m, one = 1, info = 0;
+    char cL = 'L', cN = 'N', cT = 'T';
+    double d1 = 1.0, d0 = 0.0;
+    dpotrf_(&cL, &iny, H, &iny, &info);
+    int feasible = 1;
+    if (info == 0) {
+        for (Py_ssize_t i = 0; i < ny; i++)
+            y0[i] = -f[i];
+        int pinfo = 0;
+        dpotrs_(&cL, &iny, &one, H, &iny, y0, &iny, &pinfo);
+        if (m > 0) {
+            /* A y0: the row-major A is the column-major A^T (ny x m) */
+            dgemv_(&cT, &iny, &im, &d1, (double *)A, &iny, y0, &one, &d0, lo_s, &one);
+            for (Py_ssize_t r = 0; r < m; r++) {
+                double ay = lo_s[r], l = lo[r] - ay, u = hi[r] - ay;
+                if (l > tol || u < -tol)
+                    feasible = 0;
+                lo_s[r] = l > -big ? l : -big;
+                hi_s[r] = u < big ? u : big;
+            }
+        }
+        if (!feasible) {
+            /* B^T = L^-1 A^T: the row-major B is the column-major B^T (ny x m) */
+            memcpy(B, A, sizeof(double) * (size_t)(m * ny));
+            int img = (int)mg, imf = (int)(m - mg), in3 = (int)(ny - nv);
+            if (img > 0)
+                dtrsm_(&cL, &cL, &cN, &cN, &iny, &img, &d1, H, &iny, B, &iny);
+            if (imf > 0 && in3 > 0)
+                dtrsm_(&cL, &cL, &cN, &cN, &in3, &imf, &d1, H + nv * (ny + 1), &iny, B + mg * ny + nv, &iny);
+        }
+    }
+    release_all(b, 13);
+    return Py_BuildValue("(iO)", info, (info == 0 && feasible) ? Py_True : Py_False);
+}
+
+static PyMethodDef methods[] = {
+    {"joint_frames", joint_frames, METH_VARARGS, joint_frames_doc},
+    {"point_terms", point_terms, METH_VARARGS, point_terms_doc},
+    {"condensed_hessian", condensed_hessian, METH_VARARGS, condensed_hessian_doc},
+    {"least_distance", least_distance, METH_VARARGS, least_distance_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_kernels",
+    "Fixed-size kernels of the physics step (see kernels.py).", -1, methods, NULL, NULL, NULL, NULL,
+};
+
+/* The pointer of capsule `name` in module `modname`'s __pyx_capi__ (kept alive with the module). */
+static void *capsule_fn(const char *modname, const char *name)
+{
+    PyObject *mod = PyImport_ImportModule(modname);
+    if (!mod)
+        return NULL;
+    PyObject *capi = PyObject_GetAttrString(mod, "__pyx_capi__");
+    Py_DECREF(mod);                 /* sys.modules keeps it */
+    if (!capi)
+        return NULL;
+    PyObject *cap = PyDict_GetItemString(capi, name);
+    void *fn = NULL;
+    if (!cap)
+        PyErr_Format(PyExc_ImportError, "%s has no %s", modname, name);
+    else
+        fn = PyCapsule_GetPointer(cap, PyCapsule_GetName(cap));
+    Py_DECREF(capi);
+    return fn;
+}
+
+PyMODINIT_FUNC PyInit__kernels(void)
+{
+    if (!(dgemm_ = (dgemm_t)capsule_fn("scipy.linalg.cython_blas", "dgemm"))
+        || !(dgemv_ = (dgemv_t)capsule_fn("scipy.linalg.cython_blas", "dgemv"))
+        || !(dtrsm_ = (dtrsm_t)capsule_fn("scipy.linalg.cython_blas", "dtrsm"))
+        || !(dpotrf_ = (dpotrf_t)capsule_fn("scipy.linalg.cython_lapack", "dpotrf"))
+        || !(dpotrs_ = (dpotrs_t)capsule_fn("scipy.linalg.cython_lapack", "dpotrs")))
+        return NULL;
+    return PyModule_Create(&module);
+}

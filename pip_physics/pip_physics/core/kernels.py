@@ -1,0 +1,82 @@
+"""The physics step's compiled fixed-size kernels (``_kernels.c``, built in place by ``make setup``).
+
+Each takes the arrays it reads, allocates its outputs (fresh arrays, never shared between calls) and fills them in
+one C call; the arithmetic is plain loops over the DoFs, compared with numpy in test/pip_physics/test_kernels.py.
+Frames and units: Pinocchio WORLD frame (REP 103, z up), metres, seconds.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    from . import _kernels
+except ImportError as exc:  # pragma: no cover - a build problem, reported with its remedy
+    raise ImportError("pip_physics.core._kernels is not built: run `make setup` (or `pip install -e pip_physics` "
+                      "with a C compiler and the Python headers)") from exc
+
+__all__ = ["joint_frames", "point_terms", "condensed_hessian", "least_distance"]
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def joint_frames(Jt: np.ndarray, ang_v_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations (nb, 3, 3) and origins (nb, 3) of spherical / free-flyer joint frames from the transposed
+    WORLD joint Jacobian ``Jt`` (nv, 6) (``data.J.T``): joint j's angular columns ``ang_v_index[j]`` are
+    [p x R; R], so R is read off directly and p from [p]x = J_lin R^T."""
+    nb = ang_v_index.shape[0]
+    R = np.empty((nb, 3, 3))
+    pos = np.empty((nb, 3))
+    _kernels.joint_frames(Jt, ang_v_index, R, pos)
+    return R, pos
+
+
+def point_terms(Jt: np.ndarray, dJt: np.ndarray, v: np.ndarray, body_mask: np.ndarray, R: np.ndarray,
+                pos: np.ndarray, parents: np.ndarray, point_body: np.ndarray, point_local: np.ndarray,
+                pd_joints: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The kinematic terms at (q, v, ddq = 0) (see ``_kernels.point_terms.__doc__`` for every array).
+
+    ``Jt``, ``dJt`` (nv, 6): ``data.J.T``, ``data.dJ.T`` after ``computeJointJacobiansTimeVariation``; ``body_mask``
+    (nb, nv) 1.0 on each body's support; ``R``, ``pos`` the joint frames; ``parents`` (nb - 1,) of bodies 1..;
+    ``point_body`` (k,), ``point_local`` (k, 3) the tracked points (points 0..nb-1 are the joint origins);
+    ``pd_joints`` (n,). Returns ``R_local`` (nb, 3, 3), ``P`` (k, 3), ``Jp`` (k, 3, nv) point Jacobians
+    (LOCAL_WORLD_ALIGNED), ``Vp`` (k, 3) point velocities, ``Vb`` (nb, 6) body spatial velocities [v_O; w] and
+    ``Ap`` (n, 3) classical accelerations of the ``pd_joints`` origins at ddq = 0."""
+    nb, k, nv = R.shape[0], point_body.shape[0], v.shape[0]
+    R_local, P, Jp = np.empty((nb, 3, 3)), np.empty((k, 3)), np.empty((k, 3, nv))
+    Vp, Vb, Ap = np.empty((k, 3)), np.empty((nb, 6)), np.empty((pd_joints.shape[0], 3))
+    _kernels.point_terms(Jt, dJt, v, body_mask, R, pos, parents, point_body, point_local, pd_joints,
+                         R_local, P, Jp, Vp, Vb, Ap)
+    return R_local, P, Jp, Vp, Vb, Ap
+
+
+def condensed_hessian(M, h, sw, task_A, task_b, ddq_diag, ddq_linear, Jc, w_lambda) -> tuple[np.ndarray, np.ndarray]:
+    """H (ny, ny) and f (ny,) of the condensed physics QP in y = [ddq (nv); lambda (n3)], ny = nv + n3
+    (``solvers.condense``): with Y = diag(sw) M, Z = [Y; task_A], E = Jc diag(sw),
+    H = [[Z^T Z + diag(ddq_diag), -(E Y)^T], [-E Y, E E^T + diag(w_lambda)]] (both triangles) and
+    f = [Y^T (sw h) + ddq_linear - task_A^T task_b; -E (sw h)]. ``M`` (nv, nv) symmetric, ``sw`` (nv,) the square
+    roots of the eliminated torques' weights, ``task_A`` (kt, nv), ``Jc`` (n3, nv) active contact rows."""
+    Jc, w_lambda = _f64(Jc), _f64(w_lambda)
+    ny = h.shape[0] + w_lambda.shape[0]
+    H, f = np.empty((ny, ny)), np.empty(ny)
+    _kernels.condensed_hessian(_f64(M), _f64(h), _f64(sw), _f64(task_A), _f64(task_b), _f64(ddq_diag),
+                               _f64(ddq_linear), Jc, w_lambda, H, f)
+    return H, f
+
+
+def least_distance(H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np.ndarray, hi: np.ndarray, nv: int, mg: int,
+                   tol: float, big: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Least-distance form of min 1/2 y^T H y + f^T y s.t. lo <= A y <= hi: factorises ``H`` (C-contiguous float64,
+    symmetric positive definite) IN PLACE (afterwards ``H.T`` holds L, H = L L^T, in its lower triangle) and
+    returns y0 = -H^-1 f, B = A L^-T, lo - A y0 and hi - A y0 (clipped to +-``big``) and ``feasible``: y0 satisfies
+    every row within ``tol`` (B is then left unwritten). Rows ``mg``.. of A must be zero in the first ``nv``
+    columns. Raises numpy.linalg.LinAlgError if H is not positive definite."""
+    ny, m = f.shape[0], A.shape[0]
+    y0, B, lo_s, hi_s = np.empty(ny), np.empty((m, ny)), np.empty(m), np.empty(m)
+    info, feasible = _kernels.least_distance(H, _f64(f), _f64(A), _f64(lo), _f64(hi), int(nv), int(mg),
+                                             float(tol), float(big), y0, B, lo_s, hi_s)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"Hessian not positive definite (dpotrf info {info})")
+    return y0, B, lo_s, hi_s, feasible
