@@ -1,5 +1,6 @@
 """The physics step's compiled kernels (pip_physics.core.kernels / _kernels.c) against Pinocchio and plain numpy."""
 import copy
+import math
 
 import numpy as np
 import pinocchio as pin
@@ -153,3 +154,94 @@ def test_least_distance_flags_an_unconstrained_optimum_and_refuses_an_indefinite
     cq.H[0, 0] = -1.0
     with pytest.raises(np.linalg.LinAlgError, match="positive definite"):
         least_distance(cq)
+
+
+def _foot_rows_reference(opt, T, R_ref, prob, corner_z):
+    """The foot rows in plain Python (the optimizer's module docstring, step 4): (G rows, lo, hi, cur)."""
+    vb, dt, nv = opt.config.velocity, opt.dt, opt.nv
+    Jp, Vp = T["Jp"].reshape(-1, nv), T["Vp"]
+    anchors = opt.ball_points if vb.foot_anchor == "ball" else opt.sole_centre_points
+    G, lo, hi, cur = [], [], [], []
+    for f in range(2):
+        hip, knee, ankle = opt._leg_chain[f]
+        G_ref = R_ref[0] @ R_ref[hip] @ R_ref[knee] @ R_ref[ankle]
+        c = min(max(prob[f], vb.foot_probability_floor), vb.foot_probability_cap)
+        th = -math.log(c / vb.foot_probability_cap) + vb.foot_lock_speed
+        R_cur = T["R"][opt.foot_ankles[f]]
+        d_yaw = math.atan2(G_ref[1, 0], G_ref[0, 0]) - math.atan2(R_cur[1, 0], R_cur[0, 0])
+        e = min(max(((d_yaw + math.pi) % (2 * math.pi) - math.pi) / vb.foot_pivot_angle, -1.0), 1.0)
+        roll = min(max(G_ref[2] @ opt.heel_minus_toe / vb.foot_roll_height, -1.0), 1.0)
+        a = anchors[f]
+        for axis in range(2):
+            G.append(dt * Jp[3 * a + axis]), lo.append(-th), hi.append(th), cur.append(Vp[a, axis])
+        G.append(dt * T["Jang"][2] * opt._ankle_mask[f])
+        lo.append(-th / opt.yaw_radius - vb.foot_pivot_rate * max(-e, 0.0))
+        hi.append(th / opt.yaw_radius + vb.foot_pivot_rate * max(e, 0.0))
+        cur.append(T["Vb"][opt.foot_ankles[f], 5])
+        corners = opt.foot_corner_points[f]
+        pred = [corner_z[f, i] + dt * Vp[corners[i], 2] for i in range(4)]
+        drop = max(range(4), key=lambda i: (pred[i], i))
+        for i in range(4):
+            if i != drop:
+                up = max(roll, 0.0) if i < 2 else max(-roll, 0.0)
+                zlo = -corner_z[f, i] / dt
+                G.append(dt * Jp[3 * corners[i] + 2]), lo.append(zlo), cur.append(Vp[corners[i], 2])
+                hi.append(max(th + vb.foot_roll_speed * up, zlo) + vb.slack)
+    return np.array(G), np.array(lo), np.array(hi), np.array(cur)
+
+
+def test_foot_rows_match_the_plain_python_rules(opt):
+    """Random states and references (feet rolled, turned either way, probabilities from 0 to 1, level soles with
+    tied corner predictions): the kernel's rows and bounds equal the rules written out in Python."""
+    rng = np.random.default_rng(5)
+    R0 = opt.humanoid.standing_pose()
+    for trial in range(40):
+        q = opt.humanoid.pose_to_q(R0, np.array([0.0, 0.0, 0.9]))
+        if trial % 4:                                               # level soles in every 4th trial: ties
+            q = pin.integrate(opt.model, q, rng.normal(scale=0.4, size=opt.nv))
+        v = rng.normal(scale=1.0, size=opt.nv) if trial % 4 else np.zeros(opt.nv)
+        T = opt._terms(q, v)
+        R_ref = np.array([pin.exp3(rng.normal(scale=0.6, size=3)) for _ in range(24)])
+        prob = rng.uniform(0.0, 1.0, size=2)
+        corner_z = T["P"][opt.foot_corner_points, 2]
+        G = np.empty((12, opt.nv))
+        lo, hi, cur = kernels.foot_rows(T["Jp"], T["Vp"], T["Vb"], T["Jang"][2], opt._ankle_mask, T["R"], R_ref,
+                                        opt._leg_chain, opt.foot_ankles, opt.foot_corner_points,
+                                        opt._foot_anchor_points, prob, corner_z, opt.heel_minus_toe,
+                                        opt._foot_row_params, G)
+        G_ref, lo_ref, hi_ref, cur_ref = _foot_rows_reference(opt, T, R_ref, prob, corner_z)
+        np.testing.assert_allclose(G, G_ref, rtol=0, atol=1e-15)
+        for got, want in ((lo, lo_ref), (hi, hi_ref), (cur, cur_ref)):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_rotation_check_measures_orthogonality_and_determinant():
+    rng = np.random.default_rng(2)
+    R = np.array([pin.exp3(rng.normal(size=3)) for _ in range(24)])
+    orth, det = kernels.rotation_check(R)
+    assert orth < 1e-14 and abs(det - 1.0) < 1e-14
+    bad = R.copy()
+    bad[5] *= 1.01
+    bad[9] = -bad[9]                                              # a reflection
+    orth, det = kernels.rotation_check(bad)
+    want = np.abs(np.swapaxes(bad, 1, 2) @ bad - np.eye(3)).max()
+    assert orth == pytest.approx(want, rel=1e-12) and det == pytest.approx(np.linalg.det(bad).min(), rel=1e-12)
+    for value in (np.inf, -np.inf, np.nan):
+        bad = R.copy()
+        bad[23, 2, 1] = value
+        orth, det = kernels.rotation_check(bad)
+        assert orth == np.inf and np.isnan(det)
+
+
+def test_rotation_log_is_pinocchio_log3_and_flags_rows_near_pi():
+    rng = np.random.default_rng(4)
+    R = np.array([pin.exp3(rng.normal(size=3)) for _ in range(30)])
+    R_ref = np.array([pin.exp3(rng.normal(size=3)) for _ in range(30)])
+    axis = np.array([0.0, 0.6, 0.8])
+    R_ref[7] = R[7] @ pin.exp3((np.pi - 1e-4) * axis)             # within 1e-3 rad of pi
+    R_ref[8] = R[8].copy()                                        # identity: exactly zero
+    out, theta, near = kernels.rotation_log(R, R_ref, np.pi - 1e-3)
+    assert near == 1 and theta[7] > np.pi - 1e-3 and np.array_equal(out[8], np.zeros(3))
+    for k in range(30):
+        if k != 7:
+            np.testing.assert_allclose(out[k], pin.log3(R[k].T @ R_ref[k]), atol=1e-12)

@@ -12,8 +12,11 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <math.h>
 #include <stdint.h>
 #include <string.h>
+
+#define PI_ 3.14159265358979323846
 
 /* BLAS / LAPACK: scipy's (scipy.linalg.cython_blas / cython_lapack export them as capsules), so the kernels use the
  * same OpenBLAS as numpy and scipy do, with nothing to link. Column-major, Fortran argument conventions. */
@@ -298,6 +301,247 @@ static PyObject *point_terms(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+PyDoc_STRVAR(rotation_log_doc,
+"rotation_log(R, R_ref, near, out, theta) -> count\n\n"
+"out[k] = log(R[k]^T R_ref[k]) (k, 3) in closed form: theta = arccos((tr E - 1) / 2), axis * theta =\n"
+"theta / (2 sin theta) * vee(E - E^T) (exactly 1/2 at theta = 0), theta (k,) the angles (rad). Returns how many\n"
+"rows have theta > near: the closed form loses accuracy there (the caller recomputes those rows robustly).");
+
+static PyObject *rotation_log(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *o[5];
+    double near;
+    if (!PyArg_ParseTuple(args, "OOdOO", &o[0], &o[1], &near, &o[3], &o[4]))
+        return NULL;
+    Py_ssize_t k9 = item_count(o[0], "R");
+    if (k9 < 0)
+        return NULL;
+    Py_ssize_t k = k9 / 9;
+    buf_t b[5];
+    memset(b, 0, sizeof b);
+    if (k9 != 9 * k
+        || acquire(o[0], &b[0], 9 * k, 8, 0, "R") || check_float(&b[0], "R")
+        || acquire(o[1], &b[1], 9 * k, 8, 0, "R_ref") || check_float(&b[1], "R_ref")
+        || acquire(o[3], &b[3], 3 * k, 8, 1, "out") || check_float(&b[3], "out")
+        || acquire(o[4], &b[4], k, 8, 1, "theta") || check_float(&b[4], "theta")) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "R must be (k, 3, 3)");
+        release_all(b, 5);
+        return NULL;
+    }
+    const double *R = b[0].view.buf, *Rr = b[1].view.buf;
+    double *out = b[3].view.buf, *th = b[4].view.buf;
+    Py_ssize_t count = 0;
+    for (Py_ssize_t n = 0; n < k; n++) {
+        const double *A = R + 9 * n, *B = Rr + 9 * n;
+        double E[9];                                  /* E = A^T B, row-major */
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++)
+                E[3 * r + c] = A[r] * B[c] + A[3 + r] * B[3 + c] + A[6 + r] * B[6 + c];
+        double cs = 0.5 * (E[0] + E[4] + E[8] - 1.0);
+        cs = cs < -1.0 ? -1.0 : (cs > 1.0 ? 1.0 : cs);
+        double t = acos(cs), tm = t > 1e-300 ? t : 1e-300, g = 0.5 * tm / sin(tm);
+        out[3 * n] = g * (E[7] - E[5]);
+        out[3 * n + 1] = g * (E[2] - E[6]);
+        out[3 * n + 2] = g * (E[3] - E[1]);
+        th[n] = t;
+        count += t > near;
+    }
+    release_all(b, 5);
+    return PyLong_FromSsize_t(count);
+}
+
+PyDoc_STRVAR(rotation_check_doc,
+"rotation_check(R) -> (orthogonality, min_det)\n\n"
+"max |R[k]^T R[k] - I| over all k and entries, and min det R[k], for (k, 3, 3) matrices; (inf, nan) when an\n"
+"entry is not finite.");
+
+static PyObject *rotation_check(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *o;
+    if (!PyArg_ParseTuple(args, "O", &o))
+        return NULL;
+    Py_ssize_t k9 = item_count(o, "R");
+    if (k9 < 0)
+        return NULL;
+    Py_ssize_t k = k9 / 9;
+    buf_t b;
+    memset(&b, 0, sizeof b);
+    if (k9 != 9 * k || acquire(o, &b, 9 * k, 8, 0, "R") || check_float(&b, "R")) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "R must be (k, 3, 3)");
+        release_all(&b, 1);
+        return NULL;
+    }
+    const double *R = b.view.buf;
+    double orth = 0.0, dmin = INFINITY;
+    int finite = 1;
+    for (Py_ssize_t n = 0; n < k && finite; n++) {
+        const double *A = R + 9 * n;
+        for (int e = 0; e < 9; e++)
+            if (!isfinite(A[e]))
+                finite = 0;
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++) {
+                double g = A[r] * A[c] + A[3 + r] * A[3 + c] + A[6 + r] * A[6 + c] - (r == c ? 1.0 : 0.0);
+                g = fabs(g);
+                orth = g > orth ? g : orth;
+            }
+        double det = A[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (A[3] * A[8] - A[5] * A[6])
+                     + A[2] * (A[3] * A[7] - A[4] * A[6]);
+        dmin = det < dmin ? det : dmin;
+    }
+    release_all(&b, 1);
+    if (!finite)
+        return Py_BuildValue("(dd)", INFINITY, NAN);
+    return Py_BuildValue("(dd)", orth, dmin);
+}
+
+PyDoc_STRVAR(foot_rows_doc,
+"foot_rows(Jp, Vp, Vb, Jang_z, ankle_mask, R, R_ref, leg_chain, ankles, corners, anchors, prob, corner_z,\n"
+"          heel_minus_toe, params, G, lo, hi, cur)\n\n"
+"The 12 foot velocity rows of the physics QP (optimizer.py, step 4; per foot f rows 6f..6f+5 = [x, y, yaw, z, z,\n"
+"z]): next-step velocity v+ = v + dt G' ddq with G = dt G' written into G (12, nv), and lo <= v+ <= hi in terms\n"
+"of the raw bounds lo, hi (12,) and the current velocities cur (12,) of the same rows (the QP bounds are\n"
+"lo - cur, hi - cur). Inputs: Jp (k, 3, nv) point Jacobians and Vp (k, 3) point velocities, Vb (nb, 6) body\n"
+"velocities, Jang_z (nv,) the z row of the angular WORLD Jacobian, ankle_mask (2, nv), R (nb, 3, 3) current and\n"
+"R_ref (nb, 3, 3) reference LOCAL rotations (root: world), leg_chain (2, 3) hip, knee, ankle per leg, ankles\n"
+"(2,), corners (2, 4) the sole-corner points (heel, heel, toe, toe), anchors (2,) the anchor points, prob (2,)\n"
+"contact probabilities, corner_z (2, 4) corner heights, heel_minus_toe (3,) in the ankle frame, params =\n"
+"[probability floor, probability cap, lock speed, yaw radius, pivot rate, pivot angle, roll speed, roll height,\n"
+"slack, dt].\n"
+"  th = -ln(clip(p, floor, cap) / cap) + lock speed; x, y of the anchor in [-th, th]; yaw in [-th/r, th/r]\n"
+"  widened towards the reference heading by pivot rate * clip(wrapped heading error / pivot angle, -1, 1);\n"
+"  z at the three corners predicted lowest after the step (ties: the later corner dropped) in\n"
+"  [-z/dt, max(th + roll speed * up, -z/dt) + slack], up = max(+-roll, 0) for the heel (toe) corners,\n"
+"  roll = clip(reference heel-minus-toe height / roll height, -1, 1) (0 when roll height <= 0).");
+
+static void mat3_mul(const double *A, const double *B, double *C)
+{
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            C[3 * r + c] = A[3 * r] * B[c] + A[3 * r + 1] * B[3 + c] + A[3 * r + 2] * B[6 + c];
+}
+
+static PyObject *foot_rows(PyObject *self, PyObject *args)
+{
+    (void)self;
+    enum { NB = 19 };
+    PyObject *o[NB];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
+                          &o[8], &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15], &o[16], &o[17], &o[18]))
+        return NULL;
+    Py_ssize_t nv = item_count(o[3], "Jang_z"), k3 = item_count(o[1], "Vp"), nb6 = item_count(o[2], "Vb");
+    if (nv < 0 || k3 < 0 || nb6 < 0)
+        return NULL;
+    Py_ssize_t k = k3 / 3, nb = nb6 / 6;
+    buf_t b[NB];
+    memset(b, 0, sizeof b);
+    if (k3 != 3 * k || nb6 != 6 * nb
+        || acquire(o[0], &b[0], 3 * k * nv, 8, 0, "Jp") || check_float(&b[0], "Jp")
+        || acquire(o[1], &b[1], 3 * k, 8, 0, "Vp") || check_float(&b[1], "Vp")
+        || acquire(o[2], &b[2], 6 * nb, 8, 0, "Vb") || check_float(&b[2], "Vb")
+        || acquire(o[3], &b[3], nv, 8, 0, "Jang_z") || check_float(&b[3], "Jang_z")
+        || acquire(o[4], &b[4], 2 * nv, 8, 0, "ankle_mask") || check_float(&b[4], "ankle_mask")
+        || acquire(o[5], &b[5], 9 * nb, 8, 0, "R") || check_float(&b[5], "R")
+        || acquire(o[6], &b[6], 9 * nb, 8, 0, "R_ref") || check_float(&b[6], "R_ref")
+        || acquire(o[7], &b[7], 6, 8, 0, "leg_chain") || check_index(&b[7], "leg_chain", nb)
+        || acquire(o[8], &b[8], 2, 8, 0, "ankles") || check_index(&b[8], "ankles", nb)
+        || acquire(o[9], &b[9], 8, 8, 0, "corners") || check_index(&b[9], "corners", k)
+        || acquire(o[10], &b[10], 2, 8, 0, "anchors") || check_index(&b[10], "anchors", k)
+        || acquire(o[11], &b[11], 2, 8, 0, "prob") || check_float(&b[11], "prob")
+        || acquire(o[12], &b[12], 8, 8, 0, "corner_z") || check_float(&b[12], "corner_z")
+        || acquire(o[13], &b[13], 3, 8, 0, "heel_minus_toe") || check_float(&b[13], "heel_minus_toe")
+        || acquire(o[14], &b[14], 10, 8, 0, "params") || check_float(&b[14], "params")
+        || acquire(o[15], &b[15], 12 * nv, 8, 1, "G") || check_float(&b[15], "G")
+        || acquire(o[16], &b[16], 12, 8, 1, "lo") || check_float(&b[16], "lo")
+        || acquire(o[17], &b[17], 12, 8, 1, "hi") || check_float(&b[17], "hi")
+        || acquire(o[18], &b[18], 12, 8, 1, "cur") || check_float(&b[18], "cur")) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "Vp must be (k, 3) and Vb (nb, 6)");
+        release_all(b, NB);
+        return NULL;
+    }
+    const double *Jp = b[0].view.buf, *Vp = b[1].view.buf, *Vb = b[2].view.buf, *Jz = b[3].view.buf;
+    const double *amask = b[4].view.buf, *R = b[5].view.buf, *Rr = b[6].view.buf, *prob = b[11].view.buf;
+    const double *cz = b[12].view.buf, *hmt = b[13].view.buf, *par = b[14].view.buf;
+    const int64_t *chain = b[7].view.buf, *ankles = b[8].view.buf, *corners = b[9].view.buf;
+    const int64_t *anchors = b[10].view.buf;
+    double *G = b[15].view.buf, *lo = b[16].view.buf, *hi = b[17].view.buf, *cur = b[18].view.buf;
+    const double floor_ = par[0], cap = par[1], lock = par[2], radius = par[3], pivot_rate = par[4];
+    const double pivot_angle = par[5], roll_speed = par[6], roll_height = par[7], slack = par[8], dt = par[9];
+    for (int f = 0; f < 2; f++) {
+        /* the reference foot's world rotation: root, hip, knee, ankle */
+        double A[9], B[9], Gr[9];
+        mat3_mul(Rr, Rr + 9 * chain[3 * f], A);
+        mat3_mul(A, Rr + 9 * chain[3 * f + 1], B);
+        mat3_mul(B, Rr + 9 * chain[3 * f + 2], Gr);
+        double p = prob[f];
+        double c = p < floor_ ? floor_ : (p > cap ? cap : p);
+        double th = -log(c / cap) + lock, ty = th / radius, ylo = -ty, yhi = ty;
+        if (pivot_rate > 0.0) {
+            const double *Rc = R + 9 * ankles[f];
+            double d = atan2(Gr[3], Gr[0]) - atan2(Rc[3], Rc[0]);     /* reference minus current heading */
+            double m = fmod(d + PI_, 2.0 * PI_);
+            if (m < 0.0)
+                m += 2.0 * PI_;
+            double e = (m - PI_) / pivot_angle;
+            e = e < -1.0 ? -1.0 : (e > 1.0 ? 1.0 : e);
+            ylo -= pivot_rate * (e < 0.0 ? -e : 0.0);
+            yhi += pivot_rate * (e > 0.0 ? e : 0.0);
+        }
+        double roll = 0.0;
+        if (roll_height > 0.0) {
+            roll = (Gr[6] * hmt[0] + Gr[7] * hmt[1] + Gr[8] * hmt[2]) / roll_height;
+            roll = roll < -1.0 ? -1.0 : (roll > 1.0 ? 1.0 : roll);
+        }
+        Py_ssize_t row = 6 * f, an = anchors[f];
+        for (int a = 0; a < 2; a++) {                             /* anchor x, y */
+            const double *src = Jp + nv * (3 * an + a);
+            for (Py_ssize_t i = 0; i < nv; i++)
+                G[nv * (row + a) + i] = dt * src[i];
+            lo[row + a] = -th;
+            hi[row + a] = th;
+            cur[row + a] = Vp[3 * an + a];
+        }
+        for (Py_ssize_t i = 0; i < nv; i++)                      /* yaw */
+            G[nv * (row + 2) + i] = dt * (Jz[i] * amask[nv * f + i]);
+        lo[row + 2] = ylo;
+        hi[row + 2] = yhi;
+        cur[row + 2] = Vb[6 * ankles[f] + 5];
+        /* vertical rows at the three corners predicted lowest after the step */
+        const int64_t *cp = corners + 4 * f;
+        const double *z = cz + 4 * f;
+        int drop = 0;
+        double best = -INFINITY;
+        for (int i = 0; i < 4; i++) {
+            double pred = z[i] + dt * Vp[3 * cp[i] + 2];
+            if (pred >= best) {
+                best = pred;
+                drop = i;
+            }
+        }
+        Py_ssize_t r = row + 3;
+        for (int i = 0; i < 4; i++) {
+            if (i == drop)
+                continue;
+            const double *src = Jp + nv * (3 * cp[i] + 2);
+            for (Py_ssize_t j = 0; j < nv; j++)
+                G[nv * r + j] = dt * src[j];
+            double zlo = -z[i] / dt, up = i < 2 ? (roll > 0.0 ? roll : 0.0) : (roll < 0.0 ? -roll : 0.0);
+            double top = th + roll_speed * up;
+            lo[r] = zlo;
+            hi[r] = (top > zlo ? top : zlo) + slack;
+            cur[r] = Vp[3 * cp[i] + 2];
+            r++;
+        }
+    }
+    release_all(b, NB);
+    Py_RETURN_NONE;
+}
+
 PyDoc_STRVAR(condensed_hessian_doc,
 "condensed_hessian(M, h, sw, task_A, task_b, ddq_diag, ddq_linear, Jc, w_lambda, H, f)\n\n"
 "Hessian H (ny, ny) and linear term f (ny,) of the condensed physics QP in y = [ddq (nv); lambda (n3)]\n"
@@ -468,6 +712,9 @@ static PyObject *least_distance(PyObject *self, PyObject *args)
 static PyMethodDef methods[] = {
     {"joint_frames", joint_frames, METH_VARARGS, joint_frames_doc},
     {"point_terms", point_terms, METH_VARARGS, point_terms_doc},
+    {"rotation_log", rotation_log, METH_VARARGS, rotation_log_doc},
+    {"rotation_check", rotation_check, METH_VARARGS, rotation_check_doc},
+    {"foot_rows", foot_rows, METH_VARARGS, foot_rows_doc},
     {"condensed_hessian", condensed_hessian, METH_VARARGS, condensed_hessian_doc},
     {"least_distance", least_distance, METH_VARARGS, least_distance_doc},
     {NULL, NULL, 0, NULL},

@@ -14,7 +14,7 @@ except ImportError as exc:  # pragma: no cover - a build problem, reported with 
     raise ImportError("pip_physics.core._kernels is not built: run `make setup` (or `pip install -e pip_physics` "
                       "with a C compiler and the Python headers)") from exc
 
-__all__ = ["joint_frames", "point_terms", "condensed_hessian", "least_distance"]
+__all__ = ["joint_frames", "point_terms", "rotation_log", "rotation_check", "foot_rows", "condensed_hessian", "least_distance"]
 
 
 def _f64(a) -> np.ndarray:
@@ -50,6 +50,33 @@ def point_terms(Jt: np.ndarray, dJt: np.ndarray, v: np.ndarray, body_mask: np.nd
     _kernels.point_terms(Jt, dJt, v, body_mask, R, pos, parents, point_body, point_local, pd_joints,
                          R_local, P, Jp, Vp, Vb, Ap)
     return R_local, P, Jp, Vp, Vb, Ap
+
+
+def rotation_log(R: np.ndarray, R_ref: np.ndarray, near: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """log(R^T R_ref) (k, 3) of (k, 3, 3) pairs in closed form, the angles theta (k,) (rad) and how many rows have
+    theta > ``near`` (where the closed form loses accuracy: the caller recomputes them)."""
+    R, R_ref = _f64(R), _f64(R_ref)
+    k = R.shape[0]
+    out, theta = np.empty((k, 3)), np.empty(k)
+    count = _kernels.rotation_log(R, R_ref, float(near), out, theta)
+    return out, theta, count
+
+
+def rotation_check(R: np.ndarray) -> tuple[float, float]:
+    """(max |R^T R - I|, min det R) over (k, 3, 3) matrices; (inf, nan) if an entry is not finite."""
+    return _kernels.rotation_check(_f64(R))
+
+
+def foot_rows(Jp, Vp, Vb, Jang_z, ankle_mask, R, R_ref, leg_chain, ankles, corners, anchors, prob, corner_z,
+              heel_minus_toe, params, G) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 12 foot velocity rows of the physics QP (see ``_kernels.foot_rows.__doc__`` for every argument):
+    writes dt * J of each row into ``G`` (12, nv) (C-contiguous, e.g. the first rows of ``ContactQP.G``) and
+    returns the raw bounds ``lo``, ``hi`` and the rows' current velocities ``cur`` (12,): the QP rows are
+    lo - cur <= G ddq <= hi - cur."""
+    lo, hi, cur = np.empty(12), np.empty(12), np.empty(12)
+    _kernels.foot_rows(Jp, Vp, Vb, _f64(Jang_z), ankle_mask, R, _f64(R_ref), leg_chain, ankles, corners, anchors,
+                       _f64(prob), _f64(corner_z), heel_minus_toe, params, G, lo, hi, cur)
+    return lo, hi, cur
 
 
 def condensed_hessian(M, h, sw, task_A, task_b, ddq_diag, ddq_linear, Jc, w_lambda) -> tuple[np.ndarray, np.ndarray]:

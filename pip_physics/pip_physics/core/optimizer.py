@@ -135,20 +135,7 @@ class PhysicsOutput:
     joint_acceleration: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-_EYE3 = np.eye(3)
 _CORNER_NAMES = ("heel_right_edge", "heel_left_edge", "toe_right_edge", "toe_left_edge")
-
-
-#: rule of Sarrus on row-major 3x3 matrices: det = sum_k sign_k * E[a_k] * E[b_k] * E[c_k]
-_SARRUS = (np.array([0, 1, 2, 2, 1, 0]), np.array([4, 5, 3, 4, 3, 5]), np.array([8, 6, 7, 6, 8, 7]),
-           np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0]))
-
-
-def _det3(R: np.ndarray) -> np.ndarray:
-    """Determinants (k,) of (k, 3, 3) matrices (np.linalg.det's batched LU costs ~25 us on 24 matrices)."""
-    E = R.reshape(-1, 9)
-    a, b, c, sign = _SARRUS
-    return (E[:, a] * E[:, b] * E[:, c]) @ sign
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -238,8 +225,6 @@ class PhysicsOptimizer:
         self.horizontal_rows = np.array([0, 1, 6, 7])
         self.yaw_rows = np.array([2, 8])
         self.vertical_rows = np.array([3, 4, 5, 9, 10, 11])
-        self._bank_rows = np.array([0, 1, 3, 4, 5, 6, 7, 9, 10, 11])   # rows taken from the point Jacobians
-        self._corner_z_rows = (3 * self.foot_corner_points + 2).tolist()  # z rows of the corners in Jp (flat)
         # rolling: heel-mid minus toe-mid (ankle frame); its world z in the REFERENCE pose gives the roll direction
         self.heel_minus_toe = corner[:2].mean(axis=0) - corner[2:].mean(axis=0)
         self._leg_chain = np.array([[1, 4, 7], [2, 5, 8]])        # hip, knee, ankle per leg
@@ -289,6 +274,10 @@ class PhysicsOptimizer:
         self._corner_foot = np.repeat([0, 1], 4)
         self._ankle_mask = self.body_mask[self.foot_ankles]
         vb = self.config.velocity
+        self._foot_anchor_points = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
+        self._foot_row_params = np.array([vb.foot_probability_floor, vb.foot_probability_cap, vb.foot_lock_speed,
+                                          self.yaw_radius, vb.foot_pivot_rate, vb.foot_pivot_angle,
+                                          vb.foot_roll_speed, vb.foot_roll_height, vb.slack, self.dt])
         k = len(self.nonfoot)
         self._nonfoot_lo = np.tile([-vb.nonfoot_sliding_speed, -vb.nonfoot_sliding_speed, 0.0], (k, 1))
         self._nonfoot_hi = np.tile([vb.nonfoot_sliding_speed, vb.nonfoot_sliding_speed, vb.max_vertical_speed], (k, 1))
@@ -371,10 +360,10 @@ class PhysicsOptimizer:
             return None, "input not numeric"
         if R.shape != (NUM_JOINTS, 3, 3) or vel.shape != (NUM_JOINTS, 3) or c.shape != (2,):
             return None, f"input shapes {R.shape}, {vel.shape}, {c.shape}"
-        if not np.isfinite(R.sum() + vel.sum() + c.sum()):
+        orth, det = kernels.rotation_check(R)
+        if not (math.isfinite(orth) and np.isfinite(vel.sum() + c.sum())):
             return None, "non-finite input"
-        orth = np.abs(np.matmul(np.swapaxes(R, -1, -2), R) - _EYE3).max()
-        if orth > fb.rotation_tolerance or _det3(R).min() <= 0.0:
+        if orth > fb.rotation_tolerance or det <= 0.0:
             return None, f"not rotation matrices (|R^T R - I| = {orth:.2g})"
         vmax = np.abs(vel).max()
         if vmax > fb.max_reference_speed:
@@ -506,58 +495,15 @@ class PhysicsOptimizer:
     def _fill_foot_rows(self, T, R_ref, prob, corner_z) -> None:
         """Foot velocity boxes (always, both feet; module docstring, step 4): next-step velocity v+ = v + dt J ddq
         within [lo, hi], rows 0..11 of ``qp.G``, ``qp.l``, ``qp.u``; per foot [x, y, yaw, z, z, z]
-        (``horizontal_rows``, ``yaw_rows``, ``vertical_rows``). The bounds of two feet are a few dozen scalars,
-        computed on Python floats (numpy's per-call cost dominates on 2-element arrays); the rows in one gather."""
+        (``horizontal_rows``, ``yaw_rows``, ``vertical_rows``): the compiled ``kernels.foot_rows`` (a few dozen
+        scalars and 12 Jacobian rows), then the "edge" anchor's horizontal rows."""
         vb, dt, nv, qp = self.config.velocity, self.dt, self.nv, self.qp
         Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
-        G, lo, hi = qp.G, qp.l, qp.u
-        G_ref = self._ref_foot_rotations(R_ref)                                     # (2, 3, 3) world
-        roll = self._roll(G_ref)
-        corner_zl = corner_z.tolist()
-        corner_vz = Vp[self.foot_corner_points, 2].tolist()
-        anc = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
-        anc_row = (3 * anc).tolist()
-        anc_v = Vp[anc, :2].tolist()
-        yaw_v = T["Vb"][self.foot_ankles, 5].tolist()
-        if vb.foot_pivot_rate > 0.0:
-            # a held foot may pivot (yaw about its anchor) towards the reference foot's heading
-            ref_x = G_ref[:, :2, 0].tolist()
-            cur_x = T["R"][self.foot_ankles, :2, 0].tolist()
-        lo12, hi12, cur, bank = [], [], [], []
-        for f, p in enumerate(prob.tolist()):
-            c = min(max(p, vb.foot_probability_floor), vb.foot_probability_cap)
-            th = -math.log(c / vb.foot_probability_cap) + vb.foot_lock_speed                 # m/s
-            ty = th / self.yaw_radius
-            ylo, yhi = -ty, ty
-            if vb.foot_pivot_rate > 0.0:
-                d_yaw = math.atan2(ref_x[f][1], ref_x[f][0]) - math.atan2(cur_x[f][1], cur_x[f][0])
-                e = min(max(((d_yaw + math.pi) % (2.0 * math.pi) - math.pi) / vb.foot_pivot_angle, -1.0), 1.0)
-                ylo -= vb.foot_pivot_rate * max(-e, 0.0)
-                yhi += vb.foot_pivot_rate * max(e, 0.0)
-            lo12 += [-th, -th, ylo]
-            hi12 += [th, th, yhi]
-            cur += [anc_v[f][0], anc_v[f][1], yaw_v[f]]
-            bank += [anc_row[f], anc_row[f] + 1]
-            # vertical rows at the three corners predicted lowest after the step at the current velocity (three
-            # points fix a rigid sole's height, roll and pitch: full rank); the corner left out is the highest
-            # prediction (ties: the last index). The fourth cannot reach the floor in one step unless the sole is
-            # level, and then the prediction drops the corner that is moving up.
-            z, vz = corner_zl[f], corner_vz[f]
-            drop = max(range(4), key=lambda i: (z[i] + dt * vz[i], i))
-            rl = roll[f]
-            for i in range(4):
-                if i == drop:
-                    continue
-                zlo = -z[i] / dt
-                # the edge leaving the floor may rise: heel corners (0, 1) when the reference heel is up, toe
-                # corners when toe up
-                up = max(rl, 0.0) if i < 2 else max(-rl, 0.0)
-                lo12.append(zlo)
-                hi12.append(max(th + vb.foot_roll_speed * up, zlo) + vb.slack)
-                cur.append(vz[i])
-                bank.append(self._corner_z_rows[f][i])
-        G[self._bank_rows] = dt * Jp.reshape(-1, nv)[bank]
-        G[self.yaw_rows] = dt * (T["Jang"][2] * self._ankle_mask)
+        G = qp.G
+        lo12, hi12, cur = kernels.foot_rows(Jp, Vp, T["Vb"], T["Jang"][2], self._ankle_mask, T["R"], R_ref,
+                                            self._leg_chain, self.foot_ankles, self.foot_corner_points,
+                                            self._foot_anchor_points, prob, corner_z, self.heel_minus_toe,
+                                            self._foot_row_params, G[:12])
         if vb.foot_anchor == "edge":
             # the sole edge the foot stands on: sole centre when level, blending to the toe- (heel-) edge midpoint
             # as the heel (toe) is up by foot_edge_height in the CURRENT state
@@ -567,24 +513,9 @@ class PhysicsOptimizer:
             a = np.abs(e)[:, None]
             piv = np.where(e >= 0.0, self.toe_mid_points, self.heel_mid_points)
             G[self.horizontal_rows] = dt * ((1.0 - a[:, :, None]) * Jp[sc, :2] + a[:, :, None] * Jp[piv, :2]).reshape(4, nv)
-            cur = np.array(cur)
             cur[self.horizontal_rows] = ((1.0 - a) * Vp[sc, :2] + a * Vp[piv, :2]).ravel()
-        cur = np.asarray(cur)
-        lo[:12] = np.array(lo12) - cur
-        hi[:12] = np.array(hi12) - cur
-
-    def _ref_foot_rotations(self, R_ref: np.ndarray) -> np.ndarray:
-        """World rotations (2, 3, 3) of the ankle bodies in the reference pose (reference root orientation)."""
-        C = R_ref[self._leg_chain]                                                  # (2, 3, 3, 3)
-        return R_ref[0] @ C[:, 0] @ C[:, 1] @ C[:, 2]
-
-    def _roll(self, G_ref: np.ndarray) -> list[float]:
-        """Roll direction per foot (2 floats in [-1, 1]) from the REFERENCE foot rotations ``G_ref`` (2, 3, 3)
-        world: s = clip(dz / foot_roll_height), dz = world height of the heel-mid above the toe-mid (m)."""
-        h_roll = self.config.velocity.foot_roll_height
-        if h_roll <= 0.0:
-            return [0.0, 0.0]
-        return [min(max(dz / h_roll, -1.0), 1.0) for dz in (G_ref[:, 2, :] @ self.heel_minus_toe).tolist()]
+        qp.l[:12] = lo12 - cur
+        qp.u[:12] = hi12 - cur
 
     def _check(self, x, status: str, solver: QPSolver) -> tuple[bool, str]:
         fb = self.config.fallback

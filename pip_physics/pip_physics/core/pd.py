@@ -27,6 +27,8 @@ import pinocchio as pin
 
 from pip_kinematics.core import rotations
 
+from . import kernels
+
 __all__ = ["PDGains", "POSITION_PD_JOINTS", "ARM_JOINTS", "rotation_error", "rotation_pd", "rotation_pd_pinocchio", "position_pd"]
 
 #: SMPL joints driven by the position PD (0..21 without the toe bases 10, 11).
@@ -59,27 +61,19 @@ def rotation_error(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     """log(R^T R_ref) (k, 3): the rotation vector taking R to R_ref, in R's own frame (rad), batched.
 
     Closed form theta = arccos((tr E - 1) / 2), axis * theta = theta / (2 sin theta) * vee(E - E^T) (exactly 1/2 at
-    theta = 0); the (rare) rows within 1e-3 rad of pi go through ``rotations.so3_log`` (robust there).
-    Equals the angular part of ``pinocchio.difference`` (tested).
+    theta = 0; the compiled ``kernels.rotation_log``); the (rare) rows within 1e-3 rad of pi go through
+    ``rotations.so3_log`` (robust there). Equals the angular part of ``pinocchio.difference`` (tested).
     """
-    E = np.matmul(np.swapaxes(R, -1, -2), R_ref).reshape(-1, 9)
-    G = E[:, _GATHER]                                              # E21 E02 E10 | E12 E20 E01 | diagonal
-    vee = G[:, 0:3] - G[:, 3:6]                                    # 2 sin(theta) * axis
-    c = 0.5 * (G[:, 6:9].sum(axis=1) - 1.0)
-    theta = np.arccos(np.minimum(np.maximum(c, -1.0), 1.0))
-    # theta / (2 sin theta) (-> 1/2 as theta -> 0; sin evaluated at >= 1e-300 so theta = 0 gives exactly 1/2)
-    tm = np.maximum(theta, 1e-300)
-    out = (0.5 * tm / np.sin(tm))[:, None] * vee
-    near = theta > _NEAR_PI
-    if near.any():
-        out[near] = rotations.so3_log(E[near].reshape(-1, 3, 3))
+    R, R_ref = np.asarray(R, dtype=float), np.asarray(R_ref, dtype=float)
+    if R.shape != R_ref.shape:
+        R, R_ref = np.broadcast_arrays(R, R_ref)
+    R, R_ref = R.reshape(-1, 3, 3), R_ref.reshape(-1, 3, 3)
+    out, theta, near = kernels.rotation_log(R, R_ref, _NEAR_PI)
+    if near:
+        rows = theta > _NEAR_PI
+        out[rows] = rotations.so3_log(np.matmul(np.swapaxes(R[rows], -1, -2), R_ref[rows]))
     return out
 
-
-_VEE_PLUS = np.array([7, 2, 3])    # E21, E02, E10 of the row-major 3x3
-_VEE_MINUS = np.array([5, 6, 1])   # E12, E20, E01
-_DIAG = np.array([0, 4, 8])
-_GATHER = np.concatenate([_VEE_PLUS, _VEE_MINUS, _DIAG])
 
 
 def rotation_pd(R_local: np.ndarray, omega: np.ndarray, R_ref: np.ndarray, gains: PDGains) -> np.ndarray:
