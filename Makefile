@@ -40,4 +40,4 @@ clean:
 	rm -rf $(VENV) build demo_output .pytest_cache .hypothesis
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +
 	find . -name '*.egg-info' -type d -prune -exec rm -rf {} +
-	find pip_physics -name '*.so' -delete
+	find pip_kinematics pip_physics -name '*.so' -delete

@@ -6,10 +6,13 @@
   <description>
     Body model, rotations, IMU ingest and calibration, and the recurrent kinematics networks of the PIP ROS 2 suite.
     Nodes: imu_ingest (six sensor_msgs/Imu -> pip_msgs/ImuFrame) and kinematics (ImuFrame -> pip_msgs/BodyKinematics).
-    The algorithm core (pip_kinematics.core) is plain Python/numpy/torch and never imports ROS.
+    The algorithm core (pip_kinematics.core) is Python/numpy/torch, with forward kinematics in plain C
+    (pip_kinematics/core/_kernels.c, built by setup.py), and never imports ROS.
   </description>
   <maintainer email="pip-ros2@example.org">PIP ROS 2 maintainers</maintainer>
   <license>BSD-3-Clause</license>
+
+  <build_depend>python3-dev</build_depend>  <!-- Python headers for the C forward kinematics (and a C compiler) -->
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

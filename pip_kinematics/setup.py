@@ -2,7 +2,7 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = "pip_kinematics"
 
@@ -16,8 +16,11 @@ setup(
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", glob("config/*.yaml")),
     ],
+    # forward kinematics in plain C (Python headers only): built in place by the editable install of `make setup`
+    ext_modules=[Extension("pip_kinematics.core._kernels", ["pip_kinematics/core/_kernels.c"],
+                           extra_compile_args=["-O3", "-std=c99"])],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,
     maintainer="PIP ROS 2 maintainers",
     maintainer_email="pip-ros2@example.org",
     description="Body model, IMU ingest/calibration and kinematics networks of the PIP ROS 2 suite.",

@@ -108,6 +108,28 @@ def test_fk_known_pose_and_batching():
                                    np.linalg.norm(sk.offsets[j]), atol=1e-12)
 
 
+def test_fk_broadcasts_the_root_and_refuses_bad_shapes():
+    sk = S.Skeleton(1.75)
+    rng = np.random.default_rng(9)
+    local = R.axis_angle_to_matrix(0.4 * rng.normal(size=(6, 24, 3)))
+    _, p = S.forward_kinematics(local, sk.offsets, np.array([1.0, -2.0, 0.5]))
+    _, p0 = S.forward_kinematics(local, sk.offsets)
+    np.testing.assert_allclose(p - p0, np.broadcast_to([1.0, -2.0, 0.5], p.shape), atol=1e-12)
+    g, p = S.forward_kinematics(local[:0], sk.offsets)
+    assert g.shape == (0, 24, 3, 3) and p.shape == (0, 24, 3)
+    with pytest.raises(ValueError, match="local_rot"):
+        S.forward_kinematics(local[:, :23], sk.offsets)
+    with pytest.raises(ValueError, match="offsets"):
+        S.forward_kinematics(local, sk.offsets[:23])
+    from pip_kinematics.core import _kernels
+
+    glob, pos = np.empty((1, 24, 3, 3)), np.empty((1, 24, 3))
+    bad_parents = np.array(S.PARENTS[1:], dtype=np.int64)
+    bad_parents[4] = 7                                            # joint 5's parent after it: not a tree order
+    with pytest.raises(ValueError, match="parent of joint 5"):
+        _kernels.forward_kinematics(local[:1], sk.offsets, bad_parents, np.zeros((1, 3)), glob, pos)
+
+
 def test_torch_fk_and_inverse_kinematics_match_numpy():
     sk = S.Skeleton(1.8)
     rng = np.random.default_rng(3)

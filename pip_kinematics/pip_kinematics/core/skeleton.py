@@ -17,6 +17,8 @@ from functools import cached_property
 
 import numpy as np
 
+from . import _kernels
+
 # --- topology ---------------------------------------------------------------------------------------
 
 JOINT_NAMES: tuple[str, ...] = (
@@ -27,6 +29,7 @@ JOINT_NAMES: tuple[str, ...] = (
 )
 NUM_JOINTS = 24
 PARENTS: tuple[int, ...] = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
+_PARENT_INDEX = np.array(PARENTS[1:], dtype=np.int64)   # for _kernels.forward_kinematics
 JOINT_INDEX: dict[str, int] = {n: i for i, n in enumerate(JOINT_NAMES)}
 
 #: Left/right mirror permutation of the joints (pelvis/spine/neck/head map to themselves).
@@ -208,22 +211,27 @@ class Skeleton:
 # --- kinematics -------------------------------------------------------------------------------------
 
 def forward_kinematics(local_rot: np.ndarray, offsets: np.ndarray, root_translation: np.ndarray | None = None):
-    """Batched FK (numpy).
+    """Batched FK (numpy in and out; the loop over the tree is the compiled ``_kernels.forward_kinematics``).
 
     ``local_rot`` (..., 24, 3, 3): joint rotations relative to the parent frame (root: relative to world);
     ``offsets`` (24, 3) rest offsets; ``root_translation`` (..., 3) world pelvis position (default: origin).
-    Returns ``(global_rot (..., 24, 3, 3), positions (..., 24, 3))`` in world.
+    Returns ``(global_rot (..., 24, 3, 3), positions (..., 24, 3))`` in world: global_rot[j] =
+    global_rot[parent] local_rot[j], positions[j] = positions[parent] + global_rot[parent] offsets[j].
     """
-    local_rot = np.asarray(local_rot, dtype=np.float64)
+    local_rot = np.ascontiguousarray(local_rot, dtype=np.float64)
+    if local_rot.shape[-3:] != (NUM_JOINTS, 3, 3):
+        raise ValueError(f"local_rot must be (..., {NUM_JOINTS}, 3, 3), got {local_rot.shape}")
     lead = local_rot.shape[:-3]
-    glob = np.empty_like(local_rot)
+    offsets = np.ascontiguousarray(offsets, dtype=np.float64)
+    if offsets.shape != (NUM_JOINTS, 3):
+        raise ValueError(f"offsets must be ({NUM_JOINTS}, 3), got {offsets.shape}")
+    if root_translation is None:
+        root = np.zeros(lead + (3,))
+    else:
+        root = np.ascontiguousarray(np.broadcast_to(np.asarray(root_translation, dtype=np.float64), lead + (3,)))
+    glob = np.empty(local_rot.shape)
     pos = np.empty(lead + (NUM_JOINTS, 3))
-    glob[..., 0, :, :] = local_rot[..., 0, :, :]
-    pos[..., 0, :] = 0.0 if root_translation is None else np.asarray(root_translation, dtype=np.float64)
-    for j in range(1, NUM_JOINTS):
-        p = PARENTS[j]
-        glob[..., j, :, :] = glob[..., p, :, :] @ local_rot[..., j, :, :]
-        pos[..., j, :] = pos[..., p, :] + glob[..., p, :, :] @ offsets[j]
+    _kernels.forward_kinematics(local_rot, offsets, _PARENT_INDEX, root, glob, pos)
     return glob, pos
 
 
