@@ -245,3 +245,39 @@ def test_rotation_log_is_pinocchio_log3_and_flags_rows_near_pi():
     for k in range(30):
         if k != 7:
             np.testing.assert_allclose(out[k], pin.log3(R[k].T @ R_ref[k]), atol=1e-12)
+
+
+@pytest.mark.parametrize("pip_faithful", [False, True])
+def test_joint_state_matches_scipy_euler_angles_and_the_rate_matrix(pip_faithful):
+    """Every axis order of the URDF (and the PIP-faithful one): angles = scipy's intrinsic Euler angles, rates =
+    the damped solve with the numpy rate matrix, efforts = E^T tau; at an exact gimbal lock the angles still
+    rebuild the rotation."""
+    from pip_kinematics.core import rotations
+    from pip_physics.core import urdf
+
+    rng = np.random.default_rng(8)
+    axes = urdf._JOINT_AXES[pip_faithful]
+    for _ in range(10):
+        rot = rotations.axis_angle_to_matrix(rng.normal(scale=1.2, size=(24, 3)))
+        omega, tau = rng.normal(size=(24, 3)), rng.normal(size=(24, 3))
+        pos, vel, eff = kernels.joint_state(rot, omega, tau, urdf._URDF_JOINTS, axes, 1e-6, 1e-3)
+        for n, j in enumerate(urdf._URDF_JOINTS):
+            order = "".join("xyz"[a] for a in axes[n])
+            ang = rotations.matrix_to_euler(rot[j], order.upper())
+            E = urdf._rate_matrix(order, ang[None])
+            np.testing.assert_allclose(pos[n], ang, atol=1e-10)
+            np.testing.assert_allclose(vel[n], urdf._damped_solve(E, omega[j][None])[0], atol=1e-8)
+            np.testing.assert_allclose(eff[n], E[0].T @ tau[j], atol=1e-10)
+    rot = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
+    for n, j in enumerate(urdf._URDF_JOINTS):                     # every joint exactly at its gimbal lock
+        i, k2, k3 = axes[n]
+        ang = np.zeros(3)
+        ang[[0, 1]] = 0.4, np.pi / 2
+        rot[j] = rotations.euler_to_matrix(ang, "".join("XYZ"[a] for a in (i, k2, k3)))
+    pos, vel, _ = kernels.joint_state(rot, np.ones((24, 3)), np.zeros((24, 3)), urdf._URDF_JOINTS, axes, 1e-6, 1e-3)
+    assert np.all(np.isfinite(vel)) and np.all(pos[:, 2] == 0.0)
+    for n in range(len(urdf._URDF_JOINTS)):                       # the damped solve at the lock
+        E = urdf._rate_matrix("".join("xyz"[a] for a in axes[n]), pos[n][None])
+        np.testing.assert_allclose(vel[n], urdf._damped_solve(E, np.ones((1, 3)))[0], rtol=1e-6)
+    rebuilt = urdf.from_joint_state_positions(pos.ravel(), np.eye(3), pip_faithful=pip_faithful)
+    np.testing.assert_allclose(rebuilt[1:], rot[1:], atol=1e-12)

@@ -542,6 +542,132 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+PyDoc_STRVAR(joint_state_doc,
+"joint_state(local_rot, angular_velocity, joint_torque, joints, axes, damping, min_det, position, velocity, effort)\n\n"
+"Spherical joints as three revolute joints (the URDF's): for each n, joint j = joints[n] with intrinsic axes\n"
+"(i, k2, k3) = axes[n] (0 = x, 1 = y, 2 = z, all different): local_rot[j] = R_i(a) R_k2(b) R_k3(c) with\n"
+"b in [-pi/2, pi/2], a, c in (-pi, pi] (c = 0 at gimbal lock, cos b < 1e-9); position[n] = (a, b, c). With\n"
+"E = [R_k3(c)^T R_k2(b)^T e_i, R_k3(c)^T e_k2, e_k3] (child-frame angular velocity = E * rates):\n"
+"velocity[n] = E^-1 angular_velocity[j] where |det E| = cos b >= min_det, else the damped\n"
+"(E^T E + damping I)^-1 E^T angular_velocity[j]; effort[n] = E^T joint_torque[j].\n"
+"local_rot (nb, 3, 3), angular_velocity, joint_torque (nb, 3), joints (m,), axes (m, 3) int64; outputs (m, 3).");
+
+static void axis_rot(int axis, double angle, double *M)
+{
+    double c = cos(angle), s = sin(angle);
+    int u = (axis + 1) % 3, w = (axis + 2) % 3;
+    memset(M, 0, 9 * sizeof(double));
+    M[4 * axis] = 1.0;
+    M[3 * u + u] = c;
+    M[3 * w + w] = c;
+    M[3 * u + w] = -s;
+    M[3 * w + u] = s;
+}
+
+/* x = A^-1 b for a 3x3 A (adjugate over determinant; det != 0) */
+static void solve3(const double *A, const double *b, double *x)
+{
+    double C[9];
+    C[0] = A[4] * A[8] - A[5] * A[7];
+    C[1] = A[2] * A[7] - A[1] * A[8];
+    C[2] = A[1] * A[5] - A[2] * A[4];
+    C[3] = A[5] * A[6] - A[3] * A[8];
+    C[4] = A[0] * A[8] - A[2] * A[6];
+    C[5] = A[2] * A[3] - A[0] * A[5];
+    C[6] = A[3] * A[7] - A[4] * A[6];
+    C[7] = A[1] * A[6] - A[0] * A[7];
+    C[8] = A[0] * A[4] - A[1] * A[3];
+    double det = A[0] * C[0] + A[1] * C[3] + A[2] * C[6];
+    for (int r = 0; r < 3; r++)
+        x[r] = (C[3 * r] * b[0] + C[3 * r + 1] * b[1] + C[3 * r + 2] * b[2]) / det;
+}
+
+static PyObject *joint_state(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *o[10];
+    double damping, min_det;
+    if (!PyArg_ParseTuple(args, "OOOOOddOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &damping, &min_det, &o[7], &o[8],
+                          &o[9]))
+        return NULL;
+    Py_ssize_t nb9 = item_count(o[0], "local_rot"), m = item_count(o[3], "joints");
+    if (nb9 < 0 || m < 0)
+        return NULL;
+    Py_ssize_t nb = nb9 / 9;
+    buf_t b[10];
+    memset(b, 0, sizeof b);
+    if (nb9 != 9 * nb
+        || acquire(o[0], &b[0], 9 * nb, 8, 0, "local_rot") || check_float(&b[0], "local_rot")
+        || acquire(o[1], &b[1], 3 * nb, 8, 0, "angular_velocity") || check_float(&b[1], "angular_velocity")
+        || acquire(o[2], &b[2], 3 * nb, 8, 0, "joint_torque") || check_float(&b[2], "joint_torque")
+        || acquire(o[3], &b[3], m, 8, 0, "joints") || check_index(&b[3], "joints", nb)
+        || acquire(o[4], &b[4], 3 * m, 8, 0, "axes") || check_index(&b[4], "axes", 3)
+        || acquire(o[7], &b[7], 3 * m, 8, 1, "position") || check_float(&b[7], "position")
+        || acquire(o[8], &b[8], 3 * m, 8, 1, "velocity") || check_float(&b[8], "velocity")
+        || acquire(o[9], &b[9], 3 * m, 8, 1, "effort") || check_float(&b[9], "effort")) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "local_rot must be (nb, 3, 3)");
+        release_all(b, 10);
+        return NULL;
+    }
+    const int64_t *joints = b[3].view.buf, *axes = b[4].view.buf;
+    for (Py_ssize_t n = 0; n < m; n++) {
+        const int64_t *ax = axes + 3 * n;
+        if (ax[0] == ax[1] || ax[1] == ax[2] || ax[0] == ax[2]) {
+            PyErr_Format(PyExc_ValueError, "axes[%zd] is not a Tait-Bryan sequence", n);
+            release_all(b, 10);
+            return NULL;
+        }
+    }
+    const double *R = b[0].view.buf, *W = b[1].view.buf, *Tq = b[2].view.buf;
+    double *pos = b[7].view.buf, *vel = b[8].view.buf, *eff = b[9].view.buf;
+    for (Py_ssize_t n = 0; n < m; n++) {
+        const double *M = R + 9 * joints[n];
+        int i = (int)axes[3 * n], j = (int)axes[3 * n + 1], k = (int)axes[3 * n + 2];
+        double s = ((j - i + 3) % 3 == 1) ? 1.0 : -1.0;             /* +1 for the cyclic orders xyz, yzx, zxy */
+        double cb = sqrt(M[3 * i + i] * M[3 * i + i] + M[3 * i + j] * M[3 * i + j]);
+        double bb = atan2(s * M[3 * i + k], cb), aa, cc;
+        if (cb >= 1e-9) {
+            aa = atan2(-s * M[3 * j + k], M[3 * k + k]);
+            cc = atan2(-s * M[3 * i + j], M[3 * i + i]);
+        } else {                                                     /* gimbal lock: the third angle is 0 */
+            aa = atan2(s * M[3 * k + j], M[3 * j + j]);
+            cc = 0.0;
+        }
+        pos[3 * n] = aa;
+        pos[3 * n + 1] = bb;
+        pos[3 * n + 2] = cc;
+        double Rb[9], Rc[9], E[9], v0[3];
+        axis_rot(j, bb, Rb);
+        axis_rot(k, cc, Rc);
+        for (int r = 0; r < 3; r++)                                  /* Rb^T e_i = row i of Rb */
+            v0[r] = Rb[3 * i + r];
+        for (int r = 0; r < 3; r++) {                                /* column 0: Rc^T v0; 1: Rc^T e_j; 2: e_k */
+            E[3 * r] = Rc[r] * v0[0] + Rc[3 + r] * v0[1] + Rc[6 + r] * v0[2];
+            E[3 * r + 1] = Rc[3 * j + r];
+            E[3 * r + 2] = r == k ? 1.0 : 0.0;
+        }
+        const double *w = W + 3 * joints[n], *t = Tq + 3 * joints[n];
+        double det = E[0] * (E[4] * E[8] - E[5] * E[7]) - E[1] * (E[3] * E[8] - E[5] * E[6])
+                     + E[2] * (E[3] * E[7] - E[4] * E[6]);
+        if (fabs(det) >= min_det) {
+            solve3(E, w, vel + 3 * n);
+        } else {
+            double N[9], rhs[3];
+            for (int r = 0; r < 3; r++) {
+                for (int c = 0; c < 3; c++)
+                    N[3 * r + c] = E[r] * E[c] + E[3 + r] * E[3 + c] + E[6 + r] * E[6 + c] + (r == c ? damping : 0.0);
+                rhs[r] = E[r] * w[0] + E[3 + r] * w[1] + E[6 + r] * w[2];
+            }
+            solve3(N, rhs, vel + 3 * n);
+        }
+        for (int r = 0; r < 3; r++)
+            eff[3 * n + r] = E[r] * t[0] + E[3 + r] * t[1] + E[6 + r] * t[2];
+    }
+    release_all(b, 10);
+    Py_RETURN_NONE;
+}
+
 PyDoc_STRVAR(condensed_hessian_doc,
 "condensed_hessian(M, h, sw, task_A, task_b, ddq_diag, ddq_linear, Jc, w_lambda, H, f)\n\n"
 "Hessian H (ny, ny) and linear term f (ny,) of the condensed physics QP in y = [ddq (nv); lambda (n3)]\n"
@@ -715,6 +841,7 @@ static PyMethodDef methods[] = {
     {"rotation_log", rotation_log, METH_VARARGS, rotation_log_doc},
     {"rotation_check", rotation_check, METH_VARARGS, rotation_check_doc},
     {"foot_rows", foot_rows, METH_VARARGS, foot_rows_doc},
+    {"joint_state", joint_state, METH_VARARGS, joint_state_doc},
     {"condensed_hessian", condensed_hessian, METH_VARARGS, condensed_hessian_doc},
     {"least_distance", least_distance, METH_VARARGS, least_distance_doc},
     {NULL, NULL, 0, NULL},

@@ -14,7 +14,7 @@ except ImportError as exc:  # pragma: no cover - a build problem, reported with 
     raise ImportError("pip_physics.core._kernels is not built: run `make setup` (or `pip install -e pip_physics` "
                       "with a C compiler and the Python headers)") from exc
 
-__all__ = ["joint_frames", "point_terms", "rotation_log", "rotation_check", "foot_rows", "condensed_hessian", "least_distance"]
+__all__ = ["joint_frames", "point_terms", "rotation_log", "rotation_check", "foot_rows", "joint_state", "condensed_hessian", "least_distance"]
 
 
 def _f64(a) -> np.ndarray:
@@ -77,6 +77,18 @@ def foot_rows(Jp, Vp, Vb, Jang_z, ankle_mask, R, R_ref, leg_chain, ankles, corne
     _kernels.foot_rows(Jp, Vp, Vb, _f64(Jang_z), ankle_mask, R, _f64(R_ref), leg_chain, ankles, corners, anchors,
                        _f64(prob), _f64(corner_z), heel_minus_toe, params, G, lo, hi, cur)
     return lo, hi, cur
+
+
+def joint_state(local_rot, angular_velocity, joint_torque, joints: np.ndarray, axes: np.ndarray, damping: float,
+                min_det: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Spherical joints ``joints`` (m,) as three intrinsic revolutes about ``axes`` (m, 3) (0 = x, 1 = y, 2 = z):
+    Euler angles, joint rates and efforts (m, 3) each (see ``_kernels.joint_state.__doc__``) from the local
+    rotations (nb, 3, 3), child-frame angular velocities and joint-frame torques (nb, 3)."""
+    m = joints.shape[0]
+    pos, vel, eff = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
+    _kernels.joint_state(_f64(local_rot), _f64(angular_velocity), _f64(joint_torque), joints, axes, float(damping),
+                         float(min_det), pos, vel, eff)
+    return pos, vel, eff
 
 
 def condensed_hessian(M, h, sw, task_A, task_b, ddq_diag, ddq_linear, Jc, w_lambda) -> tuple[np.ndarray, np.ndarray]:

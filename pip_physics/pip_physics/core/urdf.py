@@ -44,6 +44,7 @@ import numpy as np
 from pip_kinematics.core import rotations
 from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS
 
+from . import kernels
 from .humanoid import FOOT_ANKLES, SOLE_FRAMES, Humanoid
 
 __all__ = ["JOINT_AXIS_ORDER", "PIP_AXIS_ORDER", "URDF_JOINT_NAMES", "urdf_joint_names", "humanoid_urdf",
@@ -186,30 +187,28 @@ def _damped_solve(E: np.ndarray, b: np.ndarray, damping: float = 1e-6, min_det: 
     return x
 
 
+def _joint_axes(pip_faithful: bool) -> np.ndarray:
+    """(23, 3) int64: the intrinsic axes (0 = x, 1 = y, 2 = z) of each URDF joint's three revolutes."""
+    orders = _axis_orders(pip_faithful)
+    return np.array([["xyz".index(c) for c in orders[j]] for j in _URDF_ORDER], dtype=np.int64)
+
+
+_URDF_JOINTS = np.array(_URDF_ORDER, dtype=np.int64)
+_JOINT_AXES = {False: _joint_axes(False), True: _joint_axes(True)}
+
+
 def to_joint_state(local_rot: np.ndarray, angular_velocity: np.ndarray | None = None,
                    joint_torque: np.ndarray | None = None, pip_faithful: bool = False) -> JointStateArrays:
     """(24 local rotations, optional (24, 3) angular velocities (child frame, rad/s), optional (24, 3) joint
-    torques (joint frame, N*m)) -> 69 revolute positions / velocities / efforts in URDF order (root row unused)."""
-    local_rot = np.asarray(local_rot, dtype=float)
-    orders = _axis_orders(pip_faithful)
-    pos = np.zeros((len(_URDF_ORDER), 3))
-    vel = np.zeros_like(pos)
-    eff = np.zeros_like(pos)
-    groups: dict[str, list[int]] = {}
-    for k, j in enumerate(_URDF_ORDER):
-        groups.setdefault(orders[j], []).append(k)
-    joints = np.array(_URDF_ORDER)
-    for order, ks in groups.items():
-        ks = np.array(ks)
-        js = joints[ks]
-        ang = rotations.matrix_to_euler(local_rot[js], order.upper())
-        pos[ks] = ang
-        if angular_velocity is not None or joint_torque is not None:
-            E = _rate_matrix(order, ang)
-            if angular_velocity is not None:
-                vel[ks] = _damped_solve(E, np.asarray(angular_velocity, float)[js])
-            if joint_torque is not None:
-                eff[ks] = np.einsum("kji,kj->ki", E, np.asarray(joint_torque, float)[js])
+    torques (joint frame, N*m)) -> 69 revolute positions / velocities / efforts in URDF order (root row unused).
+
+    Per joint (the compiled ``kernels.joint_state``): intrinsic Euler angles of its axis order (middle angle in
+    [-pi/2, pi/2], the third 0 at gimbal lock), velocities E^-1 w with E the Euler-rate matrix (``_rate_matrix``;
+    damped like ``_damped_solve`` where |det E| = |cos(middle)| < 1e-3), efforts E^T tau."""
+    zeros = np.zeros((NUM_JOINTS, 3))
+    pos, vel, eff = kernels.joint_state(local_rot, zeros if angular_velocity is None else angular_velocity,
+                                        zeros if joint_torque is None else joint_torque, _URDF_JOINTS,
+                                        _JOINT_AXES[bool(pip_faithful)], 1e-6, 1e-3)
     return JointStateArrays(URDF_JOINT_NAMES, pos.ravel(), vel.ravel(), eff.ravel())
 
 
