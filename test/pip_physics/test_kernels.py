@@ -1,5 +1,4 @@
 """The physics step's compiled kernels (pip_physics.core.kernels / _kernels.c) against Pinocchio and plain numpy."""
-import copy
 import math
 
 import numpy as np
@@ -7,7 +6,6 @@ import pinocchio as pin
 import pytest
 
 from pip_physics.core import kernels
-from pip_physics.core.benchmark import synthetic_reference
 from pip_physics.core.optimizer import PhysicsOptimizer
 from pip_physics.core.solvers import _BIG, condense, least_distance
 
@@ -28,21 +26,6 @@ def state(opt):
     pin.forwardKinematics(opt.model, data, q, v)
     pin.computeJointJacobians(opt.model, data, q)
     return q, v, data
-
-
-@pytest.fixture(scope="module")
-def qps(opt):
-    """QPs of a contact-rich synthetic reference (weight shifts, squats): both feet active in most."""
-    R, vel, c = synthetic_reference(opt, 120, seed=3)
-    opt.reset(R[0])
-    out = []
-    for k in range(1, 120):
-        opt.step(R[k], vel[k], c[k])
-        if k % 20 == 0:
-            qp = copy.deepcopy(opt.qp)                          # the optimizer refills its QP every frame
-            cq = condense(qp)
-            out.append((qp, cq, cq.H.copy()))
-    return out
 
 
 def test_joint_frames_are_pinocchio_joint_placements(opt, state):
@@ -108,7 +91,10 @@ def test_kernels_refuse_bad_arrays(opt, state):
 def test_condensed_hessian_is_the_eliminated_torque_cost(qps):
     """H, f from the kernel == the numpy formula of the module docstring: E = sqrt(W) [M, -Jc_a^T],
     H = E^T E + blockdiag(task_A^T task_A + diag(ddq_diag), diag(w_lambda)), f = E^T sqrt(W) h + [g_ddq; 0]."""
-    for qp, cq, H in qps:
+    standing, moving = qps
+    for qp in [standing] + moving:
+        cq = condense(qp)
+        H = cq.H
         nv, act = qp.nv, cq.active
         assert act.size > 0 and qp.task_A.shape[0] > 0
         sw = np.sqrt(np.concatenate([qp.w_root, qp.w_tau]))
@@ -126,7 +112,10 @@ def test_condensed_hessian_is_the_eliminated_torque_cost(qps):
 def test_least_distance_form_equals_the_dense_algebra(qps):
     """L L^T = H, y0 = -H^-1 f, B = A L^-T (formed by blocks: velocity rows against the whole factor, friction
     rows against the lambda block), bounds shifted by A y0 and clipped to DAQP's infinity."""
-    for qp, cq, H in qps:
+    _, moving = qps
+    for qp in moving:
+        cq = condense(qp)
+        H = cq.H.copy()
         y0, B, lo, hi, feasible = least_distance(cq)
         assert cq.H is None and not feasible
         L = np.tril(cq.L)
@@ -141,7 +130,7 @@ def test_least_distance_form_equals_the_dense_algebra(qps):
 
 
 def test_least_distance_flags_an_unconstrained_optimum_and_refuses_an_indefinite_hessian(qps):
-    qp, _, _ = qps[0]
+    qp = qps[1][0]
     cq = condense(qp)
     H0, f0 = cq.H.copy(), cq.f.copy()
     y = -np.linalg.solve(H0, f0)

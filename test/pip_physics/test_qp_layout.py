@@ -2,19 +2,8 @@
 import numpy as np
 import pytest
 
-from pip_physics.core.optimizer import PhysicsOptimizer
 from pip_physics.core.qp_layout import BlockLayout
 from pip_physics.core.solvers import condense, reduce_dense, solve_equality_only
-
-
-@pytest.fixture(scope="module")
-def standing_opt():
-    opt = PhysicsOptimizer()
-    pose = opt.humanoid.standing_pose()
-    opt.reset(pose)
-    for _ in range(5):
-        opt.step(pose, np.zeros((24, 3)), np.ones(2))
-    return opt
 
 
 def test_block_layout():

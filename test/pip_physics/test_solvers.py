@@ -1,31 +1,8 @@
 """Solver backends agree; registry; failures are statuses, never exceptions."""
-import copy
-
 import numpy as np
 import pytest
 
-from pip_physics.core.benchmark import synthetic_reference
-from pip_physics.core.optimizer import PhysicsOptimizer
 from pip_physics.core.solvers import QPSolver, available_solvers, make_solver, register_solver
-
-
-@pytest.fixture(scope="module")
-def qps():
-    """A standing QP and a few QPs of a contact-rich synthetic reference (weight shifts, squats)."""
-    opt = PhysicsOptimizer()
-    pose = opt.humanoid.standing_pose()
-    opt.reset(pose)
-    for _ in range(3):
-        opt.step(pose, np.zeros((24, 3)), np.ones(2))
-    standing = copy.deepcopy(opt.qp)
-    R, vel, c = synthetic_reference(opt, 150, seed=1)
-    opt.reset(R[0])
-    moving = []
-    for k in range(1, 150):
-        opt.step(R[k], vel[k], c[k])
-        if k % 30 == 0:
-            moving.append(copy.deepcopy(opt.qp))
-    return standing, moving
 
 
 def _check_close(x, ref, V, lam_tol, ddq_tol):

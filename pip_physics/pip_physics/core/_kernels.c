@@ -92,6 +92,46 @@ static int check_index(buf_t *b, const char *name, int64_t hi)
     return 0;
 }
 
+/* The n positional arguments of a METH_VARARGS call, as borrowed references. */
+static int objects(PyObject *args, PyObject **o, Py_ssize_t n, const char *fname)
+{
+    if (PyTuple_GET_SIZE(args) != n) {
+        PyErr_Format(PyExc_TypeError, "%s takes %zd arguments (%zd given)", fname, n, PyTuple_GET_SIZE(args));
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        o[i] = PyTuple_GET_ITEM(args, i);
+    return 0;
+}
+
+/* One buffer argument: its name, how many items it must hold, writable (an output) or not, float64 or int64
+ * indices in [0, bound). A NULL name marks an argument slot that is not a buffer. */
+enum { F64, IDX };
+typedef struct {
+    const char *name;
+    Py_ssize_t count;
+    int writable;
+    int kind;
+    int64_t bound;
+} spec_t;
+
+/* Acquire o[i] as spec[i] says for i < n; on a failure release what was acquired and return -1 (exception set). */
+static int acquire_all(PyObject *const *o, buf_t *b, const spec_t *spec, int n)
+{
+    memset(b, 0, sizeof(buf_t) * (size_t)n);
+    for (int i = 0; i < n; i++) {
+        const spec_t *sp = spec + i;
+        if (!sp->name)
+            continue;
+        if (acquire(o[i], &b[i], sp->count, 8, sp->writable, sp->name)
+            || (sp->kind == F64 ? check_float(&b[i], sp->name) : check_index(&b[i], sp->name, sp->bound))) {
+            release_all(b, n);
+            return -1;
+        }
+    }
+    return 0;
+}
+
 /* Item count of an object's buffer (to size the others from the inputs). */
 static Py_ssize_t item_count(PyObject *obj, const char *name)
 {
@@ -118,24 +158,25 @@ static PyObject *joint_frames(PyObject *self, PyObject *args)
 {
     (void)self;
     PyObject *o[4];
-    if (!PyArg_ParseTuple(args, "OOOO", &o[0], &o[1], &o[2], &o[3]))
+    if (objects(args, o, 4, "joint_frames"))
         return NULL;
     Py_ssize_t n6 = item_count(o[0], "Jt"), n3 = item_count(o[1], "ang_v_index");
     if (n6 < 0 || n3 < 0)
         return NULL;
     Py_ssize_t nv = n6 / 6, nb = n3 / 3;
-    buf_t b[4];
-    memset(b, 0, sizeof b);
-    if (n6 != 6 * nv || n3 != 3 * nb
-        || acquire(o[0], &b[0], 6 * nv, 8, 0, "Jt") || check_float(&b[0], "Jt")
-        || acquire(o[1], &b[1], 3 * nb, 8, 0, "ang_v_index") || check_index(&b[1], "ang_v_index", nv)
-        || acquire(o[2], &b[2], 9 * nb, 8, 1, "R") || check_float(&b[2], "R")
-        || acquire(o[3], &b[3], 3 * nb, 8, 1, "pos") || check_float(&b[3], "pos")) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "Jt must be (nv, 6) and ang_v_index (nb, 3)");
-        release_all(b, 4);
+    if (n6 != 6 * nv || n3 != 3 * nb) {
+        PyErr_SetString(PyExc_ValueError, "Jt must be (nv, 6) and ang_v_index (nb, 3)");
         return NULL;
     }
+    const spec_t spec[] = {
+        {"Jt", 6 * nv, 0, F64, 0},
+        {"ang_v_index", 3 * nb, 0, IDX, nv},
+        {"R", 9 * nb, 1, F64, 0},
+        {"pos", 3 * nb, 1, F64, 0},
+    };
+    buf_t b[4];
+    if (acquire_all(o, b, spec, 4))
+        return NULL;
     const double *Jt = b[0].view.buf;
     const int64_t *cols = b[1].view.buf;
     double *R = b[2].view.buf, *pos = b[3].view.buf;
@@ -184,38 +225,38 @@ static PyObject *point_terms(PyObject *self, PyObject *args)
     (void)self;
     enum { NB = 16 };
     PyObject *o[NB];
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
-                          &o[8], &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15]))
+    if (objects(args, o, NB, "point_terms"))
         return NULL;
     Py_ssize_t nv = item_count(o[2], "v"), nb9 = item_count(o[4], "R"), k = item_count(o[7], "point_body"),
                npd = item_count(o[9], "pd_joints");
     if (nv < 0 || nb9 < 0 || k < 0 || npd < 0)
         return NULL;
     Py_ssize_t nb = nb9 / 9;
-    buf_t b[NB];
-    memset(b, 0, sizeof b);
-    if (nb9 != 9 * nb || nb < 1 || k < nb
-        || acquire(o[0], &b[0], 6 * nv, 8, 0, "Jt") || check_float(&b[0], "Jt")
-        || acquire(o[1], &b[1], 6 * nv, 8, 0, "dJt") || check_float(&b[1], "dJt")
-        || acquire(o[2], &b[2], nv, 8, 0, "v") || check_float(&b[2], "v")
-        || acquire(o[3], &b[3], nb * nv, 8, 0, "body_mask") || check_float(&b[3], "body_mask")
-        || acquire(o[4], &b[4], 9 * nb, 8, 0, "R") || check_float(&b[4], "R")
-        || acquire(o[5], &b[5], 3 * nb, 8, 0, "pos") || check_float(&b[5], "pos")
-        || acquire(o[6], &b[6], nb - 1, 8, 0, "parents") || check_index(&b[6], "parents", nb)
-        || acquire(o[7], &b[7], k, 8, 0, "point_body") || check_index(&b[7], "point_body", nb)
-        || acquire(o[8], &b[8], 3 * k, 8, 0, "point_local") || check_float(&b[8], "point_local")
-        || acquire(o[9], &b[9], npd, 8, 0, "pd_joints") || check_index(&b[9], "pd_joints", nb)
-        || acquire(o[10], &b[10], 9 * nb, 8, 1, "R_local") || check_float(&b[10], "R_local")
-        || acquire(o[11], &b[11], 3 * k, 8, 1, "P") || check_float(&b[11], "P")
-        || acquire(o[12], &b[12], 3 * k * nv, 8, 1, "Jp") || check_float(&b[12], "Jp")
-        || acquire(o[13], &b[13], 3 * k, 8, 1, "Vp") || check_float(&b[13], "Vp")
-        || acquire(o[14], &b[14], 6 * nb, 8, 1, "Vb") || check_float(&b[14], "Vb")
-        || acquire(o[15], &b[15], 3 * npd, 8, 1, "Ap") || check_float(&b[15], "Ap")) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "R must be (nb, 3, 3) and point_body list at least nb points");
-        release_all(b, NB);
+    if (nb9 != 9 * nb || nb < 1 || k < nb) {
+        PyErr_SetString(PyExc_ValueError, "R must be (nb, 3, 3) and point_body list at least nb points");
         return NULL;
     }
+    const spec_t spec[] = {
+        {"Jt", 6 * nv, 0, F64, 0},
+        {"dJt", 6 * nv, 0, F64, 0},
+        {"v", nv, 0, F64, 0},
+        {"body_mask", nb * nv, 0, F64, 0},
+        {"R", 9 * nb, 0, F64, 0},
+        {"pos", 3 * nb, 0, F64, 0},
+        {"parents", nb - 1, 0, IDX, nb},
+        {"point_body", k, 0, IDX, nb},
+        {"point_local", 3 * k, 0, F64, 0},
+        {"pd_joints", npd, 0, IDX, nb},
+        {"R_local", 9 * nb, 1, F64, 0},
+        {"P", 3 * k, 1, F64, 0},
+        {"Jp", 3 * k * nv, 1, F64, 0},
+        {"Vp", 3 * k, 1, F64, 0},
+        {"Vb", 6 * nb, 1, F64, 0},
+        {"Ap", 3 * npd, 1, F64, 0},
+    };
+    buf_t b[16];
+    if (acquire_all(o, b, spec, 16))
+        return NULL;
     const double *Jt = b[0].view.buf, *dJt = b[1].view.buf, *v = b[2].view.buf, *mask = b[3].view.buf;
     const double *R = b[4].view.buf, *pos = b[5].view.buf, *local = b[8].view.buf;
     const int64_t *parents = b[6].view.buf, *pbody = b[7].view.buf, *pd = b[9].view.buf;
@@ -318,18 +359,20 @@ static PyObject *rotation_log(PyObject *self, PyObject *args)
     if (k9 < 0)
         return NULL;
     Py_ssize_t k = k9 / 9;
-    buf_t b[5];
-    memset(b, 0, sizeof b);
-    if (k9 != 9 * k
-        || acquire(o[0], &b[0], 9 * k, 8, 0, "R") || check_float(&b[0], "R")
-        || acquire(o[1], &b[1], 9 * k, 8, 0, "R_ref") || check_float(&b[1], "R_ref")
-        || acquire(o[3], &b[3], 3 * k, 8, 1, "out") || check_float(&b[3], "out")
-        || acquire(o[4], &b[4], k, 8, 1, "theta") || check_float(&b[4], "theta")) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "R must be (k, 3, 3)");
-        release_all(b, 5);
+    if (k9 != 9 * k) {
+        PyErr_SetString(PyExc_ValueError, "R must be (k, 3, 3)");
         return NULL;
     }
+    const spec_t spec[] = {
+        {"R", 9 * k, 0, F64, 0},
+        {"R_ref", 9 * k, 0, F64, 0},
+        {NULL, 0, 0, F64, 0},
+        {"out", 3 * k, 1, F64, 0},
+        {"theta", k, 1, F64, 0},
+    };
+    buf_t b[5];
+    if (acquire_all(o, b, spec, 5))
+        return NULL;
     const double *R = b[0].view.buf, *Rr = b[1].view.buf;
     double *out = b[3].view.buf, *th = b[4].view.buf;
     Py_ssize_t count = 0;
@@ -367,14 +410,14 @@ static PyObject *rotation_check(PyObject *self, PyObject *args)
     if (k9 < 0)
         return NULL;
     Py_ssize_t k = k9 / 9;
-    buf_t b;
-    memset(&b, 0, sizeof b);
-    if (k9 != 9 * k || acquire(o, &b, 9 * k, 8, 0, "R") || check_float(&b, "R")) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "R must be (k, 3, 3)");
-        release_all(&b, 1);
+    if (k9 != 9 * k) {
+        PyErr_SetString(PyExc_ValueError, "R must be (k, 3, 3)");
         return NULL;
     }
+    const spec_t spec[] = {{"R", 9 * k, 0, F64, 0}};
+    buf_t b;
+    if (acquire_all(&o, &b, spec, 1))
+        return NULL;
     const double *R = b.view.buf;
     double orth = 0.0, dmin = INFINITY;
     int finite = 1;
@@ -430,40 +473,40 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
     (void)self;
     enum { NB = 19 };
     PyObject *o[NB];
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
-                          &o[8], &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15], &o[16], &o[17], &o[18]))
+    if (objects(args, o, NB, "foot_rows"))
         return NULL;
     Py_ssize_t nv = item_count(o[3], "Jang_z"), k3 = item_count(o[1], "Vp"), nb6 = item_count(o[2], "Vb");
     if (nv < 0 || k3 < 0 || nb6 < 0)
         return NULL;
     Py_ssize_t k = k3 / 3, nb = nb6 / 6;
-    buf_t b[NB];
-    memset(b, 0, sizeof b);
-    if (k3 != 3 * k || nb6 != 6 * nb
-        || acquire(o[0], &b[0], 3 * k * nv, 8, 0, "Jp") || check_float(&b[0], "Jp")
-        || acquire(o[1], &b[1], 3 * k, 8, 0, "Vp") || check_float(&b[1], "Vp")
-        || acquire(o[2], &b[2], 6 * nb, 8, 0, "Vb") || check_float(&b[2], "Vb")
-        || acquire(o[3], &b[3], nv, 8, 0, "Jang_z") || check_float(&b[3], "Jang_z")
-        || acquire(o[4], &b[4], 2 * nv, 8, 0, "ankle_mask") || check_float(&b[4], "ankle_mask")
-        || acquire(o[5], &b[5], 9 * nb, 8, 0, "R") || check_float(&b[5], "R")
-        || acquire(o[6], &b[6], 9 * nb, 8, 0, "R_ref") || check_float(&b[6], "R_ref")
-        || acquire(o[7], &b[7], 6, 8, 0, "leg_chain") || check_index(&b[7], "leg_chain", nb)
-        || acquire(o[8], &b[8], 2, 8, 0, "ankles") || check_index(&b[8], "ankles", nb)
-        || acquire(o[9], &b[9], 8, 8, 0, "corners") || check_index(&b[9], "corners", k)
-        || acquire(o[10], &b[10], 2, 8, 0, "anchors") || check_index(&b[10], "anchors", k)
-        || acquire(o[11], &b[11], 2, 8, 0, "prob") || check_float(&b[11], "prob")
-        || acquire(o[12], &b[12], 8, 8, 0, "corner_z") || check_float(&b[12], "corner_z")
-        || acquire(o[13], &b[13], 3, 8, 0, "heel_minus_toe") || check_float(&b[13], "heel_minus_toe")
-        || acquire(o[14], &b[14], 10, 8, 0, "params") || check_float(&b[14], "params")
-        || acquire(o[15], &b[15], 12 * nv, 8, 1, "G") || check_float(&b[15], "G")
-        || acquire(o[16], &b[16], 12, 8, 1, "lo") || check_float(&b[16], "lo")
-        || acquire(o[17], &b[17], 12, 8, 1, "hi") || check_float(&b[17], "hi")
-        || acquire(o[18], &b[18], 12, 8, 1, "cur") || check_float(&b[18], "cur")) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "Vp must be (k, 3) and Vb (nb, 6)");
-        release_all(b, NB);
+    if (k3 != 3 * k || nb6 != 6 * nb) {
+        PyErr_SetString(PyExc_ValueError, "Vp must be (k, 3) and Vb (nb, 6)");
         return NULL;
     }
+    const spec_t spec[] = {
+        {"Jp", 3 * k * nv, 0, F64, 0},
+        {"Vp", 3 * k, 0, F64, 0},
+        {"Vb", 6 * nb, 0, F64, 0},
+        {"Jang_z", nv, 0, F64, 0},
+        {"ankle_mask", 2 * nv, 0, F64, 0},
+        {"R", 9 * nb, 0, F64, 0},
+        {"R_ref", 9 * nb, 0, F64, 0},
+        {"leg_chain", 6, 0, IDX, nb},
+        {"ankles", 2, 0, IDX, nb},
+        {"corners", 8, 0, IDX, k},
+        {"anchors", 2, 0, IDX, k},
+        {"prob", 2, 0, F64, 0},
+        {"corner_z", 8, 0, F64, 0},
+        {"heel_minus_toe", 3, 0, F64, 0},
+        {"params", 10, 0, F64, 0},
+        {"G", 12 * nv, 1, F64, 0},
+        {"lo", 12, 1, F64, 0},
+        {"hi", 12, 1, F64, 0},
+        {"cur", 12, 1, F64, 0},
+    };
+    buf_t b[19];
+    if (acquire_all(o, b, spec, 19))
+        return NULL;
     const double *Jp = b[0].view.buf, *Vp = b[1].view.buf, *Vb = b[2].view.buf, *Jz = b[3].view.buf;
     const double *amask = b[4].view.buf, *R = b[5].view.buf, *Rr = b[6].view.buf, *prob = b[11].view.buf;
     const double *cz = b[12].view.buf, *hmt = b[13].view.buf, *par = b[14].view.buf;
@@ -594,22 +637,25 @@ static PyObject *joint_state(PyObject *self, PyObject *args)
     if (nb9 < 0 || m < 0)
         return NULL;
     Py_ssize_t nb = nb9 / 9;
-    buf_t b[10];
-    memset(b, 0, sizeof b);
-    if (nb9 != 9 * nb
-        || acquire(o[0], &b[0], 9 * nb, 8, 0, "local_rot") || check_float(&b[0], "local_rot")
-        || acquire(o[1], &b[1], 3 * nb, 8, 0, "angular_velocity") || check_float(&b[1], "angular_velocity")
-        || acquire(o[2], &b[2], 3 * nb, 8, 0, "joint_torque") || check_float(&b[2], "joint_torque")
-        || acquire(o[3], &b[3], m, 8, 0, "joints") || check_index(&b[3], "joints", nb)
-        || acquire(o[4], &b[4], 3 * m, 8, 0, "axes") || check_index(&b[4], "axes", 3)
-        || acquire(o[7], &b[7], 3 * m, 8, 1, "position") || check_float(&b[7], "position")
-        || acquire(o[8], &b[8], 3 * m, 8, 1, "velocity") || check_float(&b[8], "velocity")
-        || acquire(o[9], &b[9], 3 * m, 8, 1, "effort") || check_float(&b[9], "effort")) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "local_rot must be (nb, 3, 3)");
-        release_all(b, 10);
+    if (nb9 != 9 * nb) {
+        PyErr_SetString(PyExc_ValueError, "local_rot must be (nb, 3, 3)");
         return NULL;
     }
+    const spec_t spec[] = {
+        {"local_rot", 9 * nb, 0, F64, 0},
+        {"angular_velocity", 3 * nb, 0, F64, 0},
+        {"joint_torque", 3 * nb, 0, F64, 0},
+        {"joints", m, 0, IDX, nb},
+        {"axes", 3 * m, 0, IDX, 3},
+        {NULL, 0, 0, F64, 0},
+        {NULL, 0, 0, F64, 0},
+        {"position", 3 * m, 1, F64, 0},
+        {"velocity", 3 * m, 1, F64, 0},
+        {"effort", 3 * m, 1, F64, 0},
+    };
+    buf_t b[10];
+    if (acquire_all(o, b, spec, 10))
+        return NULL;
     const int64_t *joints = b[3].view.buf, *axes = b[4].view.buf;
     for (Py_ssize_t n = 0; n < m; n++) {
         const int64_t *ax = axes + 3 * n;
@@ -682,29 +728,28 @@ static PyObject *condensed_hessian(PyObject *self, PyObject *args)
     (void)self;
     enum { NB = 11 };
     PyObject *o[NB];
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
-                          &o[9], &o[10]))
+    if (objects(args, o, NB, "condensed_hessian"))
         return NULL;
     Py_ssize_t nv = item_count(o[1], "h"), kt = item_count(o[4], "task_b"), n3 = item_count(o[8], "w_lambda");
     if (nv < 0 || kt < 0 || n3 < 0)
         return NULL;
     Py_ssize_t ny = nv + n3, nz = nv + kt;
-    buf_t b[NB];
-    memset(b, 0, sizeof b);
-    if (acquire(o[0], &b[0], nv * nv, 8, 0, "M") || check_float(&b[0], "M")
-        || acquire(o[1], &b[1], nv, 8, 0, "h") || check_float(&b[1], "h")
-        || acquire(o[2], &b[2], nv, 8, 0, "sw") || check_float(&b[2], "sw")
-        || acquire(o[3], &b[3], kt * nv, 8, 0, "task_A") || check_float(&b[3], "task_A")
-        || acquire(o[4], &b[4], kt, 8, 0, "task_b") || check_float(&b[4], "task_b")
-        || acquire(o[5], &b[5], nv, 8, 0, "ddq_diag") || check_float(&b[5], "ddq_diag")
-        || acquire(o[6], &b[6], nv, 8, 0, "ddq_linear") || check_float(&b[6], "ddq_linear")
-        || acquire(o[7], &b[7], n3 * nv, 8, 0, "Jc") || check_float(&b[7], "Jc")
-        || acquire(o[8], &b[8], n3, 8, 0, "w_lambda") || check_float(&b[8], "w_lambda")
-        || acquire(o[9], &b[9], ny * ny, 8, 1, "H") || check_float(&b[9], "H")
-        || acquire(o[10], &b[10], ny, 8, 1, "f") || check_float(&b[10], "f")) {
-        release_all(b, NB);
+    const spec_t spec[] = {
+        {"M", nv * nv, 0, F64, 0},
+        {"h", nv, 0, F64, 0},
+        {"sw", nv, 0, F64, 0},
+        {"task_A", kt * nv, 0, F64, 0},
+        {"task_b", kt, 0, F64, 0},
+        {"ddq_diag", nv, 0, F64, 0},
+        {"ddq_linear", nv, 0, F64, 0},
+        {"Jc", n3 * nv, 0, F64, 0},
+        {"w_lambda", n3, 0, F64, 0},
+        {"H", ny * ny, 1, F64, 0},
+        {"f", ny, 1, F64, 0},
+    };
+    buf_t b[11];
+    if (acquire_all(o, b, spec, 11))
         return NULL;
-    }
     const double *M = b[0].view.buf, *h = b[1].view.buf, *sw = b[2].view.buf, *T = b[3].view.buf;
     const double *tb = b[4].view.buf, *dd = b[5].view.buf, *dl = b[6].view.buf, *Jc = b[7].view.buf;
     const double *wl = b[8].view.buf;
@@ -783,20 +828,24 @@ static PyObject *least_distance(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "need 0 <= nv <= ny and 0 <= mg <= m");
         return NULL;
     }
+    const spec_t spec[] = {
+        {"H", ny * ny, 1, F64, 0},
+        {"f", ny, 0, F64, 0},
+        {"A", m * ny, 0, F64, 0},
+        {"lo", m, 0, F64, 0},
+        {"hi", m, 0, F64, 0},
+        {NULL, 0, 0, F64, 0},
+        {NULL, 0, 0, F64, 0},
+        {NULL, 0, 0, F64, 0},
+        {NULL, 0, 0, F64, 0},
+        {"y0", ny, 1, F64, 0},
+        {"B", m * ny, 1, F64, 0},
+        {"lo_s", m, 1, F64, 0},
+        {"hi_s", m, 1, F64, 0},
+    };
     buf_t b[13];
-    memset(b, 0, sizeof b);
-    if (acquire(o[0], &b[0], ny * ny, 8, 1, "H") || check_float(&b[0], "H")
-        || acquire(o[1], &b[1], ny, 8, 0, "f") || check_float(&b[1], "f")
-        || acquire(o[2], &b[2], m * ny, 8, 0, "A") || check_float(&b[2], "A")
-        || acquire(o[3], &b[3], m, 8, 0, "lo") || check_float(&b[3], "lo")
-        || acquire(o[4], &b[4], m, 8, 0, "hi") || check_float(&b[4], "hi")
-        || acquire(o[9], &b[9], ny, 8, 1, "y0") || check_float(&b[9], "y0")
-        || acquire(o[10], &b[10], m * ny, 8, 1, "B") || check_float(&b[10], "B")
-        || acquire(o[11], &b[11], m, 8, 1, "lo_s") || check_float(&b[11], "lo_s")
-        || acquire(o[12], &b[12], m, 8, 1, "hi_s") || check_float(&b[12], "hi_s")) {
-        release_all(b, 13);
+    if (acquire_all(o, b, spec, 13))
         return NULL;
-    }
     double *H = b[0].view.buf, *y0 = b[9].view.buf, *B = b[10].view.buf, *lo_s = b[11].view.buf;
     double *hi_s = b[12].view.buf;
     const double *f = b[1].view.buf, *A = b[2].view.buf, *lo = b[3].view.buf, *hi = b[4].view.buf;
