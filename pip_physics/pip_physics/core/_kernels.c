@@ -554,7 +554,9 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
         lo[row + 2] = ylo;
         hi[row + 2] = yhi;
         cur[row + 2] = Vb[6 * ankles[f] + 5];
-        /* vertical rows at the three corners predicted lowest after the step */
+        /* vertical rows at the three corners predicted lowest after the step at the current velocity: three
+         * points fix a rigid sole's height, roll and pitch (full rank; four would not be). The fourth cannot reach
+         * the floor in one step unless the sole is level, and then the prediction drops the corner moving up. */
         const int64_t *cp = corners + 4 * f;
         const double *z = cz + 4 * f;
         int drop = 0;
@@ -573,6 +575,8 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
             const double *src = Jp + nv * (3 * cp[i] + 2);
             for (Py_ssize_t j = 0; j < nv; j++)
                 G[nv * r + j] = dt * src[j];
+            /* the edge leaving the floor may rise: the heel corners (0, 1) when the reference heel is up, the
+             * toe corners when its toe is */
             double zlo = -z[i] / dt, up = i < 2 ? (roll > 0.0 ? roll : 0.0) : (roll < 0.0 ? -roll : 0.0);
             double top = th + roll_speed * up;
             lo[r] = zlo;

@@ -14,7 +14,8 @@ except ImportError as exc:  # pragma: no cover - a build problem, reported with 
     raise ImportError("pip_physics.core._kernels is not built: run `make setup` (or `pip install -e pip_physics` "
                       "with a C compiler and the Python headers)") from exc
 
-__all__ = ["joint_frames", "point_terms", "rotation_log", "rotation_check", "foot_rows", "joint_state", "condensed_hessian", "least_distance"]
+__all__ = ["joint_frames", "point_terms", "rotation_log", "rotation_check", "foot_rows", "joint_state",
+           "condensed_hessian", "least_distance"]
 
 
 def _f64(a) -> np.ndarray:

@@ -64,9 +64,9 @@ import pinocchio as pin
 
 from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
+from . import kernels
 from .config import PhysicsConfig
 from .contact import NONFOOT_CANDIDATES, ContactSelector
-from . import kernels
 from .friction import LinearizedFrictionCone
 from .humanoid import FOOT_ANKLES, Humanoid, joint_frames_from_jacobian, make_humanoid  # noqa: F401 (re-export)
 from .pd import ARM_JOINTS, POSITION_PD_JOINTS, position_pd
@@ -145,8 +145,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     return out
-
-
 
 
 class PhysicsOptimizer:

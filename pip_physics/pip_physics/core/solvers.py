@@ -7,17 +7,16 @@ included: a solver never raises into the control loop). ``solver.last_info`` has
 
 Backends (the default is chosen by measurement: ``pip_physics.core.benchmark.bench_physics``):
 
-* ``daqp``     -- DAQP (dual active set) on the CONDENSED problem. tau and tau_root enter only the equation of
-  motion, each with coefficient -1 and a diagonal cost, so they are eliminated exactly
-  (tau_full = M ddq + h - Jc^T lambda); inactive contact slots are dropped. The remaining dense QP in
-  y = [ddq; active lambda] (min 1/2 y^T H y + f^T y, lo <= A y <= hi) is turned into a least-distance problem with
-  LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, so DAQP solves min 1/2 |w|^2 s.t.
-  lo - A y0 <= (A L^-T) w <= hi - A y0 in its least-distance mode (H = None; measured: DAQP's own factorisation
-  of the dense ~100-variable H costs ~0.3 ms per frame, the least-distance problem ~0.02 ms; an explicit identity
-  Hessian ~0.03 ms). H, f, the factorisation and A L^-T (by blocks) are the compiled kernels of kernels.py
-  (:func:`condense`, :func:`least_distance`): BLAS/LAPACK calls and copies, without numpy's per-call cost. If y0
-  already satisfies every row, DAQP is not called. Each solve is warm-started with the previous solve's duals when the rows mean the same constraints
-  (:meth:`DaqpSolver._dual_start`; ``reset()`` forgets them).
+* ``daqp``     -- DAQP (dual active set) on the CONDENSED problem. tau and tau_root enter only the equation of motion,
+  each with coefficient -1 and a diagonal cost, so they are eliminated exactly (tau_full = M ddq + h - Jc^T lambda);
+  inactive contact slots are dropped. The remaining dense QP in y = [ddq; active lambda] (min 1/2 y^T H y + f^T y,
+  lo <= A y <= hi) is turned into a least-distance problem with LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, so
+  DAQP solves min 1/2 |w|^2 s.t. lo - A y0 <= (A L^-T) w <= hi - A y0 in its least-distance mode (H = None; measured:
+  DAQP's own factorisation of the dense ~100-variable H costs ~0.3 ms per frame, the least-distance problem ~0.02 ms;
+  an explicit identity Hessian ~0.03 ms). H, f, the factorisation and A L^-T (by blocks) are the compiled kernels of
+  kernels.py (:func:`condense`, :func:`least_distance`): BLAS/LAPACK calls and copies, without numpy's per-call cost.
+  If y0 already satisfies every row, DAQP is not called. Each solve is warm-started with the previous solve's duals
+  when the rows mean the same constraints (:meth:`DaqpSolver._dual_start`; ``reset()`` forgets them).
 * ``osqp``     -- OSQP (ADMM) through its own API on the FULL problem with a FIXED sparsity pattern (from the
   ContactQP's structural masks): ``setup()`` once, then ``update(q, l, u, Px, Ax)`` and a warm-started ``solve()``
   every frame. eps_abs = eps_rel = 1e-6 by default, polishing on.
