@@ -17,7 +17,11 @@ from functools import cached_property
 
 import numpy as np
 
-from . import _kernels
+try:
+    from . import _kernels
+except ImportError as exc:  # pragma: no cover - a build problem, reported with its remedy
+    raise ImportError("pip_kinematics.core._kernels is not built: run `make setup` (or `pip install -e "
+                      "pip_kinematics` with a C compiler and the Python headers)") from exc
 
 # --- topology ---------------------------------------------------------------------------------------
 
