@@ -395,6 +395,12 @@ static PyObject *rotation_log(PyObject *self, PyObject *args)
     return PyLong_FromSsize_t(count);
 }
 
+/* Determinant of a row-major 3x3 matrix. */
+static double det3(const double *A)
+{
+    return A[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (A[3] * A[8] - A[5] * A[6]) + A[2] * (A[3] * A[7] - A[4] * A[6]);
+}
+
 PyDoc_STRVAR(rotation_check_doc,
 "rotation_check(R) -> (orthogonality, min_det)\n\n"
 "max |R[k]^T R[k] - I| over all k and entries, and min det R[k], for (k, 3, 3) matrices; (inf, nan) when an\n"
@@ -432,8 +438,7 @@ static PyObject *rotation_check(PyObject *self, PyObject *args)
                 g = fabs(g);
                 orth = g > orth ? g : orth;
             }
-        double det = A[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (A[3] * A[8] - A[5] * A[6])
-                     + A[2] * (A[3] * A[7] - A[4] * A[6]);
+        double det = det3(A);
         dmin = det < dmin ? det : dmin;
     }
     release_all(&b, 1);
@@ -698,8 +703,7 @@ static PyObject *joint_state(PyObject *self, PyObject *args)
             E[3 * r + 2] = r == k ? 1.0 : 0.0;
         }
         const double *w = W + 3 * joints[n], *t = Tq + 3 * joints[n];
-        double det = E[0] * (E[4] * E[8] - E[5] * E[7]) - E[1] * (E[3] * E[8] - E[5] * E[6])
-                     + E[2] * (E[3] * E[7] - E[4] * E[6]);
+        double det = det3(E);
         if (fabs(det) >= min_det) {
             solve3(E, w, vel + 3 * n);
         } else {

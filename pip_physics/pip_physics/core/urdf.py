@@ -195,6 +195,8 @@ def _joint_axes(pip_faithful: bool) -> np.ndarray:
 
 _URDF_JOINTS = np.array(_URDF_ORDER, dtype=np.int64)
 _JOINT_AXES = {False: _joint_axes(False), True: _joint_axes(True)}
+_NO_RATES = np.zeros((NUM_JOINTS, 3))            # stands in for absent angular velocities / torques (read only)
+_NO_RATES.flags.writeable = False
 
 
 def to_joint_state(local_rot: np.ndarray, angular_velocity: np.ndarray | None = None,
@@ -205,9 +207,8 @@ def to_joint_state(local_rot: np.ndarray, angular_velocity: np.ndarray | None = 
     Per joint (the compiled ``kernels.joint_state``): intrinsic Euler angles of its axis order (middle angle in
     [-pi/2, pi/2], the third 0 at gimbal lock), velocities E^-1 w with E the Euler-rate matrix (``_rate_matrix``;
     damped like ``_damped_solve`` where |det E| = |cos(middle)| < 1e-3), efforts E^T tau."""
-    zeros = np.zeros((NUM_JOINTS, 3))
-    pos, vel, eff = kernels.joint_state(local_rot, zeros if angular_velocity is None else angular_velocity,
-                                        zeros if joint_torque is None else joint_torque, _URDF_JOINTS,
+    pos, vel, eff = kernels.joint_state(local_rot, _NO_RATES if angular_velocity is None else angular_velocity,
+                                        _NO_RATES if joint_torque is None else joint_torque, _URDF_JOINTS,
                                         _JOINT_AXES[bool(pip_faithful)], 1e-6, 1e-3)
     return JointStateArrays(URDF_JOINT_NAMES, pos.ravel(), vel.ravel(), eff.ravel())
 
