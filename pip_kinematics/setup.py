@@ -16,9 +16,10 @@ setup(
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", glob("config/*.yaml")),
     ],
-    # forward kinematics in plain C (Python headers only): built in place by the editable install of `make setup`
+    # forward kinematics and the int8 RNN step in plain C (Python headers only): built in place by the editable
+    # install of `make setup`
     ext_modules=[Extension("pip_kinematics.core._kernels", ["pip_kinematics/core/_kernels.c"],
-                           extra_compile_args=["-O3", "-std=c99"])],
+                           extra_compile_args=["-O3", "-std=c99"], libraries=["m"])],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="PIP ROS 2 maintainers",

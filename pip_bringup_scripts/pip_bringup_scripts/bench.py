@@ -83,6 +83,10 @@ def bench_kinematics_part(frames: int, weights: str | None, backend: str) -> dic
     path = _weights_or_none(weights)
     r = bench_kinematics(path, frames=frames, warmup=min(200, max(20, frames // 10)), threads=1, backend=backend)
     r["weights"] = path or "random full-size stack"
+    if backend == "int8":
+        from pip_kinematics.core.step_int8 import int8_path
+
+        r["int8_path"] = int8_path()   # which int8 product this CPU runs (avx512f, avx2 or generic)
     return r
 
 
@@ -201,8 +205,9 @@ def format_table(results: dict[str, dict]) -> str:
 
     if "kinematics" in results:
         r = results["kinematics"]
+        product = f" ({r['int8_path']})" if "int8_path" in r else ""
         row("kinematics", r, r["median_ms"], r["p99_ms"], TARGETS_MS["kinematics"],
-            f"backend {r.get('backend')}, {r.get('weights')}")
+            f"backend {r.get('backend')}{product}, {r.get('weights')}")
     if "physics" in results:
         r = results["physics"]
         row("physics", r, r["median_ms"], r["p99_ms"], TARGETS_MS["physics"],

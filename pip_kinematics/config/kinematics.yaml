@@ -9,9 +9,9 @@
     device: cpu
     # torch intra-op threads (process-wide). 1..256
     threads: 1
-    # Inference kernel of KinematicsEstimator: int8 (default: the fused TorchScript kernel with int8 LSTM matrices,
-    # 0.62 ms/frame on one core here; 0.07 deg / 0.7 mm mean difference to fp32 on the test split), script (the
-    # same in fp32, bit-compatible with offline pip-process, 1.12 ms/frame), eager, module (reference nn.LSTM).
+    # Inference kernel of KinematicsEstimator: int8 (default: the C kernel with int8 LSTM matrices, 0.30 ms/frame
+    # on one core here; 0.08 deg / 0.7 mm mean difference to fp32 on the test split), script (the fused TorchScript
+    # kernel in fp32, bit-compatible with offline pip-process, 1.12 ms/frame), eager, module (reference nn.LSTM).
     backend: int8
     # Subject height, m: skeleton of the T-pose seed (learned initialisation) and of kinematics_pose. 1.0..2.5
     height_m: 1.75

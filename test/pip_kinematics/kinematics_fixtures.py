@@ -1,4 +1,5 @@
-"""Helpers for the networks / training / estimator tests: tiny stacks, tiny dataset caches, the DDP worker.
+"""Helpers for the networks / training / estimator tests: tiny stacks, an IMU stream, tiny dataset caches, the
+DDP worker.
 
 Imported by the test modules beside it, which put this folder on sys.path (pytest runs in importlib mode); the
 spawned DDP workers find it through the sys.path that multiprocessing hands to its children.
@@ -20,9 +21,23 @@ TINY = StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))
 SMALL = StackConfig(hidden=32, contact_hidden=8, init_widths=(16, 32))
 
 
+#: KinematicsOutput's fields, in order
+FIELDS = ("local_rot", "joint_velocity", "joint_position", "contact_probability", "leaf_position",
+          "joint_position_root", "velocity_root", "root_rotation")
+
+
 def tiny_stack(config: StackConfig = TINY, seed: int = 0, dtype=torch.float32) -> KinematicsStack:
     torch.manual_seed(seed)
     return KinematicsStack(config).to(dtype).eval()
+
+
+def imu_stream(n: int, seed: int = 0):
+    """Smooth, realistic-ish IMU input: a synthetic walk's bone orientations and mount accelerations."""
+    from pip_kinematics.core.synthesis import synthesize_imu
+
+    seq = walking_motion(n, seed=seed)
+    imu = synthesize_imu(seq)
+    return imu.orientation, imu.free_acceleration, seq
 
 
 def motion_for(name: str, height_m: float = 1.75):

@@ -16,23 +16,9 @@ from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weig
 from pip_kinematics.core.skeleton import LEAF_JOINTS, Skeleton, forward_kinematics, tpose
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from kinematics_fixtures import SMALL, TINY, tiny_stack  # noqa: E402
-from synthetic_motion import walking_motion  # noqa: E402
+from kinematics_fixtures import FIELDS, SMALL, TINY, imu_stream, tiny_stack  # noqa: E402
 
 torch.set_num_threads(1)
-
-FIELDS = ("local_rot", "joint_velocity", "joint_position", "contact_probability", "leaf_position",
-          "joint_position_root", "velocity_root", "root_rotation")
-
-
-def _imu_stream(n: int, seed: int = 0):
-    """Smooth, realistic-ish IMU input: a synthetic walk's bone orientations and mount accelerations."""
-    from pip_kinematics.core.synthesis import synthesize_imu
-
-    seq = walking_motion(n, seed=seed)
-    imu = synthesize_imu(seq)
-    return imu.orientation, imu.free_acceleration, seq
-
 
 def _stack_outputs(outs):
     return {f: np.stack([getattr(o, f) for o in outs]) for f in FIELDS}
@@ -40,7 +26,7 @@ def _stack_outputs(outs):
 
 @pytest.mark.parametrize("backend", [b for b in BACKENDS if b != "int8"])  # int8: see below
 def test_online_equals_offline_float64_600_frames(backend):
-    ori, acc, seq = _imu_stream(600)
+    ori, acc, seq = imu_stream(600)
     if backend == "script":                                   # the shipped backend: full size
         torch.manual_seed(5)
         stack = KinematicsStack(StackConfig()).eval()
@@ -59,7 +45,7 @@ def test_online_equals_offline_float64_600_frames(backend):
 
 def test_output_fields_and_frames():
     est = KinematicsEstimator(tiny_stack(), threads=1)
-    ori, acc, _ = _imu_stream(3)
+    ori, acc, _ = imu_stream(3)
     out = est.step(ori[0], acc[0])
     assert isinstance(out, KinematicsOutput)
     assert out.local_rot.shape == (24, 3, 3) and out.joint_velocity.shape == (24, 3)
@@ -77,7 +63,7 @@ def test_output_fields_and_frames():
 def test_kernel_input_vector_matches_network_io():
     """The fused kernel builds x itself: it must be network_io.network_input exactly (P_L's input)."""
     stack = tiny_stack(dtype=torch.float64)
-    ori, acc, _ = _imu_stream(5)
+    ori, acc, _ = imu_stream(5)
     kernel = StepKernel(stack).double()
     x = network_input(torch.from_numpy(ori[2]), torch.from_numpy(acc[2]))
     states = [torch.zeros(1, 16, dtype=torch.float64)] * 16 + [torch.zeros(1, 8, dtype=torch.float64)] * 4
@@ -89,7 +75,7 @@ def test_kernel_input_vector_matches_network_io():
 
 
 def test_learned_init_seeds_first_frame_from_pose():
-    ori, acc, seq = _imu_stream(10)
+    ori, acc, seq = imu_stream(10)
     est = KinematicsEstimator(tiny_stack(), dtype=torch.float64)
     sk = Skeleton()
     # default reset = T-pose leaf positions from the rest offsets, root identity
@@ -124,7 +110,7 @@ def test_learned_init_seeds_first_frame_from_pose():
 
 
 def test_reseed_uses_last_estimated_pose_and_gap():
-    ori, acc, _ = _imu_stream(40)
+    ori, acc, _ = imu_stream(40)
     stack = tiny_stack(dtype=torch.float64)
     est = KinematicsEstimator(stack, dtype=torch.float64, reseed_after_gap_s=0.2)
     for k in range(20):
@@ -157,7 +143,7 @@ def test_weights_file_source_and_bench(tmp_path):
     save_weights(tiny_stack(), path, {"note": "tiny"})
     est = KinematicsEstimator(str(path))
     assert est.metadata == {"note": "tiny"} and est.config == TINY
-    ori, acc, _ = _imu_stream(2)
+    ori, acc, _ = imu_stream(2)
     first = est.step(ori[0], acc[0])
     est.warm_up(5)                                  # leaves a freshly reset (T-pose seeded) estimator
     assert est.seeded and est.frames == 0
@@ -168,7 +154,7 @@ def test_weights_file_source_and_bench(tmp_path):
 
 
 def test_int8_backend_is_close_to_fp32():
-    ori, acc, seq = _imu_stream(60)
+    ori, acc, seq = imu_stream(60)
     stack = tiny_stack(SMALL, seed=2)
     outs = {}
     for backend in ("script", "int8"):

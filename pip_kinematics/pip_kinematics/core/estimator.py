@@ -36,7 +36,7 @@ Whole :meth:`KinematicsEstimator.step` (numpy in, numpy out, post-processing inc
 
 ==========================================================================  ===================
 ``"script"`` (**default**): fused kernel + post-processing, TorchScript      1.09-1.15 / 1.5-5.9
-``"int8"``: the same with int8 LSTM matrices (opt-in, see below)             0.60-0.63 / 1.0-4.9
+``"int8"``: int8 LSTM matrices, all in C (``step_int8.py``; see below)       0.29-0.32 / 0.5-0.6
 ``"eager"``: the fused kernel without TorchScript                            1.30-1.34 / 1.8-2.0
 ``"module"``: reference ``nn.LSTM`` stack per frame, oneDNN disabled         1.97-2.20 / 2.9-10
 ==========================================================================  ===================
@@ -47,12 +47,17 @@ repeated from L2 runs 4x faster) and bf16/fp16 GEMVs are no faster on this torch
 (1) fuses each LSTM layer's input and recurrent weights into one GEMV with both biases summed, (2) evaluates all
 four gates with one sigmoid (the cell gate's rows are scaled by 2 so that tanh(z) = 2 sigmoid(2z) - 1), and (3)
 runs input vector, networks and post-processing in one TorchScript graph without ``nn.LSTM``'s per-call
-overhead. It is exact (online == offline to ~1e-14 in float64). ``"int8"`` quantises the two LSTM matrices of
-each net per row (fbgemm dynamic quantisation; 4x fewer bytes): on a test take it changed joint rotations by
-0.02 deg mean / 0.11 deg max, positions by 0.4 mm mean and velocities by 3 mm/s mean against fp32, far below
-the model's error, but it is not bit-comparable with offline processing and uses quantised-tensor APIs torch
-marks deprecated; it is therefore opt-in. TorchScript itself is marked deprecated in torch 2.13 (still the
-fastest here; no LLVM fuser in this build; ONNX Runtime is not installed).
+overhead. It is exact (online == offline to ~1e-14 in float64). ``"int8"`` (the kinematics node's default)
+stores the two LSTM matrices of each net as int8 with one scale per row (4x fewer bytes) and runs the whole
+frame in C: the networks with float32 activations (only the weights are rounded), the input vector and the
+post-processing (:mod:`.step_int8`). The product has AVX-512, AVX2 and plain C versions, picked at import (the
+table's figure is AVX-512; AVX2 is ~10 % slower, plain C ~2.5x). Over the 20 test takes of the shared split
+(9811 frames, online from the first ground-truth frame) it differs from fp32 by 0.076 deg mean / 0.93 deg
+max in joint rotations, 0.66 mm mean in positions and 3.1 mm/s mean in velocities, far below the model's
+error; it is not bit-comparable with offline processing, hence not the estimator's default. (It replaces a
+TorchScript kernel on fbgemm's dynamic int8 linear, 0.60-0.63 ms, which rounded the activations too and used
+quantised-tensor APIs torch marks deprecated.) TorchScript itself is marked deprecated in torch 2.13 (still
+the fastest here for fp32; no LLVM fuser in this build; ONNX Runtime is not installed).
 """
 from __future__ import annotations
 
@@ -72,6 +77,7 @@ from .network_io import network_input
 from .networks import INPUT_DIM, NET_NAMES, NUM_LEAF, KinematicsStack, StackConfig, load_stack
 from .skeleton import IGNORED_JOINTS, LEAF_JOINTS, NUM_JOINTS, PARENTS, REDUCED_JOINTS, Skeleton, \
     forward_kinematics
+from .step_int8 import Int8StepKernel
 
 __all__ = ["KinematicsOutput", "KinematicsEstimator", "StepKernel", "bench_kinematics", "BACKENDS",
            "leaf_positions_of_pose", "default_weights_path", "resolve_weights_path", "SHIPPED_WEIGHTS"]
@@ -172,54 +178,18 @@ class _Cell(nn.Module):
         return torch.addmm(self.b_out, h1, self.w_out), h0, c0, h1, c1
 
 
-class _Int8Cell(nn.Module):
-    """:class:`_Cell` with the two fused LSTM matrices in int8 (per-row scales, fbgemm dynamic quantisation of
-    the activations): 4x fewer weight bytes per frame. Input/output layers stay fp32."""
-
-    def __init__(self, block: nn.Module):
-        super().__init__()
-        fp = _Cell(block)
-        self.w_in, self.b_in, self.w_out, self.b_out = fp.w_in, fp.b_in, fp.w_out, fp.b_out
-        self.p0 = self._pack(fp.w0, fp.b0)
-        self.p1 = self._pack(fp.w1, fp.b1)
-
-    @staticmethod
-    def _pack(w_t: Tensor, b: Tensor):
-        w = w_t.detach().t().contiguous().float()                       # (4H, 2H)
-        scale = (w.abs().amax(1) / 127.0).clamp_min(1e-12).double()
-        with warnings.catch_warnings():  # quantised tensors are marked deprecated in torch 2.13 (still supported)
-            warnings.simplefilter("ignore", UserWarning)
-            qw = torch.quantize_per_channel(w, scale, torch.zeros(w.shape[0], dtype=torch.long), 0, torch.qint8)
-            return torch.ops.quantized.linear_prepack(qw, b.detach().float().contiguous())
-
-    def forward(self, x: Tensor, h0: Tensor, c0: Tensor, h1: Tensor, c1: Tensor
-                ) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        z = torch.relu(torch.addmm(self.b_in, x, self.w_in))
-        g = torch.sigmoid(torch.ops.quantized.linear_dynamic(torch.cat([z, h0], 1), self.p0))
-        i, f, gg, o = g.chunk(4, 1)
-        c0 = torch.addcmul(f * c0, i, gg, value=2.0) - i
-        h0 = o * torch.tanh(c0)
-        g = torch.sigmoid(torch.ops.quantized.linear_dynamic(torch.cat([h0, h1], 1), self.p1))
-        i, f, gg, o = g.chunk(4, 1)
-        c1 = torch.addcmul(f * c1, i, gg, value=2.0) - i
-        h1 = o * torch.tanh(c1)
-        return torch.addmm(self.b_out, h1, self.w_out), h0, c0, h1, c1
-
-
 class StepKernel(nn.Module):
     """One frame through the whole stack: (orientation (6, 3, 3), free_acceleration (6, 3), 20 state tensors)
     -> (8 outputs in ``KinematicsOutput`` order, 20 new states). States: per net (P_L, P_A, R_A, V_A, C_F)
-    h0, c0, h1, c1, each (1, H). TorchScript-able; weights copied from a :class:`KinematicsStack`
-    (``int8``: LSTM matrices quantised, float32 only)."""
+    h0, c0, h1, c1, each (1, H). TorchScript-able; weights copied from a :class:`KinematicsStack`."""
 
-    def __init__(self, stack: KinematicsStack, int8: bool = False):
+    def __init__(self, stack: KinematicsStack):
         super().__init__()
-        cell = _Int8Cell if int8 else _Cell
-        self.pl = cell(stack.nets["pl"])
-        self.pa = cell(stack.nets["pa"])
-        self.ra = cell(stack.nets["ra"])
-        self.va = cell(stack.nets["va"])
-        self.cf = cell(stack.nets["cf"])
+        self.pl = _Cell(stack.nets["pl"])
+        self.pa = _Cell(stack.nets["pa"])
+        self.ra = _Cell(stack.nets["ra"])
+        self.va = _Cell(stack.nets["va"])
+        self.cf = _Cell(stack.nets["cf"])
         self.vel_scale = float(stack.config.vel_scale)
         self.register_buffer("parent_index", torch.tensor([max(p, 0) for p in PARENTS], dtype=torch.long))
         self.register_buffer("reduced_index", torch.tensor(REDUCED_JOINTS, dtype=torch.long))
@@ -282,7 +252,7 @@ class KinematicsEstimator:
 
     ``source``: a weights file path or a :class:`KinematicsStack`; ``device`` "cpu" or "cuda";
     ``threads``: torch intra-op threads (process-wide ``torch.set_num_threads``; None leaves it);
-    ``backend``: "script" (default: fastest exact kernel), "int8" (opt-in, ~2x faster, ~0.02 deg off),
+    ``backend``: "script" (default: fastest exact kernel), "int8" (the C kernel, ~3.5x faster, ~0.08 deg off),
     "eager" (the kernel without TorchScript) or "module" (reference ``nn.LSTM`` stack per frame) -- see the
     module docstring; ``dtype``: torch.float32 (default) or torch.float64;
     ``skeleton``: body used for the leaf positions of initial poses (default ``Skeleton()``, 1.75 m);
@@ -318,17 +288,18 @@ class KinematicsEstimator:
         for p in self.stack.parameters():
             p.requires_grad_(False)
         self.config: StackConfig = self.stack.config
+        self._int8: Optional[Int8StepKernel] = None
+        self._kernel = None
         if backend == "int8":
-            kernel = StepKernel(self.stack.float(), int8=True).eval()
-        else:
+            self._int8 = Int8StepKernel(self.stack)
+        elif backend != "module":
             kernel = StepKernel(self.stack).to(device=self.device, dtype=dtype).eval()
-        if backend in ("script", "int8"):
-            with warnings.catch_warnings():  # torch 2.13 marks TorchScript deprecated; it is still the fastest here
-                warnings.simplefilter("ignore", DeprecationWarning)
-                self._kernel = torch.jit.script(kernel)
-        else:
+            if backend == "script":
+                with warnings.catch_warnings():  # torch 2.13 marks TorchScript deprecated; still the fastest here
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    kernel = torch.jit.script(kernel)
             self._kernel = kernel
-        self._states: Optional[List[Tensor]] = None
+        self._states: Optional[list] = None   # 20 tensors (torch kernels) or 5 (4, H) arrays (int8)
         self._pending_leaf: Optional[np.ndarray] = None
         self._pending_vel: Optional[np.ndarray] = None
         self._last: Optional[KinematicsOutput] = None
@@ -389,20 +360,24 @@ class KinematicsEstimator:
             if self._last_stamp is not None and stamp_s - self._last_stamp > self.reseed_after_gap_s:
                 self.reseed()
             self._last_stamp = float(stamp_s)
-        ori = torch.as_tensor(np.asarray(orientation), dtype=self.dtype, device=self.device)
-        acc = torch.as_tensor(np.asarray(free_acceleration), dtype=self.dtype, device=self.device)
-        if ori.shape != (6, 3, 3) or acc.shape != (6, 3):
+        if np.shape(orientation) != (6, 3, 3) or np.shape(free_acceleration) != (6, 3):
             raise ValueError(f"expected orientation (6, 3, 3) and free_acceleration (6, 3), got "
-                             f"{tuple(ori.shape)} and {tuple(acc.shape)}")
+                             f"{np.shape(orientation)} and {np.shape(free_acceleration)}")
         with torch.inference_mode():
             if self._states is None:
                 leaf, vel = self._init_tensors()
-                self._states = _states_to_list(self.stack.initial_states(leaf, vel, 1, leaf))
-            if self.backend == "module":
-                outs = self._step_module(ori, acc)
+                states = _states_to_list(self.stack.initial_states(leaf, vel, 1, leaf))
+                self._states = states if self._int8 is None else self._int8.states_from_list(states)
+            if self._int8 is not None:
+                out = KinematicsOutput(*self._int8(orientation, free_acceleration, self._states))
             else:
-                outs, self._states = self._kernel(ori, acc, self._states)
-        out = KinematicsOutput(*[o.cpu().numpy().astype(np.float64) for o in outs])
+                ori = torch.as_tensor(np.asarray(orientation), dtype=self.dtype, device=self.device)
+                acc = torch.as_tensor(np.asarray(free_acceleration), dtype=self.dtype, device=self.device)
+                if self.backend == "module":
+                    outs = self._step_module(ori, acc)
+                else:
+                    outs, self._states = self._kernel(ori, acc, self._states)
+                out = KinematicsOutput(*[o.cpu().numpy().astype(np.float64) for o in outs])
         self._last = out
         self.frames += 1
         return out

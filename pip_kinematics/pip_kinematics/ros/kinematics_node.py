@@ -246,10 +246,10 @@ PARAMETERS = (
     ParamSpec("device", "cpu", "torch device: cpu, or cuda (falls back to cpu with a warning when unavailable)",
               choices=("cpu", "cuda"), read_only=True),
     ParamSpec("threads", 1, "torch intra-op threads (process-wide)", min=1, max=256, read_only=True),
-    ParamSpec("backend", "int8", "inference kernel (KinematicsEstimator backend): int8 (default: fused "
-              "TorchScript kernel with int8 LSTM matrices, 0.62 ms/frame here; vs fp32 0.07 deg / 0.7 mm mean "
-              "difference on the test split), script (the same in fp32, bit-compatible with pip-process, 1.12 ms), "
-              "eager, module (reference nn.LSTM)", choices=tuple(BACKENDS), read_only=True),
+    ParamSpec("backend", "int8", "inference kernel (KinematicsEstimator backend): int8 (default: the C kernel "
+              "with int8 LSTM matrices, 0.30 ms/frame here; vs fp32 0.08 deg / 0.7 mm mean difference on the test "
+              "split), script (fused TorchScript kernel in fp32, bit-compatible with pip-process, 1.12 ms), eager, "
+              "module (reference nn.LSTM)", choices=tuple(BACKENDS), read_only=True),
     ParamSpec("height_m", 1.75, "subject height, m: skeleton of the T-pose seed and of kinematics_pose",
               min=1.0, max=2.5, read_only=True),
     ParamSpec("reseed_after_gap_s", 0.5, "a stamp gap longer than this re-seeds the networks from the last "
