@@ -222,3 +222,14 @@ def test_bad_buffers_are_refused():
     for k, bad in ((8, np.r_[red[:-1], 24]), (7, np.r_[parents[:-1], -1]), (10, np.empty(529)), (3, f(84))):
         with pytest.raises(ValueError, match="frame_output"):
             frame_output(*[bad if i == k else a for i, a in enumerate(good)])
+
+
+def test_nan_input_propagates_like_torch(int8_path):
+    """A NaN input must not come out as finite numbers (the ReLU and the gates keep NaN), as with torch."""
+    ib = Int8Block(tiny_stack(TINY, seed=4).nets["pa"])
+    x = np.zeros(ib.w_in.shape[0], dtype=np.float32)
+    x[3] = np.nan
+    state = np.zeros((4, ib.hidden), dtype=np.float32)
+    out = np.empty(ib.b_out.size, dtype=np.float32)
+    ib(x, state, out)
+    assert np.all(np.isnan(out)) and np.all(np.isnan(state))

@@ -171,13 +171,16 @@ static const char *gemv_i8_path = "generic";
 
 /* exp(x) for float32 in plain arithmetic, so that the gate loops vectorise (libm's expf is a call per
  * element, which made the gates as slow as the matrices). Cody-Waite reduction x = n ln2 + r, |r| <= ln2 / 2,
- * Cephes' degree-6 polynomial for exp(r), 2^n from the exponent bits; within 2 ulp of expf over the clamped range
- * [-87, 88] (tested). n is rounded with the 1.5 * 2^23 trick, exact in IEEE float arithmetic. */
+ * Cephes' degree-6 polynomial for exp(r), 2^n from the exponent bits; x is clamped to [-87, 88] (exp(-87) =
+ * 1.6e-38, so the gates saturate exactly) and NaN stays NaN. n is rounded with the 1.5 * 2^23 trick, exact in
+ * IEEE float arithmetic. The tests hold the gates to float64 within 2e-5. */
 static inline float exp_f32(float x)
 {
-    x = x < -87.0f ? -87.0f : (x > 88.0f ? 88.0f : x);
-    const float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
-    float r = x - n * 0.693359375f;
+    const int is_nan = x != x;
+    float xc = is_nan ? 0.0f : x;
+    xc = xc < -87.0f ? -87.0f : (xc > 88.0f ? 88.0f : xc);
+    const float n = (xc * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
+    float r = xc - n * 0.693359375f;
     r = r - n * -2.12194440e-4f;
     float p = 1.9875691500e-4f;
     p = p * r + 1.3981999507e-3f;
@@ -189,7 +192,7 @@ static inline float exp_f32(float x)
     const int32_t bits = ((int32_t)n + 127) << 23;
     float two_n;
     memcpy(&two_n, &bits, sizeof two_n);
-    return p * two_n;
+    return is_nan ? x : p * two_n;
 }
 
 /* v = sigmoid(v) in place; with twice = 1, v = tanh(v) = 2 sigmoid(2 v) - 1 */
@@ -227,7 +230,8 @@ PyDoc_STRVAR(rnn_step_doc,
 "z = relu(x w_in + b_in) with x (n_in,), w_in (n_in, h); layer k: gates = s_k * ([in_k, h_k] Q_k) + b_k, in_0 = z,\n"
 "in_1 = h_0, PyTorch gate order i, f, g, o; out = h_1 w_out + b_out with w_out (h, n_out). Q_k (2h, 4h) is the\n"
 "transposed [W_ih W_hh], passed as q_k (nb, 2h, 64) in blocks of 64 gate rows, nb = ceil(4h / 64), padded with\n"
-"zeros; s_k, b_k (64 nb,). state (4, h) = h_0, c_0, h_1, c_1, updated in place; work: >= 2h + 64 nb floats.");
+"zeros; s_k, b_k (64 nb,). state (4, h) = h_0, c_0, h_1, c_1, updated in place; work: >= 2h + 64 nb floats.\n"
+"state, work and out must not overlap each other or the inputs. A NaN input gives NaN outputs (as in torch).");
 
 static PyObject *rnn_step(PyObject *self, PyObject *args)
 {
@@ -254,7 +258,7 @@ static PyObject *rnn_step(PyObject *self, PyObject *args)
         u[k] = bi[k];
     accumulate_f32(u, x.buf, w_in.buf, n_in, hn);
     for (Py_ssize_t k = 0; k < hn; k++) {
-        u[k] = u[k] > 0.0f ? u[k] : 0.0f;
+        u[k] = u[k] < 0.0f ? 0.0f : u[k];   /* ReLU that keeps NaN, as torch.relu */
         u[hn + k] = h0[k];
     }
     lstm_layer(u, g, q0.buf, s0.buf, b0.buf, h0, c0, hn);
