@@ -73,8 +73,9 @@ def test_quantize_rows_layout_and_error():
     w = rng.normal(size=(70, 13)) * rng.uniform(0.01, 3.0, size=(70, 1))   # rows of very different ranges
     q, scale = quantize_rows(w)
     assert q.dtype == np.int8 and q.shape == (2, 13, 64) and scale.shape == (128,) and scale.dtype == np.float32
-    assert np.all(scale[70:] == 0) and np.all(q[1, :, 6:] == 0)           # rows 70..127 are padding
-    assert np.all(np.abs(q).reshape(2, 13, 64).transpose(0, 2, 1).reshape(128, 13)[:70].max(axis=1) == 127)
+    by_row = q.transpose(0, 2, 1).reshape(128, 13)                          # by_row[64 b + l] = q[b, :, l]
+    assert np.all(scale[70:] == 0) and np.all(by_row[70:] == 0)             # rows 70..127 are padding
+    assert np.all(np.abs(by_row[:70]).max(axis=1) == 127)                  # each row uses the full range
     deq = _dequantize(q, scale, 70)
     assert np.all(np.abs(deq - w) <= 0.5 * scale[:70, None] * (1 + 1e-6))
     assert q[0, 4, 9] == np.rint(w[9, 4] / scale[9])                         # q[b, c, l] is row 64 b + l
@@ -114,7 +115,7 @@ def test_rnn_step_matches_float64_reference(int8_path, h, n_in, n_out, gain):
         assert np.mean(np.abs(ref_state[[1, 3]]) > 1.0) > 0.1               # the cells did saturate
 
 
-def test_paths_agree_on_a_full_size_block():
+def test_int8_paths_agree_on_a_block():
     paths = _available_paths()
     rng = np.random.default_rng(5)
     block = tiny_stack(SMALL, seed=3).nets["ra"]

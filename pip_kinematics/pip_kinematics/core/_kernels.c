@@ -9,7 +9,7 @@
  *   row and widened on the fly; the activations stay float32 (weight-only quantisation). The product has a
  *   plain C version, an AVX2 and an AVX-512 one, picked at import by what the CPU has.
  *
- * No allocation, no state, no numpy C API.
+ * No allocation and no numpy C API; the one piece of state is which int8 product is in use.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -241,13 +241,14 @@ static PyObject *rnn_step(PyObject *self, PyObject *args)
                           &w_out, &b_out, &st, &wk, &out))
         return NULL;
     PyObject *result = NULL;
-    const Py_ssize_t hn = b_in.len / 4, n_in = x.len / 4, n_out = out.len / 4, f = 4;
+    const Py_ssize_t fs = (Py_ssize_t)sizeof(float);
+    const Py_ssize_t hn = b_in.len / fs, n_in = x.len / fs, n_out = out.len / fs;
     const Py_ssize_t rows = ROW_BLOCK * ((4 * hn + ROW_BLOCK - 1) / ROW_BLOCK);   /* padded gate rows */
-    if (hn < 1 || n_in < 1 || n_out < 1 || b_in.len != f * hn || x.len != f * n_in || out.len != f * n_out
-        || w_in.len != f * n_in * hn || q0.len != 2 * hn * rows || q1.len != 2 * hn * rows
-        || s0.len != f * rows || b0.len != f * rows || s1.len != f * rows || b1.len != f * rows
-        || w_out.len != f * hn * n_out || b_out.len != f * n_out || st.len != f * 4 * hn
-        || wk.len < f * (2 * hn + rows)) {
+    if (hn < 1 || n_in < 1 || n_out < 1 || b_in.len != fs * hn || x.len != fs * n_in || out.len != fs * n_out
+        || w_in.len != fs * n_in * hn || q0.len != 2 * hn * rows || q1.len != 2 * hn * rows
+        || s0.len != fs * rows || b0.len != fs * rows || s1.len != fs * rows || b1.len != fs * rows
+        || w_out.len != fs * hn * n_out || b_out.len != fs * n_out || st.len != fs * 4 * hn
+        || wk.len < fs * (2 * hn + rows)) {
         PyErr_SetString(PyExc_ValueError, "rnn_step: array sizes do not match one block (see the docstring)");
         goto done;
     }

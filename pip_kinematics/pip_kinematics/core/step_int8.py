@@ -30,6 +30,7 @@ except ImportError as exc:  # pragma: no cover - a build problem, reported with 
 
 __all__ = ["Int8Block", "Int8StepKernel", "quantize_rows", "int8_path", "set_int8_path"]
 
+ROW_BLOCK = 64  # gate rows per block of the kernel's int8 layout (_kernels.c)
 _PARENTS = np.array([max(p, 0) for p in PARENTS], dtype=np.int64)
 _REDUCED = np.array(REDUCED_JOINTS, dtype=np.int64)
 _IGNORED = np.array(IGNORED_JOINTS, dtype=np.int64)
@@ -41,9 +42,6 @@ _OUT_SIZE = _OUT_ENDS[-1]
 
 def _f32(t: Tensor) -> np.ndarray:
     return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float32)
-
-
-ROW_BLOCK = 64  # gate rows per block of the kernel's int8 layout (_kernels.c)
 
 
 def quantize_rows(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
