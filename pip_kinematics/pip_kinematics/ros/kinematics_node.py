@@ -50,6 +50,7 @@ from rclpy.node import Node
 from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.estimator import BACKENDS
 from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
+from pip_kinematics.core.step_int8 import int8_path
 from pip_kinematics.ros import msg_conversions as mc
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
@@ -297,8 +298,9 @@ class KinematicsNode(Node):
         self.kinematics_pub = self.create_publisher(BodyKinematics, "body_kinematics", STREAM_QOS)
         self.pose_pub = self.create_publisher(BodyPose, "kinematics_pose", STREAM_QOS)
         self.frame_sub = self.create_subscription(ImuFrame, "imu_frame", self._on_frame, STREAM_QOS)
+        backend = f"{est.backend} ({int8_path()} product)" if est.backend == "int8" else est.backend
         log.info(f"weights {self.weights_path} loaded and warmed up in {time.perf_counter() - t0:.2f} s "
-                 f"(device {est.device}, backend {est.backend}, {p['threads']} thread(s))")
+                 f"(device {est.device}, backend {backend}, {p['threads']} thread(s))")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
 
