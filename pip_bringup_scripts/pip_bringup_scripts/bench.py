@@ -14,7 +14,7 @@
 * ``pipeline``: ingest + kinematics + physics in-process, frame by frame, on the sample bag's IMU stream
   (``pip_bringup_scripts/data``; a synthetic standing take when it is missing): :func:`ingest.ingest` of one
   REP 145 frame, :meth:`KinematicsStage.step`, :meth:`PhysicsStage.step` -- what the three nodes compute, without
-  DDS. A second row adds building the nodes' output messages (msg_conversions). Target median <= 1.5 ms.
+  DDS. A second row adds writing the nodes' output messages (their CDR bytes, as the nodes publish them). Target median <= 1.5 ms.
   With random weights the physics sees a meaningless reference (more QP iterations, fallbacks): use trained
   weights for representative figures. The ROS end-to-end latency (IMU publish -> ``/pip/joint_states``
   receive) is measured by ``pip-pipeline``.
@@ -140,9 +140,9 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
     import torch
 
     from pip_kinematics.core.ingest import ingest
-    from pip_kinematics.ros.kinematics_node import KinematicsStage, kinematics_messages, load_estimator
+    from pip_kinematics.ros.kinematics_node import KinematicsStage, kinematics_cdr, load_estimator
     from pip_physics.core.optimizer import PhysicsOptimizer
-    from pip_physics.ros.physics_node import PhysicsStage, physics_messages
+    from pip_physics.ros.physics_node import PhysicsStage, physics_cdr
 
     torch.set_num_threads(1)
     path = _weights_or_none(weights)
@@ -174,8 +174,8 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
         res = kin.step(r_mb, a_m, st)
         out = phys.step(res.output.local_rot, res.output.joint_velocity, res.output.contact_probability, st)
         t1 = time.perf_counter()
-        kinematics_messages(st, "odom", res.output, res.root_translation, res.joint_positions)
-        physics_messages(st, out, phys.not_ok)
+        kinematics_cdr(st, "odom", res.output, res.root_translation, res.joint_positions)
+        physics_cdr(st, out, phys.not_ok)
         t2 = time.perf_counter()
         rows["compute"][k] = (t1 - t0) * 1e3
         rows["with_messages"][k] = (t2 - t0) * 1e3
@@ -220,7 +220,7 @@ def format_table(results: dict[str, dict]) -> str:
         row("pipeline", r, r["median_ms"], r["p99_ms"], TARGETS_MS["pipeline"],
             f"{r['input']}; physics not OK on {r['physics_not_ok_frames']} frames")
         row("pipeline + messages", r, r["with_messages_median_ms"], r["with_messages_p99_ms"], None,
-            "as above plus building the nodes' output messages")
+            "as above plus writing the nodes' output messages (CDR bytes)")
     return "\n".join(lines)
 
 

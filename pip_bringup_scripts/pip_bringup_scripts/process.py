@@ -6,10 +6,9 @@
                 [--storage mcap|sqlite3] [--overwrite] [--quiet]
 
 No ROS processes and no DDS: the same cores the nodes run (ingest math, :class:`KinematicsEstimator`,
-:class:`PhysicsOptimizer`) and the same message building (the nodes' own ``kinematics_messages`` and
-``physics_messages`` on :mod:`pip_kinematics.ros.msg_conversions`, serialised with ``rclpy.serialization``), so
-the output bag holds the messages the live pipeline would publish, with every header stamp (and bag time) equal
-to the input IMU stamp.
+:class:`PhysicsOptimizer`) and the same message building (the nodes' own ``kinematics_cdr`` and ``physics_cdr``:
+the CDR bytes the nodes publish, from :mod:`pip_kinematics.ros.cdr`), so the output bag holds the messages the
+live pipeline would publish, with every header stamp (and bag time) equal to the input IMU stamp.
 
 Per input bag, one output bag ``DIR/<name of IN_BAG>`` (:mod:`bag_io` layout; metadata ``pip.take`` and the
 ``pip.calibration`` used are copied, ``pip.process`` records the options and timings) with:
@@ -246,15 +245,13 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     ``progress(n)`` is called with the number of frames newly done (the physics loop reports as it goes).
     Raises :class:`bag_io.BagError` / ValueError on input problems (nothing is left behind: writing is atomic).
     """
-    from rclpy.serialization import serialize_message
-
     from pip_kinematics.core.ingest import ingest
     from pip_kinematics.core.skeleton import Skeleton
     from pip_kinematics.core import rotations as rot
     from pip_kinematics.core.skeleton import IMU_SITES
-    from pip_kinematics.ros import msg_conversions as mc
-    from pip_kinematics.ros.kinematics_node import kinematics_messages, load_estimator, resolve_weights_path
-    from pip_physics.ros.physics_node import OUTPUT_TYPES, PhysicsFrames, physics_messages
+    from pip_kinematics.ros import cdr
+    from pip_kinematics.ros.kinematics_node import kinematics_cdr, load_estimator, resolve_weights_path
+    from pip_physics.ros.physics_node import OUTPUT_TYPES, PhysicsFrames, physics_cdr
 
     bag = Path(bag)
     t_start = time.perf_counter()
@@ -345,25 +342,23 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
         if info:
             w.set_metadata("take", info)
 
-        def put(topic: str, stamp: int, msg) -> None:
-            w.write_raw(topic, type_of[topic], stamp, serialize_message(msg))
-
         imu_q = rot.matrix_to_quat(r_mb)                                   # whole take at once
         kin_q = rot.matrix_to_quat(kin["output"].local_rot) if kin is not None else None
         for k in range(n):
             st = int(stamps[k])
-            put(TOPIC_IMU_FRAME, st, mc.imu_frame_from_arrays(st, IMU_SITES, imu_q[k], a_m[k], calibrated=True,
-                                                              frame_id=WORLD_FRAME))
+            w.write_raw(TOPIC_IMU_FRAME, type_of[TOPIC_IMU_FRAME], st,
+                        cdr.imu_frame_cdr(st, IMU_SITES, imu_q[k], a_m[k], calibrated=True, resampled=False,
+                                          frame_id=WORLD_FRAME))
             if kin is not None:
                 o = kin["output"]
                 ok = type(o)(*[getattr(o, f)[k] for f in o.__dataclass_fields__])
-                kmsg, pmsg = kinematics_messages(st, WORLD_FRAME, ok, kin["root_translation"][k],
-                                                 kin["joint_positions"][k], local_quat=kin_q[k])
-                put(TOPIC_BODY_KINEMATICS, st, kmsg)
-                put(TOPIC_KINEMATICS_POSE, st, pmsg)
+                kmsg, pmsg = kinematics_cdr(st, WORLD_FRAME, ok, kin["root_translation"][k],
+                                            kin["joint_positions"][k], local_quat=kin_q[k])
+                w.write_raw(TOPIC_BODY_KINEMATICS, type_of[TOPIC_BODY_KINEMATICS], st, kmsg)
+                w.write_raw(TOPIC_KINEMATICS_POSE, type_of[TOPIC_KINEMATICS_POSE], st, pmsg)
             if phys is not None:
-                for topic, m in physics_messages(st, phys[k], int(not_ok[k]), frames).items():
-                    put(f"/pip/{topic}", st, m)
+                for topic, m in physics_cdr(st, phys[k], int(not_ok[k]), frames).items():
+                    w.write_raw(f"/pip/{topic}", type_of[f"/pip/{topic}"], st, m)
         if gt is not None:
             for topic, msgtype, log_ns, raw in bag_raw.read_raw(bag, [bag_io.GROUND_TRUTH_TOPIC]):
                 w.write_raw(topic, msgtype, log_ns, raw)   # copied byte for byte

@@ -118,10 +118,13 @@ def test_bad_weights_exit_2_with_a_clear_message(start_ros_node, tmp_path, probl
 
 
 def _in_process_node(weights, **params):
-    """A KinematicsNode on a private context (no DDS traffic needed: frames go straight into the callback)."""
+    """A KinematicsNode on a private context (no DDS traffic needed: frames go straight into the callback, as the
+    CDR bytes its raw subscription hands it; what it publishes comes back as messages)."""
     import rclpy
+    from pip_msgs.msg import BodyKinematics, BodyPose
     from rclpy.context import Context
     from rclpy.parameter import Parameter
+    from rclpy.serialization import deserialize_message
     from rclpy.signals import SignalHandlerOptions
 
     from pip_kinematics.ros.kinematics_node import KinematicsNode
@@ -132,9 +135,15 @@ def _in_process_node(weights, **params):
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     node = KinematicsNode(context=ctx, parameter_overrides=overrides)
     out = []
-    node.kinematics_pub.publish = lambda m: out.append(("kin", m))
-    node.pose_pub.publish = lambda m: out.append(("pose", m))
+    node.kinematics_pub.publish = lambda m: out.append(("kin", deserialize_message(m, BodyKinematics)))
+    node.pose_pub.publish = lambda m: out.append(("pose", deserialize_message(m, BodyPose)))
     return node, ctx, out
+
+
+def _feed(node, msg) -> None:
+    from rclpy.serialization import serialize_message
+
+    node._on_frame(serialize_message(msg))
 
 
 def test_stream_rules_uncalibrated_invalid_duplicate_gap(untrained_weights):
@@ -146,16 +155,18 @@ def test_stream_rules_uncalibrated_invalid_duplicate_gap(untrained_weights):
     node, ctx, out = _in_process_node(untrained_weights)
     try:
         for k in range(3):
-            node._on_frame(_frame(k, calibrated=False))        # processed anyway (warned)
-        node._on_frame(_frame(3))                              # first calibrated frame: reset to the T-pose
+            _feed(node, _frame(k, calibrated=False))           # processed anyway (warned)
+        _feed(node, _frame(3))                                 # first calibrated frame: reset to the T-pose
         bad = _frame(4)
         bad.free_acceleration = []
-        node._on_frame(bad)                                    # invalid: dropped
-        node._on_frame(_frame(3))                              # duplicate stamp: dropped
+        _feed(node, bad)                                       # invalid: dropped
+        node._on_frame(b"\x00\x01\x00\x00 not an ImuFrame")      # malformed bytes: dropped
+        _feed(node, _frame(3))                                 # duplicate stamp: dropped
         for k in (4, 5, 6, 120, 121):                          # 120: a 1.9 s gap -> re-seed
-            node._on_frame(_frame(k))
+            _feed(node, _frame(k))
         c = node.health.counts
         assert c["uncalibrated"] == 3 and c["reset:calibrated"] == 1 and c["drop:invalid"] == 1
+        assert c["drop:malformed"] == 1
         assert c["drop:duplicate"] == 1 and c["reseed:gap"] == 1 and c["out:body_kinematics"] == 9
         poses = [m for kind, m in out if kind == "pose"]
         assert len(poses) == 9
@@ -178,8 +189,8 @@ def test_uncalibrated_frames_can_be_dropped(untrained_weights):
 
     node, ctx, out = _in_process_node(untrained_weights, process_uncalibrated=False)
     try:
-        node._on_frame(_frame(0, calibrated=False))
-        node._on_frame(_frame(1))
+        _feed(node, _frame(0, calibrated=False))
+        _feed(node, _frame(1))
         assert node.health.counts["drop:uncalibrated"] == 1 and len(out) == 2
     finally:
         node.destroy_node()

@@ -135,3 +135,34 @@ def test_invalid_parameter_exits_2(start_ros_node, wait_exit):
     proc = start_ros_node("pip_physics", "physics", ros_args=["-p", "friction.mu:=-1.0"], name="physics_bad_mu")
     assert wait_exit(proc, READY_TIMEOUT) == 2, proc.read_log()
     assert "mu must be > 0" in proc.read_log(), proc.read_log()
+
+
+def test_raw_input_and_output_in_process():
+    """The node's raw subscription path without DDS: malformed bytes are a counted drop; a good frame's outputs
+    are the CDR bytes of the documented types, stamped with the input stamp."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rclpy.signals import SignalHandlerOptions
+
+    from pip_physics.ros.physics_node import PhysicsNode
+
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    node = PhysicsNode(context=ctx, parameter_overrides=[Parameter("warmup_frames", value=1)])
+    out = []
+    for topic, pub in node.pubs.items():
+        pub.publish = lambda m, topic=topic: out.append((topic, deserialize_message(m, TOPICS[topic])))
+    try:
+        node._on_kinematics(b"\x00\x01\x00\x00\x05\x00")
+        assert node.health.counts["drop:malformed"] == 1 and not out
+        node._on_kinematics(serialize_message(_standing_kinematics(0)))
+        assert sorted(t for t, _ in out) == sorted(TOPICS)
+        stamp = _ns(_standing_kinematics(0).header)
+        assert all(_ns(m.header) == stamp for _, m in out)
+        cf = dict(out)["contact_forces"]
+        assert cf.solver_status == ContactForces.SOLVER_OK and len(cf.contacts) > 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

@@ -57,7 +57,7 @@ from pip_kinematics.core.calibration_store import CalibrationState, load_calibra
 from pip_kinematics.core.imu_sync import ImuSyncConfig, ImuSynchronizer, SyncFrame
 from pip_kinematics.core.ingest import GRAVITY, Calibration, CalibrationSolver, free_acceleration, ingest
 from pip_kinematics.core.skeleton import IMU_SITES
-from pip_kinematics.ros.msg_conversions import imu_frame_from_arrays, imu_to_arrays
+from pip_kinematics.ros import cdr
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
     LATCHED_QOS,
@@ -211,7 +211,7 @@ class ImuIngestNode(Node):
                          reliability=qos_profile_sensor_data.reliability,
                          durability=qos_profile_sensor_data.durability)
         self.imu_subs = [
-            self.create_subscription(Imu, f"imu/{site}", lambda msg, i=i: self._on_imu(i, msg), qos)
+            self.create_subscription(Imu, f"imu/{site}", lambda data, i=i: self._on_imu(i, data), qos, raw=True)
             for i, site in enumerate(self.sensor_names)
         ]
         self.calibrate_srv = self.create_service(Calibrate, "~/calibrate", self._on_calibrate)
@@ -259,10 +259,17 @@ class ImuIngestNode(Node):
         self.calibrated_pub.publish(Bool(data=self.calibration_state.calibrated))
 
     # --- input --------------------------------------------------------------------------------------------
-    def _on_imu(self, index: int, msg: Imu) -> None:
+    def _on_imu(self, index: int, data: bytes) -> None:
+        """One sensor's ``sensor_msgs/Imu`` as the CDR bytes of the raw subscription."""
         self.health.count(f"in:imu/{self.sensor_names[index]}")
         self._last_rx[index] = time.monotonic()
-        sample = imu_to_arrays(msg)
+        try:
+            sample = cdr.read_imu(data)
+        except cdr.CdrError as exc:
+            self.health.count("drop:malformed")
+            self.get_logger().warning(f"dropping a malformed {self.sensor_names[index]} Imu message: {exc}",
+                                      throttle_duration_sec=5.0)
+            return
         if not sample.has_orientation:
             self.sync.reject(index, "no_orientation", sample.stamp_ns, "orientation_covariance[0] == -1")
             frames = []
@@ -301,7 +308,7 @@ class ImuIngestNode(Node):
             a_m = free_acceleration(frame.r_is, frame.specific_force, _IDENTITY)
         else:
             return
-        self.frame_pub.publish(imu_frame_from_arrays(
+        self.frame_pub.publish(cdr.imu_frame_cdr(
             frame.stamp_ns, self.sensor_names, quats, a_m, calibrated=state.calibrated,
             resampled=frame.resampled, frame_id=self.params["frame_id"]))
         self.health.count("out:imu_frame")

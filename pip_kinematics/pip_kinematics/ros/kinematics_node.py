@@ -51,6 +51,7 @@ from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.estimator import BACKENDS
 from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
 from pip_kinematics.core.step_int8 import int8_path
+from pip_kinematics.ros import cdr
 from pip_kinematics.ros import msg_conversions as mc
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
@@ -198,13 +199,12 @@ class KinematicsStage:
 
 
 # ----------------------------------------------------------------------------------------- conversions
-# Messages are built and read with pip_kinematics.ros.msg_conversions (the one numpy <-> rclpy mapping).
+# The node takes and publishes CDR bytes (pip_kinematics.ros.cdr, held to msg_conversions by the tests).
 
 
-def imu_frame_arrays(msg: ImuFrame, sites: tuple[str, ...] = IMU_SITES):
-    """((orientation (6, 3, 3), free_acceleration (6, 3)) in ``sites`` order, "") of an ImuFrame, or
+def imu_frame_arrays(f: mc.ImuFrameArrays, sites: tuple[str, ...] = IMU_SITES):
+    """((orientation (6, 3, 3), free_acceleration (6, 3)) in ``sites`` order, "") of an ImuFrame's arrays, or
     (None, reason) when it cannot be used (other sensors, missing accelerations, non-finite or non-unit values)."""
-    f = mc.imu_frame_to_arrays(msg)
     names = list(f.sensor_names)
     if sorted(names) != sorted(sites):
         return None, f"sensor_names {names} are not the sites {list(sites)}"
@@ -221,16 +221,16 @@ def imu_frame_arrays(msg: ImuFrame, sites: tuple[str, ...] = IMU_SITES):
     return (rot.quat_to_matrix(q / n[:, None]), a), ""
 
 
-def kinematics_messages(stamp: int, frame_id: str, output, root_translation: np.ndarray,
-                        joint_positions: np.ndarray, local_quat: np.ndarray | None = None
-                        ) -> tuple[BodyKinematics, BodyPose]:
-    """(``body_kinematics``, ``kinematics_pose``) of one estimator output (``KinematicsOutput``), stamped ``stamp``
-    (ns) in ``frame_id``. ``local_quat`` (24, 4) xyzw: the local rotations as quaternions when already converted
-    (pip-process converts whole takes at once), else from ``output.local_rot``."""
+def kinematics_cdr(stamp: int, frame_id: str, output, root_translation: np.ndarray, joint_positions: np.ndarray,
+                   local_quat: np.ndarray | None = None) -> tuple[bytes, bytes]:
+    """(``body_kinematics``, ``kinematics_pose``) of one estimator output (``KinematicsOutput``) as the CDR bytes
+    the node publishes (``BodyKinematics``, ``BodyPose``), stamped ``stamp`` (ns) in ``frame_id``. ``local_quat``
+    (24, 4) xyzw: the local rotations as quaternions when already converted (pip-process converts whole takes
+    at once), else from ``output.local_rot``."""
     q = rot.matrix_to_quat(output.local_rot) if local_quat is None else local_quat
-    kin = mc.body_kinematics_from_arrays(stamp, JOINT_NAMES, q, output.joint_velocity, output.joint_position,
-                                         np.clip(output.contact_probability, 0.0, 1.0), frame_id=frame_id)
-    pose = mc.body_pose_from_arrays(stamp, JOINT_NAMES, q, root_translation, joint_positions, frame_id=frame_id)
+    kin = cdr.body_kinematics_cdr(stamp, JOINT_NAMES, q, output.joint_velocity, output.joint_position,
+                                  np.clip(output.contact_probability, 0.0, 1.0), frame_id=frame_id)
+    pose = cdr.body_pose_cdr(stamp, JOINT_NAMES, q, root_translation, joint_positions, frame_id=frame_id)
     return kin, pose
 
 
@@ -297,7 +297,7 @@ class KinematicsNode(Node):
         self.health.set_value("backend", est.backend)
         self.kinematics_pub = self.create_publisher(BodyKinematics, "body_kinematics", STREAM_QOS)
         self.pose_pub = self.create_publisher(BodyPose, "kinematics_pose", STREAM_QOS)
-        self.frame_sub = self.create_subscription(ImuFrame, "imu_frame", self._on_frame, STREAM_QOS)
+        self.frame_sub = self.create_subscription(ImuFrame, "imu_frame", self._on_frame, STREAM_QOS, raw=True)
         backend = f"{est.backend} ({int8_path()} product)" if est.backend == "int8" else est.backend
         log.info(f"weights {self.weights_path} loaded and warmed up in {time.perf_counter() - t0:.2f} s "
                  f"(device {est.device}, backend {backend}, {p['threads']} thread(s))")
@@ -312,9 +312,15 @@ class KinematicsNode(Node):
             self.stage.estimator.step(ori, acc)
         self.stage.reset()
 
-    def _on_frame(self, frame: ImuFrame) -> None:
+    def _on_frame(self, data: bytes) -> None:
         self.health.count("in:imu_frame")
         log = self.get_logger()
+        try:
+            frame = cdr.read_imu_frame(data)
+        except cdr.CdrError as exc:
+            self.health.count("drop:malformed")
+            log.warning(f"dropping a malformed ImuFrame: {exc}", throttle_duration_sec=5.0)
+            return
         if not frame.calibrated:
             if not self.params["process_uncalibrated"]:
                 self.health.count("drop:uncalibrated")
@@ -333,7 +339,7 @@ class KinematicsNode(Node):
             self.health.count("drop:invalid")
             log.warning(f"dropping invalid ImuFrame: {why}", throttle_duration_sec=5.0)
             return
-        stamp_ns = mc.stamp_ns(frame)
+        stamp_ns = frame.stamp_ns
         if stamp_ns == self.stage.last_stamp_ns:
             self.health.count("drop:duplicate")
             log.warning("dropping an ImuFrame with the same stamp as the previous one", throttle_duration_sec=5.0)
@@ -342,8 +348,7 @@ class KinematicsNode(Node):
         t0 = time.perf_counter()
         res = self._step(arrays, stamp_ns)
         self._step_ms.append((time.perf_counter() - t0) * 1e3)
-        kin, pose = kinematics_messages(stamp_ns, frame.header.frame_id, res.output, res.root_translation,
-                                        res.joint_positions)
+        kin, pose = kinematics_cdr(stamp_ns, frame.frame_id, res.output, res.root_translation, res.joint_positions)
         self.kinematics_pub.publish(kin)
         self.health.count("out:body_kinematics")
         self.pose_pub.publish(pose)

@@ -1,4 +1,7 @@
-"""The ONE mapping between numpy arrays and rclpy messages (every node, ``pip-process`` and the tests use it).
+"""The reference mapping between numpy arrays and rclpy messages (scripts, tools and the tests use it).
+
+The nodes and ``pip-process`` write and read the same messages as CDR bytes with :mod:`pip_kinematics.ros.cdr`
+(no message objects on the hot path); its tests hold every encoder and decoder to this module.
 
 Conventions (ARCHITECTURE.md §3-4): stamps are ``int`` nanoseconds <-> ``builtin_interfaces/Time``; quaternions
 are ROS order (x, y, z, w) arrays ``(..., 4)``; vectors and points ``(..., 3)`` float64; world frame REP 103.

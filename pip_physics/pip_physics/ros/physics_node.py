@@ -47,6 +47,7 @@ from sensor_msgs.msg import JointState
 
 from pip_kinematics.core import rotations as rot
 from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS
+from pip_kinematics.ros import cdr
 from pip_kinematics.ros import msg_conversions as mc
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
@@ -197,7 +198,7 @@ def config_from_params(values: dict[str, Any], base: PhysicsConfig | None = None
 
 
 # ------------------------------------------------------------------------------------------ conversions
-# Messages are built and read with pip_kinematics.ros.msg_conversions (the one numpy <-> rclpy mapping); the
+# The node takes and publishes CDR bytes (pip_kinematics.ros.cdr, held to msg_conversions by the tests); the
 # JointState values come from pip_physics.core.urdf (the URDF's revolute layout).
 
 
@@ -212,11 +213,10 @@ def _safe_matrices(q: np.ndarray) -> np.ndarray:
     return out
 
 
-def body_kinematics_arrays(msg: BodyKinematics):
+def body_kinematics_arrays(k: mc.BodyKinematicsArrays):
     """((local_rot (24, 3, 3), joint_velocity (24, 3) m/s world, contact_probability (2,)) in JOINT_NAMES order,
-    "") or (None, reason) when the arrays cannot be read (wrong names or lengths). Non-finite VALUES pass through:
-    the optimizer's own validation answers them with a FALLBACK/FAILED status."""
-    k = mc.body_kinematics_to_arrays(msg)
+    "") of a BodyKinematics' arrays, or (None, reason) when they cannot be used (wrong names or lengths).
+    Non-finite VALUES pass through: the optimizer's own validation answers them with a FALLBACK/FAILED status."""
     names = list(k.joint_names) or list(JOINT_NAMES)
     if sorted(names) != sorted(JOINT_NAMES):
         return None, f"joint_names are not the {NUM_JOINTS} skeleton joints ({len(names)} names)"
@@ -238,27 +238,28 @@ class PhysicsFrames:
     soles: tuple[str, str] = SOLE_FRAMES
 
 
-def physics_messages(stamp: int, out: PhysicsOutput, fallback_count: int, frames: PhysicsFrames = PhysicsFrames()
-                     ) -> dict[str, Any]:
-    """The node's output messages of one PhysicsOutput keyed by relative topic name, every header stamped
-    ``stamp`` (ns; frame_ids per :class:`PhysicsFrames`, JointState's empty)."""
+def physics_cdr(stamp: int, out: PhysicsOutput, fallback_count: int, frames: PhysicsFrames = PhysicsFrames()
+                ) -> dict[str, bytes]:
+    """The node's output messages of one PhysicsOutput as the CDR bytes it publishes (types
+    :data:`OUTPUT_TYPES`), keyed by relative topic name, every header stamped ``stamp`` (ns; frame_ids per
+    :class:`PhysicsFrames`, JointState's empty)."""
     local_q = rot.matrix_to_quat(out.local_rotation)
     js = urdf.to_joint_state(out.local_rotation, out.angular_velocity, out.joint_torque)
-    msgs: dict[str, Any] = {
-        "joint_states": mc.joint_state_from_arrays(stamp, js.name, js.position, js.velocity, js.effort),
+    msgs: dict[str, bytes] = {
+        "joint_states": cdr.joint_state_cdr(stamp, js.name, js.position, js.velocity, js.effort),
         # free-flyer velocity v[0:6] = (linear, angular) of the pelvis in the PELVIS frame: the odometry twist
-        "odom": mc.odometry_from_arrays(stamp, out.root_translation, local_q[0], out.v[0:3], out.v[3:6],
-                                        frame_id=frames.odom, child_frame_id=frames.base),
+        "odom": cdr.odometry_cdr(stamp, out.root_translation, local_q[0], out.v[0:3], out.v[3:6],
+                                 frame_id=frames.odom, child_frame_id=frames.base),
     }
     for side, frame_id, w in zip(("left", "right"), frames.soles, out.foot_wrench_sole):
-        msgs[f"grf/{side}"] = mc.wrench_from_arrays(stamp, w[:3], w[3:], frame_id=frame_id)
-    msgs["contact_forces"] = mc.contact_forces_from_arrays(
+        msgs[f"grf/{side}"] = cdr.wrench_cdr(stamp, w[:3], w[3:], frame_id=frame_id)
+    msgs["contact_forces"] = cdr.contact_forces_cdr(
         stamp, out.contact_names, out.contact_points, out.contact_forces, out.in_contact,
         total_force=out.ground_reaction_force, center_of_pressure=out.centre_of_pressure,
         zero_moment_point=out.zmp, solver_status=int(out.status), solve_time=float(out.solve_time),
         fallback_count=int(fallback_count), frame_id=frames.odom)
-    msgs["body_pose"] = mc.body_pose_from_arrays(stamp, JOINT_NAMES, local_q, out.root_translation,
-                                                 out.joint_positions, frame_id=frames.odom)
+    msgs["body_pose"] = cdr.body_pose_cdr(stamp, JOINT_NAMES, local_q, out.root_translation, out.joint_positions,
+                                          frame_id=frames.odom)
     return msgs
 
 
@@ -417,7 +418,7 @@ class PhysicsNode(Node):
         self._step_ms: list[float] = []
         self.pubs = {topic: self.create_publisher(t, topic, STREAM_QOS) for topic, t in OUTPUT_TYPES.items()}
         self.kinematics_sub = self.create_subscription(BodyKinematics, "body_kinematics", self._on_kinematics,
-                                                       STREAM_QOS)
+                                                       STREAM_QOS, raw=True)
         h = optimizer.humanoid
         self.health.set_value("mass_kg", f"{h.total_mass:.2f}")
         self.health.set_value("solver", optimizer.solver.name)
@@ -443,9 +444,15 @@ class PhysicsNode(Node):
             opt.step(pose, np.zeros((NUM_JOINTS, 3)), np.ones(2))
         self.stage.restart()
 
-    def _on_kinematics(self, msg: BodyKinematics) -> None:
+    def _on_kinematics(self, data: bytes) -> None:
         self.health.count("in:body_kinematics")
         log = self.get_logger()
+        try:
+            msg = cdr.read_body_kinematics(data)
+        except cdr.CdrError as exc:
+            self.health.count("drop:malformed")
+            log.warning(f"dropping a malformed BodyKinematics: {exc}", throttle_duration_sec=5.0)
+            return
         arrays, why = body_kinematics_arrays(msg)
         if arrays is None:
             self.health.count("drop:invalid")
@@ -455,7 +462,7 @@ class PhysicsNode(Node):
         resets = stage.resets
         t0 = time.perf_counter()
         try:
-            stamp = mc.stamp_ns(msg)
+            stamp = msg.stamp_ns
             out = stage.step(*arrays, stamp)
         except ValueError as exc:  # a reset was due but the pose is not usable: wait for a good frame
             self.health.count("drop:invalid")
@@ -467,7 +474,7 @@ class PhysicsNode(Node):
         if out.status != SolverStatus.OK:
             self.health.count(f"status:{out.status.name}")
             log.warning(f"solver status {out.status.name}: {out.status_detail}", throttle_duration_sec=5.0)
-        for topic, m in physics_messages(stamp, out, stage.not_ok, self.frames).items():
+        for topic, m in physics_cdr(stamp, out, stage.not_ok, self.frames).items():
             self.pubs[topic].publish(m)
             self.health.count(f"out:{topic}")
         if len(self._step_ms) >= 120:
