@@ -314,5 +314,16 @@ def test_parameters_are_validated_at_run_time(stream):
     assert set_one("sync.tolerance", 0.008).successful
 
 
+def test_malformed_imu_bytes_are_dropped_and_counted(stream):
+    """Bytes that are no sensor_msgs/Imu (the node's subscriptions are raw): a counted drop, no crash."""
+    before = stream.counter("drop:malformed")
+    stream.pubs[0].publish(b"\x00\x01\x00\x00\x07\x00")
+    assert stream.wait_counter("drop:malformed", before + 1) == before + 1, stream.logs()
+    first = len(stream.frames)
+    stream.send_frames(10)
+    stream.spin(0.3)
+    assert len(stream.frames) > first and stream.proc.poll() is None, stream.logs()
+
+
 def test_no_traceback_in_the_node_log(stream):
     assert "Traceback" not in stream.proc.read_log(), stream.logs()
