@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .msg_conversions import BodyKinematicsArrays, ImuFrameArrays, ImuSample, as_quaternions
+from .msg_conversions import BodyKinematicsArrays, ImuFrameArrays, ImuSample, as_quaternions, contact_arrays
 
 __all__ = ["CdrError", "CdrWriter", "CdrReader", "imu_frame_cdr", "body_kinematics_cdr", "body_pose_cdr",
            "joint_state_cdr", "odometry_cdr", "wrench_cdr", "contact_forces_cdr", "read_imu", "read_imu_frame",
@@ -306,12 +306,7 @@ def contact_forces_cdr(stamp: int, names: Sequence[str], positions, forces, in_c
                        solve_time: float = 0.0, fallback_count: int = 0, frame_id: str = "odom") -> bytes:
     """``pip_msgs/ContactForces`` (as ``contact_forces_from_arrays``: total force defaults to the sum, CoP and
     ZMP to NaN)."""
-    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    frc = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
-    flags = np.asarray(in_contact, dtype=bool).reshape(-1)
-    if not len(names) == len(pos) == len(frc) == len(flags):
-        raise ValueError(f"contact arrays differ in length: {len(names)} names, {len(pos)} positions, "
-                         f"{len(frc)} forces, {len(flags)} flags")
+    pos, frc, flags = contact_arrays(names, positions, forces, in_contact)
     w = CdrWriter()
     w.header(stamp, frame_id)
     w.u32(len(names))

@@ -263,12 +263,8 @@ class ImuIngestNode(Node):
         """One sensor's ``sensor_msgs/Imu`` as the CDR bytes of the raw subscription."""
         self.health.count(f"in:imu/{self.sensor_names[index]}")
         self._last_rx[index] = time.monotonic()
-        try:
-            sample = cdr.read_imu(data)
-        except cdr.CdrError as exc:
-            self.health.count("drop:malformed")
-            self.get_logger().warning(f"dropping a malformed {self.sensor_names[index]} Imu message: {exc}",
-                                      throttle_duration_sec=5.0)
+        sample = self.health.decode(cdr.read_imu, data, f"{self.sensor_names[index]} Imu message")
+        if sample is None:
             return
         if not sample.has_orientation:
             self.sync.reject(index, "no_orientation", sample.stamp_ns, "orientation_covariance[0] == -1")

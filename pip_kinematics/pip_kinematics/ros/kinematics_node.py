@@ -315,11 +315,8 @@ class KinematicsNode(Node):
     def _on_frame(self, data: bytes) -> None:
         self.health.count("in:imu_frame")
         log = self.get_logger()
-        try:
-            frame = cdr.read_imu_frame(data)
-        except cdr.CdrError as exc:
-            self.health.count("drop:malformed")
-            log.warning(f"dropping a malformed ImuFrame: {exc}", throttle_duration_sec=5.0)
+        frame = self.health.decode(cdr.read_imu_frame, data, "ImuFrame")
+        if frame is None:
             return
         if not frame.calibrated:
             if not self.params["process_uncalibrated"]:

@@ -36,7 +36,7 @@ __all__ = [
     "ImuFrameArrays", "imu_frame_to_arrays", "imu_frame_from_arrays",
     "BodyKinematicsArrays", "body_kinematics_to_arrays", "body_kinematics_from_arrays",
     "BodyPoseArrays", "body_pose_to_arrays", "body_pose_from_arrays",
-    "ContactForcesArrays", "contact_forces_to_arrays", "contact_forces_from_arrays",
+    "ContactForcesArrays", "contact_forces_to_arrays", "contact_forces_from_arrays", "contact_arrays",
     "JointStateArrays", "joint_state_to_arrays", "joint_state_from_arrays",
     "OdometryArrays", "odometry_to_arrays", "odometry_from_arrays",
     "wrench_to_arrays", "wrench_from_arrays",
@@ -294,17 +294,23 @@ def contact_forces_to_arrays(msg: ContactForces) -> ContactForcesArrays:
         float(msg.solve_time), int(msg.fallback_count), msg.header.frame_id)
 
 
-def contact_forces_from_arrays(stamp: int, names: Sequence[str], positions, forces, in_contact, *,
-                               total_force=None, center_of_pressure=None, zero_moment_point=None,
-                               solver_status: int = ContactForces.SOLVER_OK, solve_time: float = 0.0,
-                               fallback_count: int = 0, frame_id: str = "odom") -> ContactForces:
-    """``total_force`` defaults to the sum of ``forces``; CoP and ZMP default to NaN (undefined)."""
+def contact_arrays(names: Sequence[str], positions, forces, in_contact):
+    """(positions (K, 3), forces (K, 3), in_contact (K,) bool) checked to have one row per name (ValueError)."""
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     frc = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
     flags = np.asarray(in_contact, dtype=bool).reshape(-1)
     if not len(names) == len(pos) == len(frc) == len(flags):
         raise ValueError(f"contact arrays differ in length: {len(names)} names, {len(pos)} positions, "
                          f"{len(frc)} forces, {len(flags)} flags")
+    return pos, frc, flags
+
+
+def contact_forces_from_arrays(stamp: int, names: Sequence[str], positions, forces, in_contact, *,
+                               total_force=None, center_of_pressure=None, zero_moment_point=None,
+                               solver_status: int = ContactForces.SOLVER_OK, solve_time: float = 0.0,
+                               fallback_count: int = 0, frame_id: str = "odom") -> ContactForces:
+    """``total_force`` defaults to the sum of ``forces``; CoP and ZMP default to NaN (undefined)."""
+    pos, frc, flags = contact_arrays(names, positions, forces, in_contact)
     nan3 = np.full(3, np.nan)
     contacts = [ContactPoint(name=str(n), position=_point(p), force=_vector3(f), in_contact=bool(c))
                 for n, p, f, c in zip(names, pos, frc, flags)]

@@ -29,6 +29,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
+from pip_kinematics.ros.cdr import CdrError
+
 DEFAULT_NAMESPACE = "pip"
 """Default namespace of every PIP node: relative names resolve to /pip/... (remappable with ``-r __ns:=/x``)."""
 
@@ -96,6 +98,16 @@ class NodeHealth:
     def counts(self) -> dict[str, int]:
         """A copy of all counters."""
         return dict(self._counts)
+
+    def decode(self, decoder: Callable[[bytes], Any], data: bytes, what: str) -> Any:
+        """``decoder(data)`` for a raw subscription's bytes, or None after counting ``drop:malformed`` and
+        warning (throttled) when they are not a ``what`` message (:class:`~pip_kinematics.ros.cdr.CdrError`)."""
+        try:
+            return decoder(data)
+        except CdrError as exc:
+            self.count("drop:malformed")
+            self._node.get_logger().warning(f"dropping a malformed {what}: {exc}", throttle_duration_sec=5.0)
+            return None
 
     def summary(self) -> str:
         """One line: ``name=count`` for every counter."""

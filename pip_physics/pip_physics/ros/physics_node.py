@@ -447,11 +447,8 @@ class PhysicsNode(Node):
     def _on_kinematics(self, data: bytes) -> None:
         self.health.count("in:body_kinematics")
         log = self.get_logger()
-        try:
-            msg = cdr.read_body_kinematics(data)
-        except cdr.CdrError as exc:
-            self.health.count("drop:malformed")
-            log.warning(f"dropping a malformed BodyKinematics: {exc}", throttle_duration_sec=5.0)
+        msg = self.health.decode(cdr.read_body_kinematics, data, "BodyKinematics")
+        if msg is None:
             return
         arrays, why = body_kinematics_arrays(msg)
         if arrays is None:
