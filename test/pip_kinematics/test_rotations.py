@@ -106,3 +106,25 @@ def test_quat_slerp_matches_scipy_and_takes_the_short_way(rng):
     out = R.quat_to_matrix(R.quat_slerp(q[0], -q[1], t))  # -q1 is the same rotation: still the short arc
     np.testing.assert_allclose(out, ref, atol=1e-10)
     np.testing.assert_allclose(R.quat_slerp(q[0], q[0], 0.3), q[0], atol=1e-12)
+
+
+def test_matrix_to_quat_kernel_equals_scipy_and_falls_back_for_non_rotations():
+    """The compiled path gives scipy's quaternions (w >= 0) on rotations, the half-turns included; anything that
+    is not a rotation within 1e-9 takes scipy's path whole (its projection, its errors)."""
+    from scipy.spatial.transform import Rotation
+
+    rs = Rotation.random(2000, random_state=3).as_matrix()
+    turns = [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]),
+             Rotation.from_rotvec([0.3, -0.2, np.pi - 1e-9]).as_matrix()]
+    rs = np.concatenate([rs, turns]).reshape(5, 401, 3, 3)                       # any leading shape
+    ref = R.quat_canonical(Rotation.from_matrix(rs.reshape(-1, 3, 3)).as_quat()).reshape(5, 401, 4)
+    got = R.matrix_to_quat(rs)
+    assert got.shape == (5, 401, 4) and np.all(got[..., 3] >= 0)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=5e-16)
+    off = rs[0, :20] * (1 + 1e-6)                                                # not orthonormal
+    np.testing.assert_array_equal(R.matrix_to_quat(off), R.quat_canonical(Rotation.from_matrix(off).as_quat()))
+    mixed = np.concatenate([rs[0, :3], -rs[0, 3:4]])                             # one reflection in the batch
+    with pytest.raises(ValueError):
+        R.matrix_to_quat(mixed)
+    with pytest.raises(np.linalg.LinAlgError), np.errstate(invalid="ignore"):
+        R.matrix_to_quat(np.full((1, 3, 3), np.nan))

@@ -3,6 +3,8 @@
  * - forward_kinematics, used by skeleton.forward_kinematics, which prepares every array (C-contiguous float64,
  *   int64 parents). One frame is 23 3x3 products and 23 offsets: numpy's per-call cost (~70 us a frame) dwarfs
  *   the arithmetic (~1 us), and the kinematics node runs it on every frame.
+ * - matrix_to_quat, used by rotations.matrix_to_quat for rotations (scipy's formula; 1.7 us for a pose of 24
+ *   joints against scipy's 47 us, and both nodes convert a pose on every frame).
  * - rnn_step, one time step of one RNN block with int8 LSTM matrices, and frame_input / frame_output, the
  *   frame around the networks: the estimator's "int8" backend (step_int8.py prepares the arrays). The LSTM
  *   matrices do not fit in L2 and are read on every frame, so they are stored as int8 with one float scale per
@@ -494,8 +496,86 @@ static PyObject *set_int8_path(PyObject *self, PyObject *args)
     return NULL;
 }
 
+/* --- rotation matrix -> quaternion --------------------------------------------------------------------------- */
+
+PyDoc_STRVAR(matrix_to_quat_doc,
+"matrix_to_quat(r, q) -> bool\n\n"
+"q[n] (x, y, z, w), w >= 0, of the rotation matrices r[n] (n, 3, 3) float64 into q (n, 4) float64, by the\n"
+"largest of the four candidates (diagonal entries and trace; Shepperd / Markley), normalised. Returns False,\n"
+"leaving q partly written, as soon as a matrix is not a rotation within 1e-9 (|R R^T - I| entries, det > 0, or\n"
+"not finite): the caller then converts the batch another way (rotations.py falls back to scipy, which projects\n"
+"such matrices onto the rotations).");
+
+static PyObject *matrix_to_quat(PyObject *self, PyObject *args)
+{
+    (void)self;
+    Py_buffer rb, qb;
+    if (!PyArg_ParseTuple(args, "y*w*", &rb, &qb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = rb.len / 72;
+    if (rb.len != 72 * n || qb.len != 32 * n) {
+        PyErr_SetString(PyExc_ValueError, "matrix_to_quat: expected r (n, 3, 3) and q (n, 4) float64");
+        goto done;
+    }
+    const double *R = rb.buf;
+    double *Q = qb.buf;
+    int ok = 1;
+    for (Py_ssize_t f = 0; f < n && ok; f++) {
+        const double *m = R + 9 * f;
+        double *q = Q + 4 * f;
+        for (int i = 0; i < 3 && ok; i++)
+            for (int j = i; j < 3; j++) {
+                const double d = m[3 * i] * m[3 * j] + m[3 * i + 1] * m[3 * j + 1] + m[3 * i + 2] * m[3 * j + 2]
+                                 - (i == j);
+                if (!(fabs(d) <= 1e-9)) {   /* also catches NaN */
+                    ok = 0;
+                    break;
+                }
+            }
+        const double det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6])
+                           + m[2] * (m[3] * m[7] - m[4] * m[6]);
+        if (!ok || !(det > 0.0)) {
+            ok = 0;
+            break;
+        }
+        /* the first largest of (m00, m11, m22, trace), in that order (as scipy's from_matrix picks it) */
+        const double tr = m[0] + m[4] + m[8];
+        int c = 0;
+        double best = m[0];
+        for (int i = 1; i < 4; i++) {
+            const double v = i < 3 ? m[4 * i] : tr;
+            if (v > best) {
+                best = v;
+                c = i;
+            }
+        }
+        if (c == 3) {
+            q[0] = m[7] - m[5];
+            q[1] = m[2] - m[6];
+            q[2] = m[3] - m[1];
+            q[3] = 1.0 + tr;
+        } else {
+            const int i = c, j = (i + 1) % 3, k = (j + 1) % 3;
+            q[i] = 1.0 - tr + 2.0 * m[4 * i];
+            q[j] = m[3 * j + i] + m[3 * i + j];
+            q[k] = m[3 * k + i] + m[3 * i + k];
+            q[3] = m[3 * k + j] - m[3 * j + k];
+        }
+        const double s = (q[3] < 0.0 ? -1.0 : 1.0) / sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+        for (int e = 0; e < 4; e++)
+            q[e] *= s;
+    }
+    result = PyBool_FromLong(ok);
+done:
+    PyBuffer_Release(&rb);
+    PyBuffer_Release(&qb);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"forward_kinematics", forward_kinematics, METH_VARARGS, forward_kinematics_doc},
+    {"matrix_to_quat", matrix_to_quat, METH_VARARGS, matrix_to_quat_doc},
     {"rnn_step", rnn_step, METH_VARARGS, rnn_step_doc},
     {"frame_input", frame_input, METH_VARARGS, frame_input_doc},
     {"frame_output", frame_output, METH_VARARGS, frame_output_doc},

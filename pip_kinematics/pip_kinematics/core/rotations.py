@@ -9,13 +9,15 @@ One module for every representation the project uses (ARCHITECTURE.md §8):
   (PIP_REFERENCE.md §1.2), decoded with Gram-Schmidt;
 * Euler triples for any axis sequence scipy understands (``"XYZ"`` intrinsic, ``"xyz"`` extrinsic).
 
-The numpy side is a thin shape-preserving wrapper over :mod:`scipy.spatial.transform`; the torch side
-(training) uses :mod:`roma`. Nothing here knows about frames: callers name them.
+The numpy side is a thin shape-preserving wrapper over :mod:`scipy.spatial.transform` (matrix -> quaternion of
+rotations runs scipy's formula in the compiled ``_kernels``); the torch side (training) uses :mod:`roma`. Nothing here knows about frames: callers name them.
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from .native import _kernels
 
 __all__ = [
     "quat_to_matrix", "matrix_to_quat", "quat_wxyz_to_matrix", "matrix_to_quat_wxyz",
@@ -88,8 +90,15 @@ def quat_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` -> ROS-order quaternions ``(..., 4)`` with w >= 0."""
+    """Rotation matrices ``(..., 3, 3)`` -> ROS-order quaternions ``(..., 4)`` with w >= 0.
+
+    Rotations (orthonormal within 1e-9, det > 0) go through the compiled ``_kernels.matrix_to_quat`` (scipy's
+    formula, ~50x faster on one pose); any other batch through scipy, which projects onto the rotations."""
     flat, lead = _flat(r, 2)
+    flat = np.ascontiguousarray(flat)
+    q = np.empty((len(flat), 4))
+    if _kernels.matrix_to_quat(flat, q):
+        return q.reshape(lead + (4,))
     return quat_canonical(_from_rotation(Rotation.from_matrix(flat), lead, "quat"))
 
 

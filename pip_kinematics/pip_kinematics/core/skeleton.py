@@ -17,11 +17,7 @@ from functools import cached_property
 
 import numpy as np
 
-try:
-    from . import _kernels
-except ImportError as exc:  # pragma: no cover - a build problem, reported with its remedy
-    raise ImportError("pip_kinematics.core._kernels is not built: run `make setup` (or `pip install -e "
-                      "pip_kinematics` with a C compiler and the Python headers)") from exc
+from .native import _kernels
 
 # --- topology ---------------------------------------------------------------------------------------
 

@@ -18,17 +18,15 @@ from typing import List, Sequence
 import numpy as np
 from torch import Tensor, nn
 
+from .native import _kernels
 from .network_io import INPUT_DIM
 from .networks import NET_NAMES, KinematicsStack
 from .skeleton import IGNORED_JOINTS, PARENTS, REDUCED_JOINTS
 
-try:
-    from ._kernels import frame_input, frame_output, int8_path, rnn_step, set_int8_path
-except ImportError as exc:  # pragma: no cover - a build problem, reported with its remedy
-    raise ImportError("pip_kinematics.core._kernels is not built: run `make setup` (or `pip install -e "
-                      "pip_kinematics` with a C compiler and the Python headers)") from exc
-
 __all__ = ["Int8Block", "Int8StepKernel", "quantize_rows", "int8_path", "set_int8_path"]
+
+frame_input, frame_output, rnn_step = _kernels.frame_input, _kernels.frame_output, _kernels.rnn_step
+int8_path, set_int8_path = _kernels.int8_path, _kernels.set_int8_path
 
 ROW_BLOCK = 64  # gate rows per block of the kernel's int8 layout (_kernels.c)
 _PARENTS = np.array([max(p, 0) for p in PARENTS], dtype=np.int64)

@@ -1,0 +1,11 @@
+"""The compiled kernels of pip_kinematics (``_kernels.c``: forward kinematics, matrix -> quaternion, the int8
+network step), imported in one place so that a missing build is reported once, with its remedy."""
+from __future__ import annotations
+
+try:
+    from . import _kernels
+except ImportError as exc:  # pragma: no cover - a build problem, reported with its remedy
+    raise ImportError("pip_kinematics.core._kernels is not built: run `make setup` (or `pip install -e "
+                      "pip_kinematics` with a C compiler and the Python headers)") from exc
+
+__all__ = ["_kernels"]
