@@ -31,7 +31,8 @@ LSTM state carried). Behaviour, in order of the stream:
   seed). With ``process_uncalibrated`` false such frames are dropped and counted (``drop:uncalibrated``).
 - **Invalid frames** (wrong sensor set, non-finite values, missing free accelerations) are dropped, counted
   (``drop:invalid``) and warned about (throttled); the sensor order of a valid frame may differ from
-  ``IMU_SITES``: it is reordered by name.
+  ``IMU_SITES``: it is reordered by name. Bytes that are no ImuFrame at all (the subscription is raw, decoded by
+  :mod:`pip_kinematics.ros.cdr`) are dropped as ``drop:malformed``.
 """
 
 from __future__ import annotations

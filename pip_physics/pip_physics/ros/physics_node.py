@@ -23,7 +23,8 @@ stamp gap longer than ``reset_after_gap_s`` or a stamp going backwards) resets t
 with zero velocity, the pelvis at its x, y (0, 0 at start) and at the height where the lowest sole point touches the
 floor. Invalid input values (NaN, non-rotations, ...) reach the optimizer, which answers FALLBACK/FAILED with a safe
 state (never silently: ``solver_status`` and the diagnostics say so); a message with the wrong array lengths
-cannot be converted and is dropped (``drop:invalid``).
+cannot be converted and is dropped (``drop:invalid``), bytes that are no BodyKinematics at all (the subscription
+is raw, decoded by :mod:`pip_kinematics.ros.cdr`) as ``drop:malformed``.
 
 Parameters: one per field of :class:`pip_physics.core.config.PhysicsConfig`, named ``<group>.<field>``
 (``humanoid.mass_kg``, ``humanoid.height_m``, ``gains.kp_rot``, ``friction.mu``, ``solver.name``, ...; see
