@@ -5,14 +5,15 @@ having rclpy convert it again to serialise it cost the nodes more than their com
 written as its CDR bytes in one pass over the arrays (``Publisher.publish`` accepts ``bytes``), and a
 subscription created with ``raw=True`` hands its bytes to a decoder that returns the arrays.
 
-The encoding is the one every ROS 2 RMW puts on the wire: the 4-byte encapsulation header (CDR little-endian,
-``00 01 00 00``), then the fields in order, each primitive aligned to its own size (float64 to 8) counting from
-the end of that header; a string is a uint32 length (with the NUL) then its UTF-8 bytes and a NUL; a sequence is a
-uint32 count then its elements (a float64[] is aligned even when empty, as Fast CDR writes it; an empty sequence
-of messages is not); fixed arrays (covariances) have no count. The tests hold every encoder to
-``rclpy.serialization.serialize_message`` of the message that :mod:`.msg_conversions` (the reference mapping,
-also what the offline tools use) builds from the same arrays, byte for byte outside the padding bytes (which rclpy
-leaves uninitialised), and every decoder to ``msg_conversions``' ``*_to_arrays``.
+The encoding is what rmw_fastrtps (the RMW installed here) puts on the wire for ROS messages: plain CDR,
+little-endian, the 4-byte encapsulation header ``00 01 00 00``, then the fields in order, each primitive aligned
+to its own size (float64 to 8) counting from the end of that header; a string is a uint32 length (with the NUL)
+then its UTF-8 bytes and a NUL; a sequence is a uint32 count then its elements (a float64[] is aligned even when
+empty, as Fast CDR writes it; an empty sequence of messages is not); fixed arrays (covariances) have no count.
+Other encapsulations (big-endian, XCDR2) are refused as malformed; other RMWs were not tried. The tests hold
+every encoder to ``rclpy.serialization.serialize_message`` of the message that :mod:`.msg_conversions` (the
+reference mapping, also what the offline tools use) builds from the same arrays, byte for byte outside the
+padding bytes (which rclpy leaves uninitialised), and every decoder to ``msg_conversions``' ``*_to_arrays``.
 """
 from __future__ import annotations
 
@@ -134,7 +135,8 @@ class CdrReader:
         self.data = memoryview(data).cast("B")
         self.what = what
         if len(self.data) < 4 or bytes(self.data[:2]) != b"\x00\x01":
-            raise CdrError(f"{what}: not a little-endian CDR message")
+            raise CdrError(f"{what}: not little-endian plain CDR (encapsulation 00 01, what rmw_fastrtps sends; "
+                           f"got {bytes(self.data[:2]).hex() or 'nothing'})")
         self.pos = 4
 
     def _take(self, n: int, align: int) -> memoryview:
