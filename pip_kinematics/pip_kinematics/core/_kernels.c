@@ -465,35 +465,41 @@ static PyObject *int8_path(PyObject *self, PyObject *args)
     return PyUnicode_FromString(gemv_i8_path);
 }
 
+/* Switch the int8 product to ``name`` when this build and CPU have it; returns 0 when they do not. */
+static int select_int8_path(const char *name)
+{
+    if (strcmp(name, "generic") == 0) {
+        gemv_i8 = gemv_i8_generic;
+        gemv_i8_path = "generic";
+        return 1;
+    }
+#ifdef PIP_HAVE_AVX512_PATH
+    if (strcmp(name, "avx512f") == 0 && __builtin_cpu_supports("avx512f")) {
+        gemv_i8 = gemv_i8_avx512;
+        gemv_i8_path = "avx512f";
+        return 1;
+    }
+    if (strcmp(name, "avx2") == 0 && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) {
+        gemv_i8 = gemv_i8_avx2;
+        gemv_i8_path = "avx2";
+        return 1;
+    }
+#endif
+    return 0;
+}
+
 static PyObject *set_int8_path(PyObject *self, PyObject *args)
 {
     (void)self;
     const char *name;
     if (!PyArg_ParseTuple(args, "s", &name))
         return NULL;
-    PyObject *previous = PyUnicode_FromString(gemv_i8_path);
-    if (previous == NULL)
+    const char *previous = gemv_i8_path;
+    if (!select_int8_path(name)) {
+        PyErr_Format(PyExc_ValueError, "set_int8_path: %s is not available here (generic always is)", name);
         return NULL;
-    if (strcmp(name, "generic") == 0) {
-        gemv_i8 = gemv_i8_generic;
-        gemv_i8_path = "generic";
-        return previous;
     }
-#ifdef PIP_HAVE_AVX512_PATH
-    if (strcmp(name, "avx512f") == 0 && __builtin_cpu_supports("avx512f")) {
-        gemv_i8 = gemv_i8_avx512;
-        gemv_i8_path = "avx512f";
-        return previous;
-    }
-    if (strcmp(name, "avx2") == 0 && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) {
-        gemv_i8 = gemv_i8_avx2;
-        gemv_i8_path = "avx2";
-        return previous;
-    }
-#endif
-    Py_DECREF(previous);
-    PyErr_Format(PyExc_ValueError, "set_int8_path: %s is not available here (generic always is)", name);
-    return NULL;
+    return PyUnicode_FromString(previous);
 }
 
 /* --- rotation matrix -> quaternion --------------------------------------------------------------------------- */
@@ -593,13 +599,8 @@ PyMODINIT_FUNC PyInit__kernels(void)
 {
 #ifdef PIP_HAVE_AVX512_PATH
     __builtin_cpu_init();
-    if (__builtin_cpu_supports("avx512f")) {
-        gemv_i8 = gemv_i8_avx512;
-        gemv_i8_path = "avx512f";
-    } else if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) {
-        gemv_i8 = gemv_i8_avx2;
-        gemv_i8_path = "avx2";
-    }
 #endif
+    if (!select_int8_path("avx512f"))   /* the widest product the CPU has */
+        select_int8_path("avx2");
     return PyModule_Create(&module);
 }

@@ -23,7 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .msg_conversions import BodyKinematicsArrays, ImuFrameArrays, ImuSample, as_quaternions, contact_arrays
+from .msg_conversions import (BodyKinematicsArrays, ImuFrameArrays, ImuSample, as_quaternion, as_quaternions,
+                              contact_arrays)
 
 __all__ = ["CdrError", "CdrWriter", "CdrReader", "imu_frame_cdr", "body_kinematics_cdr", "body_pose_cdr",
            "joint_state_cdr", "odometry_cdr", "wrench_cdr", "contact_forces_cdr", "read_imu", "read_imu_frame",
@@ -219,11 +220,6 @@ def _rows(values, k: int, what: str, n: int | None = None) -> np.ndarray:
     return a.reshape(-1, k)
 
 
-def _quat(q) -> np.ndarray:
-    q = np.asarray(q, dtype=np.float64)
-    return as_quaternions(q[None] if q.ndim == 2 else q).reshape(4)
-
-
 # --- encoders (what the nodes publish) ---------------------------------------------------------------------
 
 def imu_frame_cdr(stamp: int, sensor_names: Sequence[str], orientation, free_acceleration, *, calibrated: bool,
@@ -285,7 +281,7 @@ def odometry_cdr(stamp: int, position, orientation, linear_velocity=None, angula
     w = CdrWriter()
     w.header(stamp, frame_id)
     w.string(child_frame_id)
-    w.f64(np.concatenate([_rows(position, 3, "position", 1).ravel(), _quat(orientation)]))
+    w.f64(np.concatenate([_rows(position, 3, "position", 1).ravel(), as_quaternion(orientation)]))
     w.buf += _ZERO36                                  # pose covariance (8-aligned after the 7 float64)
     twist = [np.zeros(3) if v is None else _rows(v, 3, "velocity", 1).ravel() for v in (linear_velocity,
                                                                                         angular_velocity)]

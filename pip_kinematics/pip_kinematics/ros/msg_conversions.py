@@ -31,7 +31,7 @@ from pip_kinematics.core import rotations as rot
 __all__ = [
     "ns_to_time", "time_to_ns", "stamp_ns", "make_header",
     "quaternions_to_array", "array_to_quaternions", "vectors_to_array", "array_to_vectors",
-    "array_to_points", "as_quaternions",
+    "array_to_points", "as_quaternions", "as_quaternion",
     "ImuSample", "imu_to_arrays", "imu_from_arrays",
     "ImuFrameArrays", "imu_frame_to_arrays", "imu_frame_from_arrays",
     "BodyKinematicsArrays", "body_kinematics_to_arrays", "body_kinematics_from_arrays",
@@ -77,6 +77,12 @@ def as_quaternions(r: np.ndarray) -> np.ndarray:
     if r.shape[-1] != 4:
         raise ValueError(f"expected quaternions (N, 4) or rotation matrices (N, 3, 3), got shape {r.shape}")
     return r
+
+
+def as_quaternion(r) -> np.ndarray:
+    """One xyzw quaternion (4,) from a quaternion (4,) or a rotation matrix (3, 3)."""
+    r = np.asarray(r, dtype=np.float64)
+    return as_quaternions(r[None] if r.ndim == 2 else r).reshape(4)
 
 
 def quaternions_to_array(qs: Sequence[Quaternion]) -> np.ndarray:
@@ -152,8 +158,7 @@ def imu_from_arrays(stamp: int, orientation, linear_acceleration, angular_veloci
                     angular_velocity_covariance=None, linear_acceleration_covariance=None) -> Imu:
     """``sensor_msgs/Imu``: orientation (4,) xyzw or (3, 3); accelerations m/s^2; rates rad/s (zeros if None);
     covariances (9,) row-major (zeros = unknown, the sensor_msgs convention)."""
-    q = as_quaternions(np.asarray(orientation, dtype=np.float64)[None] if np.ndim(orientation) == 2
-                       else orientation).reshape(4)
+    q = as_quaternion(orientation)
     msg = Imu(header=make_header(stamp, frame_id),
               orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
               angular_velocity=_vector3(np.zeros(3) if angular_velocity is None else angular_velocity),
@@ -383,8 +388,7 @@ def odometry_from_arrays(stamp: int, position, orientation, linear_velocity=None
                          frame_id: str = "odom", child_frame_id: str = "pelvis", pose_covariance=None,
                          twist_covariance=None) -> Odometry:
     """Covariances (36,) row-major; zeros (unknown) by default."""
-    q = as_quaternions(np.asarray(orientation, dtype=np.float64)[None] if np.ndim(orientation) == 2
-                       else orientation).reshape(4)
+    q = as_quaternion(orientation)
     msg = Odometry(header=make_header(stamp, frame_id), child_frame_id=child_frame_id)
     msg.pose.pose.position = _point(position)
     msg.pose.pose.orientation = Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
