@@ -29,12 +29,19 @@ topic                               type                                      st
 
 Stages (``--stages``, a prefix of ``ingest,kinematics,physics``; default all three):
 
-* **ingest**: the six ``/pip/imu/<site>`` topics (REP 145) -> calibrated bone orientations and world free
-  accelerations (:func:`pip_kinematics.core.ingest.ingest`). Calibration (``--calibration``): ``known`` = the bag's
+* **ingest**: the six ``/pip/imu/<site>`` topics (REP 145), in bag order, one sample at a time through the live
+  ``imu_ingest`` node's own :class:`~pip_kinematics.core.imu_sync.ImuSynchronizer` with the node's default
+  configuration (:func:`read_synced_imu`): NaN / bad-quaternion / out-of-range / duplicate / backwards /
+  unmatched samples are dropped and counted by cause and sensor, gaps counted, other rates resampled to 60 Hz;
+  the summary's ``ingest`` report and a stderr warning name every drop; a sensor whose samples are ALL dropped
+  fails the bag (one line naming it). Then calibrated bone orientations and world free accelerations
+  (:func:`pip_kinematics.core.ingest.ingest`). Calibration (``--calibration``): ``known`` = the bag's
   stored calibration (``pip.calibration``); ``prefix`` = solved from the bag's calibration prefix
   (``pip.take.calibration_prefix``: the HEADING window of the reference sensor, then the T-POSE window of all six,
   :func:`solve_heading` / :func:`solve_tpose`, as the live node would); ``auto`` (default) = ``prefix`` when the
-  bag starts with one, else ``known``. The calibration is applied to every frame.
+  bag starts with one whose two windows hold frames, else ``known`` (a note in the summary says why: e.g. the
+  sample bag's prefix has an empty heading window, converted with ``--heading-seconds 0``). The calibration is
+  applied to every frame.
 * **kinematics**: the whole take through the networks at once (:meth:`KinematicsEstimator.run_sequence`, equal to
   frame-by-frame stepping; per-frame stepping with the node's gap rule when the stamps have gaps). Offline protocol
   (ARCHITECTURE.md §4b): the learned initialisation is seeded from the FIRST GROUND-TRUTH FRAME (a T-pose for a
@@ -124,6 +131,123 @@ def ros_type_name(cls) -> str:
     return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
 
 
+# ------------------------------------------------------------------------------- IMU samples -> frames
+
+
+def ingest_sync_config():
+    """The live ``imu_ingest`` node's :class:`ImuSyncConfig`: its parameter defaults through its own
+    ``sync_config`` (so the offline path validates, groups and resamples exactly as the node does)."""
+    from pip_kinematics.ros.imu_ingest_node import PARAMETERS, sync_config
+
+    values = {p.name: p.default for p in PARAMETERS}
+    return sync_config(values, values["sensor_names"])
+
+
+@dataclass(frozen=True, eq=False)
+class SyncedImu:
+    """A bag's IMU samples after the live synchroniser: ``stamps`` (N,) int64 ns (frame stamps: the pelvis
+    sample's, or the 60 Hz grid time when resampled), ``r_is`` (N, 6, 3, 3) R_IS, ``f_s`` (N, 6, 3) specific force
+    m/s^2 (sensor frame), ``resampled`` (N,) bool, and ``report`` (JSON-ready: messages, drops by cause and by
+    sensor, events; :func:`sync_report`)."""
+
+    stamps: np.ndarray
+    r_is: np.ndarray
+    f_s: np.ndarray
+    resampled: np.ndarray
+    report: dict[str, Any]
+
+
+def sync_report(sync, messages: dict[str, int], by_sensor: dict[tuple[int, str], int]) -> dict[str, Any]:
+    """The synchroniser's counters as a summary: ``messages`` per site, ``frames_in`` / ``frames_out``, ``dropped``
+    (total), ``drops`` {cause: n} and ``drops_by_sensor`` {site: {cause: n}} (non-zero only; ``malformed`` =
+    undecodable bytes, the node's decode drop), ``events`` (non-zero), ``input_rate_hz``, ``resampling``."""
+    from pip_kinematics.core.skeleton import IMU_SITES
+
+    per: dict[str, dict[str, int]] = {}
+    for (i, cause), k in sorted(by_sensor.items()):
+        per.setdefault(IMU_SITES[i], {})[cause] = k
+    drops: dict[str, int] = {}
+    for causes in per.values():
+        for cause, k in causes.items():
+            drops[cause] = drops.get(cause, 0) + k
+    return {"messages": dict(messages), "samples_accepted": int(sync.samples_accepted),
+            "frames_in": int(sync.frames_in), "frames_out": int(sync.frames_out),
+            "dropped": int(sum(drops.values())), "drops": drops, "drops_by_sensor": per,
+            "events": {k: int(v) for k, v in sync.events.items() if v},
+            "input_rate_hz": None if sync.input_rate_hz is None else round(float(sync.input_rate_hz), 3),
+            "resampling": sync.resampling}
+
+
+def read_synced_imu(bag: str | Path, config=None) -> SyncedImu:
+    """The six ``/pip/imu/<site>`` topics in bag (log-time) order, decoded as the node decodes them
+    (:func:`cdr.read_imu`) and fed one sample at a time through the node's :class:`ImuSynchronizer`
+    (``config``: default :func:`ingest_sync_config`): bad samples (NaN, bad quaternion, out of range, duplicate,
+    backwards, unmatched, ...) are dropped and counted by cause and sensor, gaps counted, other rates resampled.
+
+    Raises :class:`bag_io.BagError` naming the sensor when a topic is missing or ALL of a sensor's samples are
+    dropped, or when no frame comes out."""
+    from pip_kinematics.core import rotations as rot
+    from pip_kinematics.core.imu_sync import ImuSynchronizer
+    from pip_kinematics.core.skeleton import IMU_SITES
+    from pip_kinematics.ros import cdr
+
+    path = Path(bag)
+    sync = ImuSynchronizer(config or ingest_sync_config())
+    index = {bag_io.imu_topic(site): i for i, site in enumerate(IMU_SITES)}
+    messages = {site: 0 for site in IMU_SITES}
+    accepted = [0] * len(IMU_SITES)
+    by_sensor: dict[tuple[int, str], int] = {}
+    stamps, quats, forces, resampled = [], [], [], []
+    for topic, msgtype, _, raw in bag_raw.read_raw(path, list(index)):
+        if msgtype != bag_io.IMU_TYPE:
+            raise bag_io.BagError(f"{path}: {topic} has type {msgtype}, expected {bag_io.IMU_TYPE}")
+        i = index[topic]
+        messages[IMU_SITES[i]] += 1
+        try:
+            sample = cdr.read_imu(raw)
+        except ValueError:
+            by_sensor[(i, "malformed")] = by_sensor.get((i, "malformed"), 0) + 1
+            continue
+        before = sync.samples_accepted
+        if not sample.has_orientation:
+            sync.reject(i, "no_orientation", sample.stamp_ns, "orientation_covariance[0] == -1")
+            frames = []
+        else:
+            frames = sync.add(i, sample.stamp_ns, sample.orientation, sample.linear_acceleration)
+        accepted[i] += sync.samples_accepted - before
+        for d in sync.last_drops:
+            by_sensor[(d.sensor, d.cause)] = by_sensor.get((d.sensor, d.cause), 0) + 1
+        for f in frames:
+            stamps.append(f.stamp_ns)
+            quats.append(f.quat_xyzw)
+            forces.append(f.specific_force)
+            resampled.append(f.resampled)
+    report = sync_report(sync, messages, by_sensor)
+    missing = [bag_io.imu_topic(s) for s in IMU_SITES if messages[s] == 0]
+    if missing:
+        raise bag_io.BagError(f"{path}: no messages on {', '.join(missing)}")
+    for i, site in enumerate(IMU_SITES):
+        if accepted[i] == 0:
+            why = ", ".join(f"{c} {k}" for c, k in report["drops_by_sensor"].get(site, {}).items())
+            raise bag_io.BagError(f"{path}: IMU {site}: all {messages[site]} samples dropped ({why})")
+    if not stamps:
+        raise bag_io.BagError(f"{path}: no synchronised IMU frame ({report['samples_accepted']} samples accepted, "
+                              f"{report['dropped']} dropped: {report['drops']})")
+    return SyncedImu(np.array(stamps, dtype=np.int64), rot.quat_to_matrix(np.array(quats)), np.array(forces),
+                     np.array(resampled, dtype=bool), report)
+
+
+def drops_line(report: dict[str, Any]) -> str | None:
+    """One line naming every drop by cause and sensor (``duplicate 60 (pelvis 60); ...``), None without drops."""
+    if not report.get("dropped"):
+        return None
+    parts = []
+    for cause, total in report["drops"].items():
+        sensors = ", ".join(f"{site} {c[cause]}" for site, c in report["drops_by_sensor"].items() if cause in c)
+        parts.append(f"{cause} {total} ({sensors})")
+    return f"dropped {report['dropped']} of {sum(report['messages'].values())} IMU samples: " + "; ".join(parts)
+
+
 # ------------------------------------------------------------------------------------------ calibration
 
 
@@ -149,14 +273,37 @@ def prefix_calibration(stamps: np.ndarray, r_is: np.ndarray, prefix: dict):
     return Calibration(r_mi, r_sb)
 
 
+def prefix_problem(stamps: np.ndarray, prefix: dict) -> str | None:
+    """Why the calibration ``prefix`` cannot be solved on these frame ``stamps`` (ns), or None when it can: a
+    HEADING or T-POSE window that is empty (``t1 <= t0``: e.g. a prefix converted with ``--heading-seconds 0``,
+    like the sample bag) or holds no frame."""
+    for key in ("heading", "tpose"):
+        try:
+            t0, t1 = (int(v) for v in prefix[key])
+        except (KeyError, TypeError, ValueError):
+            return f"the calibration prefix has no valid {key} window ({prefix.get(key)!r})"
+        if t1 <= t0:
+            return f"the calibration prefix's {key} window [{t0}, {t1}) ns is empty"
+        if not np.any((stamps >= t0) & (stamps < t1)):
+            return f"no IMU frame in the calibration prefix's {key} window [{t0}, {t1}) ns"
+    return None
+
+
 def choose_calibration(bag: Path, info: dict, stamps: np.ndarray, r_is: np.ndarray, mode: str):
-    """(Calibration, source) for ``mode`` auto/known/prefix (module docstring)."""
+    """(Calibration, source, note) for ``mode`` auto/known/prefix (module docstring). ``auto`` uses the prefix
+    only when both its windows hold frames; otherwise the known calibration, and ``note`` says why (else None)."""
     prefix = info.get("calibration_prefix")
     if mode == "prefix" or (mode == "auto" and prefix):
         if not prefix:
             raise ValueError(f"{bag}: --calibration prefix, but the bag has no calibration prefix")
-        return prefix_calibration(stamps, r_is, prefix), "prefix"
-    return bag_io.read_calibration(bag), "known"
+        problem = prefix_problem(stamps, prefix)
+        if problem is None:
+            return prefix_calibration(stamps, r_is, prefix), "prefix", None
+        if mode == "prefix":
+            raise ValueError(f"{bag}: --calibration prefix: {problem}")
+        return (bag_io.read_calibration(bag), "known",
+                f"calibration: {problem}; used the bag's known calibration (pip.calibration)")
+    return bag_io.read_calibration(bag), "known", None
 
 
 # -------------------------------------------------------------------------------------------- kinematics
@@ -260,13 +407,14 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     info = bag_io.read_take_info(bag)
     height = opts.height_m if opts.height_m is not None else float(info.get("height_m") or 1.75)
     skeleton = Skeleton(height)
-    stamps, r_is, f_s = bag_io.read_imu_arrays(bag)
+    imu = read_synced_imu(bag)
+    stamps, r_is, f_s = imu.stamps, imu.r_is, imu.f_s
     n = len(stamps)
     gt = bag_io.read_pose_topic(bag) if bag_io.GROUND_TRUTH_TOPIC in topics else None
     timings["read_s"] = time.perf_counter() - t_start
 
     t = time.perf_counter()
-    cal, cal_source = choose_calibration(bag, info, stamps, r_is, opts.calibration)
+    cal, cal_source, cal_note = choose_calibration(bag, info, stamps, r_is, opts.calibration)
     r_mb, a_m = ingest(r_is, f_s, cal)
     timings["ingest_s"] = time.perf_counter() - t
 
@@ -275,6 +423,7 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     start = gt.root_translation[i0].copy() if gt is not None else np.array([0.0, 0.0, skeleton.pelvis_height])
     notes = [] if gt is not None else ["no ground truth: learned init from the T-pose, translation from (0, 0, "
                                        "T-pose pelvis height)"]
+    notes += [m for m in (cal_note, drops_line(imu.report)) if m]
 
     kin = None
     if "kinematics" in opts.stages:
@@ -331,7 +480,7 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     summary: dict[str, Any] = {
         "bag": str(bag), "out": str(out_path), "frames": int(n), "stages": list(opts.stages),
         "calibration": cal_source, "learned_init": opts.learned_init, "dual_pd": not opts.single_pd,
-        "height_m": height, "weights": None, "notes": notes,
+        "height_m": height, "weights": None, "notes": notes, "ingest": imu.report,
     }
     if kin is not None:
         summary["weights"] = str(resolve_weights_path(opts.weights))
@@ -347,7 +496,8 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
         for k in range(n):
             st = int(stamps[k])
             w.write_raw(TOPIC_IMU_FRAME, type_of[TOPIC_IMU_FRAME], st,
-                        cdr.imu_frame_cdr(st, IMU_SITES, imu_q[k], a_m[k], calibrated=True, resampled=False,
+                        cdr.imu_frame_cdr(st, IMU_SITES, imu_q[k], a_m[k], calibrated=True,
+                                          resampled=bool(imu.resampled[k]),
                                           frame_id=WORLD_FRAME))
             if kin is not None:
                 o = kin["output"]
@@ -477,19 +627,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def format_summary(results: list[dict[str, Any]]) -> str:
-    lines = [f"{'bag':<24} {'frames':>7} {'frames/s':>9} {'kin s':>7} {'phys s':>7} {'write s':>8} "
+    lines = [f"{'bag':<24} {'frames':>7} {'dropped':>7} {'frames/s':>9} {'kin s':>7} {'phys s':>7} {'write s':>8} "
              f"{'not OK':>6}  calibration"]
+    notes = []
     for r in results:
         name = Path(r["bag"]).name
         if "error" in r:
             lines.append(f"{name:<24} error: {r['error']}")
             continue
         tm = r.get("timings", {})
-        lines.append(f"{name:<24} {r['frames']:>7} {r.get('frames_per_s') or float('nan'):>9.1f} "
+        notes += [f"  {name}: {m}" for m in r.get("notes", [])]
+        lines.append(f"{name:<24} {r['frames']:>7} {r.get('ingest', {}).get('dropped', 0):>7} "
+                     f"{r.get('frames_per_s') or float('nan'):>9.1f} "
                      f"{tm.get('kinematics_s', float('nan')):>7.2f} {tm.get('physics_s', float('nan')):>7.2f} "
                      f"{tm.get('write_s', float('nan')):>8.2f} {r.get('not_ok_frames', '-'):>6}  "
                      f"{r['calibration']}")
-    return "\n".join(lines)
+    return "\n".join(lines + notes)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -538,6 +691,10 @@ def main(argv: list[str] | None = None) -> int:
     failed = [r for r in results if "error" in r]
     for r in failed:
         err(f"{r['bag']}: {r['error']}")
+    for r in results:       # drops are data problems: said even with --quiet
+        line = drops_line(r["ingest"]) if "ingest" in r else None
+        if line:
+            print(f"{PROG}: warning: {r['bag']}: {line}", file=sys.stderr)
     if not args.quiet:
         print(format_summary(results))
         frames = sum(r.get("frames", 0) for r in results if "error" not in r)
