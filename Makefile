@@ -1,7 +1,7 @@
 # PIP ROS 2: the two commands are `make demo` and `make test` (both run `make setup` first).
 #
 #   make setup   create/update .venv (Python 3.11): pinned wheels, pip_msgs (cmake), editable packages, ament layout
-#   make test    setup, then pytest over test/
+#   make test    setup, then pytest over test/ (strict: any skip is a failure)
 #   make demo    setup, then the demo (three nodes as processes + a synthetic IMU stream)
 #   make bench   setup, then pip-bench (when it exists)
 #   make clean   remove .venv, build/ and caches
@@ -24,7 +24,7 @@ setup:
 	@echo "[setup] to use it in your shell: source $(VENV)/bin/activate   (sets AMENT_PREFIX_PATH=$(CURDIR)/$(VENV))"
 
 test: setup
-	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VPY) -m pytest test -rs -p no:cacheprovider $(PYTEST_ARGS)
+	PIP_TEST_STRICT=1 AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VPY) -m pytest test -rs -p no:cacheprovider $(PYTEST_ARGS)
 
 demo: setup
 	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-demo

@@ -8,6 +8,14 @@ At import time (before any test imports rclpy) this sets, in ``os.environ``:
 - ``AMENT_PREFIX_PATH`` starting with the running interpreter's prefix (the venv holding pip_msgs);
 - ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` default 1 (2 shared cores; tests also call torch.set_num_threads(1)).
 
+Strict outcomes (issue 14): a skip hides a broken install (rclpy, pip_msgs, torch, pinocchio missing, shared data
+absent), so by default every skip is reported as a FAILURE carrying the skip's reason, whether it comes from a
+test, a fixture, a ``skipif`` marker or a module-level ``importorskip`` (collection). The one non-passing outcome
+allowed is ``@pytest.mark.xfail(strict=True, reason=...)``; an imperative or non-strict xfail fails too. A
+developer may allow skips locally with ``PIP_TEST_STRICT=0``; ``CI=true`` ignores that, and ``make test`` sets
+``PIP_TEST_STRICT=1``. ``@pytest.mark.shared_data(path, ...)`` marks a test that reads the shared data: a missing
+path fails it with one line naming ``PIP_SHARED_DIR``. test/test_suite_integrity.py checks the collected suite.
+
 Fixtures for ROS tests (rclpy is imported lazily, so core-only runs without pip_msgs still work):
 
 - ``ros_domain_id``: the domain of this run.
@@ -20,6 +28,7 @@ Fixtures for ROS tests (rclpy is imported lazily, so core-only runs without pip_
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from pathlib import Path
@@ -41,6 +50,91 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 ROS_DOMAIN_ID = int(os.environ["ROS_DOMAIN_ID"])
+
+
+def strict_outcomes() -> bool:
+    """True unless a developer opted out with ``PIP_TEST_STRICT=0`` (never under ``CI=true``)."""
+    if os.environ.get("CI", "").strip().lower() in ("true", "1"):
+        return True
+    return os.environ.get("PIP_TEST_STRICT", "1").strip() != "0"
+
+
+STRICT = strict_outcomes()
+STRICT_HINT = ("strict outcomes: only a strict, documented xfail may not pass (PIP_TEST_STRICT=0 allows skips "
+               "locally, not under CI=true)")
+
+
+def _skip_reason(longrepr) -> str:
+    """The reason of a skip report (its longrepr is ``(path, lineno, "Skipped: reason")``)."""
+    if isinstance(longrepr, tuple) and len(longrepr) == 3:
+        path, lineno, text = longrepr
+        return f"{text.removeprefix('Skipped: ')} ({path}:{lineno})"
+    return str(longrepr)
+
+
+def marker_problems(item) -> list[str]:
+    """Why ``item``'s markers break the strict-outcome rule: skip/skipif markers, xfail not strict or without a
+    reason. Empty when the item is fine."""
+    problems = []
+    for mark in item.iter_markers():
+        if mark.name in ("skip", "skipif"):
+            problems.append(f"@pytest.mark.{mark.name} marker: guard with a failure instead")
+        elif mark.name == "xfail":
+            if not mark.kwargs.get("strict", item.config.getini("xfail_strict")):
+                problems.append("xfail marker that is not strict=True")
+            if not str(mark.kwargs.get("reason", "")).strip():
+                problems.append("xfail marker without a documented reason")
+    return problems
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_make_collect_report(collector):
+    """A module skipped at collection (``importorskip`` / ``skip(allow_module_level=True)``) fails in strict mode."""
+    report = yield
+    if STRICT and report.skipped:
+        report.outcome = "failed"
+        report.longrepr = f"skipped at collection: {_skip_reason(report.longrepr)}: {STRICT_HINT}"
+    return report
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A skip (or an xfail that is not a strict xfail marker) in setup, call or teardown fails in strict mode."""
+    report = yield
+    if not (STRICT and report.skipped):
+        return report
+    if hasattr(report, "wasxfail"):
+        mark = item.get_closest_marker("xfail")
+        if mark is not None and not marker_problems(item):
+            return report                                    # the one allowed outcome: a strict, documented xfail
+        report.longrepr = f"xfailed without a strict, documented xfail marker ({report.wasxfail}): {STRICT_HINT}"
+        del report.wasxfail
+    else:
+        report.longrepr = f"skipped: {_skip_reason(report.longrepr)}: {STRICT_HINT}"
+    report.outcome = "failed"
+    return report
+
+
+def pytest_runtest_setup(item):
+    """``@pytest.mark.shared_data(path, ...)``: each path must exist (the shared data is never optional)."""
+    for mark in item.iter_markers("shared_data"):
+        missing = [str(p) for p in mark.args if not Path(p).exists()]
+        if missing:
+            pytest.fail(f"shared data not found: {', '.join(missing)} (set PIP_SHARED_DIR to the folder holding "
+                        "data/, or PIP_MOCAP_DIR to the mocap folder)", pytrace=False)
+
+
+def pytest_collection_finish(session):
+    """With ``PIP_TEST_MARKS_OUT=<file>`` (test_suite_integrity's collect-only run) write ``{nodeid: problems}``."""
+    out = os.environ.get("PIP_TEST_MARKS_OUT")
+    if out:
+        Path(out).write_text(json.dumps({item.nodeid: marker_problems(item) for item in session.items}))
+
+
+@pytest.fixture(scope="session")
+def suite_marker_problems():
+    """``marker_problems`` for test_suite_integrity (test modules cannot import this conftest)."""
+    return marker_problems
 
 
 def pytest_report_header(config):
@@ -74,7 +168,7 @@ def start_ros_node(tmp_path):
 @pytest.fixture
 def ros_node(request):
     """(node, executor) on a private rclpy context; node name from the test name."""
-    rclpy = pytest.importorskip("rclpy")
+    import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions

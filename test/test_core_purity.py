@@ -196,7 +196,8 @@ def test_is_forbidden_names():
 
 
 def test_dynamic_check_catches_indirect_rclpy(tmp_path):
-    pytest.importorskip("rclpy")
+    import rclpy  # noqa: F401  (the check must find it installed)
+
     root = _fake_package(tmp_path, {
         "fakepkg2/__init__.py": "",
         "fakepkg2/helper.py": "import rclpy  # not in core: only reached indirectly\n",

@@ -2,7 +2,7 @@
 ament_index_python need (markers, share/<pkg>/package.xml, lib/<pkg>/<executable>), the activate hook,
 the wheel CMake path fix, and an up-to-date stamp state.
 
-Runs against the repo's .venv (skipped, with the reason shown by -rs, where `make setup` has not been run).
+Runs against the repo's .venv (each test fails, saying so, where `make setup` has not been run).
 """
 
 from __future__ import annotations
@@ -23,7 +23,11 @@ ALL_PACKAGES = ("pip_msgs",) + PY_PACKAGES
 NODE_EXECUTABLES = {"pip_kinematics": {"imu_ingest", "kinematics"}, "pip_physics": {"physics"},
                     "pip_bringup_scripts": {"pip-demo"}}
 
-pytestmark = pytest.mark.skipif(not (VENV / ".pip_setup").is_dir(), reason="no .venv made by `make setup`")
+
+@pytest.fixture(autouse=True)
+def _made_by_setup():
+    if not (VENV / ".pip_setup").is_dir():
+        pytest.fail(f"no .venv made by `make setup` at {VENV}: run `make setup`", pytrace=False)
 
 
 def venv_run(code: str, timeout: float = 120.0) -> subprocess.CompletedProcess:

@@ -157,9 +157,10 @@ def test_body_rates_recover_a_constant_rate():
 
 def test_rclpy_reads_our_bytes(tmp_path):
     """The CDR bytes rosbags writes deserialize with rclpy and the rosidl-built pip_msgs (when installed)."""
-    serialization = pytest.importorskip("rclpy.serialization")
-    msgs = pytest.importorskip("pip_msgs.msg")
-    sensor = pytest.importorskip("sensor_msgs.msg")
+    import pip_msgs.msg as msgs
+    import rclpy.serialization as serialization
+    import sensor_msgs.msg as sensor
+
     r_is, f_s, local, root, pos, cal = _arrays()
     ts = bag_io.typestore()
     raw = bytes(ts.serialize_cdr(bag_io.body_pose_message(123, local[0], root[0], pos[0]), bag_io.BODY_POSE_TYPE))

@@ -24,8 +24,7 @@ import foreign_fixtures as ff  # noqa: E402
 from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
 MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
-needs_mocap = pytest.mark.skipif(not (MOCAP / "cmu_bvh" / "07_10.bvh.gz").is_file(),
-                                 reason="shared mocap data not present")
+needs_mocap = pytest.mark.shared_data(MOCAP / "cmu_bvh" / "07_10.bvh.gz")  # missing: fails, naming PIP_SHARED_DIR
 
 BVH_TAKES = {"07_10": "cmu_bvh/07_10.bvh.gz", "06_09": "cmu_bvh_31joint/06_09.bvh.gz",
              "131_01": "cmu_bvh_3dsmax/131_01.bvh.gz"}
@@ -158,7 +157,7 @@ def _bad_input(name: str, tmp: Path) -> tuple[list[str], str]:
     loc = re.escape(str(p))
     if name.endswith(".bvh") or name.endswith(".amc"):
         if not (MOCAP / BVH_TAKES["07_10"]).is_file():
-            pytest.skip("shared mocap data not present")
+            pytest.fail(f"shared mocap data not found at {MOCAP} (set PIP_SHARED_DIR)", pytrace=False)
     if name == "truncated.bvh":
         text = gzip.decompress((MOCAP / BVH_TAKES["07_10"]).read_bytes()).decode()
         p.write_text(text[: len(text) // 2])

@@ -213,7 +213,6 @@ def test_console_entry_exit_code(bags, tmp_path):
 
 
 def test_recomputed_zmp_of_quiet_standing_is_the_com():
-    pytest.importorskip("pinocchio")
     from pip_physics.core.humanoid import Humanoid, HumanoidConfig
 
     rot = tpose((6,))
@@ -249,7 +248,6 @@ def test_foot_point_names():
 
 
 def test_vectorised_configurations_equal_pose_to_q(monkeypatch):
-    pytest.importorskip("pinocchio")
     from pip_physics.core import zmp as zmp_mod
 
     rot, trans = _motion()

@@ -43,8 +43,6 @@ def test_rviz_config_shows_the_model_tf_and_both_wrenches():
 
 
 def test_ingest_yaml_lists_every_parameter_with_its_default_and_type():
-    pytest.importorskip("rclpy")
-    pytest.importorskip("pip_msgs.msg")
     from pip_kinematics.ros.imu_ingest_node import PARAMETERS, sync_config
 
     values = yaml.safe_load(INGEST_YAML.read_text())["/**/imu_ingest"]["ros__parameters"]

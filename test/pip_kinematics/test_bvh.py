@@ -21,7 +21,7 @@ from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skele
 from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
 MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
-needs_mocap = pytest.mark.skipif(not MOCAP.is_dir(), reason=f"shared mocap data not found at {MOCAP}")
+needs_mocap = pytest.mark.shared_data(MOCAP)  # missing: a failure naming PIP_SHARED_DIR
 
 A = axes_to_ros("y")  # source (x left, y up, z forward) -> ours
 

@@ -141,7 +141,7 @@ def test_activity_classes():
     assert activity_class("cmu_bvh_31joint", "06_11", "basketball - forward dribble, 90-degree right turns") == "turn"
 
 
-@pytest.mark.skipif(not (MOCAP / "MANIFEST_extra.tsv").is_file(), reason="shared mocap data not present")
+@pytest.mark.shared_data(MOCAP / "MANIFEST_extra.tsv")
 def test_split_of_the_shared_data():
     takes = discover_takes(MOCAP)
     by_source: dict[str, int] = {}
@@ -158,12 +158,8 @@ def test_split_of_the_shared_data():
 
 
 def test_real_takes_build(tmp_path):
-    try:
-        from pip_kinematics.core.datasets import load_motion  # noqa: F401
-    except ImportError:
-        pytest.skip("datasets.load_motion (the readers) not available yet")
     if not (MOCAP / "cmu_bvh" / "07_10.bvh.gz").is_file():
-        pytest.skip("shared mocap data not present")
+        pytest.fail(f"shared mocap data not found at {MOCAP} (set PIP_SHARED_DIR)", pytrace=False)
     rep = build_cache(MOCAP, tmp_path / "cache", only="cmu_bvh/07_1[01]*", progress=False)
     assert sorted(rep.built) == ["cmu_bvh/07_10", "cmu_bvh/07_11"] and not rep.failed
     takes = load_cache(tmp_path / "cache", split="test")

@@ -6,9 +6,6 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
-
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 from pip_kinematics.core import rotations as rot  # noqa: E402

@@ -25,7 +25,7 @@ from pip_kinematics.core.skeleton import JOINT_NAMES
 from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
 MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
-needs_mocap = pytest.mark.skipif(not MOCAP.is_dir(), reason=f"shared mocap data not found at {MOCAP}")
+needs_mocap = pytest.mark.shared_data(MOCAP)  # missing: a failure naming PIP_SHARED_DIR
 
 WALKS = ("cmu_bvh/07_09.bvh.gz", "cmu_bvh/07_10.bvh.gz", "cmu_bvh/07_11.bvh.gz", "cmu_bvh/02_01.bvh.gz",
          "cmu_amc/35/35_05.amc.gz", "cmu_amc/39/39_03.amc.gz")

@@ -217,7 +217,8 @@ def test_network_input_layout_on_hand_made_inputs():
 
 
 def test_network_input_torch_matches_numpy():
-    torch = pytest.importorskip("torch")
+    import torch
+
     torch.set_num_threads(1)
     imu = synthesize_imu(walking_motion(30, seed=8))
     x_np = network_input(imu.orientation, imu.free_acceleration)
@@ -229,13 +230,11 @@ def test_network_input_torch_matches_numpy():
 # --- a real take (needs the readers and the shared data) ------------------------------------------------
 
 def _real_take(name: str):
-    try:
-        from pip_kinematics.core.datasets import load_motion
-    except ImportError:
-        pytest.skip("datasets.load_motion (the readers) not available yet")
+    from pip_kinematics.core.datasets import load_motion
+
     path = os.path.join(MOCAP, name)
     if not os.path.exists(path):
-        pytest.skip(f"shared take {path} not present")
+        pytest.fail(f"shared take {path} not found (set PIP_SHARED_DIR)", pytrace=False)
     return load_motion(path)
 
 

@@ -102,7 +102,7 @@ def tracked() -> dict:
     root = mocap_dir()
     missing = [p for p in TAKES.values() if not (root / p).is_file()]
     if missing:
-        pytest.skip(f"CMU test takes not found under {root}: {missing}")
+        pytest.fail(f"CMU test takes not found under {root}: {missing} (set PIP_SHARED_DIR)", pytrace=False)
     opt = PhysicsOptimizer()
     out = {}
     for name, rel in TAKES.items():
