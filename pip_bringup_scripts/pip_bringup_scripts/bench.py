@@ -32,7 +32,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(_v, "1")  # before numpy/torch are imported
@@ -158,7 +158,6 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
     kin = KinematicsStage(est)
     phys = PhysicsStage(PhysicsOptimizer())
     warm = min(60, frames)
-    rows = {"compute": np.empty(frames), "with_messages": np.empty(frames)}
     kin.reset(init)
     for k in range(warm):  # warm-up (TorchScript specialisation, solver caches), then restart the stream
         r_mb, a_m = ingest(r_is[k], f_s[k], cal)
@@ -166,26 +165,99 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
         phys.step(res.output.local_rot, res.output.joint_velocity, res.output.contact_probability, int(stamps[k]))
     kin.reset(init)
     phys.restart()
-    statuses = []
+    statuses, kin_outputs = [], []
+    stage = np.empty((frames, len(STAGES)))   # wall ms of ingest / kinematics / physics / messages per frame
+    cpu = np.empty(frames)                    # thread CPU ms of the compute part (less sensitive to other jobs)
+    threads0 = thread_cpu_times()
+    pc, tt = time.perf_counter, time.thread_time
     for k in range(frames):
         st = int(stamps[k])
-        t0 = time.perf_counter()
+        c0, t0 = tt(), pc()
         r_mb, a_m = ingest(r_is[k], f_s[k], cal)
+        t1 = pc()
         res = kin.step(r_mb, a_m, st)
+        t2 = pc()
         out = phys.step(res.output.local_rot, res.output.joint_velocity, res.output.contact_probability, st)
-        t1 = time.perf_counter()
+        t3, c3 = pc(), tt()
         kinematics_cdr(st, "odom", res.output, res.root_translation, res.joint_positions)
         physics_cdr(st, out, phys.not_ok)
-        t2 = time.perf_counter()
-        rows["compute"][k] = (t1 - t0) * 1e3
-        rows["with_messages"][k] = (t2 - t0) * 1e3
+        t4 = pc()
+        stage[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+        cpu[k] = c3 - c0
         statuses.append(int(out.status))
-    result = _stats(rows["compute"])
-    msg = _stats(rows["with_messages"])
+        kin_outputs.append((res.output.local_rot.copy(), res.output.joint_velocity.copy(),   # copies: the
+                            res.output.contact_probability.copy(), st))                 # kernel reuses buffers
+    threads = thread_census(threads0)
+    stage *= 1e3
+    compute = stage[:, :3].sum(axis=1)
+    result = _stats(compute)
+    msg = _stats(compute + stage[:, 3])
+    stages = {name: _stats(stage[:, i]) for i, name in enumerate(STAGES)}
+    isolated = _isolated_stages(kin, phys, init, stamps, r_is, f_s, cal, kin_outputs)
+    iso_sum = sum(isolated[n]["median_ms"] for n in STAGES[:3])
     result.update({"with_messages_median_ms": msg["median_ms"], "with_messages_p99_ms": msg["p99_ms"],
+                   "compute_cpu_median_ms": float(np.median(cpu)) * 1e3,
+                   "stages": stages, "isolated": isolated,
+                   # what running the stages one after the other costs beyond each stage run alone
+                   "interleaving_ms": result["median_ms"] - iso_sum, "threads": threads,
                    "input": source, "weights": path or "random full-size stack",
                    "physics_not_ok_frames": int(np.count_nonzero(statuses))})
     return result
+
+
+STAGES = ("ingest", "kinematics", "physics", "messages")
+
+
+def _isolated_stages(kin, phys, init, stamps, r_is, f_s, cal, kin_outputs) -> dict[str, dict]:
+    """Each compute stage timed ALONE on the pipeline's inputs (ingest + kinematics on the IMU frames, then
+    physics on the kinematics outputs recorded in the pipeline loop): the stages' own cost, without the cache
+    and branch-predictor state that the other stages leave behind."""
+    from pip_kinematics.core.ingest import ingest
+
+    n = len(kin_outputs)
+    t = np.empty((n, 3))
+    pc = time.perf_counter
+    kin.reset(init)
+    for k in range(n):
+        t0 = pc()
+        r_mb, a_m = ingest(r_is[k], f_s[k], cal)
+        t1 = pc()
+        kin.step(r_mb, a_m, int(stamps[k]))
+        t[k, :2] = (t1 - t0, pc() - t1)
+    phys.restart()
+    for k, (local_rot, velocity, contact, st) in enumerate(kin_outputs):
+        t0 = pc()
+        phys.step(local_rot, velocity, contact, st)
+        t[k, 2] = pc() - t0
+    return {name: _stats(t[:, i] * 1e3) for i, name in enumerate(STAGES[:3])}
+
+
+def thread_cpu_times() -> dict[int, tuple[str, float]]:
+    """{thread id: (name, user + system CPU s)} of this process's threads (``/proc/self/task``; {} elsewhere)."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out = {}
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:  # pragma: no cover - non-Linux
+        return out
+    for tid in tids:
+        try:
+            stat = Path(f"/proc/self/task/{tid}/stat").read_text()
+        except OSError:   # the thread ended meanwhile
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2:].split()
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)   # utime, stime (fields 14, 15)
+    return out
+
+
+def thread_census(before: dict[int, tuple[str, float]]) -> list[dict[str, Any]]:
+    """The process's threads now, with the CPU s each used since ``before`` (main thread first)."""
+    now = thread_cpu_times()
+    main_tid = os.getpid()
+    return [{"tid": tid, "name": name, "main": tid == main_tid,
+             "cpu_s_during": round(cpu - before.get(tid, (name, 0.0))[1], 3)}
+            for tid, (name, cpu) in sorted(now.items(), key=lambda kv: kv[0] != main_tid)]
 
 
 # ----------------------------------------------------------------------------------------------- report
@@ -221,18 +293,38 @@ def format_table(results: dict[str, dict]) -> str:
             f"{r['input']}; physics not OK on {r['physics_not_ok_frames']} frames")
         row("pipeline + messages", r, r["with_messages_median_ms"], r["with_messages_p99_ms"], None,
             "as above plus writing the nodes' output messages (CDR bytes)")
+        for name in STAGES:
+            st, iso = r["stages"][name], r["isolated"].get(name)
+            row(f"  {name}", st, st["median_ms"], st["p99_ms"], None,
+                "in the pipeline loop" + (f"; alone {iso['median_ms']:.3f} / {iso['p99_ms']:.3f} ms" if iso else ""))
+        busy = [t for t in r["threads"] if not t["main"] and t["cpu_s_during"] > 0.0]
+        lines.append(f"  pipeline - stages alone: {r['interleaving_ms']:+.3f} ms median; thread CPU "
+                     f"{r['compute_cpu_median_ms']:.3f} ms median; {len(r['threads'])} threads, "
+                     + (", ".join(f"{t['name']} {t['cpu_s_during']} s" for t in busy) or "no other thread used CPU"))
     return "\n".join(lines)
 
 
+#: Subcommand -> (runner (args, backend) -> result dict, one-line help). ``all`` runs the first three.
+PARTS: dict[str, tuple[Callable[[argparse.Namespace, str], dict], str]] = {
+    "kinematics": (lambda a, b: bench_kinematics_part(a.frames, a.weights, b), "the estimator step alone"),
+    "physics": (lambda a, b: bench_physics_part(a.frames), "the physics step alone (every QP solver)"),
+    "pipeline": (lambda a, b: bench_pipeline_part(a.frames, a.weights, b), "ingest + kinematics + physics"),
+}
+ALL = ("kinematics", "physics", "pipeline")
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog=PROG, description="Per-frame latency of the PIP cores (1 thread, 1 core).")
-    ap.add_argument("part", nargs="?", default="all", choices=("kinematics", "physics", "pipeline", "all"))
+    ap = argparse.ArgumentParser(prog=PROG, description="Per-frame latency of the PIP cores (1 thread, 1 core).",
+                                 epilog="; ".join(f"{k}: {h}" for k, (_, h) in PARTS.items()))
+    ap.add_argument("part", nargs="?", default="all", choices=(*PARTS, "all"))
     ap.add_argument("--frames", type=int, default=1000, help="timed frames per part (default 1000)")
     ap.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
     ap.add_argument("--backend", default=None,
                     help="kinematics inference backend (default: the kinematics node's default)")
     ap.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the last allowed one)")
     ap.add_argument("--no-pin", action="store_true", help="do not pin the process to one core")
+    ap.add_argument("--int8-path", choices=("avx512f", "avx2", "generic"), default=None,
+                    help="force the int8 product (a lower one than the CPU's, e.g. to emulate an AVX2-only CPU)")
     ap.add_argument("--json", type=Path, default=None, help="write all figures to this JSON file")
     args = ap.parse_args(argv)
     if args.frames < 10:
@@ -245,8 +337,14 @@ def main(argv: list[str] | None = None) -> int:
     core = None if args.no_pin else pin_to_one_core(args.cpu)
     import torch
 
+    from .cpu_info import describe, summary_line
+
     torch.set_num_threads(1)
-    parts = ("kinematics", "physics", "pipeline") if args.part == "all" else (args.part,)
+    if args.int8_path:
+        from pip_kinematics.core.step_int8 import set_int8_path
+
+        set_int8_path(args.int8_path)
+    parts = ALL if args.part == "all" else (args.part,)
     if args.backend is None:
         from pip_kinematics.ros.kinematics_node import PARAMETERS
 
@@ -257,21 +355,17 @@ def main(argv: list[str] | None = None) -> int:
         load = os.getloadavg()
     except OSError:  # pragma: no cover
         load = (float("nan"),) * 3
+    machine = describe()
     print(f"{PROG}: {', '.join(parts)}; {args.frames} frames each; 1 thread, "
-          f"{'pinned to CPU ' + str(core) if core is not None else 'not pinned'}; torch {torch.__version__}; "
-          f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load average "
-          f"{load[0]:.2f}", flush=True)
+          f"{'pinned to CPU ' + str(core) if core is not None else 'not pinned'}; "
+          f"{platform.machine()}, {os.cpu_count()} CPUs, load average {load[0]:.2f}\n"
+          f"{PROG}: {summary_line(machine)}", flush=True)
     results: dict[str, dict] = {}
     try:
         for part in parts:
             t0 = time.perf_counter()
             print(f"[{PROG}] {part} ...", flush=True)
-            if part == "kinematics":
-                results[part] = bench_kinematics_part(args.frames, args.weights, backend)
-            elif part == "physics":
-                results[part] = bench_physics_part(args.frames)
-            else:
-                results[part] = bench_pipeline_part(args.frames, args.weights, backend)
+            results[part] = PARTS[part][0](args, backend)
             print(f"[{PROG}] {part} done in {time.perf_counter() - t0:.1f} s", flush=True)
     except (FileNotFoundError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
@@ -284,8 +378,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         clean = {k: {kk: vv for kk, vv in v.items() if kk != "table"} for k, v in results.items()}
-        args.json.write_text(json.dumps({"cpu": core, "load_average": load, "results": clean}, indent=2,
-                                        default=str))
+        args.json.write_text(json.dumps({"cpu": core, "load_average": load, "machine": machine,
+                                         "results": clean}, indent=2, default=str))
     return 0
 
 

@@ -1,0 +1,82 @@
+"""pip-bench: the machine record (CPU, SIMD, int8 product, BLAS, torch) in its JSON and header, the pipeline's
+per-stage breakdown, and the CPU facts' parsing."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from pip_bringup_scripts import bench, cpu_info
+
+AMD_CPUINFO = """processor\t: 0
+vendor_id\t: AuthenticAMD
+model name\t: AMD EPYC 7B13
+flags\t\t: fpu vme sse sse2 ssse3 fma sse4_1 sse4_2 avx f16c avx2 bmi2
+"""
+
+
+def _run_bench(tmp_path: Path, *args: str) -> tuple[dict, str]:
+    out = tmp_path / "bench.json"
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "PIP_INT8_PATH")}
+    proc = subprocess.run([sys.executable, "-m", "pip_bringup_scripts.bench", *args, "--frames", "10", "--no-pin",
+                           "--json", str(out)], capture_output=True, text=True, timeout=240, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(out.read_text()), proc.stdout
+
+
+def test_cpu_model_and_flags_parse_an_avx2_only_cpu():
+    model, simd = cpu_info.cpu_model_and_flags(AMD_CPUINFO)
+    assert model == "AMD EPYC 7B13"
+    assert simd == {"avx512f": False, "avx2": True, "fma": True}
+    assert cpu_info.cpu_model_and_flags("") == ("unknown", {f: False for f in cpu_info.SIMD_FLAGS})
+
+
+def test_describe_reads_this_process():
+    info = cpu_info.describe()
+    text = Path("/proc/cpuinfo").read_text()
+    assert info["model"] == re.search(r"^model name\s*:\s*(.+)$", text, re.M).group(1).strip()
+    flags = set(re.search(r"^flags\s*:\s*(.+)$", text, re.M).group(1).split())
+    assert info["simd"] == {f: f in flags for f in cpu_info.SIMD_FLAGS}
+    # numpy and scipy each load an OpenBLAS; each must name the kernel set its dispatch chose
+    assert {b["owner"] for b in info["blas"]} >= {"numpy", "scipy"}
+    assert all(isinstance(b["corename"], str) and b["corename"] for b in info["blas"])
+    assert all(isinstance(b["threads"], int) and b["threads"] >= 1 for b in info["blas"])
+
+
+def test_thread_census_lists_the_main_thread_first():
+    census = bench.thread_census(bench.thread_cpu_times())
+    assert census[0]["main"] and census[0]["tid"] == os.getpid()
+    assert all(t["cpu_s_during"] >= 0.0 for t in census)
+
+
+def test_pipeline_json_and_header_record_the_machine(tmp_path):
+    import torch
+
+    doc, stdout = _run_bench(tmp_path, "pipeline")
+    m = doc["machine"]
+    model, simd = cpu_info.cpu_model_and_flags()
+    assert m["model"] == model and m["simd"] == simd
+    best = "avx512f" if simd["avx512f"] else ("avx2" if simd["avx2"] and simd["fma"] else "generic")
+    assert m["int8_path"] == best
+    assert m["torch"]["version"] == torch.__version__ and m["torch"]["threads"] == 1
+    assert m["blas"] and all(b["corename"] for b in m["blas"])
+    assert all(b["threads"] == 1 for b in m["blas"])        # the bench limits BLAS to one thread
+    header = stdout.splitlines()[1]
+    assert f"CPU {model}" in header and f"int8 product {best}" in header and "OpenBLAS" in header
+    p = doc["results"]["pipeline"]
+    assert set(p["stages"]) == set(bench.STAGES) and set(p["isolated"]) == set(bench.STAGES[:3])
+    assert all(p["stages"][s]["frames"] == 10 for s in bench.STAGES)
+    # the compute row is the sum of the three compute stages, frame by frame
+    assert p["median_ms"] >= max(p["stages"][s]["median_ms"] for s in bench.STAGES[:3])
+    assert p["threads"][0]["main"] and p["threads"][0]["cpu_s_during"] > 0.0
+
+
+def test_forced_int8_product_is_recorded(tmp_path):
+    path = "generic"   # the plain-C product, which every CPU has
+    doc, stdout = _run_bench(tmp_path, "kinematics", "--int8-path", path)
+    assert doc["machine"]["int8_path"] == path
+    assert doc["results"]["kinematics"]["int8_path"] == path
+    assert f"int8 product {path}" in stdout
