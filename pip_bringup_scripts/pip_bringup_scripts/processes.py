@@ -19,6 +19,7 @@ Example::
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import subprocess
@@ -26,7 +27,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 DOMAIN_ID_MIN = 1
 DOMAIN_ID_MAX = 100
@@ -77,6 +78,28 @@ def choose_domain_id(environ: Mapping[str, str] | None = None, pid: int | None =
         if domain_looks_free(domain):
             return domain
     return DOMAIN_ID_MIN + start  # all look busy: fall back to the pid-derived one
+
+
+def exits_130_on_sigint(prog: str) -> Callable:
+    """Decorator of a tool's ``main``: a Ctrl-C (KeyboardInterrupt) that ``main`` does not handle itself (while
+    it imports, reads its input, starts) ends it with one line on stderr and exit status 130, not a traceback.
+
+    Tools that use rclpy pair it with ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``: rclpy's own
+    handler shuts the context down from another thread at any moment, so that a publish racing it fails with
+    ``RCLError: publisher's context is invalid``; without it SIGINT is a KeyboardInterrupt in the main thread,
+    between two Python statements, and the context stays valid until the tool shuts it down.
+    """
+    def wrap(main: Callable[..., int]) -> Callable[..., int]:
+        @functools.wraps(main)
+        def guarded(*args, **kwargs) -> int:
+            try:
+                return main(*args, **kwargs)
+            except KeyboardInterrupt:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not interrupt the message
+                print(f"{prog}: interrupted", file=sys.stderr, flush=True)
+                return 130
+        return guarded
+    return wrap
 
 
 def venv_prefix() -> Path:

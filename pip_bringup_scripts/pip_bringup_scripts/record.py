@@ -20,12 +20,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
 
 from . import bag_io
 from .bag_raw import RawBagWriter, message_class
+from .processes import exits_130_on_sigint
 
 PROG = "pip-record"
 
@@ -114,6 +116,7 @@ class Recorder:
         return [t for t in self.wanted if t not in self.subs]
 
 
+@exits_130_on_sigint(PROG)
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     err = lambda msg: print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)  # noqa: E731
@@ -123,11 +126,16 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Bool
 
     from pip_kinematics.ros.node_common import LATCHED_QOS
 
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    # SIGINT sets a flag read between two spins: the context stays valid, and no KeyboardInterrupt can land in
+    # the middle of a bag write
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(True))
     node = rclpy.create_node(args.node_name, namespace=args.namespace)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -143,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             ready = False
             next_poll = 0.0
             try:
-                while rclpy.ok():
+                while rclpy.ok() and not stop:
                     now = time.monotonic()
                     if args.duration and now - t0 >= args.duration:
                         break
@@ -158,8 +166,9 @@ def main(argv: list[str] | None = None) -> int:
                                   + (f"; not (yet) published: {', '.join(missing)}" if missing else ""),
                                   flush=True)
                     executor.spin_once(timeout_sec=0.05)
-            except (KeyboardInterrupt, ExternalShutdownException):
-                interrupted = True
+            except ExternalShutdownException:
+                stop.append(True)
+            interrupted = bool(stop)
     except bag_io.BagError as exc:
         err(exc)
         return 2

@@ -25,8 +25,8 @@ Usage::
   drops what it is sent.
 * Publishers: reliable, volatile, keep-last 100 (compatible with best-effort sensor-data subscribers).
 
-Prints progress every few seconds and the counts per topic at the end (stdout). SIGINT stops early (exit 0,
-counts printed); exit status 2 for a bad bag or arguments.
+Prints progress every few seconds and the counts per topic at the end (stdout). SIGINT stops early without a
+traceback (exit 0 and the counts once it is connected, 130 before); exit status 2 for a bad bag or arguments.
 """
 from __future__ import annotations
 
@@ -34,12 +34,14 @@ import argparse
 import itertools
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
 
 from . import bag_io
 from .bag_raw import bag_summary, cdr_stamp, has_header, message_class, read_raw, with_cdr_stamp
+from .processes import exits_130_on_sigint
 
 PROG = "pip-replay"
 
@@ -101,6 +103,7 @@ class StampMap:
                 "stamps": [[o, s, p] for o, (s, p) in sorted(self.rows.items())]}
 
 
+@exits_130_on_sigint(PROG)
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     err = lambda msg: print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)  # noqa: E731
@@ -122,10 +125,11 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
 
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)   # SIGINT: KeyboardInterrupt (exits_130_on_sigint)
     node = rclpy.create_node(args.node_name)
     stamps = StampMap(args.keep_stamps)
     counts = {t: 0 for t in topics}
@@ -190,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
         err(exc)
         code = 2
     finally:
+        if interrupted:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not cut the summary short
         elapsed = 0.0 if wall0 is None else (t_end or time.monotonic()) - wall0
         if args.stamp_map is not None:
             args.stamp_map.parent.mkdir(parents=True, exist_ok=True)

@@ -63,6 +63,7 @@ from pip_kinematics.ros.node_common import (
     LATCHED_QOS,
     STREAM_QOS,
     NodeHealth,
+    NodeUsage,
     ParamSpec,
     declare_parameters,
     spin_node,
@@ -435,8 +436,13 @@ class ImuIngestNode(Node):
                                                                               else ""))
 
 
+USAGE = NodeUsage("imu_ingest", "pip_kinematics", __doc__.split("\n\n")[0].replace("``", ""), PARAMETERS,
+                  config="imu_ingest.yaml")
+
+
 def main(args: list[str] | None = None) -> int:
-    return spin_node(ImuIngestNode, args)
+    """``imu_ingest [--help] [--ros-args ...]``; ``args``: the command line, program first (default sys.argv)."""
+    return spin_node(ImuIngestNode, args, USAGE)
 
 
 if __name__ == "__main__":

@@ -49,15 +49,15 @@ from pip_msgs.msg import BodyKinematics, BodyPose, ImuFrame
 from rclpy.node import Node
 
 from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.estimator import BACKENDS
+from pip_kinematics.core.native import _kernels
 from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
-from pip_kinematics.core.step_int8 import int8_path
 from pip_kinematics.ros import cdr
 from pip_kinematics.ros import msg_conversions as mc
 from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
     NodeHealth,
+    NodeUsage,
     ParamSpec,
     declare_parameters,
     spin_node,
@@ -66,8 +66,22 @@ from pip_kinematics.ros.node_common import (
 DT = 1.0 / 60.0
 """Nominal frame period of the networks, s (60 Hz)."""
 
-# The shipped weights and their lookup live in the core (pip-process, pip-bench and evaluation use them too).
-from pip_kinematics.core.estimator import default_weights_path, resolve_weights_path  # noqa: E402,F401
+BACKEND_CHOICES = ("script", "eager", "module", "int8")
+"""``pip_kinematics.core.estimator.BACKENDS`` (a test holds them equal), written here so that importing this
+module does not import torch: ``--help`` stays fast and the node creates its endpoints (DDS discovery runs in the
+background) before the slow torch import of its start-up."""
+
+_ESTIMATOR_NAMES = ("default_weights_path", "resolve_weights_path")
+
+
+def __getattr__(name: str):
+    """The shipped weights' lookup lives in the core (pip-process, pip-bench, the demo import it from here too);
+    re-exported lazily, as its module imports torch."""
+    if name in _ESTIMATOR_NAMES:
+        from pip_kinematics.core import estimator
+
+        return getattr(estimator, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load_estimator(weights: str | os.PathLike | None, *, device: str = "cpu", threads: int | None = 1,
@@ -79,7 +93,7 @@ def load_estimator(weights: str | os.PathLike | None, *, device: str = "cpu", th
     compare ``estimator.device``)."""
     import torch
 
-    from pip_kinematics.core.estimator import KinematicsEstimator
+    from pip_kinematics.core.estimator import KinematicsEstimator, resolve_weights_path
 
     try:
         path = resolve_weights_path(weights)
@@ -251,7 +265,7 @@ PARAMETERS = (
     ParamSpec("backend", "int8", "inference kernel (KinematicsEstimator backend): int8 (default: the C kernel "
               "with int8 LSTM matrices, 0.30 ms/frame here; vs fp32 0.08 deg / 0.7 mm mean difference on the test "
               "split), script (fused TorchScript kernel in fp32, bit-compatible with pip-process, 1.12 ms), eager, "
-              "module (reference nn.LSTM)", choices=tuple(BACKENDS), read_only=True),
+              "module (reference nn.LSTM)", choices=BACKEND_CHOICES, read_only=True),
     ParamSpec("height_m", 1.75, "subject height, m: skeleton of the T-pose seed and of kinematics_pose",
               min=1.0, max=2.5, read_only=True),
     ParamSpec("reseed_after_gap_s", 0.5, "a stamp gap longer than this re-seeds the networks from the last "
@@ -278,6 +292,12 @@ class KinematicsNode(Node):
         log = self.get_logger()
         self.health = NodeHealth(self, inputs=["in:imu_frame"], period_s=p["diagnostics_period"])
         self.health.set_status(DiagnosticStatus.WARN, "loading weights")
+        # endpoints first: DDS discovery matches them in the background while torch imports and the weights load
+        # (no callback runs before spin; frames sent meanwhile wait in the keep-last-60 reader queue), so that
+        # output resumes as soon as ready turns true, also after a restart mid-stream
+        self.kinematics_pub = self.create_publisher(BodyKinematics, "body_kinematics", STREAM_QOS)
+        self.pose_pub = self.create_publisher(BodyPose, "kinematics_pose", STREAM_QOS)
+        self.frame_sub = self.create_subscription(ImuFrame, "imu_frame", self._on_frame, STREAM_QOS, raw=True)
         t0 = time.perf_counter()
         try:
             est = load_estimator(p["weights"] or None, device=p["device"], threads=p["threads"],
@@ -286,22 +306,23 @@ class KinematicsNode(Node):
         except ValueError as exc:
             log.error(str(exc))
             raise
+        t_load = time.perf_counter() - t0
         if p["device"] != "cpu" and est.device.type == "cpu":
             log.warning(f"device {p['device']!r} is not available: running on cpu")
         self.stage = KinematicsStage(est, default_root_translation(est.skeleton, p["initial_root_translation"]))
         self._warm_up(int(p["warmup_frames"]))
+        from pip_kinematics.core.estimator import resolve_weights_path
+
         self.weights_path = str(resolve_weights_path(p["weights"] or None))
         self._was_calibrated: bool | None = None
         self._step_ms: list[float] = []
         self.health.set_value("weights", self.weights_path)
         self.health.set_value("device", str(est.device))
         self.health.set_value("backend", est.backend)
-        self.kinematics_pub = self.create_publisher(BodyKinematics, "body_kinematics", STREAM_QOS)
-        self.pose_pub = self.create_publisher(BodyPose, "kinematics_pose", STREAM_QOS)
-        self.frame_sub = self.create_subscription(ImuFrame, "imu_frame", self._on_frame, STREAM_QOS, raw=True)
-        backend = f"{est.backend} ({int8_path()} product)" if est.backend == "int8" else est.backend
-        log.info(f"weights {self.weights_path} loaded and warmed up in {time.perf_counter() - t0:.2f} s "
-                 f"(device {est.device}, backend {backend}, {p['threads']} thread(s))")
+        backend = f"{est.backend} ({_kernels.int8_path()} product)" if est.backend == "int8" else est.backend
+        log.info(f"weights {self.weights_path} loaded in {t_load:.2f} s (torch import included) and warmed up in "
+                 f"{time.perf_counter() - t0 - t_load:.2f} s (device {est.device}, backend {backend}, "
+                 f"{p['threads']} thread(s))")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
 
@@ -359,10 +380,14 @@ class KinematicsNode(Node):
 
     def _step(self, arrays, stamp_ns: int) -> KinematicsResult:
         stage = self.stage
-        gaps, backwards = stage.gaps, stage.backwards
+        gaps, backwards, last_ns = stage.gaps, stage.backwards, stage.last_stamp_ns
         res = stage.step(arrays[0], arrays[1], stamp_ns)
+        if last_ns is None:
+            self.get_logger().info(f"first frame (stamp {stamp_ns} ns): networks seeded from the T-pose")
         if stage.gaps != gaps:
             self.health.count("reseed:gap")
+            self.get_logger().warning(f"stamp gap of {(stamp_ns - last_ns) * 1e-9:.3f} s: re-seeded from the last "
+                                      "estimate", throttle_duration_sec=5.0)
         if stage.backwards != backwards:
             self.health.count("reseed:stamp_backwards")
             self.get_logger().warning("stamp went backwards: re-seeded from the last estimate",
@@ -370,8 +395,13 @@ class KinematicsNode(Node):
         return res
 
 
+USAGE = NodeUsage("kinematics", "pip_kinematics", __doc__.split("\n\n")[0].replace("``", ""), PARAMETERS,
+                  config="kinematics.yaml")
+
+
 def main(args: list[str] | None = None) -> int:
-    return spin_node(KinematicsNode, args)
+    """``kinematics [--help] [--ros-args ...]``; ``args``: the command line, program first (default sys.argv)."""
+    return spin_node(KinematicsNode, args, USAGE)
 
 
 if __name__ == "__main__":

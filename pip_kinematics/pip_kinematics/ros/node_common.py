@@ -10,12 +10,16 @@ One module for all three nodes (``pip_physics`` imports it from here):
 - :class:`ParamSpec` / :func:`declare_parameters` declare ROS parameters with a ``ParameterDescriptor``
   (description, range, read-only) and install ONE on-set validation callback per node.
 - :func:`spin_node` is the Jazzy ``main()`` idiom: init, construct, spin, catch KeyboardInterrupt and
-  ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT.
+  ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT. Given a :class:`NodeUsage`
+  it first parses the node's own arguments (those before ``--ros-args``): ``-h``/``--help`` prints the usage, the
+  ROS arguments and the parameters and exits 0 before ``rclpy.init``; anything else there is an error (exit 2).
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
+import textwrap
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -268,12 +272,65 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec],
 # ------------------------------------------------------------------------------------------------ main loop
 
 
-def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+@dataclass(frozen=True)
+class NodeUsage:
+    """What ``<executable> --help`` says: the executable, the package (its ``share/<package>/config/<config>``
+    holds the commented defaults), a one-paragraph summary, and the parameter specs (or a callable returning them,
+    for specs that are built)."""
+
+    executable: str
+    package: str
+    summary: str
+    parameters: Sequence[ParamSpec] | Callable[[], Sequence[ParamSpec]] = ()
+    config: str = ""
+
+    def parser(self) -> argparse.ArgumentParser:
+        specs = self.parameters() if callable(self.parameters) else self.parameters
+        config = f"share/{self.package}/config/{self.config}" if self.config else "a YAML parameter file"
+        ros = textwrap.dedent(f"""\
+            ROS arguments (after --ros-args; standard rcl syntax):
+              -p NAME:=VALUE        set one parameter (below)
+              --params-file FILE    YAML parameters ({config} has the defaults, commented)
+              -r __ns:=/NS          namespace (default /{DEFAULT_NAMESPACE}); -r OLD:=NEW remaps a topic
+              --log-level LEVEL     debug, info, warn, error, fatal""")
+        lines = ["parameters (NAME = default; [ro]: read-only, given at start-up only):"]
+        for spec in specs:
+            head = f"  {spec.name} = {spec.default!r}" + (" [ro]" if spec.read_only else "")
+            lines.append(head)
+            lines += textwrap.wrap(spec.description, 108, initial_indent="      ", subsequent_indent="      ")
+        ap = argparse.ArgumentParser(
+            prog=self.executable, formatter_class=argparse.RawDescriptionHelpFormatter,
+            usage=f"{self.executable} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r FROM:=TO ...]]",
+            description=self.summary, epilog=ros + "\n\n" + "\n".join(lines))
+        return ap
+
+    def parse(self, argv: Sequence[str]) -> None:
+        """Parse the node's own arguments: those before ``--ros-args`` (``argv[0]``, the program, excluded).
+        ``--help`` prints the usage and raises SystemExit(0); any other argument SystemExit(2) with one line."""
+        argv = list(argv)
+        own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+        parser = self.parser()
+        _, unknown = parser.parse_known_args(own)
+        if unknown:
+            parser.error(f"unrecognized arguments: {' '.join(unknown)} (ROS arguments go after --ros-args)")
+
+
+def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
+              usage: NodeUsage | None = None) -> int:
     """The Jazzy ``main()`` idiom. Returns the process exit code (0 on SIGINT / external shutdown).
+
+    ``args``: the full command line, program first (default ``sys.argv``). With ``usage``, the node's own
+    arguments are parsed first (:meth:`NodeUsage.parse`): ``--help`` returns 0 and a bad argument 2, both before
+    ``rclpy.init`` (nothing started).
 
     ``with rclpy.init()`` does not exist in Jazzy; on SIGINT rclpy's own handler shuts the context down and
     ``spin`` raises ``ExternalShutdownException`` (or KeyboardInterrupt, depending on timing): both are a clean stop.
     """
+    if usage is not None:
+        try:
+            usage.parse(sys.argv if args is None else args)
+        except SystemExit as exc:
+            return int(exc.code or 0)
     rclpy.init(args=args)
     node = None
     try:
@@ -285,6 +342,11 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # SIGINT while the node starts: rclpy's handler has shut the context down, and whatever the start-up was
+        # doing with it (creating an endpoint, publishing ~/ready) fails with an RCLError: a stop, not a crash
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             health = getattr(node, "health", None)

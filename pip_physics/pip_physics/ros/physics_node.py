@@ -54,6 +54,7 @@ from pip_kinematics.ros.node_common import (
     DEFAULT_NAMESPACE,
     STREAM_QOS,
     NodeHealth,
+    NodeUsage,
     ParamSpec,
     declare_parameters,
     spin_node,
@@ -483,8 +484,13 @@ class PhysicsNode(Node):
             self._step_ms.clear()
 
 
+USAGE = NodeUsage("physics", "pip_physics", __doc__.split("\n\n")[0].replace("``", ""),
+                  lambda: list(NODE_PARAMETERS) + config_param_specs(), config="physics.yaml")
+
+
 def main(args: list[str] | None = None) -> int:
-    return spin_node(PhysicsNode, args)
+    """``physics [--help] [--ros-args ...]``; ``args``: the command line, program first (default sys.argv)."""
+    return spin_node(PhysicsNode, args, USAGE)
 
 
 if __name__ == "__main__":
