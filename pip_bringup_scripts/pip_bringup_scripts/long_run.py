@@ -1,0 +1,144 @@
+"""Long still run (the original's supplementary Fig. 9): constant IMU input through kinematics + physics.
+
+``run_still(frames)`` feeds ``frames`` frames of constant calibrated orientations (the T-pose: every bone R_MB = I)
+and zero free acceleration at 60 Hz through the stages the live pipeline and ``pip-process`` run in-process (the
+node's :class:`KinematicsStage` frame by frame, then :class:`PhysicsStage` with pip-process's physics
+configuration), and measures how far the body moves:
+
+* the SETTLE: from the first frame to frame ``settle_frames`` (default 1200 = 20 s). The networks leave the
+  T-pose seed within a few frames for their own estimate of a still T-pose input (right hip 35 deg and knee
+  39 deg off the T-pose, heels 7 cm up, pelvis 15 cm behind the soles: a pose no body can hold unsupported);
+  the physics settles onto it (heels down, leaning on the root residual) and then stays;
+* the DRIFT: from ``settle_frames`` to the end: root horizontal slide and sink (m), the kinematics' joint
+  orientation drift (deg per joint: its maximum and its sum over the 24 joints, the original's "accumulated"
+  figure), the physics pose drift (deg, max over joints); NaN check; not-OK physics frames; RSS (MiB) after
+  set-up and at the end.
+
+``pip-bench still`` (:func:`add_arguments` / :func:`run`) prints the figures and can write them as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+FPS = 60.0
+STAMP0_NS = 1_000_000_000
+
+
+def _rss_mib() -> float:
+    """Resident set size of this process, MiB (Linux /proc)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Geodesic angle (deg) between rotation stacks a, b (..., 3, 3)."""
+    tr = np.einsum("...ji,...ji->...", a, b)
+    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = None, backend: str = "script",
+              height_m: float = 1.75, physics: bool = True,
+              progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run ``frames`` still frames (module docstring); returns a JSON-ready dict of figures (m, deg, MiB, ms)."""
+    from pip_kinematics.ros.kinematics_node import KinematicsStage, load_estimator
+
+    if frames < 2 or not 0 < settle_frames < frames:
+        raise ValueError(f"need frames >= 2 and 0 < settle_frames < frames, got {frames}, {settle_frames}")
+    est = load_estimator(weights, backend=backend, height_m=height_m)
+    kin = KinematicsStage(est)
+    kin.reset(None)
+    stage = None
+    if physics:
+        from pip_physics.core.optimizer import PhysicsOptimizer
+        from pip_physics.ros.physics_node import PhysicsStage
+
+        from .process import ProcessOptions, physics_config
+
+        stage = PhysicsStage(PhysicsOptimizer(physics_config(ProcessOptions(), height_m)))
+    ori = np.tile(np.eye(3), (6, 1, 1))
+    acc = np.zeros((6, 3))
+    rss0 = _rss_mib()
+    finite = True
+    not_ok = 0
+    root = {}
+    kin_rot = {}
+    phys_rot = {}
+    max_slide = max_sink = 0.0
+    chunk = max(1, frames // 100)
+    t0 = time.perf_counter()
+    for k in range(frames):
+        stamp = STAMP0_NS + int(round(k * 1e9 / FPS))
+        out = kin.step(ori, acc, stamp).output
+        finite &= bool(np.isfinite(out.local_rot).all() and np.isfinite(out.joint_velocity).all())
+        if stage is not None:
+            p = stage.step(out.local_rot, out.joint_velocity, out.contact_probability, stamp)
+            not_ok += int(p.status) != 0
+            finite &= bool(np.isfinite(p.q).all() and np.isfinite(p.v).all())
+            if k > settle_frames:
+                d = p.root_translation - root["settle"]
+                max_slide = max(max_slide, float(np.hypot(d[0], d[1])))
+                max_sink = max(max_sink, float(-d[2]))
+        for key, at in (("start", 0), ("settle", settle_frames)):
+            if k == at:
+                kin_rot[key] = out.local_rot.copy()
+                if stage is not None:
+                    root[key], phys_rot[key] = p.root_translation.copy(), p.local_rotation.copy()
+        if progress and (k + 1) % chunk == 0:
+            progress(chunk)
+    wall = time.perf_counter() - t0
+    drift = _angles_deg(kin_rot["settle"], out.local_rot)
+    res: dict[str, Any] = {
+        "frames": int(frames), "settle_frames": int(settle_frames), "pose": "tpose", "backend": backend,
+        "ms_per_frame": round(wall / frames * 1e3, 4), "finite": finite,
+        "kinematics_joint_drift_max_deg": float(drift.max()),
+        "kinematics_joint_drift_sum_deg": float(drift.sum()),
+        "kinematics_settle_max_deg": float(_angles_deg(kin_rot["start"], kin_rot["settle"]).max()),
+        "rss_start_mib": round(rss0, 1), "rss_end_mib": round(_rss_mib(), 1),
+    }
+    if stage is not None:
+        settle = root["settle"] - root["start"]
+        end = p.root_translation - root["settle"]
+        res.update({
+            "physics_not_ok_frames": int(not_ok),
+            "root_start_m": root["start"].tolist(), "root_settle_m": root["settle"].tolist(),
+            "root_end_m": p.root_translation.tolist(),
+            "settle_slide_m": float(np.hypot(settle[0], settle[1])), "settle_sink_m": float(-settle[2]),
+            "root_slide_m": float(np.hypot(end[0], end[1])), "root_sink_m": float(-end[2]),
+            "root_slide_max_m": max_slide, "root_sink_max_m": max_sink,
+            "physics_pose_drift_max_deg": float(_angles_deg(phys_rot["settle"], p.local_rotation).max()),
+        })
+    return res
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of ``pip-bench still`` (run it with :func:`run`)."""
+    parser.add_argument("--frames", type=int, default=1_000_000, help="still frames at 60 Hz (default 1,000,000)")
+    parser.add_argument("--settle-frames", type=int, default=1200,
+                        help="frames the body may settle before the drift is measured (default 1200 = 20 s)")
+    parser.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
+    parser.add_argument("--backend", default="script", choices=("script", "int8", "eager"),
+                        help="kinematics kernel (default script, the node's)")
+    parser.add_argument("--no-physics", action="store_true", help="kinematics only")
+    parser.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """``pip-bench still``: run, print one line per figure, optionally write JSON; 0, or 1 on NaN."""
+    res = run_still(args.frames, settle_frames=args.settle_frames, weights=args.weights, backend=args.backend,
+                    physics=not args.no_physics)
+    for k, v in res.items():
+        print(f"{k:<34} {v}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=2))
+    return 0 if res["finite"] else 1
