@@ -105,8 +105,33 @@ def test_condensed_hessian_is_the_eliminated_torque_cost(qps):
         f_ref = E.T @ (sw * qp.h)
         f_ref[:nv] += qp.ddq_linear - qp.task_A.T @ qp.task_b
         scale = np.abs(H_ref).max()
+        # BLAS (whatever kernel OpenBLAS picks for this CPU) against numpy: the same float64 sums of <= 135 terms
+        # in other orders, |error| <= n eps sum|terms| ~ 3e-14 relative at worst, ~1e-15 typically: 1e-12 holds
+        # on any kernel and is 1e4 below a wrong term. Symmetry is exact: the kernel copies one triangle.
         assert np.abs(H - H_ref).max() < 1e-12 * scale and np.array_equal(H, H.T)
         assert np.abs(cq.f - f_ref).max() < 1e-12 * max(1.0, np.abs(f_ref).max())
+
+
+def test_condensed_hessian_is_exactly_symmetric_by_construction():
+    """Random, ill-scaled inputs of awkward sizes (odd, 1, no contact rows, M not symmetric): H == H^T bit for bit
+    whatever BLAS kernel runs (the lower triangle is computed, the upper one copied), and H is the formula."""
+    rng = np.random.default_rng(3)
+    for nv, kt, n3 in ((75, 60, 24), (13, 1, 0), (1, 0, 3), (40, 7, 9)):
+        M = rng.normal(size=(nv, nv)) * 10.0 ** rng.uniform(-3, 3, size=(nv, 1))
+        sw, dd, wl = rng.uniform(0.01, 10.0, nv), rng.uniform(0, 1, nv), rng.uniform(0, 1, n3)
+        T, Jc = rng.normal(size=(kt, nv)), rng.normal(size=(n3, nv))
+        h, tb, dl = rng.normal(size=nv), rng.normal(size=kt), rng.normal(size=nv)
+        H, f = kernels.condensed_hessian(M, h, sw, T, tb, dd, dl, Jc, wl)
+        assert np.array_equal(H, H.T), (nv, kt, n3)
+        E = sw[:, None] * np.hstack([M, -Jc.T])
+        H_ref = E.T @ E
+        H_ref[:nv, :nv] += T.T @ T + np.diag(dd)
+        H_ref[nv:, nv:] += np.diag(wl)
+        f_ref = E.T @ (sw * h)
+        f_ref[:nv] += dl - T.T @ tb
+        # float64 sums in other orders (see above): 1e-12 of the largest entry
+        assert np.abs(H - H_ref).max() < 1e-12 * np.abs(H_ref).max(), (nv, kt, n3)
+        assert np.abs(f - f_ref).max() < 1e-12 * np.abs(f_ref).max(), (nv, kt, n3)
 
 
 def test_least_distance_form_equals_the_dense_algebra(qps):
@@ -120,6 +145,9 @@ def test_least_distance_form_equals_the_dense_algebra(qps):
         assert cq.H is None and not feasible
         L = np.tril(cq.L)
         assert cq.A.shape[0] > cq.rows.size                       # both row blocks present
+        # LAPACK (any kernel) against numpy. Cholesky's backward error is ~ny eps |H| (2e-14 for ny ~ 100): 1e-10
+        # is a wide bound for it; y0 loses cond(H) (~6e6 here, so ~1e-9) on top: rtol 1e-8; B = A L^-T only
+        # cond(L) = sqrt(cond(H)) ~ 2.5e3: 1e-9. The shifted bounds add one float64 product A y0 (1e-12 relative).
         assert np.abs(L @ L.T - H).max() < 1e-10 * np.abs(H).max()
         np.testing.assert_allclose(y0, -np.linalg.solve(H, cq.f), rtol=1e-8, atol=1e-10)
         dense = np.linalg.solve(L, cq.A.T).T

@@ -23,11 +23,13 @@
 typedef void (*dgemm_t)(char *, char *, int *, int *, int *, double *, double *, int *, double *, int *, double *,
                         double *, int *);
 typedef void (*dgemv_t)(char *, int *, int *, double *, double *, int *, double *, int *, double *, double *, int *);
+typedef void (*dsyrk_t)(char *, char *, int *, int *, double *, double *, int *, double *, double *, int *);
 typedef void (*dtrsm_t)(char *, char *, char *, char *, int *, int *, double *, double *, int *, double *, int *);
 typedef void (*dpotrf_t)(char *, int *, double *, int *, int *);
 typedef void (*dpotrs_t)(char *, int *, int *, double *, int *, double *, int *, int *);
 static dgemm_t dgemm_;
 static dgemv_t dgemv_;
+static dsyrk_t dsyrk_;
 static dtrsm_t dtrsm_;
 static dpotrf_t dpotrf_;
 static dpotrs_t dpotrs_;
@@ -727,7 +729,8 @@ PyDoc_STRVAR(condensed_hessian_doc,
 "Hessian H (ny, ny) and linear term f (ny,) of the condensed physics QP in y = [ddq (nv); lambda (n3)]\n"
 "(solvers.condense): with Y = diag(sw) M, Z = [Y; task_A] and E = Jc diag(sw) (the eliminated torques' weights\n"
 "sw = sqrt(w) per equation-of-motion row),\n"
-"  H = [[Z^T Z + diag(ddq_diag), -(E Y)^T], [-E Y, E E^T + diag(w_lambda)]]   (both triangles written)\n"
+"  H = [[Z^T Z + diag(ddq_diag), -(E Y)^T], [-E Y, E E^T + diag(w_lambda)]]   (exactly symmetric: the lower\n"
+"      triangle is computed, the upper one is its copy)\n"
 "  f = [Y^T (sw h) + ddq_linear - task_A^T task_b; -E (sw h)].\n"
 "M (nv, nv) symmetric, task_A (kt, nv), Jc (n3, nv) the active contact rows, w_lambda (n3,).");
 
@@ -763,8 +766,8 @@ static PyObject *condensed_hessian(PyObject *self, PyObject *args)
     const double *wl = b[8].view.buf;
     double *H = b[9].view.buf, *f = b[10].view.buf;
     /* scratch: Z = [Y; task_A] row-major (nz x nv), i.e. the column-major Z^T, which puts the products in
-     * dgemm's (N, T) form (measured: about 1.5 x faster here than (T, N)); E column-major (n3 x nv);
-     * z = [sw h; -task_b] (nz) */
+     * no-transpose form (dsyrk 'N'; dgemm (N, T), measured about 1.5 x faster here than (T, N)); E column-major
+     * (n3 x nv); z = [sw h; -task_b] (nz) */
     double *Z = PyMem_Malloc(sizeof(double) * (size_t)(nz * nv + n3 * nv + nz));
     if (!Z) {
         release_all(b, NB);
@@ -784,27 +787,29 @@ static PyObject *condensed_hessian(PyObject *self, PyObject *args)
         z[nv + r] = -tb[r];
     int inv = (int)nv, inz = (int)nz, iny = (int)ny, in3 = (int)n3, one = 1;
     double d1 = 1.0, d0 = 0.0, dm1 = -1.0;
-    char cT = 'T', cN = 'N';
-    /* H_qq = Z^T Z, f_q = Z^T z (Z^T is the column-major Z buffer, nv x nz) */
-    dgemm_(&cN, &cT, &inv, &inv, &inz, &d1, Z, &inv, Z, &inv, &d0, H, &iny);
+    char cT = 'T', cN = 'N', cL = 'L';
+    /* Exact symmetry by construction, whatever BLAS kernel the CPU gets: the diagonal blocks are computed in their
+     * lower triangle only (dsyrk; a dgemm Z^T Z is not bitwise symmetric on every kernel, e.g. OpenBLAS' Haswell
+     * one) and the off-diagonal block below the diagonal, then the lower triangle of H is copied above it. */
+    /* H_qq = Z^T Z (lower), f_q = Z^T z (Z^T is the column-major Z buffer, nv x nz) */
+    dsyrk_(&cL, &cN, &inv, &inz, &d1, Z, &inv, &d0, H, &iny);
     dgemv_(&cN, &inv, &inz, &d1, Z, &inv, z, &one, &d0, f, &one);
     for (Py_ssize_t i = 0; i < nv; i++) {
         H[(ny + 1) * i] += dd[i];
         f[i] += dl[i];
     }
     if (n3 > 0) {
-        /* H_lq = -E Y (n3 x nv; Y^T is the first nv columns of the Z buffer) into rows nv.. of the column-major H,
-         * its transpose into the block above */
+        /* H_lq = -E Y (n3 x nv; Y^T is the first nv columns of the Z buffer) into rows nv.. of the column-major H */
         dgemm_(&cN, &cT, &in3, &inv, &inv, &dm1, E, &in3, Z, &inv, &d0, H + nv, &iny);
-        for (Py_ssize_t c = 0; c < nv; c++)
-            for (Py_ssize_t r = 0; r < n3; r++)
-                H[c + ny * (nv + r)] = H[(nv + r) + ny * c];
-        /* H_ll = E E^T + diag(w_lambda); f_l = -E (sw h) */
-        dgemm_(&cN, &cT, &in3, &in3, &inv, &d1, E, &in3, E, &in3, &d0, H + nv + ny * nv, &iny);
+        /* H_ll = E E^T (lower) + diag(w_lambda); f_l = -E (sw h) */
+        dsyrk_(&cL, &cN, &in3, &inv, &d1, E, &in3, &d0, H + nv + ny * nv, &iny);
         for (Py_ssize_t r = 0; r < n3; r++)
             H[(ny + 1) * (nv + r)] += wl[r];
         dgemv_(&cN, &in3, &inv, &dm1, E, &in3, z, &one, &d0, f + nv, &one);
     }
+    for (Py_ssize_t c = 0; c < ny; c++)      /* the upper triangle: a copy of the lower one */
+        for (Py_ssize_t r = c + 1; r < ny; r++)
+            H[c + ny * r] = H[r + ny * c];
     PyMem_Free(Z);
     release_all(b, NB);
     Py_RETURN_NONE;
@@ -933,6 +938,7 @@ PyMODINIT_FUNC PyInit__kernels(void)
 {
     if (!(dgemm_ = (dgemm_t)capsule_fn("scipy.linalg.cython_blas", "dgemm"))
         || !(dgemv_ = (dgemv_t)capsule_fn("scipy.linalg.cython_blas", "dgemv"))
+        || !(dsyrk_ = (dsyrk_t)capsule_fn("scipy.linalg.cython_blas", "dsyrk"))
         || !(dtrsm_ = (dtrsm_t)capsule_fn("scipy.linalg.cython_blas", "dtrsm"))
         || !(dpotrf_ = (dpotrf_t)capsule_fn("scipy.linalg.cython_lapack", "dpotrf"))
         || !(dpotrs_ = (dpotrs_t)capsule_fn("scipy.linalg.cython_lapack", "dpotrs")))

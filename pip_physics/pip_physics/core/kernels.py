@@ -3,6 +3,15 @@
 Each takes the arrays it reads, allocates its outputs (fresh arrays, never shared between calls) and fills them in
 one C call; the arithmetic is plain loops over the DoFs, compared with numpy in test/pip_physics/test_kernels.py.
 Frames and units: Pinocchio WORLD frame (REP 103, z up), metres, seconds.
+
+Code paths per CPU. The loops have ONE path: portable C compiled for baseline x86-64 (``-O3``, no ``-march``, no
+SIMD dispatch of their own), so there is no lower path to force and "the plain-C path" is the only one. What does
+depend on the CPU is scipy's OpenBLAS, called by :func:`condensed_hessian` (dsyrk, dgemm, dgemv) and
+:func:`least_distance` (dpotrf, dpotrs, dgemv, dtrsm): it picks its kernel per CPU when it loads and honours
+``OPENBLAS_CORETYPE`` (e.g. ``Haswell`` for an AVX2 kernel, ``Prescott`` for SSE3) to run another CPU's kernel.
+Results that feed a solver do not depend on that choice in their structure: H is exactly symmetric by
+construction (lower triangle computed, upper copied) and dpotrf reads only that triangle; their values differ
+between kernels by summation order only (~1e-16 relative), which the tests allow for.
 """
 from __future__ import annotations
 
