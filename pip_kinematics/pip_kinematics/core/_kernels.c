@@ -9,7 +9,9 @@
  *   frame around the networks: the estimator's "int8" backend (step_int8.py prepares the arrays). The LSTM
  *   matrices do not fit in L2 and are read on every frame, so they are stored as int8 with one float scale per
  *   row and widened on the fly; the activations stay float32 (weight-only quantisation). The product has a
- *   plain C version, an AVX2 and an AVX-512 one, picked at import by what the CPU has.
+ *   plain C version, an AVX2 and an AVX-512 one, picked at import: the one the environment variable
+ *   PIP_INT8_PATH names (generic, avx2 or avx512f; any other value, or one the CPU lacks, fails the import with
+ *   a ValueError naming the available ones), else the widest the CPU has. set_int8_path switches it later.
  *
  * No allocation and no numpy C API; the one piece of state is which int8 product is in use.
  */
@@ -17,6 +19,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 PyDoc_STRVAR(forward_kinematics_doc,
@@ -456,7 +459,11 @@ done:
 PyDoc_STRVAR(set_int8_path_doc,
 "set_int8_path(name) -> previous\n\n"
 "Select the int8 product of rnn_step: \"avx512f\" or \"avx2\" (AVX2 + FMA), when the CPU has them, or\n"
-"\"generic\" (plain C). Import picks the first the CPU has. For tests and comparisons; returns the previous name.");
+"\"generic\" (plain C). Import picks the one PIP_INT8_PATH names, else the first the CPU has. For tests and\n"
+"comparisons; returns the previous name. ValueError (naming the available ones) for any other name.");
+
+/* The int8 products, widest first; the names of set_int8_path, int8_paths and PIP_INT8_PATH. */
+static const char *const int8_names[] = {"avx512f", "avx2", "generic"};
 
 static PyObject *int8_path(PyObject *self, PyObject *args)
 {
@@ -465,27 +472,61 @@ static PyObject *int8_path(PyObject *self, PyObject *args)
     return PyUnicode_FromString(gemv_i8_path);
 }
 
+/* The product of int8_names[k] when this build and CPU have it, else NULL. */
+static gemv_i8_fn int8_product(int k)
+{
+#ifdef PIP_HAVE_AVX512_PATH
+    if (k == 0 && __builtin_cpu_supports("avx512f"))
+        return gemv_i8_avx512;
+    if (k == 1 && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"))
+        return gemv_i8_avx2;
+#endif
+    return k == 2 ? gemv_i8_generic : NULL;
+}
+
 /* Switch the int8 product to ``name`` when this build and CPU have it; returns 0 when they do not. */
 static int select_int8_path(const char *name)
 {
-    if (strcmp(name, "generic") == 0) {
-        gemv_i8 = gemv_i8_generic;
-        gemv_i8_path = "generic";
-        return 1;
-    }
-#ifdef PIP_HAVE_AVX512_PATH
-    if (strcmp(name, "avx512f") == 0 && __builtin_cpu_supports("avx512f")) {
-        gemv_i8 = gemv_i8_avx512;
-        gemv_i8_path = "avx512f";
-        return 1;
-    }
-    if (strcmp(name, "avx2") == 0 && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) {
-        gemv_i8 = gemv_i8_avx2;
-        gemv_i8_path = "avx2";
-        return 1;
-    }
-#endif
+    for (int k = 0; k < 3; k++)
+        if (strcmp(name, int8_names[k]) == 0 && int8_product(k)) {
+            gemv_i8 = int8_product(k);
+            gemv_i8_path = int8_names[k];
+            return 1;
+        }
     return 0;
+}
+
+/* "avx2, generic": the available products, widest first, into buf (64 bytes is enough). */
+static const char *available_int8_paths(char *buf, size_t size)
+{
+    buf[0] = '\0';
+    for (int k = 0; k < 3; k++)
+        if (int8_product(k)) {
+            if (buf[0])
+                strncat(buf, ", ", size - strlen(buf) - 1);
+            strncat(buf, int8_names[k], size - strlen(buf) - 1);
+        }
+    return buf;
+}
+
+static PyObject *int8_paths(PyObject *self, PyObject *args)
+{
+    (void)self;
+    (void)args;
+    Py_ssize_t n = 0;
+    for (int k = 0; k < 3; k++)
+        n += int8_product(k) != NULL;
+    PyObject *out = PyTuple_New(n);
+    for (int k = 0, i = 0; k < 3 && out; k++)
+        if (int8_product(k)) {
+            PyObject *name = PyUnicode_FromString(int8_names[k]);
+            if (!name) {
+                Py_DECREF(out);
+                return NULL;
+            }
+            PyTuple_SET_ITEM(out, i++, name);
+        }
+    return out;
 }
 
 static PyObject *set_int8_path(PyObject *self, PyObject *args)
@@ -496,7 +537,9 @@ static PyObject *set_int8_path(PyObject *self, PyObject *args)
         return NULL;
     const char *previous = gemv_i8_path;
     if (!select_int8_path(name)) {
-        PyErr_Format(PyExc_ValueError, "set_int8_path: %s is not available here (generic always is)", name);
+        char buf[64];
+        PyErr_Format(PyExc_ValueError, "set_int8_path: %s is not an int8 product of this CPU (available: %s)",
+                     name, available_int8_paths(buf, sizeof buf));
         return NULL;
     }
     return PyUnicode_FromString(previous);
@@ -587,6 +630,7 @@ static PyMethodDef methods[] = {
     {"frame_output", frame_output, METH_VARARGS, frame_output_doc},
     {"set_int8_path", set_int8_path, METH_VARARGS, set_int8_path_doc},
     {"int8_path", int8_path, METH_NOARGS, "int8_path() -> the int8 product rnn_step uses: \"avx512f\", \"avx2\" or \"generic\"."},
+    {"int8_paths", int8_paths, METH_NOARGS, "int8_paths() -> the int8 products this CPU has, widest first (\"generic\" always)."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -600,7 +644,19 @@ PyMODINIT_FUNC PyInit__kernels(void)
 #ifdef PIP_HAVE_AVX512_PATH
     __builtin_cpu_init();
 #endif
-    if (!select_int8_path("avx512f"))   /* the widest product the CPU has */
-        select_int8_path("avx2");
+    const char *forced = getenv("PIP_INT8_PATH");   /* unset or empty: the widest product the CPU has */
+    if (forced && forced[0]) {
+        if (!select_int8_path(forced)) {
+            char buf[64];
+            /* ValueError, not ImportError: the build is fine, the setting is not (native.py reports an
+             * ImportError as a missing build) */
+            PyErr_Format(PyExc_ValueError, "PIP_INT8_PATH=%s is not an int8 product of this CPU (available: %s)",
+                         forced, available_int8_paths(buf, sizeof buf));
+            return NULL;
+        }
+    } else {
+        for (int k = 0; k < 3 && !select_int8_path(int8_names[k]); k++)
+            ;
+    }
     return PyModule_Create(&module);
 }

@@ -1,5 +1,7 @@
 """The compiled kernels of pip_kinematics (``_kernels.c``: forward kinematics, matrix -> quaternion, the int8
-network step), imported in one place so that a missing build is reported once, with its remedy."""
+network step), imported in one place so that a missing build is reported once, with its remedy. The import also
+reads ``PIP_INT8_PATH`` (the int8 product, see :mod:`.step_int8`): a bad value is a ValueError, not a missing
+build."""
 from __future__ import annotations
 
 try:

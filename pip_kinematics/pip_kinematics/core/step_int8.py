@@ -10,6 +10,16 @@ weights are rounded (weight-only quantisation), no activation is.
 The frame's network input and the post-processing (6D -> rotation matrices, local rotations, the output frames)
 are C too (``_kernels.frame_input`` / ``frame_output``, float64 arithmetic), formula by formula those of
 :class:`~.estimator.StepKernel` and :func:`~.network_io.network_input`; the tests compare them.
+
+The int8 product has three versions: ``avx512f`` (AVX-512F), ``avx2`` (AVX2 + FMA) and ``generic`` (plain C, any
+x86-64 or other CPU); :func:`int8_paths_available` lists those this CPU has, widest first. At import the
+kernels take the one the environment variable ``PIP_INT8_PATH`` names (``generic``, ``avx2`` or ``avx512f``; unset
+or empty: the widest available), for the whole process and the processes it starts; a value that is not one of
+these, or that this CPU lacks, fails the import with a ValueError naming the available ones (never ignored).
+``PIP_INT8_PATH=generic`` runs the slowest path on any machine. :func:`set_int8_path` switches it later, in this
+process only (tests, benchmarks); :func:`int8_path` says which one runs. All three sum each row in the same order;
+avx2 and avx512f fuse each multiply-add (one rounding), generic rounds product and sum apart, so the outputs
+agree to float32 rounding, not bit for bit (~1e-6 on the shipped weights; test/pip_kinematics/test_int8_paths.py).
 """
 from __future__ import annotations
 
@@ -23,10 +33,17 @@ from .network_io import INPUT_DIM
 from .networks import NET_NAMES, KinematicsStack
 from .skeleton import IGNORED_JOINTS, PARENTS, REDUCED_JOINTS
 
-__all__ = ["Int8Block", "Int8StepKernel", "quantize_rows", "int8_path", "set_int8_path"]
+__all__ = ["Int8Block", "Int8StepKernel", "quantize_rows", "int8_path", "set_int8_path", "int8_paths_available"]
 
 frame_input, frame_output, rnn_step = _kernels.frame_input, _kernels.frame_output, _kernels.rnn_step
 int8_path, set_int8_path = _kernels.int8_path, _kernels.set_int8_path
+
+
+def int8_paths_available() -> tuple[str, ...]:
+    """The int8 products this CPU (and build) has, widest first, out of ``("avx512f", "avx2", "generic")``
+    (``"generic"`` always). Selects nothing: :func:`int8_path` is unchanged."""
+    return _kernels.int8_paths()
+
 
 ROW_BLOCK = 64  # gate rows per block of the kernel's int8 layout (_kernels.c)
 _PARENTS = np.array([max(p, 0) for p in PARENTS], dtype=np.int64)
