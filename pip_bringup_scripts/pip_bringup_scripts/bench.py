@@ -1,6 +1,12 @@
 """``pip-bench``: per-frame latency of the cores on one thread pinned to one core (``make bench``).
 
-    pip-bench [kinematics|physics|pipeline|all] [--frames N] [--weights W] [--cpu K | --no-pin] [--json OUT]
+    pip-bench [kinematics|physics|pipeline|all|backlog] [--frames N] [--weights W] [--cpu K | --no-pin]
+              [--int8-path avx512f|avx2|generic] [--json OUT] [--work-dir DIR]
+
+Every run records the machine (:mod:`cpu_info`: CPU model, SIMD flags, the int8 product in use, each loaded
+OpenBLAS's core type and threads, torch's version, threads and capability) in its header and its JSON
+(``machine``). ``--int8-path`` forces a lower int8 product; with ``OPENBLAS_CORETYPE`` (e.g. ``Haswell``) and
+``ATEN_CPU_CAPABILITY=avx2`` in the command's environment this emulates an AVX2-only CPU's code paths.
 
 * ``kinematics``: :func:`pip_kinematics.core.estimator.bench_kinematics` -- one
   :meth:`KinematicsEstimator.step` per frame (numpy in, numpy out, post-processing included), TorchScript kernel,
@@ -17,7 +23,12 @@
   DDS. A second row adds writing the nodes' output messages (their CDR bytes, as the nodes publish them). Target median <= 1.5 ms.
   With random weights the physics sees a meaningless reference (more QP iterations, fallbacks): use trained
   weights for representative figures. The ROS end-to-end latency (IMU publish -> ``/pip/joint_states``
-  receive) is measured by ``pip-pipeline``.
+  receive) is measured by ``pip-pipeline``. The pipeline rows split into its stages (ingest, kinematics, physics,
+  messages), each also timed ALONE on the same inputs: the pipeline median minus the stages' medians alone is what
+  running them one after the other costs (cache, allocator and predictor state), printed with the process's
+  threads and the CPU each used during the loop.
+* ``backlog`` (not in ``all``): :mod:`backlog` -- the three node processes at 4x real time and on a 240 Hz
+  stream, frames dropped and latency over time.
 
 Pinning: the process is pinned to ONE core (``--cpu K``, default the last core it may run on; ``--no-pin`` keeps
 the affinity) and every library runs one thread (torch, OpenMP/BLAS). On a machine shared with other jobs the
@@ -260,6 +271,20 @@ def thread_census(before: dict[int, tuple[str, float]]) -> list[dict[str, Any]]:
             for tid, (name, cpu) in sorted(now.items(), key=lambda kv: kv[0] != main_tid)]
 
 
+def bench_backlog_part(args: argparse.Namespace) -> dict[str, Any]:
+    """:func:`pip_bringup_scripts.backlog.bench_backlog` in a temporary folder (or ``--work-dir``)."""
+    import tempfile
+
+    from .backlog import bench_backlog, format_backlog
+
+    if args.work_dir is not None:
+        r = bench_backlog(args.work_dir)
+    else:
+        with tempfile.TemporaryDirectory(prefix="pip-bench-backlog-") as tmp:
+            r = bench_backlog(Path(tmp))
+    return {"runs": r, "table": format_backlog(r)}
+
+
 # ----------------------------------------------------------------------------------------------- report
 
 
@@ -309,6 +334,8 @@ PARTS: dict[str, tuple[Callable[[argparse.Namespace, str], dict], str]] = {
     "kinematics": (lambda a, b: bench_kinematics_part(a.frames, a.weights, b), "the estimator step alone"),
     "physics": (lambda a, b: bench_physics_part(a.frames), "the physics step alone (every QP solver)"),
     "pipeline": (lambda a, b: bench_pipeline_part(a.frames, a.weights, b), "ingest + kinematics + physics"),
+    "backlog": (lambda a, b: bench_backlog_part(a), "the three node processes at 4x real time and on a 240 Hz "
+                "stream (pip-pipeline; --frames unused)"),
 }
 ALL = ("kinematics", "physics", "pipeline")
 
@@ -326,6 +353,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--int8-path", choices=("avx512f", "avx2", "generic"), default=None,
                     help="force the int8 product (a lower one than the CPU's, e.g. to emulate an AVX2-only CPU)")
     ap.add_argument("--json", type=Path, default=None, help="write all figures to this JSON file")
+    ap.add_argument("--work-dir", type=Path, default=None,
+                    help="backlog: keep its bags, logs and recordings here (default: a temporary folder)")
     args = ap.parse_args(argv)
     if args.frames < 10:
         ap.error("--frames must be >= 10")
@@ -334,7 +363,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    core = None if args.no_pin else pin_to_one_core(args.cpu)
+    # backlog's node processes would inherit the pinning: they run on every core, as they do live
+    core = None if args.no_pin or args.part == "backlog" else pin_to_one_core(args.cpu)
     import torch
 
     from .cpu_info import describe, summary_line
@@ -371,10 +401,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     print()
-    print(format_table(results))
-    if "physics" in results:
-        print()
-        print(results["physics"]["table"])
+    if set(results) - {"backlog"}:
+        print(format_table(results))
+    for part in ("physics", "backlog"):
+        if part in results:
+            print()
+            print(results[part]["table"])
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         clean = {k: {kk: vv for kk, vv in v.items() if kk != "table"} for k, v in results.items()}

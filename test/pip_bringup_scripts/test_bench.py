@@ -80,3 +80,47 @@ def test_forced_int8_product_is_recorded(tmp_path):
     assert doc["machine"]["int8_path"] == path
     assert doc["results"]["kinematics"]["int8_path"] == path
     assert f"int8 product {path}" in stdout
+
+
+def test_fast_bag_keeps_the_source_samples_and_interpolates_between(tmp_path):
+    import numpy as np
+
+    from pip_bringup_scripts import bag_io
+    from pip_bringup_scripts.backlog import write_fast_bag
+    from pip_bringup_scripts.demo import SAMPLE_BAG
+
+    info = write_fast_bag(SAMPLE_BAG, tmp_path / "hz240", cycles=2, upsample=4)
+    s0, r0, f0 = bag_io.read_imu_arrays(SAMPLE_BAG)
+    s, r, f = bag_io.read_imu_arrays(tmp_path / "hz240")
+    assert info["fps"] == 240.0 and len(s) == info["frames"] == (2 * len(s0) - 1) * 4 + 1
+    assert np.all(np.diff(s) > 0) and np.abs(np.diff(s) - 1e9 / 240).max() <= 1.0      # ns: rounding only
+    assert np.array_equal(s[:4 * len(s0):4], s0)
+    # every 4th sample is a source sample (rotation through the quaternion round trip of the bag: 1e-12)
+    np.testing.assert_allclose(r[:4 * len(s0):4], r0, atol=1e-12)
+    np.testing.assert_allclose(f[:4 * len(s0):4], f0, atol=1e-12)
+    # halfway between source samples: their mean, up to the new stamp's 1 ns rounding (< 1 ns / 16.7 ms of the
+    # step between the two samples, which is < 100 m/s^2 here: < 6e-6 m/s^2)
+    mid = (f0[:-1] + f0[1:]) / 2
+    np.testing.assert_allclose(f[2:4 * (len(s0) - 1):4], mid, rtol=0, atol=6e-6)
+    assert bag_io.read_take_info(tmp_path / "hz240")["fps"] == 240.0
+
+
+def test_latency_over_time_finds_a_growing_backlog(tmp_path):
+    import numpy as np
+
+    from pip_bringup_scripts.backlog import FINAL, latency_over_time
+    from pip_bringup_scripts.bag_raw import RawBagWriter, read_raw, with_cdr_stamp
+    from pip_bringup_scripts.demo import SAMPLE_BAG
+
+    src = next(iter(read_raw(SAMPLE_BAG, ["/pip/imu/pelvis"])))   # one stamped message's CDR bytes
+
+    sent = [10**9 + k * 16_666_667 for k in range(40)]
+    publish = [s + 5 for s in sent]
+    live = tmp_path / "live"
+    with RawBagWriter(live) as w:     # receive time = publish + 2 ms + 1 ms per frame: backlog of 60 ms/s
+        for k, (s, p) in enumerate(zip(sent, publish)):
+            w.write_raw(FINAL, src[1], p + 2_000_000 + k * 1_000_000, with_cdr_stamp(src[3], s))
+    res = latency_over_time(live, {"sent": sent, "publish": publish})
+    assert res["messages"][FINAL] == 40
+    np.testing.assert_allclose(res["latency"]["slope_ms_per_s"], 60.0, rtol=1e-3)
+    assert res["latency"]["last_quarter_median_ms"] > res["latency"]["first_quarter_median_ms"] + 25
