@@ -15,9 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
-
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from pip_msgs.msg import ImuFrame  # noqa: E402
 from pip_msgs.srv import Calibrate  # noqa: E402
@@ -130,14 +127,16 @@ def test_heading_and_tpose_through_the_node(prefix_bag, tmp_path):
         assert spin_until(executor, lambda: bool(calibrated) and calibrated[-1], 10.0), logs()
         assert spin_until(executor, lambda: replay.poll() is not None, 30.0), logs()
         assert replay.poll() == 0, logs()
-        spin_until(executor, lambda: False, 0.5)
 
         # a late joiner sees the latched state
         late: list[bool] = []
         node.create_subscription(Bool, "/pip/calibrated", lambda m: late.append(m.data), LATCHED_QOS)
         assert spin_until(executor, lambda: bool(late), 10.0) and late[-1] is True
-        values = {kv.key: kv.value for kv in diag[-1].values}
-        assert values["calibrated"] == "true"
+        # the diagnostics say so too (wait for the first message that does: no fixed delay)
+        says_calibrated = lambda: next((v for v in ({kv.key: kv.value for kv in s.values} for s in diag)  # noqa: E731
+                                        if v.get("calibrated") == "true"), None)
+        assert spin_until(executor, lambda: says_calibrated() is not None, 10.0), logs()
+        values = says_calibrated()
         assert values["calibration.heading"] == "service" and values["calibration.tpose"] == "service"
         assert values["calibration.last_result"].startswith("tpose done")
     finally:

@@ -4,18 +4,18 @@
 
 One node process serves the whole module (the cases run in file order on one continuing stream, stamps always
 moving forward); each case compares the diagnostics counters before and after. Frames are published at about
-their real rate (the subscriptions are best effort, sensor-data QoS). Every wait is bounded.
+their real rate (the subscriptions are best effort, sensor-data QoS). Every wait is bounded, and every check waits
+for the event it is about (the frame with the last stamp sent, a diagnostics message PUBLISHED after a point, by
+its header stamp, or one saying what is expected), never for a fixed time: the suite holds on a loaded machine.
 """
 from __future__ import annotations
 
+import copy
 import math
 import time
 
 import numpy as np
 import pytest
-
-pytest.importorskip("rclpy")
-pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from pip_msgs.msg import ImuFrame  # noqa: E402
@@ -35,6 +35,9 @@ FLOW_TIMEOUT = 20.0
 P60 = 1e9 / 60.0
 N = len(IMU_SITES)
 NODE = "/pip/imu_ingest"
+# the node's best-effort stream QoS, with a reader queue deep enough that a busy test process loses no frame
+FRAME_QOS = copy.copy(STREAM_QOS)
+FRAME_QOS.depth = 1000
 
 
 def sample(k: int, rate: float = 60.0):
@@ -55,16 +58,21 @@ class Stream:
         self.pubs = [node.create_publisher(Imu, f"/pip/imu/{s}", 10) for s in IMU_SITES]
         self.frames: list = []
         self.diag: list[DiagnosticStatus] = []
-        self.frame_sub = node.create_subscription(ImuFrame, "/pip/imu_frame", self.frames.append, STREAM_QOS)
-        self.diag_sub = node.create_subscription(
-            DiagnosticArray, "/diagnostics",
-            lambda arr: self.diag.extend(s for s in arr.status if s.name == NODE), 50)
+        self.diag_stamps: list[int] = []     # header stamp (ns, the node's clock) of each entry of diag
+        self.frame_sub = node.create_subscription(ImuFrame, "/pip/imu_frame", self.frames.append, FRAME_QOS)
+        self.diag_sub = node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
         self.t0 = node.get_clock().now().nanoseconds
         self.next_ns = self.t0       # stamp of the next regular 60 Hz frame
         self.k = 0
 
-    def spin(self, seconds: float) -> None:
-        spin_until(self.executor, lambda: False, seconds)
+    def _on_diagnostics(self, arr: DiagnosticArray) -> None:
+        for status in arr.status:
+            if status.name == NODE:
+                self.diag.append(status)
+                self.diag_stamps.append(_ns(arr.header))
+
+    def now_ns(self) -> int:
+        return self.node.get_clock().now().nanoseconds
 
     def publish(self, site: int, stamp: int, q, f, **kw) -> None:
         self.pubs[site].publish(imu_from_arrays(stamp, q, f, frame_id=f"imu_{IMU_SITES[site]}", **kw))
@@ -98,15 +106,48 @@ class Stream:
     def counter(self, key: str) -> int:
         return int(self.values().get(key, "0"))
 
-    def fresh_diagnostics(self, timeout: float = 5.0) -> dict[str, str]:
-        """Wait for a diagnostics message published after now, return its values."""
-        n = len(self.diag)
-        assert spin_until(self.executor, lambda: len(self.diag) > n, timeout), self.logs()
+    def fresh_diagnostics(self, timeout: float = FLOW_TIMEOUT) -> dict[str, str]:
+        """Wait for a diagnostics message the node published after now (its header stamp), return its values."""
+        since = self.now_ns()
+        assert spin_until(self.executor, lambda: bool(self.diag) and self.diag_stamps[-1] > since, timeout), \
+            self.logs()
         return self.values()
 
-    def wait_counter(self, key: str, at_least: int, timeout: float = 5.0) -> int:
+    def wait_diagnostics(self, predicate, timeout: float = FLOW_TIMEOUT) -> DiagnosticStatus:
+        """Wait for a diagnostics message published after now for which ``predicate(status)`` holds; returns it."""
+        since, n = self.now_ns(), len(self.diag)
+
+        def match():
+            return next((d for d, t in zip(self.diag[n:], self.diag_stamps[n:]) if t > since and predicate(d)), None)
+
+        spin_until(self.executor, lambda: match() is not None, timeout)
+        found = match()
+        assert found is not None, f"last diagnostics: {self.diag[-1].message if self.diag else None!r}\n{self.logs()}"
+        return found
+
+    def wait_counter(self, key: str, at_least: int, timeout: float = FLOW_TIMEOUT) -> int:
         spin_until(self.executor, lambda: bool(self.diag) and self.counter(key) >= at_least, timeout)
         return self.counter(key)
+
+    def frames_until(self, first: int, stamp: int, timeout: float = FLOW_TIMEOUT) -> list[int]:
+        """Stamps of the frames from index ``first`` on, once the frame stamped ``stamp`` (or a later one) is in:
+        the node keeps stamp order, so every earlier frame has come too (a lost one shows in the comparison)."""
+        spin_until(self.executor, lambda: len(self.frames) > first and _ns(self.frames[-1].header) >= stamp, timeout)
+        return self.frame_stamps(first)
+
+    def drain(self, timeout: float = FLOW_TIMEOUT) -> int:
+        """Wait (bounded) until the node stopped publishing frames (``out:imu_frame`` unchanged between two
+        diagnostics published after now) and no frame came in meanwhile; returns the node's count. (Best effort:
+        a frame lost on the way is not waited for; the caller's checks see it.)"""
+        deadline = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < deadline:
+            received = len(self.frames)
+            out = int(self.fresh_diagnostics(max(0.1, deadline - time.monotonic()))["out:imu_frame"])
+            if out == last and len(self.frames) == received:
+                return out
+            last = out
+        raise AssertionError(f"frames still coming after {timeout} s\n{self.logs()}")
 
     def frame_stamps(self, since: int = 0) -> list[int]:
         return [imu_frame_to_arrays(m).stamp_ns for m in self.frames[since:]]
@@ -143,7 +184,8 @@ def stream(tmp_path_factory):
         while not s.frames and time.monotonic() < deadline:
             s.send_frames(6)
         assert s.frames, "no ImuFrame came back\n" + s.logs()
-        s.send_frames(10)
+        tail = s.send_frames(10)
+        s.frames_until(0, tail[-1])          # the handshake's frames still in flight come in before any case
         s.fresh_diagnostics()
         yield s
     finally:
@@ -154,17 +196,22 @@ def stream(tmp_path_factory):
         assert code == 0, s.logs()
 
 
+def _ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
 def _drops(values: dict) -> dict[str, int]:
     return {k: int(v) for k, v in values.items() if k.startswith("drop:")}
 
 
 def test_clean_stream_passes_through_uncalibrated(stream):
+    before = _drops(stream.fresh_diagnostics())
     first = len(stream.frames)
-    first_diag = len(stream.diag)
+    t_start = stream.now_ns()
     stamps = stream.send_frames(30)
-    stream.spin(0.3)
+    t_end = stream.now_ns()
+    assert stream.frames_until(first, stamps[-1]) == stamps
     got = stream.frames[first:]
-    assert [imu_frame_to_arrays(m).stamp_ns for m in got] == stamps
     arr = imu_frame_to_arrays(got[-1])
     q, f = sample(stream.k - 1)
     assert arr.sensor_names == IMU_SITES and not arr.calibrated and not arr.resampled
@@ -172,12 +219,16 @@ def test_clean_stream_passes_through_uncalibrated(stream):
     a_i = np.einsum("nij,nj->ni", rot.quat_to_matrix(q), f) + np.array([0.0, 0.0, -9.81])
     np.testing.assert_allclose(arr.free_acceleration, a_i, atol=1e-9)                  # gravity removed in I
     values = stream.fresh_diagnostics()
-    assert all(v == 0 for v in _drops(values).values()), values
+    assert _drops(values) == before, values
     assert values["calibrated"] == "false" and values["resampling"] == "false"
     assert float(values["input_rate_hz"]) == pytest.approx(60.0, rel=0.1)
-    during = stream.diag[first_diag:-1]
-    assert during and all(d.level == DiagnosticStatus.WARN and "not calibrated" in d.message for d in during[:-1])
-    assert stream.diag[-1].message.startswith("no IMU data for"), "streaming stopped > sync.sensor_timeout ago"
+    # every message published while the frames went out is in (fresh_diagnostics: a later one came, in order)
+    during = [d for d, t in zip(stream.diag, stream.diag_stamps) if t_start < t <= t_end]
+    assert during and all(d.level == DiagnosticStatus.WARN and "not calibrated" in d.message for d in during), \
+        [d.message for d in during]
+    # streaming stopped: once sync.sensor_timeout (0.5 s) has passed, the node says so
+    stopped = stream.wait_diagnostics(lambda d: d.message.startswith("no IMU data for"))
+    assert stopped.level == DiagnosticStatus.WARN
 
 
 def test_nan_samples_are_dropped_counted_and_output_resumes(stream):
@@ -192,9 +243,8 @@ def test_nan_samples_are_dropped_counted_and_output_resumes(stream):
         return q, f
 
     stamps = stream.send_frames(20, mutate=nan_in_some)
-    stream.spin(0.3)
+    got = stream.frames_until(first, stamps[-1])
     assert stream.wait_counter("drop:nan", before + 3) == before + 3, stream.logs()
-    got = stream.frame_stamps(first)
     assert got == [s for j, s in enumerate(stamps) if j not in (5, 6, 7)], "the NaN frames are left out"
     assert stream.proc.poll() is None
 
@@ -207,23 +257,22 @@ def test_non_unit_quaternion_is_dropped_and_output_resumes(stream):
         return (q * 1.5 if (j == 4 and i == 4) else q), f
 
     stamps = stream.send_frames(15, mutate=scale)
-    stream.spin(0.3)
+    got = stream.frames_until(first, stamps[-1])
     assert stream.wait_counter("drop:bad_quaternion", before + 1) == before + 1
-    assert stream.frame_stamps(first) == [s for j, s in enumerate(stamps) if j != 4]
+    assert got == [s for j, s in enumerate(stamps) if j != 4]
 
 
 def test_sensor_silent_for_one_second_times_out_then_resumes(stream):
     before = stream.counter("event:sensor_timeout")
     first = len(stream.frames)
     silent = stream.send_frames(60, skip=(3,))                  # right_shank silent for 1 s
-    diag_during = stream.fresh_diagnostics()
-    level_during = stream.diag[-1].level
+    timed_out = lambda d: any(kv.key == "timed_out_sensors" and kv.value for kv in d.values)  # noqa: E731
+    during = stream.wait_diagnostics(timed_out)
     assert stream.frame_stamps(first) == [], "no frame while a sensor is missing"
-    assert diag_during["timed_out_sensors"] == "right_shank"
-    assert level_during == DiagnosticStatus.ERROR
+    assert {kv.key: kv.value for kv in during.values}["timed_out_sensors"] == "right_shank"
+    assert during.level == DiagnosticStatus.ERROR
     after = stream.send_frames(20)
-    stream.spin(0.3)
-    assert stream.frame_stamps(first) == after, "output resumes with the sensor"
+    assert stream.frames_until(first, after[-1]) == after, "output resumes with the sensor"
     values = stream.fresh_diagnostics()
     assert int(values["event:sensor_timeout"]) == before + 1 and values["timed_out_sensors"] == ""
     assert int(values["event:missing_frames"]) >= len(silent)
@@ -237,9 +286,9 @@ def test_stamp_going_backwards_is_dropped_and_output_resumes(stream):
     q, f = sample(stream.k)
     stream.publish(1, stamps[-3], q[1], f[1])                  # right_forearm: a stamp 3 frames old
     stamps += stream.send_frames(10)
-    stream.spin(0.3)
+    got = stream.frames_until(first, stamps[-1])
     assert stream.wait_counter("drop:stamp_backwards", before + 1) == before + 1
-    assert stream.frame_stamps(first) == stamps
+    assert got == stamps
 
 
 def test_duplicated_messages_are_counted_and_ignored(stream):
@@ -251,7 +300,7 @@ def test_duplicated_messages_are_counted_and_ignored(stream):
         q, f = sample(stream.k - 1)
         for i in range(N):                                    # the last frame again, every sensor
             stream.publish(i, stamps[-1], q[i], f[i])
-    stream.spin(0.3)
+    stream.frames_until(first, stamps[-1])
     assert stream.wait_counter("drop:duplicate", before + 5 * N) == before + 5 * N
     assert stream.frame_stamps(first) == stamps, "each stamp comes out once"
 
@@ -262,29 +311,39 @@ def test_five_ms_inter_sensor_skew_still_groups(stream):
     rng = np.random.default_rng(0)
     skew = np.linspace(0.0, 5e6, N)                            # up to 5 ms between the sensors
     stamps = stream.send_frames(30, skew_ns=skew + np.r_[rng.uniform(-5e5, 5e5, N - 1), 0.0])
-    stream.spin(0.3)
-    assert stream.frame_stamps(first) == stamps
+    assert stream.frames_until(first, stamps[-1]) == stamps
     after = _drops(stream.fresh_diagnostics())
     assert after == before, "no sample dropped"
-    stream.send_frames(5)                                      # back to no skew (stamps still move forward)
+    tail = stream.send_frames(5)                               # back to no skew (stamps still move forward)
+    assert stream.frames_until(first, tail[-1])[-5:] == tail
 
 
 def test_hundred_hz_sensors_are_resampled_to_60hz(stream):
     first = len(stream.frames)
-    first_diag = len(stream.diag)
+    before = stream.fresh_diagnostics()
+    out_before, in_before = int(before["out:imu_frame"]), int(before["in:imu/pelvis"])
     stream.send_frames(150, rate=100.0)                        # 1.5 s at 100 Hz
-    stream.spin(0.3)
+    out = stream.drain()
     msgs = [imu_frame_to_arrays(m) for m in stream.frames[first:]]
     values = stream.fresh_diagnostics()
     assert values["resampling"] == "true" and float(values["input_rate_hz"]) == pytest.approx(100.0, rel=0.05)
     steady = [m for m in msgs if m.resampled]
+    assert len(msgs) == out - out_before, f"{len(msgs)} frames received of {out - out_before} published"
     assert len(steady) >= 60, f"{len(steady)} resampled frames of {len(msgs)}"
     dt = np.diff([m.stamp_ns for m in steady])
     assert np.all(np.abs(dt - P60) <= 1.0), "resampled frames lie on the 60 Hz grid"
     assert all(np.allclose(np.linalg.norm(m.orientation, axis=1), 1.0) for m in steady)
-    rates = [float(kv.value) for d in stream.diag[first_diag:] for kv in d.values if kv.key == "rate:imu_frame"]
-    assert 45.0 <= np.median([r for r in rates if r > 0]) <= 75.0, rates     # 60 frames/s out of 100 in
+    # 60 frames out per 100 samples in (counted, not per wall second: a busy machine sends slower than 100 Hz)
+    assert 0.45 <= (out - out_before) / (int(values["in:imu/pelvis"]) - in_before) <= 0.75, values
     assert stream.proc.poll() is None, stream.logs()
+    # leave the stream passed through at 60 Hz for whichever case comes next (a full rate window at 60 Hz)
+    def passes_through() -> bool:
+        first = len(stream.frames)
+        stamps = stream.send_frames(30)
+        tail = stream.frames_until(first, stamps[-1])[-5:]
+        return tail == stamps[-5:] and not any(imu_frame_to_arrays(m).resampled for m in stream.frames[-5:])
+
+    assert any(passes_through() for _ in range(4)), "back at 60 Hz, the frames pass through again"
 
 
 def test_parameters_are_validated_at_run_time(stream):
@@ -307,7 +366,7 @@ def test_parameters_are_validated_at_run_time(stream):
     assert not set_one("output_rate", 100.0).successful                   # read-only
     first = len(stream.frames)
     stamps = stream.send_frames(30)      # back at 60 Hz after the 100 Hz case, with the new tolerance
-    stream.spin(0.3)
+    stream.frames_until(first, stamps[-1])
     tail = [imu_frame_to_arrays(m) for m in stream.frames[first:]][-10:]
     assert [m.stamp_ns for m in tail] == stamps[-10:] and not any(m.resampled for m in tail), \
         "passes through again once a full rate window says 60 Hz"
@@ -320,9 +379,8 @@ def test_malformed_imu_bytes_are_dropped_and_counted(stream):
     stream.pubs[0].publish(b"\x00\x01\x00\x00\x07\x00")
     assert stream.wait_counter("drop:malformed", before + 1) == before + 1, stream.logs()
     first = len(stream.frames)
-    stream.send_frames(10)
-    stream.spin(0.3)
-    assert len(stream.frames) > first and stream.proc.poll() is None, stream.logs()
+    stamps = stream.send_frames(10)
+    assert stream.frames_until(first, stamps[-1]) == stamps and stream.proc.poll() is None, stream.logs()
 
 
 def test_no_traceback_in_the_node_log(stream):

@@ -12,9 +12,6 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
-
 from geometry_msgs.msg import Quaternion, Vector3  # noqa: E402
 from pip_msgs.msg import BodyKinematics, BodyPose, ImuFrame  # noqa: E402
 

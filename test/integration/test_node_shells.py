@@ -16,9 +16,6 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
-
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Point, Quaternion, Vector3  # noqa: E402
 from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ContactPoint, ImuFrame  # noqa: E402
@@ -147,12 +144,15 @@ def test_imu_streams_flow_through_three_processes(pipeline):
             pub.publish(msg)
         pipeline.spin_until(got, 1.0 / 60.0)
     assert got(), f"no JointState came back in {FLOW_TIMEOUT} s\n{pipeline.logs()}"
-    pipeline.spin_until(lambda: False, 0.2)  # let the last messages of every stage arrive
 
     js = next(m for m in pipeline.received["joint_states"] if _stamp_ns(m.header) in sent)
     stamp = _stamp_ns(js.header)
-    frames = [m for m in pipeline.received["imu_frame"] if _stamp_ns(m.header) == stamp]
-    kins = [m for m in pipeline.received["body_kinematics"] if _stamp_ns(m.header) == stamp]
+    stage = lambda topic: [m for m in pipeline.received[topic] if _stamp_ns(m.header) == stamp]  # noqa: E731
+    # the earlier stages' messages of that stamp travel on other topics: wait for them (bounded), then a little
+    # longer so that a duplicate would show
+    pipeline.spin_until(lambda: stage("imu_frame") and stage("body_kinematics"), FLOW_TIMEOUT)
+    pipeline.spin_until(lambda: False, 0.2)
+    frames, kins = stage("imu_frame"), stage("body_kinematics")
     assert len(frames) == 1 and len(kins) == 1, "each stage forwards the IMU stamp exactly once"
     frame, kin = frames[0], kins[0]
     assert list(frame.sensor_names) == list(IMU_SITES)

@@ -9,9 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
-
 from geometry_msgs.msg import Point, Quaternion, Vector3, WrenchStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces  # noqa: E402

@@ -13,9 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("pip_msgs.msg", reason="pip_msgs is not built into this interpreter's prefix: run `make setup`")
-
 from pip_bringup_scripts import bag_io, convert  # noqa: E402
 from pip_bringup_scripts.bag_raw import cdr_stamp, read_raw, with_cdr_stamp  # noqa: E402
 from pip_bringup_scripts.processes import start_process, stop_process  # noqa: E402
