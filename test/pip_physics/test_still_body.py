@@ -7,10 +7,10 @@ What moves and what must not (measured on 3,000 frames: see long_run's docstring
   pelvis 15 cm behind the soles); the physics settles onto it and leans on the root residual: root 23.2 cm
   horizontally, 7.1 cm down, then stops. Bounded loosely (0.3 m, 0.1 m) to catch a change of that behaviour.
 * the DRIFT after the settle must be nil for a still body: bounds root slide < 1 cm, sink < 1 cm, joint orientation
-  drift < 1 deg (kinematics and physics) over the remaining 18,800 frames (measured over 1,800 frames:
-  0.36 mm, 0.05 mm, 0.04 deg, 0.02 deg; a creeping integrator or sliding stance foot at even 1e-5 m/frame would
-  exceed 1 cm over 18,800 frames); no NaN, no non-OK physics frame, RSS growth < 64 MiB (+18 MiB measured, the
-  allocator's warm-up).
+  drift < 1 deg (kinematics and physics) over the remaining 18,800 frames (measured: 3.7 mm, 0.45 mm, 0.04 deg,
+  0.18 deg -- a slow creep of ~0.2 um/frame remains, which the 1 cm bound would catch at 2.7x; a stance foot
+  sliding at 1e-5 m/frame would exceed it 19x); no NaN, no non-OK physics frame, RSS growth < 64 MiB
+  (+14.6 MiB measured, the allocator's warm-up). Runs ~6 min on 2 loaded cores (~25 ms a frame there).
 """
 from __future__ import annotations
 
