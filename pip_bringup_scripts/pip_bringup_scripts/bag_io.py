@@ -277,6 +277,40 @@ class BagWriter:
 
 # --- reading ----------------------------------------------------------------------------------------
 
+#: Largest ``metadata.yaml`` read (bytes): it lists files and topics, a few kB even for long bags.
+MAX_METADATA_BYTES = 16 * 2**20
+
+
+def _check_bag_files(path: Path) -> None:
+    """Every storage / metadata file of the bag directory must be a regular file (a FIFO or a device there
+    would block or stream forever inside rosbags) and ``metadata.yaml`` small."""
+    if not path.is_dir():
+        raise BagError(f"{path}: not a rosbag2 directory")
+    for f in path.iterdir():
+        if f.suffix in (".mcap", ".db3", ".yaml") and not f.is_file():
+            raise BagError(f"{f}: not a regular file")
+    if (path / "metadata.yaml").stat().st_size > MAX_METADATA_BYTES:
+        raise BagError(f"{path}: metadata.yaml larger than {MAX_METADATA_BYTES} bytes")
+
+
+def _read_small_text(path: Path) -> str:
+    """Text of a regular file of at most :data:`MAX_METADATA_BYTES` (FileNotFoundError passes; else BagError)."""
+    import os
+    import stat
+
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise BagError(f"{path}: not a regular file")
+        data = fh.read(MAX_METADATA_BYTES + 1)
+    if len(data) > MAX_METADATA_BYTES:
+        raise BagError(f"{path}: larger than {MAX_METADATA_BYTES} bytes")
+    try:
+        return data.decode("utf8")
+    except UnicodeDecodeError as exc:
+        raise BagError(f"{path}: not UTF-8 text ({exc})") from None
+
+
 def _open_reader(path: Path):
     from rosbags.highlevel import AnyReader, AnyReaderError
 
@@ -284,6 +318,7 @@ def _open_reader(path: Path):
         raise BagError(f"{path}: no such bag")
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"{path}: not a rosbag2 directory (no metadata.yaml)")
+    _check_bag_files(path)
     try:
         reader = AnyReader([path], default_typestore=typestore())
         reader.open()
@@ -480,11 +515,13 @@ def read_custom_data(bag: str | Path) -> dict[str, str]:
     """rosbag2 ``custom_data`` of ``metadata.yaml`` (string -> string; empty if none)."""
     path = Path(bag) / "metadata.yaml"
     try:
-        info = yaml.safe_load(path.read_text())["rosbag2_bagfile_information"]
+        info = yaml.safe_load(_read_small_text(path))["rosbag2_bagfile_information"]
     except FileNotFoundError:
         raise BagError(f"{Path(bag)}: not a rosbag2 directory (no metadata.yaml)") from None
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise BagError(f"{path}: malformed bag metadata: {exc}") from None
+    except (OSError, yaml.YAMLError, KeyError, TypeError, RecursionError) as exc:
+        raise BagError(f"{path}: malformed bag metadata: {' '.join(str(exc).split())}") from None
+    if not isinstance(info, dict):
+        raise BagError(f"{path}: malformed bag metadata: rosbag2_bagfile_information is not a mapping")
     custom = info.get("custom_data") or {}
     if not isinstance(custom, dict):
         raise BagError(f"{path}: custom_data is not a mapping")
@@ -502,9 +539,9 @@ def _pip_meta(bag: str | Path, key: str) -> Any:
     sidecar = Path(bag) / SIDECAR_NAME
     if sidecar.is_file():
         try:
-            doc = yaml.safe_load(sidecar.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise BagError(f"{sidecar}: malformed YAML: {exc}") from None
+            doc = yaml.safe_load(_read_small_text(sidecar)) or {}
+        except (OSError, yaml.YAMLError, RecursionError) as exc:
+            raise BagError(f"{sidecar}: malformed YAML: {' '.join(str(exc).split())}") from None
         return doc.get(key) if isinstance(doc, dict) else None
     return None
 

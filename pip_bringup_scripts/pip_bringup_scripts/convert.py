@@ -370,6 +370,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         err("interrupted (the bag being written was removed)")
         return 130
+    except MemoryError:   # the readers bound what they allocate; this is the last line of defence
+        err(f"{label}: out of memory while reading (input too large for this machine)")
+        return 2
     except Exception as exc:  # noqa: BLE001 - one line for users; --debug shows the traceback
         if args.debug:
             raise

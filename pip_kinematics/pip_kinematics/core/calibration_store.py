@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import stat
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,9 @@ __all__ = ["CALIBRATION_FORMAT", "CalibrationState", "load_calibration_file", "s
 
 CALIBRATION_FORMAT = "pip_calibration/1"
 _BAG_SIDECAR_FORMAT = "pip_bag/1"
+#: Largest calibration file read (bytes): a real one is ~1 kB; a bigger file is not one (YAML parsing of
+#: megabytes is slow and memory-hungry).
+MAX_CALIBRATION_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -50,14 +54,15 @@ class CalibrationState:
 def load_calibration_file(path: str | Path) -> CalibrationState:
     """Read a ``pip_calibration/1`` file (or a bag's ``pip_bag/1`` sidecar).
 
-    Raises FileNotFoundError if it does not exist, ValueError (naming the file) if it is malformed.
+    Raises FileNotFoundError if it does not exist, ValueError (naming the file) if it is malformed, not a
+    regular file (a FIFO would block the node's start) or larger than :data:`MAX_CALIBRATION_BYTES`.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf8")
+    text = _read_small_text(path)
     try:
         doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: malformed YAML: {exc}") from None
+    except (yaml.YAMLError, RecursionError) as exc:
+        raise ValueError(f"{path}: malformed YAML: {' '.join(str(exc).split())}") from None
     if not isinstance(doc, dict) or "calibration" not in doc:
         raise ValueError(f"{path}: not a calibration file (no 'calibration' mapping)")
     fmt = doc.get("format", CALIBRATION_FORMAT)
@@ -76,6 +81,21 @@ def load_calibration_file(path: str | Path) -> CalibrationState:
             raise ValueError(f"{path}: {key} must be true or false, got {v!r}")
         flags.append(v)
     return CalibrationState(cal, *flags)
+
+
+def _read_small_text(path: Path) -> str:
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))  # FileNotFoundError
+    with os.fdopen(fd, "rb") as fh:
+        st = os.fstat(fh.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{path}: not a regular file")
+        data = fh.read(MAX_CALIBRATION_BYTES + 1)
+    if len(data) > MAX_CALIBRATION_BYTES:
+        raise ValueError(f"{path}: larger than {MAX_CALIBRATION_BYTES} bytes: not a calibration file")
+    try:
+        return data.decode("utf8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
 def save_calibration_file(path: str | Path, state: CalibrationState, *, source: str = "") -> Path:

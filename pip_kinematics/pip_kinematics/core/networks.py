@@ -344,13 +344,55 @@ def save_weights(stack: KinematicsStack, path: str | os.PathLike, metadata: Opti
     os.replace(tmp, path)
 
 
+#: Largest weights file read (bytes, on disk and as the sum of its zip members): the shipped stack is ~20 MB.
+MAX_WEIGHTS_BYTES = 256 * 2**20
+
+
+def _open_weights(path: str):
+    """A handle of a regular zip-format ``torch.save`` file whose members are stored (not deflated) and fit in
+    :data:`MAX_WEIGHTS_BYTES`: what torch reads is then bounded by the file itself (no decompression bomb; the
+    legacy non-zip format, which allocates storages of a size the file declares, is refused)."""
+    import stat
+    import zipfile
+
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    fh = os.fdopen(fd, "rb")
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise WeightsFileError(f"{path}: not a regular file")
+        if st.st_size > MAX_WEIGHTS_BYTES:
+            raise WeightsFileError(f"{path}: {st.st_size} bytes, larger than the limit of {MAX_WEIGHTS_BYTES}")
+        if fh.read(4) != b"PK\x03\x04":
+            raise WeightsFileError(f"{path}: not a weights file (not torch.save's zip format)")
+        fh.seek(0)
+        try:
+            with zipfile.ZipFile(fh) as zf:
+                infos = zf.infolist()
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as exc:
+            raise WeightsFileError(f"{path}: not a readable weights file (BadZipFile: {exc})") from None
+        if any(i.compress_type != zipfile.ZIP_STORED for i in infos) or sum(i.file_size for i in infos) > st.st_size:
+            raise WeightsFileError(f"{path}: not a weights file (compressed or oversized zip members)")
+        fh.seek(0)
+        return fh
+    except BaseException:
+        fh.close()
+        raise
+
+
 def load_weights(path: str | os.PathLike) -> Tuple[StackConfig, Dict[str, Tensor], dict]:
-    """Read and validate a weights file -> (config, state_dict, metadata). Raises :class:`WeightsFileError`."""
+    """Read and validate a weights file -> (config, state_dict, metadata). Raises :class:`WeightsFileError` (and
+    FileNotFoundError for a missing file)."""
     path = os.fspath(path)
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
+        fh = _open_weights(path)
+    except (FileNotFoundError, WeightsFileError):
         raise
+    except OSError as exc:
+        raise WeightsFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        with fh:
+            payload = torch.load(fh, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors, truncated files, non-plain objects
         raise WeightsFileError(f"{path}: not a readable weights file ({type(exc).__name__}: {exc})") from exc
     if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:

@@ -18,6 +18,9 @@ Steps (PIP_REFERENCE.md §2.5, ARCHITECTURE.md §3):
    100 Hz takes; we keep them).
 5. Face +x at frame 0, floor at z = 0 (:func:`smpl.normalize_take`).
 6. Sequences of <= 12 frames (after resampling) are discarded (:class:`dip.DiscardedSequence`).
+
+Garbage is refused with :class:`MotionFileError`: a frame rate outside [1, 2000] Hz, poses beyond
+``dip.MAX_POSE_RAD``, translations beyond 10 km, betas beyond :data:`MAX_BETA`, a model leg shorter than 0.1 m.
 """
 from __future__ import annotations
 
@@ -26,10 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from ..skeleton import Skeleton
-from .dip import DiscardedSequence
+from .dip import MAX_POSE_RAD, DiscardedSequence
 from .errors import MotionFileError
 from .motion import FPS, MotionSequence
 from .resample import resample_linear, resample_rotations
+from .source import MAX_FRAME_TIME_S, MIN_FRAME_TIME_S, check_translation_m
 from .smpl import W_Z_UP, SmplModel, hip_to_ankle, load_smpl_model, normalize_take, read_npz, smpl_pose_to_local_rot
 
 __all__ = ["SMPLH_TO_SMPL", "MIN_FRAMES", "smplh_to_smpl_pose", "resample_to_60", "load_amass"]
@@ -38,6 +42,8 @@ __all__ = ["SMPLH_TO_SMPL", "MIN_FRAMES", "smplh_to_smpl_pose", "resample_to_60"
 SMPLH_TO_SMPL: tuple[int, ...] = tuple(range(22)) + (22, 37)
 #: Takes with this many frames or fewer (at 60 Hz) are discarded.
 MIN_FRAMES = 12
+#: |beta| bound: shape coefficients are in standard deviations of the SMPL shape space (real ones within +-5).
+MAX_BETA = 100.0
 
 
 def smplh_to_smpl_pose(poses: np.ndarray) -> np.ndarray:
@@ -64,6 +70,8 @@ def _scalar(d: dict, key: str, path: str) -> float:
         raise MotionFileError(path, None, f"not a number ({exc})", field=key) from None
     if not (np.isfinite(v) and v > 0):
         raise MotionFileError(path, None, f"must be a positive frame rate, got {v}", field=key)
+    if not 1.0 / MAX_FRAME_TIME_S <= v <= 1.0 / MIN_FRAME_TIME_S:
+        raise MotionFileError(path, None, f"frame rate {v:g} Hz is outside [1, 2000] Hz", field=key)
     return v
 
 
@@ -87,9 +95,16 @@ def load_amass(path: str | Path, smpl: SmplModel | str | Path, *, height_m: floa
     for key, a in (("poses", poses), ("trans", trans), ("betas", betas)):
         if not np.issubdtype(a.dtype, np.number) or not np.all(np.isfinite(a)):
             raise MotionFileError(p, None, "non-numeric or non-finite values", field=key)
+    for key, a, bound in (("poses", poses, MAX_POSE_RAD), ("betas", betas, MAX_BETA)):
+        if a.size and np.abs(a).max() > bound:
+            raise MotionFileError(p, None, f"{np.abs(a).max():.6g} is beyond the bound of {bound:g}", field=key)
+    check_translation_m(trans, "trans", p)
     skeleton = Skeleton(height_m)
     local = smpl_pose_to_local_rot(smplh_to_smpl_pose(poses), W_Z_UP)
     joints = model.rest_joints(betas)
+    if not hip_to_ankle(joints) >= 0.1:
+        raise MotionFileError(model.path or p, None, f"the SMPL model's rest leg is {hip_to_ankle(joints):.3g} m "
+                                                     "(< 0.1 m): not a body model", field="J_regressor")
     pelvis = (trans.astype(np.float64) + joints[0]) @ W_Z_UP.T
     pelvis *= hip_to_ankle(skeleton.rest_positions) / hip_to_ankle(joints)
     local, pelvis = resample_to_60(local, pelvis, fps)

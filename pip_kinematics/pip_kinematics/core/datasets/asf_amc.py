@@ -13,6 +13,8 @@ in world-aligned rest axes, is L = C M C^-1; the root's is C_root M_root C_root^
 ``orientation``, and its AMC translation is its world position. A bone starts at its parent's end and ends at
 start + length * (global rotation) direction. :func:`asf_amc_to_source` expresses this as a BVH-like
 :class:`~.source.SourceMotion` (one joint per bone, at its start; rest offsets length * direction of the parent).
+Finite but absurd values are refused like the BVH reader does (:mod:`.source` limits): bone lengths and root
+positions beyond 10 km in metres, rotation dofs beyond 1e5 degrees, more than 2^24 joint-frames.
 """
 from __future__ import annotations
 
@@ -24,7 +26,8 @@ from scipy.spatial.transform import Rotation
 
 from .errors import MotionFileError
 from .retarget import find_skeleton_map
-from .source import INCH_M, SourceMotion, open_text_for_write, read_text
+from .source import (INCH_M, MAX_ANGLE_DEG, MAX_JOINT_FRAMES, SourceMotion, check_translation_m, open_text_for_write,
+                     read_text)
 
 __all__ = ["AsfBone", "AsfSkeleton", "AmcMotion", "read_asf", "parse_asf", "read_amc", "parse_amc",
            "asf_amc_to_source", "read_asf_amc", "write_asf", "write_amc", "axis_matrix", "dof_matrix"]
@@ -138,6 +141,7 @@ def parse_asf(text: str, path: str = "<asf>") -> AsfSkeleton:
     root_pos, root_ori = np.zeros(3), np.zeros(3)
     name = ""
     bones: list[AsfBone] = []
+    bones_lines: list[int] = []
     cur: dict | None = None
     hierarchy: dict[str, tuple[str, ...]] = {}
     in_hier = False
@@ -193,6 +197,7 @@ def parse_asf(text: str, path: str = "<asf>") -> AsfSkeleton:
                 if cur is None:
                     raise MotionFileError(path, ln, "'end' without 'begin'")
                 bones.append(_make_bone(path, cur))
+                bones_lines.append(cur["line"])
                 cur = None
             elif cur is None:
                 raise MotionFileError(path, ln, f"{key!r} outside a bone's begin/end")
@@ -259,6 +264,10 @@ def parse_asf(text: str, path: str = "<asf>") -> AsfSkeleton:
     missing = set(names) - set(placed)
     if missing:
         raise MotionFileError(path, None, f"bone(s) not attached to the root: {sorted(missing)}", field="hierarchy")
+    unit = asf.length_unit_m
+    check_translation_m(np.array([b.length for b in bones]) * unit, "bone length", path,
+                        lambda k: bones_lines[k])
+    check_translation_m(root_pos * unit, "root position", path)
     return asf
 
 
@@ -388,6 +397,19 @@ def parse_amc(text: str, asf: AsfSkeleton, path: str = "<amc>") -> AmcMotion:
                         raise MotionFileError(path, lns[j], f"bone {name!r}: {t[:30]!r} is not a finite number")
     data = data.reshape(len(rows), total)
     values = {name: data[:, starts[j]:starts[j + 1]] for name, j in slot.items()}
+    max_angle = MAX_ANGLE_DEG if angle_unit == "deg" else np.radians(MAX_ANGLE_DEG)
+    for name, j in slot.items():
+        v = values[name]
+        is_t = [t[0] == "T" for t in asf.root_order] if name == "root" else [False] * v.shape[1]
+        rcols = [c for c, t in enumerate(is_t) if not t]
+        bad = np.abs(v[:, rcols]) > max_angle
+        if bad.any():
+            r = int(np.argmax(bad.any(axis=1)))
+            raise MotionFileError(path, row_lines[r][j], f"bone {name!r}: rotation {np.abs(v[r, rcols]).max():.6g} "
+                                                         f"{angle_unit} is beyond the bound of {max_angle:g}")
+        if any(is_t):
+            check_translation_m(v[:, [c for c, t in enumerate(is_t) if t]] * asf.length_unit_m, "root translation",
+                                path, lambda r: row_lines[r][j])
     return AmcMotion(frame_numbers=np.array(frame_numbers), values=values, angle_unit=angle_unit, path=path)
 
 
@@ -421,6 +443,9 @@ def asf_amc_to_source(asf: AsfSkeleton, amc: AmcMotion, *, name: str | None = No
         if not asf.hierarchy.get(b.name):
             end_sites[j] = b.length * b.direction
     n = amc.num_frames
+    if n * n_j > MAX_JOINT_FRAMES:
+        raise MotionFileError(amc.path, None, f"{n} frames x {n_j} bones is beyond the limit of {MAX_JOINT_FRAMES} "
+                                              "joint-frames")
     local = np.empty((n, n_j, 3, 3))
     local[:] = np.eye(3)
     # root: translation by 'order', rotation C M C^-1 (M from the R tokens in order)

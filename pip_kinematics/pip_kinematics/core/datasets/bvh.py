@@ -5,6 +5,8 @@ are intrinsic Euler angles in degrees in the listed order (``Zrotation Xrotation
 position channels (on any joint) REPLACE the corresponding offset component (on the root: world position).
 The reader is strict: a missing ``MOTION`` section, a wrong number of values on a line, a non-numeric or
 non-finite value, fewer frames than ``Frames:`` declares, ... raise :class:`MotionFileError` naming the line.
+So do finite but absurd values (:mod:`.source` limits): a frame time outside [1/2000, 1] s, a position beyond
+10 km once in metres, an Euler angle beyond 1e5 degrees, more than 2^24 joint-frames.
 
 :func:`read_bvh` returns a :class:`~.source.SourceMotion` (source axes, source units; the length unit is inferred
 from the leg length unless given). :func:`detect_rest_frames` finds the CMU conversions' added T-pose frame 0 and
@@ -22,12 +24,16 @@ from scipy.spatial.transform import Rotation
 
 from .errors import MotionFileError
 from .retarget import find_skeleton_map
-from .source import SourceMotion, detect_length_unit, open_text_for_write, read_text
+from .source import (MAX_ANGLE_DEG, MAX_FRAME_TIME_S, MAX_JOINT_FRAMES, MAX_TRANSLATION_M, MIN_FRAME_TIME_S,
+                     LENGTH_UNITS_M, SourceMotion, check_translation_m, detect_length_unit, open_text_for_write,
+                     read_text)
 
 __all__ = ["read_bvh", "parse_bvh", "write_bvh", "detect_rest_frames", "euler_intrinsic_deg", "CHANNEL_NAMES"]
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CHANNEL_CANON = {c.lower(): c for c in CHANNEL_NAMES}
+#: Raw offsets beyond this (source units) are garbage whatever the unit turns out to be (10 km in mm).
+_MAX_RAW_OFFSET = MAX_TRANSLATION_M / min(LENGTH_UNITS_M.values())
 
 
 class _Tokens:
@@ -82,14 +88,23 @@ class _Tokens:
 
 def _parse_hierarchy(tok: _Tokens):
     names: list[str] = []
+    seen: set[str] = set()           # a set: a hostile 10^5-joint hierarchy must not take quadratic time
     parents: list[int] = []
     offsets: list[tuple[float, float, float]] = []
     channels: list[tuple[str, ...]] = []
     end_sites: dict[int, np.ndarray] = {}
 
+    offset_lines: list[int] = []     # line of each joint's OFFSET
+    last_offset_line = [0]
+
     def offset(what: str) -> tuple[float, float, float]:
-        tok.expect("OFFSET")
-        return (tok.number(f"{what} OFFSET x"), tok.number(f"{what} OFFSET y"), tok.number(f"{what} OFFSET z"))
+        line = tok.expect("OFFSET")
+        xyz = (tok.number(f"{what} OFFSET x"), tok.number(f"{what} OFFSET y"), tok.number(f"{what} OFFSET z"))
+        if max(map(abs, xyz)) > _MAX_RAW_OFFSET:
+            raise tok.error(f"{what} OFFSET {max(map(abs, xyz)):.6g} is beyond any physical bone "
+                            f"({MAX_TRANSLATION_M:g} m even in mm)", line)
+        last_offset_line[0] = line
+        return xyz
 
     # iterative descent: stack of joint indices whose '{' is open
     tok.expect("HIERARCHY")
@@ -106,13 +121,15 @@ def _parse_hierarchy(tok: _Tokens):
             if not name_toks:
                 raise tok.error("joint without a name", line)
             name = " ".join(name_toks)
-            if name in names:
+            if name in seen:
                 raise tok.error(f"duplicate joint name {name!r}", line)
+            seen.add(name)
             tok.expect("{")
             j = len(names)
             names.append(name)
             parents.append(parent)
             offsets.append(offset(f"joint {name!r}"))
+            offset_lines.append(last_offset_line[0])
             chans: tuple[str, ...] = ()
             if (tok.peek() or "").upper() == "CHANNELS":
                 tok.next("CHANNELS")
@@ -154,7 +171,7 @@ def _parse_hierarchy(tok: _Tokens):
         if kw.upper() == "ROOT":
             raise tok.error("a second ROOT: only one skeleton per file is supported", line)
         raise tok.error(f"unexpected {kw!r} after the hierarchy", line)
-    return names, parents, np.array(offsets, dtype=np.float64), channels, end_sites
+    return names, parents, np.array(offsets, dtype=np.float64), channels, end_sites, offset_lines
 
 
 def _header_value(lines: list[str], k: int, key: str, path: str) -> str:
@@ -172,7 +189,8 @@ def _header_value(lines: list[str], k: int, key: str, path: str) -> str:
     return value
 
 
-def _parse_motion(lines: list[str], motion_idx: int, n_channels: int, path: str):
+def _parse_motion(lines: list[str], motion_idx: int, n_channels: int, n_joints: int, path: str):
+    """(data (N, C), frame time s, 1-based line of each frame (N,))."""
     frames_s = _header_value(lines, motion_idx + 1, "Frames", path)
     try:
         n_frames = int(frames_s)
@@ -180,6 +198,9 @@ def _parse_motion(lines: list[str], motion_idx: int, n_channels: int, path: str)
         raise MotionFileError(path, motion_idx + 2, f"Frames: {frames_s!r} is not an integer") from None
     if n_frames <= 0:
         raise MotionFileError(path, motion_idx + 2, f"Frames: {n_frames} (a take needs at least one frame)")
+    if n_frames * max(n_joints, 1) > MAX_JOINT_FRAMES:
+        raise MotionFileError(path, motion_idx + 2, f"Frames: {n_frames} x {n_joints} joints is beyond the limit of "
+                                                    f"{MAX_JOINT_FRAMES} joint-frames")
     ft_s = _header_value(lines, motion_idx + 2, "Frame Time", path)
     try:
         frame_time = float(ft_s)
@@ -187,6 +208,8 @@ def _parse_motion(lines: list[str], motion_idx: int, n_channels: int, path: str)
         raise MotionFileError(path, motion_idx + 3, f"Frame Time: {ft_s!r} is not a number") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise MotionFileError(path, motion_idx + 3, f"Frame Time must be positive, got {ft_s}")
+    if not MIN_FRAME_TIME_S <= frame_time <= MAX_FRAME_TIME_S:
+        raise MotionFileError(path, motion_idx + 3, f"Frame Time {ft_s} s is outside [1/2000, 1] s (2 kHz to 1 Hz)")
 
     first = motion_idx + 3  # index of the first data line
     toks = [ln.split() for ln in lines[first:]]
@@ -218,7 +241,32 @@ def _parse_motion(lines: list[str], motion_idx: int, n_channels: int, path: str)
                     ok = False
                 if not ok:
                     raise MotionFileError(path, first + int(k) + 1, f"{t[:30]!r} is not a finite number")
-    return data.reshape(n_frames, n_channels), frame_time
+    return data.reshape(n_frames, n_channels), frame_time, first + nonblank + 1
+
+
+def _channel_columns(channels, suffix: str) -> list[int]:
+    return [k for k, c in enumerate(c for chans in channels for c in chans) if c.endswith(suffix)]
+
+
+def _check_angles(data: np.ndarray, channels, path: str, frame_lines: np.ndarray) -> None:
+    """Refuse Euler-angle channel values beyond :data:`~.source.MAX_ANGLE_DEG` (naming the line)."""
+    cols = _channel_columns(channels, "rotation")
+    bad = np.abs(data[:, cols]) > MAX_ANGLE_DEG
+    if bad.any():
+        r, c = np.unravel_index(int(np.argmax(bad)), bad.shape)
+        raise MotionFileError(path, int(frame_lines[r]), f"frame {r}: rotation channel value {data[r, cols[c]]:.6g} "
+                                                         f"deg is beyond the bound of {MAX_ANGLE_DEG:g} deg")
+
+
+def _check_positions(data: np.ndarray, channels, offsets: np.ndarray, offset_lines: list[int], end_sites: dict,
+                     unit: float, path: str, frame_lines: np.ndarray) -> None:
+    """Refuse positions (channels, offsets) beyond :data:`~.source.MAX_TRANSLATION_M` once in metres."""
+    cols = _channel_columns(channels, "position")
+    if cols:
+        check_translation_m(data[:, cols] * unit, "position channel", path, lambda r: int(frame_lines[r]))
+    check_translation_m(offsets * unit, "joint OFFSET", path, lambda j: offset_lines[j])
+    for site in end_sites.values():
+        check_translation_m(site * unit, "End Site OFFSET", path)
 
 
 def parse_bvh(text: str, path: str = "<bvh>", *, name: str | None = None, length_unit_m: float | None = None,
@@ -229,15 +277,17 @@ def parse_bvh(text: str, path: str = "<bvh>", *, name: str | None = None, length
     if motion_idx is None:
         raise MotionFileError(path, max(len(lines), 1), "no MOTION section (truncated or not a BVH file)")
     tok = _Tokens(lines, path, motion_idx)
-    names, parents, offsets, channels, end_sites = _parse_hierarchy(tok)
+    names, parents, offsets, channels, end_sites, offset_lines = _parse_hierarchy(tok)
     n_channels = sum(len(c) for c in channels)
-    data, frame_time = _parse_motion(lines, motion_idx, n_channels, path)
+    data, frame_time, frame_lines = _parse_motion(lines, motion_idx, n_channels, len(names), path)
+    _check_angles(data, channels, path, frame_lines)
     local_rot, translations = _channels_to_motion(data, channels, offsets)
     src = SourceMotion(
         name=name or _take_name(path), path=path, joint_names=tuple(names), parents=tuple(parents),
         offsets=offsets, local_rot=local_rot, translations=translations, frame_time=frame_time,
         length_unit_m=1.0, end_sites=end_sites, channels=tuple(channels), up_axis=up_axis, format="bvh")
     unit = length_unit_m if length_unit_m is not None else _infer_unit(src)
+    _check_positions(data, channels, offsets, offset_lines, end_sites, unit, path, frame_lines)
     return replace(src, length_unit_m=float(unit))
 
 

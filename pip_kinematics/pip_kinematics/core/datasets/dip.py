@@ -12,6 +12,10 @@ T-pose step, TransPose #5) and ``gt`` (N, 72) SMPL axis-angle poses at 60 Hz. Pr
 3. the first and last 6 frames are trimmed (all three arrays, after truncating them to a common length);
 4. a sequence with NaN left (IMU data or pose) is discarded (:class:`DiscardedSequence`).
 
+Garbage is refused (:class:`MotionFileError`, not a discard): an array (the six sensors' data, or the poses) more
+than :data:`MAX_NAN_FRACTION` NaN, accelerations beyond :data:`MAX_ACCELERATION`, orientations that are not
+rotation matrices, poses beyond :data:`MAX_POSE_RAD` (limits shared with :mod:`totalcapture`).
+
 Frames: DIP's world is y-up with SMPL axes (W = C, :mod:`smpl`): poses ``C R C^T``; IMU orientations
 ``W R C^T``; accelerations ``W a``. DIP has no translation: the pelvis stays at x = y = 0 and a constant height
 with the lowest sole point of the take at z = 0. The take is then turned to face +x at its first frame (IMU data
@@ -38,6 +42,15 @@ __all__ = ["DIP_SENSORS", "NAN_FILL_PASSES", "TRIM_FRAMES", "ImuTake", "Discarde
 DIP_SENSORS: tuple[int, ...] = (7, 8, 11, 12, 0, 2)
 NAN_FILL_PASSES = 4
 TRIM_FRAMES = 6
+#: An array more NaN than this (fraction of its values) is not a take with dropouts but garbage: refused. A
+#: whole sensor lost is 1/6 of the IMU values, which stays a PIP discard.
+MAX_NAN_FRACTION = 0.5
+#: |free acceleration| bound (m/s^2), ~100 g: IMUs saturate at 16-20 g.
+MAX_ACCELERATION = 1e3
+#: |axis-angle| bound of an SMPL pose component (rad): 16 turns; fits stay within a few rad.
+MAX_POSE_RAD = 100.0
+#: Largest |R^T R - I| entry of a measured orientation (float32 sensor matrices are orthonormal to ~1e-6).
+MAX_ORTHONORMALITY_ERROR = 0.1
 
 
 class DiscardedSequence(MotionFileError):
@@ -95,6 +108,32 @@ def _field(d: dict, key: str, path: str, tail: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+def check_nan_fraction(path: str, arrays: dict[str, np.ndarray]) -> None:
+    """Refuse an all-NaN or mostly-NaN array (:data:`MAX_NAN_FRACTION`), naming it (``FILE:FIELD``)."""
+    for key, a in arrays.items():
+        frac = float(np.isnan(a).mean()) if a.size else 1.0
+        if frac > MAX_NAN_FRACTION:
+            raise MotionFileError(path, None, f"{100 * frac:.0f} % NaN: not a take with dropouts but garbage "
+                                              f"(more than {100 * MAX_NAN_FRACTION:.0f} % refused)", field=key)
+
+
+def check_imu_values(path: str, acc: np.ndarray, ori: np.ndarray, pose: np.ndarray, keys=("acc", "ori", "gt")) -> None:
+    """Refuse finite but absurd IMU / pose values (NaN entries are left to the discard rule)."""
+    def bad(name: str, a: np.ndarray, bound: float, unit: str) -> None:
+        big = np.abs(a) > bound
+        if big.any():
+            raise MotionFileError(path, None, f"{np.abs(a[big]).max():.6g} {unit} at frame "
+                                              f"{int(np.argmax(big.reshape(len(a), -1).any(axis=1)))} is beyond "
+                                              f"the bound of {bound:g} {unit}", field=name)
+    bad(keys[0], acc, MAX_ACCELERATION, "m/s^2")
+    bad(keys[2], pose, MAX_POSE_RAD, "rad")
+    bad(keys[1], ori, 1.0 + MAX_ORTHONORMALITY_ERROR, "(orientation matrix entry)")
+    err = np.abs(np.swapaxes(ori, -1, -2) @ ori - np.eye(3))
+    if (err > MAX_ORTHONORMALITY_ERROR).any():
+        raise MotionFileError(path, None, f"orientations are not rotation matrices (|R^T R - I| up to "
+                                          f"{np.nanmax(err):.3g})", field=keys[1])
+
+
 def imu_take_from_smpl(name: str, pose_aa: np.ndarray, translation: np.ndarray | None, ori: np.ndarray,
                        acc: np.ndarray, *, world: np.ndarray, skeleton: Skeleton, source: str = "",
                        activity: str = "") -> ImuTake:
@@ -123,8 +162,11 @@ def load_dip(path: str | Path, *, height_m: float = 1.75) -> ImuTake:
     gt = _field(d, "gt", p, (72,))
     n = min(len(acc), len(ori), len(gt))
     sensors = list(DIP_SENSORS)
-    acc = fill_nan(acc[:n, sensors])
-    ori = fill_nan(ori[:n, sensors])
+    acc, ori, gt = acc[:n, sensors], ori[:n, sensors], gt[:n]
+    check_nan_fraction(p, {"imu_acc": acc, "imu_ori": ori, "gt": gt})
+    check_imu_values(p, acc, ori, gt, ("imu_acc", "imu_ori", "gt"))
+    acc = fill_nan(acc)
+    ori = fill_nan(ori)
     acc, ori, gt = (x[TRIM_FRAMES:n - TRIM_FRAMES] for x in (acc, ori, gt))
     if len(gt) < 1:
         raise DiscardedSequence(p, None, f"only {n} frames: nothing left after trimming {TRIM_FRAMES} at each end")

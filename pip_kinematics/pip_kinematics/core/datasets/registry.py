@@ -16,7 +16,7 @@ from .bvh import read_bvh
 from .errors import MotionFileError
 from .motion import MotionSequence
 from .retarget import retarget
-from .source import SourceMotion
+from .source import SourceMotion, check_translation_m
 
 __all__ = ["load_motion", "load_source", "register_reader", "reader_for", "take_name"]
 
@@ -63,7 +63,14 @@ def load_source(path: str | os.PathLike, *, asf: str | os.PathLike | AsfSkeleton
 
 def _load_mocap(path, *, asf=None, height_m: float = 1.75, keep_rest_frame: bool = False) -> MotionSequence:
     src = load_source(path, asf=asf)
-    return retarget(src, Skeleton(height_m), keep_rest_frame=keep_rest_frame, name=take_name(path))
+    try:
+        seq = retarget(src, Skeleton(height_m), keep_rest_frame=keep_rest_frame, name=take_name(path))
+    except MotionFileError:
+        raise
+    except ValueError as exc:    # e.g. non-finite after the unit and leg scaling: the file's values are garbage
+        raise MotionFileError(path, None, f"cannot retarget: {exc}") from None
+    check_translation_m(seq.root_translation, "retargeted root translation", os.fspath(path))
+    return seq
 
 
 def load_motion(path: str | os.PathLike, *, asf: str | os.PathLike | AsfSkeleton | None = None,

@@ -28,12 +28,10 @@ byte strings).
 from __future__ import annotations
 
 import _compat_pickle
-import gzip
 import io
 import math
 import pickle
 import re
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +42,12 @@ from .errors import MotionFileError
 __all__ = ["ChumpyArray", "CscMatrix", "load", "loads", "to_plain"]
 
 _MAX_ELEMENTS = 2**31   # refuse absurd shapes before allocating
+#: Largest pickle accepted, on disk and inflated (bytes). Real DIP-IMU / TotalCapture pickles are tens of MB and
+#: the SMPL model files ~40-130 MB; beyond 256 MiB a file is not one of them (gzip bombs are refused while
+#: inflating, in constant memory: :func:`.source.read_bytes`).
+MAX_PICKLE_BYTES = 256 * 2**20
+#: Largest dense matrix a sparse (csc) stand-in may expand to (elements): the SMPL J_regressor is 24 x 6890.
+_MAX_DENSE_ELEMENTS = 2**25
 
 
 class _Refused(pickle.UnpicklingError):
@@ -230,7 +234,7 @@ class CscMatrix:
             indptr = np.asarray(st["indptr"]).astype(np.int64).ravel()
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"csc_matrix: missing or malformed data/indices/indptr/shape ({exc})") from None
-        if (rows < 0 or cols < 0 or rows * cols > _MAX_ELEMENTS or indptr.shape != (cols + 1,) or indptr[0] != 0
+        if (rows < 0 or cols < 0 or rows * cols > _MAX_DENSE_ELEMENTS or indptr.shape != (cols + 1,) or indptr[0] != 0
                 or np.any(np.diff(indptr) < 0) or indptr[-1] != data.size or indices.size != data.size
                 or (indices.size and (indices.min() < 0 or indices.max() >= rows))):
             raise ValueError(f"csc_matrix: inconsistent structure (shape {rows}x{cols}, {data.size} entries)")
@@ -377,12 +381,9 @@ def loads(data: bytes, *, path: str | Path = "<bytes>", smpl: bool = False) -> A
 
 
 def load(path: str | Path, *, smpl: bool = False) -> Any:
-    """Read and unpickle ``path`` (plain or gzip-compressed) with :func:`loads`."""
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-        if raw[:2] == b"\x1f\x8b":
-            raw = gzip.decompress(raw)
-    except (OSError, EOFError, zlib.error) as exc:
-        raise MotionFileError(str(path), None, f"cannot read: {exc}") from None
+    """Read and unpickle ``path`` (a regular file, plain or gzip-compressed, at most :data:`MAX_PICKLE_BYTES` on
+    disk and inflated) with :func:`loads`."""
+    from .source import read_bytes
+
+    raw = read_bytes(path, max_bytes=MAX_PICKLE_BYTES, max_decompressed=MAX_PICKLE_BYTES, what="pickle")
     return loads(raw, path=path, smpl=smpl)

@@ -85,11 +85,62 @@ def hip_to_ankle(joints: np.ndarray) -> float:
                            for h, k, a in ((1, 4, 7), (2, 5, 8))))
 
 
+#: Largest ``.npz`` accepted, on disk and as the sum of its arrays' declared sizes (bytes): AMASS takes are a
+#: few MB, SMPL model files up to ~400 MB. Member sizes and every array header are checked BEFORE loading, so
+#: a zip bomb (a small member inflating to gigabytes, or a header declaring a huge shape) is refused unread.
+MAX_NPZ_BYTES = 512 * 2**20
+
+
+def _check_npz_members(fh, p: str) -> None:
+    """Refuse an archive whose members inflate beyond :data:`MAX_NPZ_BYTES` or whose array headers declare more
+    data than the member holds (zipfile stops at the declared size and checks the CRC, so this bounds reading)."""
+    total = 0
+    with zipfile.ZipFile(fh) as zf:
+        for info in zf.infolist():
+            total += info.file_size
+            if total > MAX_NPZ_BYTES:
+                raise MotionFileError(p, None, f"members inflate to more than the limit of {MAX_NPZ_BYTES} bytes "
+                                               "(a zip bomb or not a motion file)", field=info.filename)
+            if not info.filename.endswith(".npy"):
+                continue
+            with zf.open(info) as m:
+                try:
+                    version = np.lib.format.read_magic(m)
+                    read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                   else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read_header(m)
+                except (ValueError, OSError, EOFError, TypeError, SyntaxError) as exc:
+                    raise MotionFileError(p, None, f"malformed array header ({exc})", field=info.filename[:-4]) \
+                        from None
+            need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+            if need > info.file_size:
+                raise MotionFileError(p, None, f"array header declares {shape} {dtype} ({need} bytes) but the "
+                                               f"member holds {info.file_size} bytes", field=info.filename[:-4])
+
+
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """All arrays of an ``.npz`` WITHOUT pickle support (object arrays are refused: they would unpickle)."""
+    """All arrays of an ``.npz`` WITHOUT pickle support (object arrays are refused: they would unpickle), a
+    regular file of at most :data:`MAX_NPZ_BYTES`, members checked first (:func:`_check_npz_members`)."""
+    from .source import open_regular
+
     p = str(path)
+    with open_regular(p, max_bytes=MAX_NPZ_BYTES, what=".npz archive") as fh:
+        if fh.read(4) != b"PK\x03\x04":
+            raise MotionFileError(p, None, "not an .npz archive (no zip signature)")
+        fh.seek(0)
+        try:
+            _check_npz_members(fh, p)
+        except MotionFileError:
+            raise
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, NotImplementedError) as exc:
+            raise MotionFileError(p, None, f"not a readable .npz archive ({exc})") from None
+        fh.seek(0)
+        return _load_npz(fh, p)
+
+
+def _load_npz(fh, p: str) -> dict[str, np.ndarray]:
     try:
-        with np.load(p, allow_pickle=False) as z:
+        with np.load(fh, allow_pickle=False) as z:
             out = {}
             for k in z.files:
                 try:
@@ -103,7 +154,7 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
         raise
     except FileNotFoundError as exc:
         raise MotionFileError(p, None, f"cannot read: {exc.strerror or exc}") from None
-    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile, NotImplementedError, AttributeError, TypeError) as exc:
         raise MotionFileError(p, None, f"not a readable .npz archive ({exc})") from None
 
 

@@ -10,7 +10,9 @@ rotations and positions; :mod:`retarget` maps them onto our skeleton.
 from __future__ import annotations
 
 import gzip
+import io
 import os
+import stat
 import zlib
 from dataclasses import dataclass, field, replace
 
@@ -18,8 +20,10 @@ import numpy as np
 
 from .errors import MotionFileError
 
-__all__ = ["SourceMotion", "source_fk", "read_text", "open_text_for_write", "detect_length_unit",
-           "LENGTH_UNITS_M", "INCH_M", "ASF_UNIT_M", "axes_to_ros"]
+__all__ = ["SourceMotion", "source_fk", "read_text", "read_bytes", "open_regular", "open_text_for_write",
+           "detect_length_unit", "check_translation_m", "LENGTH_UNITS_M", "INCH_M", "ASF_UNIT_M", "axes_to_ros",
+           "MAX_FILE_BYTES", "MAX_TEXT_BYTES", "MAX_TRANSLATION_M", "MAX_ANGLE_DEG", "MIN_FRAME_TIME_S",
+           "MAX_FRAME_TIME_S", "MAX_JOINT_FRAMES"]
 
 INCH_M = 0.0254
 #: CMU ASF length unit: 1/0.45 inch (CMU FAQ) = 0.056444 m.
@@ -28,6 +32,28 @@ ASF_UNIT_M = INCH_M / 0.45
 LENGTH_UNITS_M: dict[str, float] = {"m": 1.0, "asf": ASF_UNIT_M, "in": INCH_M, "cm": 0.01, "mm": 0.001}
 #: Typical adult hip-to-ankle length (m) that the unit detection aims at.
 _TYPICAL_HIP_TO_ANKLE_M = 0.82
+
+# --- limits on hostile input (every reader refuses beyond them with a MotionFileError) -----------------
+#: Largest input file on disk, plain or compressed (bytes). The largest shared take is 4.2 MB of text
+#: (1.4 MB gzip); 256 MiB is 60x that, and parsing a text of this size already needs ~2-3 GB.
+MAX_FILE_BYTES = 256 * 2**20
+#: Largest decompressed text (bytes). Decompression is streamed and counted first, in constant memory, so a
+#: gzip bomb is refused after inflating this much, without holding it.
+MAX_TEXT_BYTES = 256 * 2**20
+#: Bound on any position (joint translation, offset, root position) after conversion to metres: no capture
+#: volume is 10 km wide; beyond it a value is garbage (1e308 overflowed the FK into inf before this check).
+MAX_TRANSLATION_M = 1e4
+#: Bound on an Euler-angle channel (degrees): exporters that unwrap spins stay far below 1e5 deg (278 turns);
+#: beyond it cos/sin no longer resolve a hundredth of a degree and the value is garbage.
+MAX_ANGLE_DEG = 1e5
+#: Accepted frame times (s): 2 kHz (the fastest mocap / IMU rates) to 1 Hz. A BVH ``Frame Time: 1e-300``
+#: resampled to 60 Hz gave a 1-frame take.
+MIN_FRAME_TIME_S = 1.0 / 2000.0
+MAX_FRAME_TIME_S = 1.0
+#: Frames x joints of one take (the (N, J, 3, 3) rotations are 72 bytes each: 2^24 of them are 1.2 GB). The
+#: longest shared take has ~0.6 M; a header declaring 10^9 frames or a rig of 10^5 joints is refused before
+#: anything of that size is allocated.
+MAX_JOINT_FRAMES = 2**24
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,29 +175,104 @@ def detect_length_unit(hip_to_ankle: float) -> float:
     return float(best)
 
 
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a plain file"
+
+
+def open_regular(path: str | os.PathLike, *, max_bytes: int = MAX_FILE_BYTES, what: str = "file"):
+    """A binary file handle of ``path`` if it is a REGULAR file (symlinks followed) of at most ``max_bytes``.
+
+    Opened non-blocking and checked with ``fstat`` on the open descriptor (no race with a swapped path), so a
+    FIFO, ``/dev/zero``, ``/dev/urandom`` or a directory is refused at once instead of hanging or streaming
+    forever. Raises :class:`MotionFileError` (``FILE: problem``)."""
+    p = os.fspath(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise MotionFileError(p, None, f"cannot read: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise MotionFileError(p, None, f"not a regular file ({_file_kind(st.st_mode)})")
+        if st.st_size > max_bytes:
+            raise MotionFileError(p, None, f"{what} of {st.st_size} bytes is larger than the limit of "
+                                           f"{max_bytes} bytes")
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _gunzip_bounded(data: bytes, path: str, max_out: int) -> bytes:
+    """Decompress a gzip stream of at most ``max_out`` bytes: a first streamed pass counts in constant memory
+    (a bomb is refused there), only then the text is inflated for real. The trailer's ISIZE (the last member's
+    size mod 2^32, a lower bound of the true size of a valid stream) refuses most bombs without inflating."""
+    if len(data) >= 18 and int.from_bytes(data[-4:], "little") > max_out:
+        raise MotionFileError(path, None, f"gzip stream declares {int.from_bytes(data[-4:], 'little')} bytes, beyond "
+                                          f"the limit of {max_out} bytes (a decompression bomb or not a motion file)")
+    try:
+        total = 0
+        with gzip.GzipFile(fileobj=io.BytesIO(data)) as gz:
+            while chunk := gz.read(1 << 20):
+                total += len(chunk)
+                if total > max_out:
+                    raise MotionFileError(path, None, f"gzip stream inflates beyond the limit of {max_out} bytes "
+                                                      "(a decompression bomb or not a motion file)")
+        with gzip.GzipFile(fileobj=io.BytesIO(data)) as gz:
+            return gz.read()
+    except (OSError, EOFError, zlib.error) as exc:
+        raise MotionFileError(path, None, f"corrupt or truncated gzip stream ({exc})") from None
+
+
+def read_bytes(path: str | os.PathLike, *, max_bytes: int = MAX_FILE_BYTES, max_decompressed: int = MAX_TEXT_BYTES,
+               what: str = "file") -> bytes:
+    """The bytes of a regular file (:func:`open_regular`), gunzipped when it starts with the gzip magic 1f 8b;
+    at most ``max_bytes`` on disk and ``max_decompressed`` inflated. Raises :class:`MotionFileError`."""
+    p = os.fspath(path)
+    with open_regular(p, max_bytes=max_bytes, what=what) as fh:
+        try:
+            data = fh.read(max_bytes + 1)   # the file may grow after the fstat
+        except OSError as exc:
+            raise MotionFileError(p, None, f"cannot read: {exc.strerror or exc}") from None
+    if len(data) > max_bytes:
+        raise MotionFileError(p, None, f"{what} grew beyond the limit of {max_bytes} bytes while read")
+    if data[:2] == b"\x1f\x8b":
+        data = _gunzip_bounded(data, p, max_decompressed)
+    return data
+
+
 def read_text(path: str | os.PathLike) -> str:
     """The text of a plain or gzip-compressed file (gzip recognised by its magic bytes 1f 8b, not the name).
 
-    Raises :class:`MotionFileError` for an unreadable file or a corrupt/truncated gzip stream. Text is UTF-8,
-    falling back to Latin-1 (old exporters).
+    Raises :class:`MotionFileError` for an unreadable or non-regular file, one beyond :data:`MAX_FILE_BYTES` on
+    disk or :data:`MAX_TEXT_BYTES` inflated, or a corrupt/truncated gzip stream. Text is UTF-8, falling back to
+    Latin-1 (old exporters).
     """
     p = os.fspath(path)
-    try:
-        with open(p, "rb") as fh:
-            data = fh.read()
-    except OSError as exc:
-        raise MotionFileError(p, None, f"cannot read: {exc.strerror or exc}") from exc
-    if data[:2] == b"\x1f\x8b":
-        try:
-            data = gzip.decompress(data)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise MotionFileError(p, None, f"corrupt or truncated gzip stream ({exc})") from exc
+    data = read_bytes(p, what="motion file")
     if b"\x00" in data[:4096]:
         raise MotionFileError(p, 1, "binary data, not a text motion file")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError:
         return data.decode("latin-1")
+
+
+def check_translation_m(values_m: np.ndarray, what: str, path: str, line_of=None) -> None:
+    """Refuse positions (any shape, metres) beyond :data:`MAX_TRANSLATION_M` or non-finite. ``line_of(index)``
+    (index into the first axis) gives the line to report, else none is named."""
+    v = np.asarray(values_m, dtype=np.float64)
+    bad = ~(np.abs(v) <= MAX_TRANSLATION_M)   # NaN counts as bad
+    if bad.any():
+        idx = np.unravel_index(int(np.argmax(bad)), v.shape) if v.ndim else ()
+        val = float(v[idx]) if v.ndim else float(v)
+        line = line_of(int(idx[0])) if (line_of is not None and v.ndim) else None
+        raise MotionFileError(path, line, f"{what}: {val:.6g} m is beyond the physical bound of "
+                                          f"{MAX_TRANSLATION_M:g} m")
 
 
 def open_text_for_write(path: str | os.PathLike):

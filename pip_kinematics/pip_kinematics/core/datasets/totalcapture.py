@@ -32,10 +32,10 @@ import numpy as np
 
 from ..skeleton import Skeleton
 from . import safe_pickle
-from .dip import ImuTake, _field, imu_take_from_smpl
+from .dip import ImuTake, _field, check_imu_values, check_nan_fraction, imu_take_from_smpl
 from .errors import MotionFileError
 from .smpl import W_Y_UP
-from .source import INCH_M, read_text
+from .source import INCH_M, check_translation_m, read_text
 
 __all__ = ["TC_SENSOR_ORDER", "SUBJECTS", "SKIPPED", "TakePair", "read_gt_translation", "pair_takes",
            "recalibrate_acceleration_bias", "load_totalcapture_take", "load_totalcapture"]
@@ -77,6 +77,7 @@ def read_gt_translation(path: str | Path, joint: str = TRANSLATION_JOINT) -> np.
     if not np.all(np.isfinite(pos)):
         raise MotionFileError(p, None, f"non-finite {joint} positions")
     pos *= np.array([-1.0, 1.0, -1.0])
+    check_translation_m(pos, f"{joint} position", p)
     return pos - pos[0]
 
 
@@ -145,9 +146,11 @@ def load_totalcapture_take(pickle_path: str | Path, gt_file: str | Path, *, heig
     n = min(len(ori), len(acc), len(gt), len(tran))
     order = list(TC_SENSOR_ORDER)
     ori, acc, gt, tran = ori[:n, order], acc[:n, order], gt[:n], tran[:n]
+    check_nan_fraction(p, {"ori": ori, "acc": acc, "gt": gt})
     for key, a in (("ori", ori), ("acc", acc), ("gt", gt)):
         if not np.all(np.isfinite(a)):
             raise MotionFileError(p, None, "non-finite values", field=key)
+    check_imu_values(p, acc, ori, gt)
     take = imu_take_from_smpl(name or Path(p).stem, gt, tran, ori, acc, world=W_Y_UP,
                               skeleton=Skeleton(height_m), source=p, activity=Path(gt_file).parent.name)
     if not recalibrate:
