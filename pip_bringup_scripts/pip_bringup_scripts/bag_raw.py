@@ -73,13 +73,11 @@ def read_raw(bag: str | Path, topics: Iterable[str] | None = None) -> Iterator[t
 
 
 def bag_summary(bag: str | Path) -> dict:
-    """``{"topics": {topic: (msgtype, count)}, "start_ns", "end_ns", "duration_s"}`` (log times)."""
-    from rosbags.highlevel import AnyReader
-
+    """``{"topics": {topic: (msgtype, count)}, "start_ns", "end_ns", "duration_s"}`` (log times). Raises
+    :class:`bag_io.BagError` for a missing, malformed or truncated bag."""
     path = Path(bag)
     topics = bag_io.bag_topics(path)
-    reader = AnyReader([path], default_typestore=bag_io.typestore())
-    reader.open()
+    reader = bag_io._open_reader(path)   # the checks and the one error type of bag_io's readers
     try:
         start, end = int(reader.start_time), int(reader.end_time)
     finally:

@@ -36,7 +36,10 @@ recorded in the bag metadata (``pip.take.calibration_prefix``, bag-time ns).
 
 Errors: a malformed input prints ONE line ``pip-convert: error: FILE:LINE: problem`` (or ``FILE:FIELD:`` /
 ``FILE:``) on stderr and exits with status 2; the bag being written is removed (bags of earlier takes, complete,
-stay). Takes that a dataset rule discards (DIP NaN left, AMASS <= 12 frames) are skipped with a warning.
+stay). Takes that a dataset rule discards (DIP NaN left, AMASS <= 12 frames) are skipped with a warning. Hostile
+input is such an error too, in bounded memory: a FIFO, device or directory, a file or gzip stream beyond the
+readers' size limits, absurd values (positions beyond 10 km, frame times outside [1/2000, 1] s, a take more than
+half NaN; the limits are documented in ``pip_kinematics.core.datasets.source`` and the readers).
 """
 from __future__ import annotations
 

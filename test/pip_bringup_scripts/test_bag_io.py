@@ -200,3 +200,35 @@ def test_imu_frame_and_body_kinematics_decoders(tmp_path):
     np.testing.assert_allclose(b["local_rot"], local[:3], atol=1e-15)
     np.testing.assert_array_equal(b["joint_velocity"], pos[:3])
     np.testing.assert_allclose(b["contact_probability"], [[0.2, 0.9]] * 3, atol=1e-7)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_truncated_or_garbage_storage_gives_bag_error_everywhere(tmp_path, storage):
+    """Every reading entry (bag_io and bag_raw) on a cut / garbage storage file: BagError naming the bag, no
+    traceback of the storage back end."""
+    from pip_bringup_scripts import bag_raw
+
+    path = tmp_path / "take"
+    _write(path, storage=storage)
+    data = path / ("take.mcap" if storage == "mcap" else "take.db3")
+    good = data.read_bytes()
+    readers = (bag_io.bag_topics, bag_io.read_imu_arrays, bag_io.read_pose_topic, bag_raw.bag_summary,
+               lambda p: list(bag_raw.read_raw(p)))
+    for damaged in (good[: len(good) // 2], good[:100], b"\x00" * 4096, good[:64] + b"\xff" * 500):
+        data.write_bytes(damaged)
+        for read in readers:
+            try:
+                read(path)
+            except bag_io.BagError as exc:
+                assert str(path) in str(exc)
+
+
+def test_storage_file_that_is_a_fifo_is_refused(tmp_path):
+    import os
+
+    path = tmp_path / "take"
+    _write(path)
+    (path / "take.mcap").unlink()
+    os.mkfifo(path / "take.mcap")
+    with pytest.raises(bag_io.BagError, match="not a regular file"):
+        bag_io.read_imu_arrays(path)

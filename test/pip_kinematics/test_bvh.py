@@ -327,3 +327,41 @@ def test_motion_file_error_is_one_line_and_picklable():
     for err in (e, f):
         back = pickle.loads(pickle.dumps(err))
         assert str(back) == str(err) and back.field == err.field and back.line == err.line
+
+
+# --- hostile input (issue 14): absurd values and non-regular files, refused with the line ------------------
+
+@pytest.mark.parametrize("old, new, line, words", [
+    ("Frame Time: 0.0333333", "Frame Time: 1e-300", 18, r"outside \[1/2000, 1\] s"),
+    ("Frame Time: 0.0333333", "Frame Time: 2", 18, r"outside \[1/2000, 1\] s"),
+    ("1 90 0 0 1 0 2 3 4", "1e308 90 0 0 1 0 2 3 4", 20, "beyond the physical bound"),
+    ("1 90 0 0 1 0 2 3 4", "1 90 0 0 1 0 2 3 1e6", 20, "beyond the bound of 100000 deg"),
+    ("OFFSET 0 -40 0\n    CHANNELS", "OFFSET 0 -4e9 0\n    CHANNELS", 8, "beyond any physical bone"),
+    ("Frames: 3", "Frames: 1000000000", 17, "joint-frames"),
+])
+def test_absurd_values_are_refused_with_the_line(tmp_path, old, new, line, words):
+    p = _write(tmp_path, SMALL.replace(old, new))
+    with pytest.raises(MotionFileError, match=words) as info:
+        read_bvh(p)
+    assert info.value.line == line and "\n" not in str(info.value)
+
+
+def test_position_bound_applies_after_the_unit(tmp_path):
+    """2e5 cm = 2 km passes; 2e6 cm = 20 km is beyond MAX_TRANSLATION_M (the unit is cm for this 0.8 m leg)."""
+    ok = read_bvh(_write(tmp_path, SMALL.replace("1 90 0 0 1 0", "2e5 90 0 0 1 0"), "ok.bvh"), length_unit_m=0.01)
+    assert ok.translations[0][1, 0] == 2e5
+    with pytest.raises(MotionFileError, match="2e\\+06 cm|20000 m"):
+        read_bvh(_write(tmp_path, SMALL.replace("1 90 0 0 1 0", "2e6 90 0 0 1 0")), length_unit_m=0.01)
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev_zero", "directory"])
+def test_non_regular_file_is_refused_without_reading(tmp_path, kind):
+    p = tmp_path / "x.bvh"
+    if kind == "fifo":
+        os.mkfifo(p)
+    elif kind == "dev_zero":
+        p.symlink_to("/dev/zero")
+    else:
+        p.mkdir()
+    with pytest.raises(MotionFileError, match="not a regular file"):
+        read_bvh(p)

@@ -60,3 +60,24 @@ def test_bad_flag_and_missing_file(tmp_path):
         load_calibration_file(path)
     with pytest.raises(FileNotFoundError):
         load_calibration_file(tmp_path / "none.yaml")
+
+
+def test_hostile_files_are_refused_with_value_error(tmp_path):
+    """A FIFO (would block the node's start), /dev/zero, a huge file, non-UTF-8 bytes, deep nesting."""
+    import os
+
+    cases = {}
+    os.mkfifo(tmp_path / "fifo.yaml")
+    cases["fifo.yaml"] = "not a regular file"
+    (tmp_path / "zero.yaml").symlink_to("/dev/zero")
+    cases["zero.yaml"] = "not a regular file"
+    (tmp_path / "big.yaml").write_text("# " + "x" * (2 << 20) + "\n")
+    cases["big.yaml"] = "larger than"
+    (tmp_path / "latin.yaml").write_bytes(b"format: \xe9\n")
+    cases["latin.yaml"] = "not UTF-8"
+    (tmp_path / "deep.yaml").write_text("[" * 5_000)
+    cases["deep.yaml"] = "malformed YAML"
+    for name, words in cases.items():
+        with pytest.raises(ValueError, match=words) as info:
+            load_calibration_file(tmp_path / name)
+        assert str(info.value).startswith(str(tmp_path / name)) and "\n" not in str(info.value)

@@ -377,3 +377,74 @@ def test_build_cannot_patch_allowed_classes():
     with pytest.raises(MotionFileError, match="refused: setting the state of a type"):
         safe_pickle.loads(data)
     assert callable(safe_pickle._DTypeSpec.resolve)
+
+
+# --- hostile input (issue 14): garbage refused, not discarded -----------------------------------------------
+
+@pytest.mark.parametrize("nan_sensors, refused", [([7, 8, 11, 12, 0, 2], True), ([7, 8, 11, 12], True),
+                                                  ([7], False)])
+def test_dip_mostly_nan_is_refused_one_lost_sensor_is_discarded(tmp_path, dip_source, nan_sensors, refused):
+    """More than half of an array NaN: a MotionFileError (pip-convert exits 2); one sensor lost (1/6 of the
+    IMU values): the PIP discard rule as before."""
+    seq, imu = dip_source
+    frames = list(range(seq.num_frames))
+    path = ff.write_dip_pickle(tmp_path / "nan.pkl", seq, imu.orientation, imu.free_acceleration,
+                               nan_frames={s: frames for s in nan_sensors})
+    with pytest.raises(MotionFileError) as info:
+        dip.load_dip(path)
+    assert isinstance(info.value, dip.DiscardedSequence) != refused
+    if refused:
+        assert info.value.field == "imu_acc" and "% NaN" in str(info.value)
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("imu_acc", 1e6, "beyond the bound of 1000 m/s"),
+    ("imu_ori", 3.0, "orientation"),
+    ("gt", 1e4, "beyond the bound of 100 rad"),
+])
+def test_dip_absurd_values_are_refused(tmp_path, dip_source, key, value, words):
+    seq, imu = dip_source
+    path = ff.write_dip_pickle(tmp_path / "ok.pkl", seq, imu.orientation, imu.free_acceleration)
+    d = safe_pickle.load(path)
+    arr = np.array(d[key])
+    if key == "imu_acc":
+        arr[10, 7] = value           # one sample of a used sensor (column 7: left forearm)
+    elif key == "imu_ori":
+        arr[10, 7] *= value          # a scaled matrix is not a rotation
+    else:
+        arr[10, 0] = value
+    d[key] = arr
+    bad = ff.write_py2_pickle(tmp_path / "bad.pkl", d)
+    with pytest.raises(MotionFileError, match=words) as info:
+        dip.load_dip(bad)
+    assert info.value.field == key and not isinstance(info.value, dip.DiscardedSequence)
+
+
+@pytest.mark.parametrize("change, field, words", [
+    (lambda d: d.__setitem__("mocap_framerate", np.array(5000.0)), "mocap_framerate", r"outside \[1, 2000\] Hz"),
+    (lambda d: d.__setitem__("mocap_framerate", np.array(1e-300)), "mocap_framerate", r"outside \[1, 2000\] Hz"),
+    (lambda d: d["trans"].__setitem__((3, 0), 1e5), "trans", "beyond the physical bound"),
+    (lambda d: d["poses"].__setitem__((3, 5), 1e9), "poses", "beyond the bound"),
+])
+def test_amass_absurd_values_are_refused(tmp_path, smpl_files, change, field, words):
+    arrays, npz, _ = smpl_files
+    d = ff.motion_to_amass(ff.demo_motion(60, seed=6), arrays, np.zeros(10))
+    change(d)
+    path = tmp_path / "bad.npz"
+    np.savez(path, **d)
+    with pytest.raises(MotionFileError, match=words) as info:
+        amass.load_amass(path, npz)
+    assert info.value.field == field or str(path) in str(info.value)
+
+
+def test_npz_that_is_a_plain_npy_or_a_fifo_is_refused(tmp_path):
+    import os
+
+    npy = tmp_path / "a.npz"
+    np.save(tmp_path / "a.npy", np.zeros(3))
+    (tmp_path / "a.npy").rename(npy)
+    with pytest.raises(MotionFileError, match="no zip signature"):
+        smpl.read_npz(npy)
+    os.mkfifo(tmp_path / "f.npz")
+    with pytest.raises(MotionFileError, match="not a regular file"):
+        smpl.read_npz(tmp_path / "f.npz")

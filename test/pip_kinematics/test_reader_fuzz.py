@@ -286,6 +286,28 @@ def test_fuzz_weights(tmp_path, weights_bytes, operations):
         assert str(exc).startswith(str(p))
 
 
+def test_weights_legacy_deflated_or_non_regular_are_refused(tmp_path, weights_bytes):
+    """The legacy (non-zip) torch format allocates storages of a size the file declares: refused, like deflated
+    members (a decompression bomb) and non-regular files."""
+    import os
+    import zipfile
+
+    import torch
+
+    from pip_kinematics.core.networks import WeightsFileError, load_weights
+
+    torch.save({"format": "x"}, tmp_path / "legacy.pt", _use_new_zipfile_serialization=False)
+    src = zipfile.ZipFile(_write(tmp_path, "w.pt", weights_bytes))
+    with zipfile.ZipFile(tmp_path / "deflated.pt", "w", zipfile.ZIP_DEFLATED) as zf:
+        for info in src.infolist():
+            zf.writestr(info.filename, src.read(info))
+    os.mkfifo(tmp_path / "fifo.pt")
+    for name, words in (("legacy.pt", "zip format"), ("deflated.pt", "compressed"), ("fifo.pt", "regular file")):
+        with pytest.raises(WeightsFileError, match=words):
+            load_weights(tmp_path / name)
+    load_weights(tmp_path / "w.pt")   # the seed itself loads
+
+
 @pytest.fixture(scope="module")
 def calibration_bytes(tmp_path_factory):
     from pip_kinematics.core import rotations as rot
