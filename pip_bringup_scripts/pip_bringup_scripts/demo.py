@@ -22,10 +22,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from .processes import exits_130_on_sigint
 
 PROG = "pip-demo"
 PACKAGE_DIR = Path(__file__).resolve().parents[1]          # .../pip_bringup_scripts (the ament package)
@@ -102,9 +105,16 @@ def run_live(bag: Path, out_bag: Path, weights: Path, out_dir: Path, rate: float
     say("live run: " + " ".join(["pip-pipeline", *cmd[3:]]))
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
     assert proc.stdout is not None
-    for line in proc.stdout:
-        print(f"  {line.rstrip()}", flush=True)
-    code = proc.wait()
+    try:
+        for line in proc.stdout:
+            print(f"  {line.rstrip()}", flush=True)
+        code = proc.wait()
+    except KeyboardInterrupt:   # the child shares the terminal's process group: let it stop its nodes first
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        for line in proc.stdout:
+            print(f"  {line.rstrip()}", flush=True)
+        proc.wait(timeout=60)
+        raise
     if code != 0 or not summary.is_file():
         say(f"pip-pipeline failed (exit {code}); logs in {out_dir / 'logs'}")
         return None
@@ -191,6 +201,7 @@ def format_summary(run: dict, bag: Path, files: dict[str, str], mode: str, weigh
     return "\n".join(lines)
 
 
+@exits_130_on_sigint(PROG)
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     t0 = time.perf_counter()

@@ -10,7 +10,7 @@ One module for all three nodes (``pip_physics`` imports it from here):
 - :class:`ParamSpec` / :func:`declare_parameters` declare ROS parameters with a ``ParameterDescriptor``
   (description, range, read-only) and install ONE on-set validation callback per node.
 - :func:`spin_node` is the Jazzy ``main()`` idiom: init, construct, spin, catch KeyboardInterrupt and
-  ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT. Given a :class:`NodeUsage`
+  ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT (its own SIGINT handler). Given a :class:`NodeUsage`
   it first parses the node's own arguments (those before ``--ros-args``): ``-h``/``--help`` prints the usage, the
   ROS arguments and the parameters and exits 0 before ``rclpy.init``; anything else there is an error (exit 2).
 """
@@ -18,6 +18,7 @@ One module for all three nodes (``pip_physics`` imports it from here):
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import textwrap
 import time
@@ -28,9 +29,10 @@ from typing import Any, Callable, Iterable, Sequence
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
 
 from pip_kinematics.ros.cdr import CdrError
@@ -323,15 +325,26 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
     arguments are parsed first (:meth:`NodeUsage.parse`): ``--help`` returns 0 and a bad argument 2, both before
     ``rclpy.init`` (nothing started).
 
-    ``with rclpy.init()`` does not exist in Jazzy; on SIGINT rclpy's own handler shuts the context down and
-    ``spin`` raises ``ExternalShutdownException`` (or KeyboardInterrupt, depending on timing): both are a clean stop.
+    SIGINT (Ctrl-C) is this function's, not rclpy's: ``rclpy.init`` runs without its signal handlers and a Python
+    handler records the signal and raises KeyboardInterrupt. The spin loop checks the record every 0.1 s, so a
+    KeyboardInterrupt that start-up code swallows (one landing in an import's lock callback is only printed as
+    ignored) still stops the node once it is up, instead of leaving it running until SIGKILL. Exit 0 either way.
     """
     if usage is not None:
         try:
             usage.parse(sys.argv if args is None else args)
         except SystemExit as exc:
             return int(exc.code or 0)
-    rclpy.init(args=args)
+    stop: list[bool] = []
+
+    def on_sigint(_signum, _frame) -> None:
+        first = not stop
+        stop.append(True)
+        if first:
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_sigint)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
@@ -339,15 +352,14 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
         except ValueError as exc:  # invalid configuration: say so in one line, exit non-zero
             print(f"error: {exc}", file=sys.stderr, flush=True)
             return 2
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception:
-        # SIGINT while the node starts: rclpy's handler has shut the context down, and whatever the start-up was
-        # doing with it (creating an endpoint, publishing ~/ready) fails with an RCLError: a stop, not a crash
-        if rclpy.ok():
-            raise
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)   # the shutdown below is short: a second Ctrl-C waits for it
         if node is not None:
             health = getattr(node, "health", None)
             if isinstance(health, NodeHealth):
