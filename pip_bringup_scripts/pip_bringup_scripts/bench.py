@@ -2,6 +2,8 @@
 
     pip-bench [kinematics|physics|pipeline|all|backlog] [--frames N] [--weights W] [--cpu K | --no-pin]
               [--int8-path avx512f|avx2|generic] [--json OUT] [--work-dir DIR]
+    pip-bench soak [--minutes M] [--json OUT]       (pip_bringup_scripts.soak: the three node processes, 60 Hz)
+    pip-bench still [--frames N] [--json OUT]       (pip_bringup_scripts.long_run: a still body, supp. Fig. 9)
 
 Every run records the machine (:mod:`cpu_info`: CPU model, SIMD flags, the int8 product in use, each loaded
 OpenBLAS's core type and threads, torch's version, threads and capability) in its header and its JSON
@@ -338,11 +340,18 @@ PARTS: dict[str, tuple[Callable[[argparse.Namespace, str], dict], str]] = {
                 "stream (pip-pipeline; --frames unused)"),
 }
 ALL = ("kinematics", "physics", "pipeline")
+#: long runs with options of their own: ``pip-bench soak|still [options]`` hands the rest of the command line over
+DELEGATED: dict[str, tuple[str, str]] = {
+    "soak": ("pip_bringup_scripts.soak", "N minutes of 60 Hz input through the three node processes: drops, "
+             "latency per minute, RSS per node (pip-bench soak --help)"),
+    "still": ("pip_bringup_scripts.long_run", "a still T-pose for N frames through kinematics + physics: root and "
+              "joint drift, NaN, memory (pip-bench still --help)"),
+}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog=PROG, description="Per-frame latency of the PIP cores (1 thread, 1 core).",
-                                 epilog="; ".join(f"{k}: {h}" for k, (_, h) in PARTS.items()))
+                                 epilog="; ".join(f"{k}: {h}" for k, (_, h) in (*PARTS.items(), *DELEGATED.items())))
     ap.add_argument("part", nargs="?", default="all", choices=(*PARTS, "all"))
     ap.add_argument("--frames", type=int, default=1000, help="timed frames per part (default 1000)")
     ap.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
@@ -362,6 +371,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in DELEGATED:
+        import importlib
+
+        return importlib.import_module(DELEGATED[argv[0]][0]).main(argv[1:], prog=f"{PROG} {argv[0]}")
     args = parse_args(argv)
     # backlog's node processes would inherit the pinning: they run on every core, as they do live
     core = None if args.no_pin or args.part == "backlog" else pin_to_one_core(args.cpu)

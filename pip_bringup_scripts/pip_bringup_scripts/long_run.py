@@ -45,7 +45,7 @@ def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
 
 
-def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = None, backend: str = "script",
+def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = None, backend: str = "int8",
               height_m: float = 1.75, physics: bool = True,
               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run ``frames`` still frames (module docstring); returns a JSON-ready dict of figures (m, deg, MiB, ms)."""
@@ -125,11 +125,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--settle-frames", type=int, default=1200,
                         help="frames the body may settle before the drift is measured (default 1200 = 20 s)")
     parser.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
-    parser.add_argument("--backend", default="script", choices=("script", "int8", "eager"),
-                        help="kinematics kernel (default script, the node's)")
+    parser.add_argument("--backend", default="int8", choices=("int8", "script", "eager"),
+                        help="kinematics kernel (default int8, the kinematics node's)")
     parser.add_argument("--no-physics", action="store_true", help="kinematics only")
     parser.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
     return parser
+
+
+def main(argv: list[str] | None = None, prog: str = "pip-bench still") -> int:
+    """``pip-bench still [--frames N] ...``: parse, validate, :func:`run`."""
+    ap = add_arguments(argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0]))
+    args = ap.parse_args(argv)
+    if args.frames < 2 or not 0 < args.settle_frames < args.frames:
+        ap.error("need --frames >= 2 and 0 < --settle-frames < --frames")
+    return run(args)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -328,8 +328,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 @exits_130_on_sigint(PROG)
-def main(argv: list[str] | None = None) -> int:
-    ap = add_arguments(argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0]))
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    ap = add_arguments(argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0]))
     args = ap.parse_args(argv)
     if not (math.isfinite(args.minutes) and args.minutes > 0 and math.isfinite(args.rate_hz)
             and 1.0 <= args.rate_hz <= 1000.0):
@@ -338,10 +338,10 @@ def main(argv: list[str] | None = None) -> int:
         result = run_soak(args.minutes, bag=args.bag, weights=args.weights, rate_hz=args.rate_hz,
                           log_dir=args.log_dir)
     except (ValueError, bag_io.BagError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         return 2
     except RuntimeError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         return 1
     print(format_report(result), flush=True)
     if args.json:

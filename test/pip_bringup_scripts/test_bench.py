@@ -124,3 +124,21 @@ def test_latency_over_time_finds_a_growing_backlog(tmp_path):
     assert res["messages"][FINAL] == 40
     np.testing.assert_allclose(res["latency"]["slope_ms_per_s"], 60.0, rtol=1e-3)
     assert res["latency"]["last_quarter_median_ms"] > res["latency"]["first_quarter_median_ms"] + 25
+
+
+def test_still_and_soak_are_pip_bench_subcommands_with_their_own_options(tmp_path):
+    """``pip-bench still|soak`` hand the rest of the command line to their module: a short still run writes its
+    figures; soak's usage names its own options (running it starts ROS processes: test/integration)."""
+    out = tmp_path / "still.json"
+    proc = subprocess.run([sys.executable, "-m", "pip_bringup_scripts.bench", "still", "--frames", "120",
+                           "--settle-frames", "60", "--json", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(out.read_text())
+    assert res["frames"] == 120 and res["finite"] and res["backend"] == "int8"
+    assert {"root_slide_m", "root_sink_m", "kinematics_joint_drift_sum_deg", "rss_end_mib"} <= set(res)
+    usage = subprocess.run([sys.executable, "-m", "pip_bringup_scripts.bench", "soak", "--help"],
+                           capture_output=True, text=True, timeout=60)
+    assert usage.returncode == 0 and usage.stdout.startswith("usage: pip-bench soak") and "--minutes" in usage.stdout
+    bad = subprocess.run([sys.executable, "-m", "pip_bringup_scripts.bench", "still", "--frames", "10",
+                          "--settle-frames", "20"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "settle-frames" in bad.stderr
