@@ -295,16 +295,12 @@ def _check_bag_files(path: Path) -> None:
 
 def _read_small_text(path: Path) -> str:
     """Text of a regular file of at most :data:`MAX_METADATA_BYTES` (FileNotFoundError passes; else BagError)."""
-    import os
-    import stat
+    from pip_kinematics.core import safe_files
 
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    with os.fdopen(fd, "rb") as fh:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise BagError(f"{path}: not a regular file")
-        data = fh.read(MAX_METADATA_BYTES + 1)
-    if len(data) > MAX_METADATA_BYTES:
-        raise BagError(f"{path}: larger than {MAX_METADATA_BYTES} bytes")
+    try:
+        data = safe_files.read_regular(path, max_bytes=MAX_METADATA_BYTES, what="bag metadata")
+    except safe_files.FileRefused as exc:
+        raise BagError(str(exc)) from None
     try:
         return data.decode("utf8")
     except UnicodeDecodeError as exc:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,9 @@ from pip_kinematics.core.datasets.retarget import (SkeletonMap, register_skeleto
 from pip_kinematics.core.datasets.source import ASF_UNIT_M, axes_to_ros, source_fk
 from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
 from pip_kinematics.core.paths import mocap_dir  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tiny_mocap import TINY_AMC, TINY_ASF  # noqa: E402
 
 MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
 needs_mocap = pytest.mark.shared_data(MOCAP)  # missing: a failure naming PIP_SHARED_DIR
@@ -206,57 +210,7 @@ def test_known_pose_round_trip_through_retargeting(tmp_path, rig_map):
 
 # --- strict parsing -------------------------------------------------------------------------------------
 
-ASF_TEXT = """# tiny
-:version 1.10
-:name VICON
-:units
-  mass 1.0
-  length 0.45
-  angle deg
-:root
-   order TX TY TZ RX RY RZ
-   axis XYZ
-   position 0 0 0
-   orientation 0 0 0
-:bonedata
-  begin
-     id 1
-     name femur
-     direction 0.34202 -0.939693 0
-     length 7.5
-     axis 0 0 20  XYZ
-    dof rx ry rz
-    limits (-160.0 20.0)
-           (-70.0 70.0)
-           (-60.0 70.0)
-  end
-  begin
-     id 2
-     name tibia
-     direction 0.34202 -0.939693 0
-     length 7.3
-     axis 0 0 20   XYZ
-    dof rx
-  end
-:hierarchy
-  begin
-    root femur
-    femur tibia
-  end
-"""
-
-AMC_TEXT = """#!OML:ASF tiny.asf
-:FULLY-SPECIFIED
-:DEGREES
-5
-root 1 17 2 -4 -68 12
-femur -14 -1 21
-tibia 33
-6
-root 1 17 2 -4 -68 12
-femur -14 -1 21
-tibia 34
-"""
+ASF_TEXT, AMC_TEXT = TINY_ASF, TINY_AMC
 
 
 @pytest.mark.parametrize("mutate, line, words", [

@@ -28,6 +28,7 @@ from pip_kinematics.core.datasets.asf_amc import read_asf, read_asf_amc
 from pip_kinematics.core.datasets.bvh import read_bvh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tiny_mocap import TINY_AMC, TINY_ASF  # noqa: E402
 import foreign_fixtures as ff  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
@@ -102,53 +103,7 @@ Frame Time: 0.0083333
 2 90 0 1 2 3 12 0 0 22 0 0
 """
 
-ASF_TEXT = b"""# tiny
-:version 1.10
-:name VICON
-:units
-  mass 1.0
-  length 0.45
-  angle deg
-:root
-   order TX TY TZ RX RY RZ
-   axis XYZ
-   position 0 0 0
-   orientation 0 0 0
-:bonedata
-  begin
-     id 1
-     name femur
-     direction 0.34202 -0.939693 0
-     length 7.5
-     axis 0 0 20  XYZ
-    dof rx ry rz
-  end
-  begin
-     id 2
-     name tibia
-     direction 0.34202 -0.939693 0
-     length 7.3
-     axis 0 0 20   XYZ
-    dof rx
-  end
-:hierarchy
-  begin
-    root femur
-    femur tibia
-  end
-"""
-
-AMC_TEXT = b""":FULLY-SPECIFIED
-:DEGREES
-5
-root 1 17 2 -4 -68 12
-femur -14 -1 21
-tibia 33
-6
-root 1 17 2 -4 -68 12
-femur -14 -1 21
-tibia 34
-"""
+ASF_TEXT, AMC_TEXT = TINY_ASF.encode(), TINY_AMC.encode()
 
 
 def test_seed_files_are_valid(tmp_path):

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import stat
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
 
+from . import safe_files
 from .ingest import Calibration
 
 __all__ = ["CALIBRATION_FORMAT", "CalibrationState", "load_calibration_file", "save_calibration_file"]
@@ -84,14 +84,10 @@ def load_calibration_file(path: str | Path) -> CalibrationState:
 
 
 def _read_small_text(path: Path) -> str:
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))  # FileNotFoundError
-    with os.fdopen(fd, "rb") as fh:
-        st = os.fstat(fh.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{path}: not a regular file")
-        data = fh.read(MAX_CALIBRATION_BYTES + 1)
-    if len(data) > MAX_CALIBRATION_BYTES:
-        raise ValueError(f"{path}: larger than {MAX_CALIBRATION_BYTES} bytes: not a calibration file")
+    try:
+        data = safe_files.read_regular(path, max_bytes=MAX_CALIBRATION_BYTES, what="calibration file")
+    except safe_files.FileRefused as exc:
+        raise ValueError(f"{exc}: not a calibration file") from None
     try:
         return data.decode("utf8")
     except UnicodeDecodeError as exc:

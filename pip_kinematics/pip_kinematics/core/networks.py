@@ -352,17 +352,16 @@ def _open_weights(path: str):
     """A handle of a regular zip-format ``torch.save`` file whose members are stored (not deflated) and fit in
     :data:`MAX_WEIGHTS_BYTES`: what torch reads is then bounded by the file itself (no decompression bomb; the
     legacy non-zip format, which allocates storages of a size the file declares, is refused)."""
-    import stat
     import zipfile
 
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
-    fh = os.fdopen(fd, "rb")
+    from .safe_files import FileRefused, open_regular
+
     try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise WeightsFileError(f"{path}: not a regular file")
-        if st.st_size > MAX_WEIGHTS_BYTES:
-            raise WeightsFileError(f"{path}: {st.st_size} bytes, larger than the limit of {MAX_WEIGHTS_BYTES}")
+        fh = open_regular(path, max_bytes=MAX_WEIGHTS_BYTES, what="weights file")
+    except FileRefused as exc:
+        raise WeightsFileError(str(exc)) from None
+    try:
+        st = os.fstat(fh.fileno())
         if fh.read(4) != b"PK\x03\x04":
             raise WeightsFileError(f"{path}: not a weights file (not torch.save's zip format)")
         fh.seek(0)

@@ -12,12 +12,12 @@ from __future__ import annotations
 import gzip
 import io
 import os
-import stat
 import zlib
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import safe_files
 from .errors import MotionFileError
 
 __all__ = ["SourceMotion", "source_fk", "read_text", "read_bytes", "open_regular", "open_text_for_write",
@@ -175,36 +175,16 @@ def detect_length_unit(hip_to_ankle: float) -> float:
     return float(best)
 
 
-def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a plain file"
-
-
 def open_regular(path: str | os.PathLike, *, max_bytes: int = MAX_FILE_BYTES, what: str = "file"):
-    """A binary file handle of ``path`` if it is a REGULAR file (symlinks followed) of at most ``max_bytes``.
-
-    Opened non-blocking and checked with ``fstat`` on the open descriptor (no race with a swapped path), so a
-    FIFO, ``/dev/zero``, ``/dev/urandom`` or a directory is refused at once instead of hanging or streaming
-    forever. Raises :class:`MotionFileError` (``FILE: problem``)."""
+    """A binary file handle of ``path`` if it is a REGULAR file of at most ``max_bytes``
+    (:func:`pip_kinematics.core.safe_files.open_regular`). Raises :class:`MotionFileError` (``FILE: problem``)."""
     p = os.fspath(path)
     try:
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+        return safe_files.open_regular(p, max_bytes=max_bytes, what=what)
+    except safe_files.FileRefused as exc:
+        raise MotionFileError(p, None, exc.problem) from None
     except OSError as exc:
         raise MotionFileError(p, None, f"cannot read: {exc.strerror or exc}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise MotionFileError(p, None, f"not a regular file ({_file_kind(st.st_mode)})")
-        if st.st_size > max_bytes:
-            raise MotionFileError(p, None, f"{what} of {st.st_size} bytes is larger than the limit of "
-                                           f"{max_bytes} bytes")
-        return os.fdopen(fd, "rb")
-    except BaseException:
-        os.close(fd)
-        raise
 
 
 def _gunzip_bounded(data: bytes, path: str, max_out: int) -> bytes:
