@@ -29,8 +29,8 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            "imu_ingest = pip_kinematics.ros.imu_ingest_node:main",
-            "kinematics = pip_kinematics.ros.kinematics_node:main",
+            "imu_ingest = pip_kinematics.ros.entry:imu_ingest",
+            "kinematics = pip_kinematics.ros.entry:kinematics",
             "pip-train = pip_kinematics.core.training:main",
             "pip-build-cache = pip_kinematics.core.cache:main",
             "pip-evaluate-split = pip_kinematics.core.evaluation:main",

@@ -198,3 +198,30 @@ def test_kinematics_node_stops_on_sigint_while_loading(ros_node, tmp_path):
     log = proc.read_log()
     assert loading, "the signal was meant to land during the start-up\n" + log
     assert code in (0, 130) and "Traceback" not in log, log
+
+
+def test_a_ctrl_c_while_the_node_module_imports_exits_130_quietly(tmp_path, monkeypatch, capsys):
+    """The entry point's own rule, deterministically: an import interrupted by SIGINT returns 130, no traceback."""
+    from pip_kinematics.ros.entry import run_node_main
+
+    (tmp_path / "slow_node_module.py").write_text("raise KeyboardInterrupt\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert run_node_main("slow_node_module") == 130
+    assert "interrupted while starting" in capsys.readouterr().err
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("package, executable", [("pip_kinematics", "imu_ingest"), ("pip_kinematics", "kinematics"),
+                                                 ("pip_physics", "physics")])
+def test_node_stops_on_sigint_in_its_first_second_without_a_traceback(tmp_path, package, executable):
+    """0.5 s after the start the executable is importing its node module (rclpy, numpy, scipy: ~1 s and more);
+    a Ctrl-C then, or at any later moment, ends it with 0 or 130 and no traceback."""
+    proc = start_process([find_executable(package, executable)], name=executable, env=dict(os.environ),
+                         log_dir=tmp_path)
+    try:
+        time.sleep(0.5)
+        code = _sigint(proc)
+    finally:
+        stop_process(proc)
+    log = proc.read_log()
+    assert code in (0, 130) and "Traceback" not in log, log
