@@ -2,6 +2,7 @@
 #
 #   make setup   create/update .venv (Python 3.11): pinned wheels, pip_msgs (cmake), editable packages, ament layout
 #   make test    setup, then pytest over test/ (strict: any skip is a failure)
+#   make test-loaded  setup, then the same suite with one busy loop per core competing (timing check)
 #   make demo    setup, then the demo (three nodes as processes + a synthetic IMU stream)
 #   make bench   setup, then pip-bench (when it exists)
 #   make clean   remove .venv, build/ and caches
@@ -14,10 +15,10 @@ VENV   := .venv
 VPY    := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: setup test demo bench clean help
+.PHONY: setup test test-loaded demo bench clean help
 
 help:
-	@sed -n '2,11p' Makefile | sed 's/^# \{0,1\}//'
+	@sed -n '2,12p' Makefile | sed 's/^# \{0,1\}//'
 
 setup:
 	@$(PYTHON) tools/bootstrap.py --venv $(VENV) --python $(PYTHON)
@@ -25,6 +26,9 @@ setup:
 
 test: setup
 	PIP_TEST_STRICT=1 AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VPY) -m pytest test -rs -p no:cacheprovider $(PYTEST_ARGS)
+
+test-loaded: setup
+	VPY=$(VPY) tools/test_under_load.sh $(PYTEST_ARGS)
 
 demo: setup
 	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-demo
