@@ -4,7 +4,7 @@
 #   make test    setup, then pytest over test/ (strict: any skip is a failure)
 #   make test-loaded  setup, then the same suite with one busy loop per core competing (timing check)
 #   make demo    setup, then the demo (three nodes as processes + a synthetic IMU stream)
-#   make bench   setup, then pip-bench (when it exists)
+#   make bench   setup, then pip-bench all (kinematics, physics, pipeline per frame; the CPU in its header)
 #   make clean   remove .venv, build/ and caches
 #
 # To use the environment in a shell afterwards:  source .venv/bin/activate
@@ -34,11 +34,7 @@ demo: setup
 	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-demo
 
 bench: setup
-	@if [ -f pip_bringup_scripts/pip_bringup_scripts/bench.py ]; then \
-		AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-bench; \
-	else \
-		echo "[bench] pip_bringup_scripts.bench is not written yet: nothing to run"; \
-	fi
+	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-bench all
 
 clean:
 	rm -rf $(VENV) build demo_output .pytest_cache .hypothesis
