@@ -225,3 +225,34 @@ def test_node_stops_on_sigint_in_its_first_second_without_a_traceback(tmp_path, 
         stop_process(proc)
     log = proc.read_log()
     assert code in (0, 130) and "Traceback" not in log, log
+
+
+def test_node_refuses_an_unknown_executor_before_starting():
+    env = dict(os.environ, PIP_EXECUTOR="threads")
+    res = subprocess.run([find_executable("pip_kinematics", "imu_ingest")], capture_output=True, text=True,
+                         timeout=120, env=env)
+    assert res.returncode == 2 and "PIP_EXECUTOR='threads' is not one of single, events" in res.stderr, res.stderr
+
+
+@pytest.mark.integration
+def test_nodes_run_on_the_events_executor(ros_node, tmp_path):
+    """``PIP_EXECUTOR=events``: the ingest comes up (ready true, its timers and subscriptions served) and a Ctrl-C
+    stops it cleanly."""
+    from std_msgs.msg import Bool
+
+    from pip_bringup_scripts.ros_wait import spin_until
+    from pip_kinematics.ros.node_common import LATCHED_QOS
+
+    node, executor = ros_node
+    states: list[bool] = []
+    node.create_subscription(Bool, "/pip/imu_ingest/ready", lambda m: states.append(bool(m.data)), LATCHED_QOS)
+    proc = start_process([find_executable("pip_kinematics", "imu_ingest")], name="imu_ingest",
+                         env=dict(os.environ, PIP_EXECUTOR="events"), log_dir=tmp_path)
+    try:
+        assert spin_until(executor, lambda: True in states or proc.poll() is not None, 60.0), proc.read_log()
+        assert True in states, f"ready states {states}\n{proc.read_log()}"
+        code = _sigint(proc)
+    finally:
+        stop_process(proc)
+    log = proc.read_log()
+    assert code in (0, 130) and "Traceback" not in log, log

@@ -13,11 +13,16 @@ One module for all three nodes (``pip_physics`` imports it from here):
   ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT (its own SIGINT handler). Given a :class:`NodeUsage`
   it first parses the node's own arguments (those before ``--ros-args``): ``-h``/``--help`` prints the usage, the
   ROS arguments and the parameters and exits 0 before ``rclpy.init``; anything else there is an error (exit 2).
+  ``PIP_EXECUTOR`` picks its executor: ``single`` (default, rclpy's SingleThreadedExecutor) or ``events``
+  (rclpy.experimental.EventsExecutor, C++: no wait set rebuilt per callback). Measured on a busy 2-core Xeon
+  host with `pip-bench backlog`: a 240 Hz stream (1,440 Imu messages/s) reached the ingest's output with 432 of
+  439 frames instead of 146, and the real-time take's median latency fell from 22 to 15 ms.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import textwrap
@@ -317,6 +322,26 @@ class NodeUsage:
             parser.error(f"unrecognized arguments: {' '.join(unknown)} (ROS arguments go after --ros-args)")
 
 
+EXECUTORS = ("single", "events")
+
+
+def executor_choice() -> str:
+    """``$PIP_EXECUTOR`` (default ``single``), checked: an unknown value is a ValueError naming the choices."""
+    name = os.environ.get("PIP_EXECUTOR", "").strip() or "single"
+    if name not in EXECUTORS:
+        raise ValueError(f"PIP_EXECUTOR={name!r} is not one of {', '.join(EXECUTORS)}")
+    return name
+
+
+def make_executor():
+    """The executor :func:`executor_choice` names (module docstring)."""
+    if executor_choice() == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
               usage: NodeUsage | None = None) -> int:
     """The Jazzy ``main()`` idiom. Returns the process exit code (0 on SIGINT / external shutdown).
@@ -335,6 +360,11 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
             usage.parse(sys.argv if args is None else args)
         except SystemExit as exc:
             return int(exc.code or 0)
+    try:
+        executor_choice()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
     stop: list[bool] = []
 
     def on_sigint(_signum, _frame) -> None:
@@ -352,7 +382,7 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
         except ValueError as exc:  # invalid configuration: say so in one line, exit non-zero
             print(f"error: {exc}", file=sys.stderr, flush=True)
             return 2
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
