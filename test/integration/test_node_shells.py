@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Point, Quaternion, Vector3  # noqa: E402
 from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ContactPoint, ImuFrame  # noqa: E402
@@ -132,9 +133,13 @@ def test_imu_streams_flow_through_three_processes(pipeline):
     sent: list[int] = []
     deadline = time.monotonic() + FLOW_TIMEOUT
     got = lambda: any(_stamp_ns(m.header) in sent for m in pipeline.received["joint_states"])  # noqa: E731
+    # stamps on an exact 60 Hz grid, whatever the publishing loop's pace on a loaded machine: the ingest estimates
+    # the input rate from the stamps, and wall-clock stamps of a late loop would make it resample onto its own grid
+    t0 = pipeline.node.get_clock().now().nanoseconds
     while not got() and time.monotonic() < deadline:
-        stamp = pipeline.node.get_clock().now().to_msg()
-        sent.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
+        ns = t0 + round(len(sent) * 1e9 / 60.0)
+        stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        sent.append(ns)
         for site, pub in pipeline.imu_pubs.items():
             msg = Imu()
             msg.header.stamp = stamp
