@@ -5,6 +5,7 @@
 #   make test-loaded  setup, then the same suite with one busy loop per core competing (timing check)
 #   make demo    setup, then the demo (three nodes as processes + a synthetic IMU stream)
 #   make bench   setup, then pip-bench all (kinematics, physics, pipeline per frame; the CPU in its header)
+#   make params  regenerate config/*.yaml and the README parameter tables from the parameter specs
 #   make clean   remove .venv, build/ and caches
 #
 # To use the environment in a shell afterwards:  source .venv/bin/activate
@@ -15,7 +16,7 @@ VENV   := .venv
 VPY    := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-loaded demo bench clean help
+.PHONY: setup test test-loaded demo bench params clean help
 
 help:
 	@sed -n '2,12p' Makefile | sed 's/^# \{0,1\}//'
@@ -35,6 +36,9 @@ demo: setup
 
 bench: setup
 	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VENV)/bin/pip-bench all
+
+params: setup
+	AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) $(VPY) -m pip_bringup_scripts.param_files
 
 clean:
 	rm -rf $(VENV) build demo_output .pytest_cache .hypothesis

@@ -74,7 +74,7 @@ def pin_to_one_core(cpu: int | None) -> int | None:
 
 def _weights_or_none(weights: str | None) -> str | None:
     """The weights file to use (``--weights``, else the shipped one), None when there is none (random stack)."""
-    from pip_kinematics.ros.kinematics_node import resolve_weights_path
+    from pip_kinematics.core.estimator import resolve_weights_path
 
     try:
         path = resolve_weights_path(weights)
@@ -153,9 +153,9 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
     import torch
 
     from pip_kinematics.core.ingest import ingest
-    from pip_kinematics.ros.kinematics_node import KinematicsStage, kinematics_cdr, load_estimator
+    from pip_kinematics.runtime.kinematics_stage import KinematicsStage, kinematics_cdr, load_estimator
     from pip_physics.core.optimizer import PhysicsOptimizer
-    from pip_physics.ros.physics_node import PhysicsStage, physics_cdr
+    from pip_physics.runtime.physics_stage import PhysicsStage, physics_cdr
 
     torch.set_num_threads(1)
     path = _weights_or_none(weights)
@@ -390,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
         set_int8_path(args.int8_path)
     parts = ALL if args.part == "all" else (args.part,)
     if args.backend is None:
-        from pip_kinematics.ros.kinematics_node import PARAMETERS
+        from pip_kinematics.runtime.kinematics_stage import PARAMETERS
 
         backend = next(p.default for p in PARAMETERS if p.name == "backend")
     else:

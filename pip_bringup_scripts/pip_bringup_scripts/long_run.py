@@ -49,7 +49,7 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
               height_m: float = 1.75, physics: bool = True,
               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run ``frames`` still frames (module docstring); returns a JSON-ready dict of figures (m, deg, MiB, ms)."""
-    from pip_kinematics.ros.kinematics_node import KinematicsStage, load_estimator
+    from pip_kinematics.runtime.kinematics_stage import KinematicsStage, load_estimator
 
     if frames < 2 or not 0 < settle_frames < frames:
         raise ValueError(f"need frames >= 2 and 0 < settle_frames < frames, got {frames}, {settle_frames}")
@@ -59,7 +59,7 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
     stage = None
     if physics:
         from pip_physics.core.optimizer import PhysicsOptimizer
-        from pip_physics.ros.physics_node import PhysicsStage
+        from pip_physics.runtime.physics_stage import PhysicsStage
 
         from .process import ProcessOptions, physics_config
 

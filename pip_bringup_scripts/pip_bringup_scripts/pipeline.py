@@ -233,10 +233,10 @@ class CalibrationDriver:
     ``--calibration-prefix`` bag (the live procedure, driven by the phase boundaries in the bag metadata).
 
     Frame stamps are on the replay's clock (bag stamp + one offset, printed by pip-replay); a step is requested
-    once a frame ``MARGIN_S`` into its phase has come out of the ingest, averaging the phase minus two margins.
+    once a frame at its start (:func:`~pip_kinematics.runtime.ingest_stage.prefix_steps`: a margin into its phase)
+    has come out of the ingest, averaging the phase minus two margins (the rule pip-process follows too).
     """
 
-    MARGIN_S = 0.3
     _OFFSET_RE = re.compile(r"offset_ns=(-?\d+)")
 
     def __init__(self, node, prefix: dict, replay: ManagedProcess | None = None) -> None:
@@ -246,8 +246,11 @@ class CalibrationDriver:
         from pip_kinematics.ros.node_common import STREAM_QOS
 
         self._request = Calibrate.Request
-        self.steps = [(Calibrate.Request.HEADING, "heading", *prefix["heading"]),
-                      (Calibrate.Request.TPOSE, "tpose", *prefix["tpose"])]
+        from pip_kinematics.runtime.ingest_stage import prefix_steps
+
+        codes = {"heading": Calibrate.Request.HEADING, "tpose": Calibrate.Request.TPOSE}
+        self.steps = [(codes[name], name, start, duration, int(prefix[name][1]))
+                      for name, start, duration in prefix_steps(prefix)]
         self.client = node.create_client(Calibrate, "/pip/imu_ingest/calibrate")
         self.sub = node.create_subscription(ImuFrame, "/pip/imu_frame", self._on_frame, STREAM_QOS)
         self.replay = replay
@@ -276,14 +279,14 @@ class CalibrationDriver:
             self.pending = None
         if not self.steps or self.latest is None or not self.client.service_is_ready():
             return
-        code, name, t0, t1 = self.steps[0]
+        code, name, start, duration, t1 = self.steps[0]
         bag_now = self.latest - self.offset
-        if bag_now < t0 + self.MARGIN_S * 1e9:
+        if bag_now < start:
             return
         self.steps.pop(0)
-        duration = (t1 - t0) / 1e9 - 2.0 * self.MARGIN_S
         if bag_now + duration * 1e9 > t1:
-            say(f"calibrate {name}: too late in its phase ({(bag_now - t0) / 1e9:.2f} s in); skipped")
+            say(f"calibrate {name}: too late in its phase ({(bag_now - start) / 1e9:.2f} s after its start); "
+                "skipped")
             self.results.append({"step": name, "accepted": False, "message": "too late in its phase",
                                  "requested_at_bag_ns": bag_now})
             return

@@ -1,60 +1,44 @@
-"""``pip-process``: run the PIP cores in-process over bags, as fast as possible, and write what the nodes publish.
+"""``pip-process``: the suite's graph run in one process over bags, as fast as possible, writing what the nodes
+publish.
 
     pip-process IN_BAG... --out DIR [--stages ingest,kinematics,physics] [--jobs N] [--weights W]
-                [--no-learned-init] [--single-pd] [--calibration auto|known|prefix] [--height-m H]
-                [--mass-kg KG] [--solver daqp|osqp|quadprog] [--joint-model spherical|pip_euler]
-                [--storage mcap|sqlite3] [--overwrite] [--quiet]
+                [--backend int8|script|eager|module] [--init tpose|ground-truth] [--single-pd]
+                [--calibration auto|known|prefix] [--height-m H] [--mass-kg KG] [--solver daqp|osqp|quadprog]
+                [--joint-model spherical|pip_euler] [--storage mcap|sqlite3] [--overwrite] [--quiet]
 
-No ROS processes and no DDS: the same cores the nodes run (ingest math, :class:`KinematicsEstimator`,
-:class:`PhysicsOptimizer`) and the same message building (the nodes' own ``kinematics_cdr`` and ``physics_cdr``:
-the CDR bytes the nodes publish, from :mod:`pip_kinematics.ros.cdr`), so the output bag holds the messages the
-live pipeline would publish, with every header stamp (and bag time) equal to the input IMU stamp.
+Offline is the graph run in one process; live is the same graph run as processes (docs/runtime.md). The stages
+are the nodes' own objects (:mod:`pip_kinematics.runtime`: :class:`IngestStage`, :class:`KinematicsStage`,
+:class:`PhysicsStage`), built from the nodes' parameter defaults, in the order of the graph table
+(:data:`pip_kinematics.runtime.graph.GRAPH`), and they pass each other the CDR bytes the nodes would publish:
+every Imu message of the bag, in bag order, goes to the ingest stage; every ImuFrame it returns to the kinematics
+stage; every BodyKinematics to the physics stage. So the output bag holds the messages the live pipeline would
+publish, with the same drops and counts, every header stamp (and bag time) equal to the input IMU stamp; a test
+replays the sample bag through ``pip-pipeline`` and through this tool and requires the same output.
 
-Per input bag, one output bag ``DIR/<name of IN_BAG>`` (:mod:`bag_io` layout; metadata ``pip.take`` and the
-``pip.calibration`` used are copied, ``pip.process`` records the options and timings) with:
+Per input bag, one output bag ``DIR/<name of IN_BAG>`` (:mod:`bag_io` layout; metadata ``pip.take`` copied,
+``pip.calibration`` = the calibration the ingest used, ``pip.process`` = the options, counts and timings) with the
+topics the graph's nodes publish (``/pip/imu_frame``, ``/pip/calibrated`` excepted: a state, not a stream), up to
+the last stage of ``--stages`` (a prefix of ``ingest,kinematics,physics``; default all three), and
+``/pip/ground_truth`` copied when present.
 
-==================================  =======================================  ================
-topic                               type                                      stage
-==================================  =======================================  ================
-``/pip/imu_frame``                  ``pip_msgs/msg/ImuFrame``                  ingest
-``/pip/body_kinematics``            ``pip_msgs/msg/BodyKinematics``            kinematics
-``/pip/kinematics_pose``            ``pip_msgs/msg/BodyPose``                  kinematics
-``/pip/joint_states``               ``sensor_msgs/msg/JointState``             physics
-``/pip/odom``                       ``nav_msgs/msg/Odometry``                  physics
-``/pip/grf/left``, ``/pip/grf/right``  ``geometry_msgs/msg/WrenchStamped``     physics
-``/pip/contact_forces``             ``pip_msgs/msg/ContactForces``             physics
-``/pip/body_pose``                  ``pip_msgs/msg/BodyPose``                  physics
-``/pip/ground_truth``               ``pip_msgs/msg/BodyPose`` (copied)         always, if present
-==================================  =======================================  ================
+* **Calibration** (``--calibration``): ``known`` = the bag's stored calibration (``pip.calibration``), as
+  ``pip-pipeline``'s default gives it to the node in a calibration file; ``prefix`` = the live procedure on the
+  bag's calibration prefix (``pip.take.calibration_prefix``): the stream starts uncalibrated and HEADING then
+  TPOSE run on the ingest stage while the stream is in each window (:func:`prefix_steps`, the rule of
+  ``pip-pipeline --calibration service``); the frames before carry raw orientations (``calibrated = false``, the
+  kinematics stage processes them and resets at the first calibrated frame); ``auto`` (default) = ``prefix`` when
+  the bag's prefix has samples in both windows, else ``known`` (a note says why: e.g. the sample bag's prefix has
+  an empty heading window).
+* **Initial state** (``--init``): ``tpose`` (default, the live protocol) seeds the networks with the T-pose and
+  starts the translation at (0, 0, T-pose pelvis height) and the physics at x = y = 0, as the nodes do;
+  ``ground-truth`` seeds them with the first ground-truth frame's pose and root position (the paper's offline
+  protocol).
+* **Kinematics backend** (``--backend``): the node's default (``int8``) unless chosen.
+* **Physics**: ``--single-pd`` switches the position PD off (Table 2 ablation); ``--joint-model pip_euler`` runs
+  it on the original's Euler-angle coordinates, to compare with the original only.
 
-Stages (``--stages``, a prefix of ``ingest,kinematics,physics``; default all three):
-
-* **ingest**: the six ``/pip/imu/<site>`` topics (REP 145), in bag order, one sample at a time through the live
-  ``imu_ingest`` node's own :class:`~pip_kinematics.core.imu_sync.ImuSynchronizer` with the node's default
-  configuration (:func:`read_synced_imu`): NaN / bad-quaternion / out-of-range / duplicate / backwards /
-  unmatched samples are dropped and counted by cause and sensor, gaps counted, other rates resampled to 60 Hz;
-  the summary's ``ingest`` report and a stderr warning name every drop; a sensor whose samples are ALL dropped
-  fails the bag (one line naming it). Then calibrated bone orientations and world free accelerations
-  (:func:`pip_kinematics.core.ingest.ingest`). Calibration (``--calibration``): ``known`` = the bag's
-  stored calibration (``pip.calibration``); ``prefix`` = solved from the bag's calibration prefix
-  (``pip.take.calibration_prefix``: the HEADING window of the reference sensor, then the T-POSE window of all six,
-  :func:`solve_heading` / :func:`solve_tpose`, as the live node would); ``auto`` (default) = ``prefix`` when the
-  bag starts with one whose two windows hold frames, else ``known`` (a note in the summary says why: e.g. the
-  sample bag's prefix has an empty heading window, converted with ``--heading-seconds 0``). The calibration is
-  applied to every frame.
-* **kinematics**: the whole take through the networks at once (:meth:`KinematicsEstimator.run_sequence`, equal to
-  frame-by-frame stepping; per-frame stepping with the node's gap rule when the stamps have gaps). Offline protocol
-  (ARCHITECTURE.md §4b): the learned initialisation is seeded from the FIRST GROUND-TRUTH FRAME (a T-pose for a
-  bag with a calibration prefix; no ground truth: the T-pose) with zero velocity; ``--no-learned-init`` starts
-  every LSTM from zero state (the paper's Table 2 ablation). The ``kinematics_pose`` root translation starts at the
-  first ground-truth root translation and integrates the estimated root velocity (the node's rule).
-* **physics**: :class:`PhysicsStage` frame by frame (reset to the first estimated pose at the first ground-truth
-  x, y with the feet on the floor); ``--single-pd`` switches the position PD off (Table 2 ablation);
-  ``--joint-model pip_euler`` runs it on the original's Euler-angle coordinates (pip_physics.core.pip_euler), to
-  compare with the original only.
-
-Several bags run over ``--jobs N`` processes (spawned, one torch thread each). A progress bar counts frames.
-Exit status 0 when every bag was processed, 2 on a bad argument or when any bag failed (one line per failure).
+Several bags run over ``--jobs N`` processes (spawned, one thread each). A progress bar counts frames. Exit status
+0 when every bag was processed, 2 on a bad argument or when any bag failed (one line per failure).
 """
 from __future__ import annotations
 
@@ -76,14 +60,11 @@ from . import bag_io, bag_raw
 PROG = "pip-process"
 STAGES = ("ingest", "kinematics", "physics")
 CALIBRATION_MODES = ("auto", "known", "prefix")
+INIT_MODES = ("tpose", "ground-truth")
 #: the physics body coordinates (pip_physics.core.humanoid.JOINT_MODELS; repeated here so that parsing the
 #: command line does not import Pinocchio)
 JOINT_MODELS = ("spherical", "pip_euler")
 WORLD_FRAME = bag_io.WORLD_FRAME
-
-TOPIC_IMU_FRAME = "/pip/imu_frame"
-TOPIC_BODY_KINEMATICS = "/pip/body_kinematics"
-TOPIC_KINEMATICS_POSE = "/pip/kinematics_pose"
 
 
 @dataclass(frozen=True)
@@ -92,7 +73,8 @@ class ProcessOptions:
 
     stages: tuple[str, ...] = STAGES
     weights: str | None = None
-    learned_init: bool = True
+    backend: str = "int8"                # the kinematics node's default
+    init: str = "tpose"
     single_pd: bool = False
     calibration: str = "auto"
     height_m: float | None = None        # None: the bag's pip.take height_m, else 1.75
@@ -109,6 +91,12 @@ class ProcessOptions:
         object.__setattr__(self, "stages", st)
         if not st or st != STAGES[:len(st)]:
             raise ValueError(f"--stages must be a prefix of {','.join(STAGES)} (got {','.join(st) or 'nothing'})")
+        if self.init not in INIT_MODES:
+            raise ValueError(f"--init must be one of {INIT_MODES}, got {self.init!r}")
+        from pip_kinematics.runtime.kinematics_stage import BACKEND_CHOICES
+
+        if self.backend not in BACKEND_CHOICES:
+            raise ValueError(f"--backend must be one of {BACKEND_CHOICES}, got {self.backend!r}")
         if self.calibration not in CALIBRATION_MODES:
             raise ValueError(f"--calibration must be one of {CALIBRATION_MODES}, got {self.calibration!r}")
         if self.storage not in bag_io.STORAGES:
@@ -123,38 +111,16 @@ class ProcessOptions:
             raise ValueError("--threads must be >= 1")
 
 
-# ---------------------------------------------------------------------------------------- bag writing
-
-
-def ros_type_name(cls) -> str:
-    """``pip_msgs.msg.BodyPose`` -> ``"pip_msgs/msg/BodyPose"`` (the bag's type string of an rclpy class)."""
-    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
-
-
-# ------------------------------------------------------------------------------- IMU samples -> frames
+# ------------------------------------------------------------------------------------------- the report
 
 
 def ingest_sync_config():
-    """The live ``imu_ingest`` node's :class:`ImuSyncConfig`: its parameter defaults through its own
-    ``sync_config`` (so the offline path validates, groups and resamples exactly as the node does)."""
-    from pip_kinematics.ros.imu_ingest_node import PARAMETERS, sync_config
+    """The live ``imu_ingest`` node's :class:`ImuSyncConfig` with its parameter defaults."""
+    from pip_kinematics.runtime.ingest_stage import PARAMETERS, sync_config
+    from pip_kinematics.runtime.params import defaults
 
-    values = {p.name: p.default for p in PARAMETERS}
+    values = defaults(PARAMETERS)
     return sync_config(values, values["sensor_names"])
-
-
-@dataclass(frozen=True, eq=False)
-class SyncedImu:
-    """A bag's IMU samples after the live synchroniser: ``stamps`` (N,) int64 ns (frame stamps: the pelvis
-    sample's, or the 60 Hz grid time when resampled), ``r_is`` (N, 6, 3, 3) R_IS, ``f_s`` (N, 6, 3) specific force
-    m/s^2 (sensor frame), ``resampled`` (N,) bool, and ``report`` (JSON-ready: messages, drops by cause and by
-    sensor, events; :func:`sync_report`)."""
-
-    stamps: np.ndarray
-    r_is: np.ndarray
-    f_s: np.ndarray
-    resampled: np.ndarray
-    report: dict[str, Any]
 
 
 def sync_report(sync, messages: dict[str, int], by_sensor: dict[tuple[int, str], int]) -> dict[str, Any]:
@@ -178,65 +144,6 @@ def sync_report(sync, messages: dict[str, int], by_sensor: dict[tuple[int, str],
             "resampling": sync.resampling}
 
 
-def read_synced_imu(bag: str | Path, config=None) -> SyncedImu:
-    """The six ``/pip/imu/<site>`` topics in bag (log-time) order, decoded as the node decodes them
-    (:func:`cdr.read_imu`) and fed one sample at a time through the node's :class:`ImuSynchronizer`
-    (``config``: default :func:`ingest_sync_config`): bad samples (NaN, bad quaternion, out of range, duplicate,
-    backwards, unmatched, ...) are dropped and counted by cause and sensor, gaps counted, other rates resampled.
-
-    Raises :class:`bag_io.BagError` naming the sensor when a topic is missing or ALL of a sensor's samples are
-    dropped, or when no frame comes out."""
-    from pip_kinematics.core import rotations as rot
-    from pip_kinematics.core.imu_sync import ImuSynchronizer
-    from pip_kinematics.core.skeleton import IMU_SITES
-    from pip_kinematics.ros import cdr
-
-    path = Path(bag)
-    sync = ImuSynchronizer(config or ingest_sync_config())
-    index = {bag_io.imu_topic(site): i for i, site in enumerate(IMU_SITES)}
-    messages = {site: 0 for site in IMU_SITES}
-    accepted = [0] * len(IMU_SITES)
-    by_sensor: dict[tuple[int, str], int] = {}
-    stamps, quats, forces, resampled = [], [], [], []
-    for topic, msgtype, _, raw in bag_raw.read_raw(path, list(index)):
-        if msgtype != bag_io.IMU_TYPE:
-            raise bag_io.BagError(f"{path}: {topic} has type {msgtype}, expected {bag_io.IMU_TYPE}")
-        i = index[topic]
-        messages[IMU_SITES[i]] += 1
-        try:
-            sample = cdr.read_imu(raw)
-        except ValueError:
-            by_sensor[(i, "malformed")] = by_sensor.get((i, "malformed"), 0) + 1
-            continue
-        before = sync.samples_accepted
-        if not sample.has_orientation:
-            sync.reject(i, "no_orientation", sample.stamp_ns, "orientation_covariance[0] == -1")
-            frames = []
-        else:
-            frames = sync.add(i, sample.stamp_ns, sample.orientation, sample.linear_acceleration)
-        accepted[i] += sync.samples_accepted - before
-        for d in sync.last_drops:
-            by_sensor[(d.sensor, d.cause)] = by_sensor.get((d.sensor, d.cause), 0) + 1
-        for f in frames:
-            stamps.append(f.stamp_ns)
-            quats.append(f.quat_xyzw)
-            forces.append(f.specific_force)
-            resampled.append(f.resampled)
-    report = sync_report(sync, messages, by_sensor)
-    missing = [bag_io.imu_topic(s) for s in IMU_SITES if messages[s] == 0]
-    if missing:
-        raise bag_io.BagError(f"{path}: no messages on {', '.join(missing)}")
-    for i, site in enumerate(IMU_SITES):
-        if accepted[i] == 0:
-            why = ", ".join(f"{c} {k}" for c, k in report["drops_by_sensor"].get(site, {}).items())
-            raise bag_io.BagError(f"{path}: IMU {site}: all {messages[site]} samples dropped ({why})")
-    if not stamps:
-        raise bag_io.BagError(f"{path}: no synchronised IMU frame ({report['samples_accepted']} samples accepted, "
-                              f"{report['dropped']} dropped: {report['drops']})")
-    return SyncedImu(np.array(stamps, dtype=np.int64), rot.quat_to_matrix(np.array(quats)), np.array(forces),
-                     np.array(resampled, dtype=bool), report)
-
-
 def drops_line(report: dict[str, Any]) -> str | None:
     """One line naming every drop by cause and sensor (``duplicate 60 (pelvis 60); ...``), None without drops."""
     if not report.get("dropped"):
@@ -251,32 +158,10 @@ def drops_line(report: dict[str, Any]) -> str | None:
 # ------------------------------------------------------------------------------------------ calibration
 
 
-def prefix_calibration(stamps: np.ndarray, r_is: np.ndarray, prefix: dict):
-    """Calibration solved from a bag's calibration prefix (``pip.take.calibration_prefix``, bag-time ns
-    half-open windows): heading from the reference sensor in ``heading``, device-to-bone from ``tpose``."""
-    from pip_kinematics.core import rotations as rot
-    from pip_kinematics.core.ingest import Calibration, solve_heading, solve_tpose
-    from pip_kinematics.core.skeleton import IMU_SITES
-
-    def window(key: str) -> np.ndarray:
-        t0, t1 = (int(v) for v in prefix[key])
-        idx = np.flatnonzero((stamps >= t0) & (stamps < t1))
-        if idx.size == 0:
-            raise ValueError(f"calibration prefix: no IMU samples in the {key} window [{t0}, {t1}) ns")
-        return idx
-
-    ref = IMU_SITES.index(prefix.get("reference_sensor", "pelvis"))
-    align = prefix.get("reference_alignment_xyzw")
-    p = None if align is None else rot.quat_to_matrix(np.asarray(align, dtype=np.float64))
-    r_mi = solve_heading(r_is[window("heading"), ref], p)
-    r_sb = solve_tpose(r_is[window("tpose")], r_mi)
-    return Calibration(r_mi, r_sb)
-
-
 def prefix_problem(stamps: np.ndarray, prefix: dict) -> str | None:
-    """Why the calibration ``prefix`` cannot be solved on these frame ``stamps`` (ns), or None when it can: a
+    """Why the calibration ``prefix`` cannot be run on these sample ``stamps`` (ns), or None when it can: a
     HEADING or T-POSE window that is empty (``t1 <= t0``: e.g. a prefix converted with ``--heading-seconds 0``,
-    like the sample bag) or holds no frame."""
+    like the sample bag) or holds no sample."""
     for key in ("heading", "tpose"):
         try:
             t0, t1 = (int(v) for v in prefix[key])
@@ -289,91 +174,87 @@ def prefix_problem(stamps: np.ndarray, prefix: dict) -> str | None:
     return None
 
 
-def choose_calibration(bag: Path, info: dict, stamps: np.ndarray, r_is: np.ndarray, mode: str):
-    """(Calibration, source, note) for ``mode`` auto/known/prefix (module docstring). ``auto`` uses the prefix
-    only when both its windows hold frames; otherwise the known calibration, and ``note`` says why (else None)."""
+def calibration_mode(bag: Path, info: dict, mode: str) -> tuple[str, str | None]:
+    """(``known`` or ``prefix``, note) for ``--calibration`` ``mode``: ``auto`` runs the prefix when both its
+    windows hold samples, else uses the known calibration (the note says why)."""
     prefix = info.get("calibration_prefix")
-    if mode == "prefix" or (mode == "auto" and prefix):
-        if not prefix:
-            raise ValueError(f"{bag}: --calibration prefix, but the bag has no calibration prefix")
-        problem = prefix_problem(stamps, prefix)
-        if problem is None:
-            return prefix_calibration(stamps, r_is, prefix), "prefix", None
-        if mode == "prefix":
-            raise ValueError(f"{bag}: --calibration prefix: {problem}")
-        return (bag_io.read_calibration(bag), "known",
-                f"calibration: {problem}; used the bag's known calibration (pip.calibration)")
-    return bag_io.read_calibration(bag), "known", None
+    if mode == "known" or (mode == "auto" and not prefix):
+        return "known", None
+    if not prefix:
+        raise ValueError(f"{bag}: --calibration prefix, but the bag has no calibration prefix")
+    stamps = np.array([bag_raw.cdr_stamp(raw) for _, _, _, raw in bag_raw.read_raw(bag, [bag_io.imu_topic(
+        prefix.get("reference_sensor", "pelvis"))])], dtype=np.int64)
+    problem = prefix_problem(stamps, prefix)
+    if problem is None:
+        return "prefix", None
+    if mode == "prefix":
+        raise ValueError(f"{bag}: --calibration prefix: {problem}")
+    return "known", f"calibration: {problem}; used the bag's known calibration (pip.calibration)"
 
 
-# -------------------------------------------------------------------------------------------- kinematics
+class PrefixCalibration:
+    """Runs HEADING then TPOSE on the ingest stage while the stream is in each window of a bag's calibration
+    prefix, by the rule ``pip-pipeline --calibration service`` follows live (:func:`prefix_steps`)."""
 
+    def __init__(self, prefix: dict) -> None:
+        from pip_kinematics.runtime.ingest_stage import prefix_steps
 
-def _zero_state_sequence(est, orientation: np.ndarray, free_acceleration: np.ndarray):
-    """The whole sequence through the stack from ZERO LSTM state (no learned initialisation)."""
-    import torch
+        self.steps = prefix_steps(prefix)
+        self.reference = prefix.get("reference_sensor", "pelvis")
+        self.results: list[str] = []
 
-    from pip_kinematics.core.estimator import KinematicsOutput
-    from pip_kinematics.core.network_io import network_input
-
-    ori = torch.as_tensor(np.asarray(orientation), dtype=est.dtype, device=est.device)
-    acc = torch.as_tensor(np.asarray(free_acceleration), dtype=est.dtype, device=est.device)
-    x = network_input(ori, acc).unsqueeze(0)
-    with torch.inference_mode():
-        out, _ = est.stack.forward_sequence(x)
-    names = [f.name for f in dataclasses.fields(KinematicsOutput)]
-    return KinematicsOutput(*[out[n][0].cpu().numpy().astype(np.float64) for n in names])
-
-
-def run_kinematics(est, stamps: np.ndarray, r_mb: np.ndarray, a_m: np.ndarray, init_pose: np.ndarray | None,
-                   start_translation: np.ndarray, learned_init: bool = True,
-                   progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
-    """Kinematics of a whole take: estimator outputs (N, ...), integrated root translation (N, 3) and global
-    joint positions (N, 24, 3) of ``kinematics_pose``."""
-    from pip_kinematics.core.skeleton import forward_kinematics
-    from pip_kinematics.ros.kinematics_node import KinematicsStage, integrate_root_translation
-
-    gap_ns = est.reseed_after_gap_s * 1e9
-    d = np.diff(stamps)
-    regular = bool(np.all(d > 0) and np.all(d <= gap_ns))
-    if not learned_init:
-        out = _zero_state_sequence(est, r_mb, a_m)
-    elif regular:
-        out = est.run_sequence(r_mb, a_m, init_local_rot=init_pose)
-    else:  # gaps / restarts: the node's per-frame rule
-        from pip_kinematics.core.estimator import KinematicsOutput
-
-        stage = KinematicsStage(est, start_translation)
-        stage.reset(init_pose, start_translation)
-        outs = []
-        for k in range(len(stamps)):
-            outs.append(stage.step(r_mb[k], a_m[k], int(stamps[k])).output)
-        out = KinematicsOutput(*[np.stack([getattr(o, f.name) for o in outs])
-                                 for f in dataclasses.fields(KinematicsOutput)])
-    if progress:
-        progress(0)
-    root = integrate_root_translation(stamps, out.joint_velocity[:, 0], start_translation, est.reseed_after_gap_s)
-    _, pos = forward_kinematics(out.local_rot, est.skeleton.offsets, root)
-    return {"output": out, "root_translation": root, "joint_positions": pos}
+    def poll(self, stage, stamp_ns: int) -> None:
+        """After a frame stamped ``stamp_ns`` (ns) came out of ``stage``: start the next step when it is due."""
+        if not self.steps or stage.collector is not None or stamp_ns < self.steps[0][1]:
+            return
+        name, _, duration = self.steps.pop(0)
+        accepted, message = stage.start_calibration(name, duration, self.reference)
+        self.results.append(f"{name}: {message}")
+        if not accepted:
+            raise ValueError(f"calibration prefix: {name} refused: {message}")
 
 
 # ---------------------------------------------------------------------------------------------- one bag
 
 
 def physics_config(opts: ProcessOptions, height_m: float):
-    """The PhysicsConfig of a run: defaults with the subject's height, ``--mass-kg``, ``--solver`` and
-    ``--single-pd`` applied (the node's ``<group>.<field>`` parameters map onto the same dataclasses)."""
-    from pip_physics.ros.physics_node import config_from_params
+    """The PhysicsConfig of a run (the node's ``<group>.<field>`` parameters of :func:`physics_values`)."""
+    from pip_physics.runtime.physics_stage import config_from_params
 
-    values: dict[str, Any] = {"humanoid.height_m": float(height_m), "gains.dual": not opts.single_pd}
+    return config_from_params(physics_values(opts, height_m))
+
+
+def physics_values(opts: ProcessOptions, height_m: float) -> dict[str, Any]:
+    """The physics node's parameter values of a run: defaults with the subject's height, ``--mass-kg``,
+    ``--solver``, ``--joint-model`` and ``--single-pd`` applied."""
+    from pip_kinematics.runtime.params import defaults
+    from pip_physics.runtime.physics_stage import all_parameters
+
+    values = defaults(all_parameters())
+    values.update({"humanoid.height_m": float(height_m), "gains.dual": not opts.single_pd})
     if opts.mass_kg is not None:
         values["humanoid.mass_kg"] = float(opts.mass_kg)
     if opts.solver:
         values["solver.name"] = opts.solver
     if opts.joint_model:
         values["humanoid.joint_model"] = opts.joint_model
-    return config_from_params(values)
+    return values
 
+
+def kinematics_values(opts: ProcessOptions, height_m: float) -> dict[str, Any]:
+    """The kinematics node's parameter values of a run: defaults with ``--weights``, ``--backend``, the
+    subject's height and one thread."""
+    from pip_kinematics.runtime.kinematics_stage import PARAMETERS
+    from pip_kinematics.runtime.params import defaults
+
+    values = defaults(PARAMETERS)
+    values.update({"weights": opts.weights or "", "backend": opts.backend, "height_m": float(height_m),
+                   "threads": opts.threads, "reseed_after_gap_s": opts.reseed_after_gap_s})
+    return values
+
+
+def output_path(bag: str | Path, out_dir: str | Path) -> Path:
+    return Path(out_dir) / Path(bag).resolve().name
 
 
 def _first_gt_index(gt_stamps: np.ndarray, stamp0: int) -> int:
@@ -381,141 +262,169 @@ def _first_gt_index(gt_stamps: np.ndarray, stamp0: int) -> int:
     return int(hit[0]) if hit.size else int(np.argmin(np.abs(gt_stamps - stamp0)))
 
 
-def output_path(bag: str | Path, out_dir: str | Path) -> Path:
-    return Path(out_dir) / Path(bag).resolve().name
+def report_summary(rep) -> dict[str, Any]:
+    """A stage's :class:`CountingReporter` as JSON: counts, warnings by kind (count and first lines), infos."""
+    return {"counts": dict(rep.counts),
+            "warnings": {k: {"count": rep.warning_counts[k], "first": v} for k, v in rep.warnings.items()},
+            "infos": rep.infos[:20]}
 
 
 def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = ProcessOptions(),
                 progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Process one bag into ``out_dir/<bag name>``; returns a JSON-ready summary (frames, timings, fps, ...).
+    """Process one bag into ``out_dir/<bag name>`` through the graph's stages in one process (module docstring);
+    returns a JSON-ready summary (frames, counts per stage, timings, fps, ...).
 
-    ``progress(n)`` is called with the number of frames newly done (the physics loop reports as it goes).
-    Raises :class:`bag_io.BagError` / ValueError on input problems (nothing is left behind: writing is atomic).
+    ``progress(n)`` is called with the number of IMU frames newly done. Raises :class:`bag_io.BagError` /
+    ValueError on input problems (nothing is left behind: writing is atomic).
     """
-    from pip_kinematics.core.ingest import ingest
-    from pip_kinematics.core.skeleton import Skeleton
-    from pip_kinematics.core import rotations as rot
-    from pip_kinematics.core.skeleton import IMU_SITES
-    from pip_kinematics.ros import cdr
-    from pip_kinematics.ros.kinematics_node import kinematics_cdr, load_estimator, resolve_weights_path
-    from pip_physics.ros.physics_node import OUTPUT_TYPES, PhysicsFrames, physics_cdr
+    from pip_kinematics.core.calibration_store import CalibrationState
+    from pip_kinematics.core.estimator import resolve_weights_path
+    from pip_kinematics.core.skeleton import IMU_SITES, Skeleton
+    from pip_kinematics.runtime.graph import GRAPH
+    from pip_kinematics.runtime.ingest_stage import IngestStage
+    from pip_kinematics.runtime.kinematics_stage import stage_from_params as kinematics_stage
+    from pip_kinematics.runtime.report import CountingReporter
 
     bag = Path(bag)
     t_start = time.perf_counter()
-    timings: dict[str, float] = {}
+    timings = {"ingest_s": 0.0, "kinematics_s": 0.0, "physics_s": 0.0}
     topics = bag_io.bag_topics(bag)
     info = bag_io.read_take_info(bag)
     height = opts.height_m if opts.height_m is not None else float(info.get("height_m") or 1.75)
-    skeleton = Skeleton(height)
-    imu = read_synced_imu(bag)
-    stamps, r_is, f_s = imu.stamps, imu.r_is, imu.f_s
-    n = len(stamps)
+    index = {bag_io.imu_topic(site): i for i, site in enumerate(IMU_SITES)}
+    missing = [t for t in index if t not in topics]
+    if missing:
+        raise bag_io.BagError(f"{bag}: no messages on {', '.join(missing)}")
     gt = bag_io.read_pose_topic(bag) if bag_io.GROUND_TRUTH_TOPIC in topics else None
-    timings["read_s"] = time.perf_counter() - t_start
+    cal_source, cal_note = calibration_mode(bag, info, opts.calibration)
+    notes = [m for m in (cal_note,) if m]
 
-    t = time.perf_counter()
-    cal, cal_source, cal_note = choose_calibration(bag, info, stamps, r_is, opts.calibration)
-    r_mb, a_m = ingest(r_is, f_s, cal)
-    timings["ingest_s"] = time.perf_counter() - t
-
-    i0 = _first_gt_index(gt.stamps, int(stamps[0])) if gt is not None else None
-    init_pose = gt.local_rot[i0] if gt is not None else None
-    start = gt.root_translation[i0].copy() if gt is not None else np.array([0.0, 0.0, skeleton.pelvis_height])
-    notes = [] if gt is not None else ["no ground truth: learned init from the T-pose, translation from (0, 0, "
-                                       "T-pose pelvis height)"]
-    notes += [m for m in (cal_note, drops_line(imu.report)) if m]
-
-    kin = None
+    reports = {name: CountingReporter() for name in GRAPH.names}
+    ingest = IngestStage(source=f"{PROG} {bag.name}")
+    prefix_run = None
+    if cal_source == "known":
+        ingest.set_calibration(CalibrationState(bag_io.read_calibration(bag), True, True), "file")
+    else:
+        prefix_run = PrefixCalibration(info["calibration_prefix"])
+    kin = phys = None
     if "kinematics" in opts.stages:
-        t = time.perf_counter()
-        # "eager": run_sequence uses the nn.LSTM stack; the per-frame kernel (only for takes with gaps) needs no
-        # TorchScript compilation here
-        est = load_estimator(opts.weights, threads=opts.threads, backend="eager", height_m=height,
-                             reseed_after_gap_s=opts.reseed_after_gap_s)
-        kin = run_kinematics(est, stamps, r_mb, a_m, init_pose, start, learned_init=opts.learned_init)
-        timings["kinematics_s"] = time.perf_counter() - t
-        if "physics" not in opts.stages and progress:
-            progress(n)
-
-    phys = None
-    phys_summary: dict[str, Any] = {}
+        kin = kinematics_stage(kinematics_values(opts, height))
+        if opts.init == "ground-truth" and gt is not None:
+            kin.initial_pose = gt.local_rot[0]
+            kin.initial_root_translation = gt.root_translation[0].copy()
+            kin.reset()
     if "physics" in opts.stages:
-        from pip_physics.core.optimizer import PhysicsOptimizer
-        from pip_physics.ros.physics_node import PhysicsStage
+        from pip_physics.runtime.physics_stage import stage_from_params as physics_stage
 
-        t = time.perf_counter()
-        stage = PhysicsStage(PhysicsOptimizer(physics_config(opts, height)), reset_after_gap_s=opts.reseed_after_gap_s,
-                             initial_root_xy=start[:2])
-        out_k = kin["output"]
-        phys = []
-        chunk = max(1, n // 50)
-        for k in range(n):
-            phys.append(stage.step(out_k.local_rot[k], out_k.joint_velocity[k], out_k.contact_probability[k],
-                                   int(stamps[k])))
-            if progress and (k + 1) % chunk == 0:
-                progress(chunk)
-        if progress and n % chunk:
-            progress(n % chunk)
-        timings["physics_s"] = time.perf_counter() - t
-        status = np.array([int(o.status) for o in phys])
-        phys_summary = {"not_ok_frames": int(np.count_nonzero(status)),
-                        "fallback_frames": int(np.count_nonzero(status == 1)),
-                        "failed_frames": int(np.count_nonzero(status == 2)),
-                        "step_ms_median": float(np.median([o.step_time for o in phys]) * 1e3),
-                        "mass_kg": float(stage.optimizer.humanoid.total_mass),
-                        "solver": stage.optimizer.solver.name, "dual_pd": not opts.single_pd,
-                        "joint_model": stage.optimizer.config.humanoid.joint_model}
-    elif progress and "kinematics" not in opts.stages:
-        progress(n)
+        phys = physics_stage(physics_values(opts, height))
+        if opts.init == "ground-truth" and gt is not None:
+            phys.initial_root_xy = gt.root_translation[0, :2].copy()
+            phys.restart()
+    timings["setup_s"] = time.perf_counter() - t_start
 
-    # --- write
-    t = time.perf_counter()
     out_path = output_path(bag, out_dir)
     if out_path.resolve() == bag.resolve():
         raise ValueError(f"{bag}: the output bag would replace the input (choose another --out)")
-    type_of = {TOPIC_IMU_FRAME: "pip_msgs/msg/ImuFrame", TOPIC_BODY_KINEMATICS: "pip_msgs/msg/BodyKinematics",
-               TOPIC_KINEMATICS_POSE: "pip_msgs/msg/BodyPose"}
-    type_of.update({f"/pip/{k}": ros_type_name(v) for k, v in OUTPUT_TYPES.items()})
-    frames = PhysicsFrames()
-    summary: dict[str, Any] = {
-        "bag": str(bag), "out": str(out_path), "frames": int(n), "stages": list(opts.stages),
-        "calibration": cal_source, "learned_init": opts.learned_init, "dual_pd": not opts.single_pd,
-        "height_m": height, "weights": None, "notes": notes, "ingest": imu.report,
-    }
-    if kin is not None:
-        summary["weights"] = str(resolve_weights_path(opts.weights))
-    summary.update(phys_summary)
-    not_ok = np.cumsum([int(o.status) != 0 for o in phys]) if phys is not None else None
+    ns = GRAPH.namespace
+    type_of = GRAPH.outputs()
+    stage_topics = {name: {t.name: t.absolute(ns) for t in GRAPH.node(name).publishes} for name in GRAPH.names}
+    messages = {site: 0 for site in IMU_SITES}
+    accepted = [0] * len(IMU_SITES)
+    by_sensor: dict[tuple[int, str], int] = {}
+    rep_ingest = reports["imu_ingest"]
+    frames = 0
+    written: dict[str, int] = {}
+    pc = time.perf_counter
+    chunk = 60
+
+    def write(w, stage: str, relative: str, data: bytes, stamp: int) -> None:
+        topic = stage_topics[stage][relative]
+        w.write_raw(topic, type_of[topic], stamp, data)
+        written[topic] = written.get(topic, 0) + 1
+
     with bag_raw.RawBagWriter(out_path, storage=opts.storage, overwrite=opts.overwrite) as w:
-        w.set_calibration(cal)
         if info:
             w.set_metadata("take", info)
-
-        imu_q = rot.matrix_to_quat(r_mb)                                   # whole take at once
-        kin_q = rot.matrix_to_quat(kin["output"].local_rot) if kin is not None else None
-        for k in range(n):
-            st = int(stamps[k])
-            w.write_raw(TOPIC_IMU_FRAME, type_of[TOPIC_IMU_FRAME], st,
-                        cdr.imu_frame_cdr(st, IMU_SITES, imu_q[k], a_m[k], calibrated=True,
-                                          resampled=bool(imu.resampled[k]),
-                                          frame_id=WORLD_FRAME))
-            if kin is not None:
-                o = kin["output"]
-                ok = type(o)(*[getattr(o, f)[k] for f in o.__dataclass_fields__])
-                kmsg, pmsg = kinematics_cdr(st, WORLD_FRAME, ok, kin["root_translation"][k],
-                                            kin["joint_positions"][k], local_quat=kin_q[k])
-                w.write_raw(TOPIC_BODY_KINEMATICS, type_of[TOPIC_BODY_KINEMATICS], st, kmsg)
-                w.write_raw(TOPIC_KINEMATICS_POSE, type_of[TOPIC_KINEMATICS_POSE], st, pmsg)
-            if phys is not None:
-                for topic, m in physics_cdr(st, phys[k], int(not_ok[k]), frames).items():
-                    w.write_raw(f"/pip/{topic}", type_of[f"/pip/{topic}"], st, m)
+        for topic, msgtype, _, raw in bag_raw.read_raw(bag, list(index)):
+            if msgtype != bag_io.IMU_TYPE:
+                raise bag_io.BagError(f"{bag}: {topic} has type {msgtype}, expected {bag_io.IMU_TYPE}")
+            i = index[topic]
+            messages[IMU_SITES[i]] += 1
+            malformed, before = rep_ingest.counts.get("drop:malformed", 0), ingest.sync.samples_accepted
+            t0 = pc()
+            out = ingest.handle(i, raw, rep_ingest)
+            timings["ingest_s"] += pc() - t0
+            accepted[i] += ingest.sync.samples_accepted - before
+            drops = [(d.sensor, d.cause) for d in ingest.sync.last_drops]
+            if rep_ingest.counts.get("drop:malformed", 0) != malformed:
+                drops = [(i, "malformed")]
+            for key in drops:
+                by_sensor[key] = by_sensor.get(key, 0) + 1
+            for frame in out:
+                stamp = bag_raw.cdr_stamp(frame)
+                if prefix_run is not None:
+                    prefix_run.poll(ingest, stamp)
+                write(w, "imu_ingest", "imu_frame", frame, stamp)
+                frames += 1
+                if kin is not None:
+                    t0 = pc()
+                    kmsgs, res = kin.handle(frame, reports["kinematics"])
+                    timings["kinematics_s"] += pc() - t0
+                    for rel, data in kmsgs.items():
+                        write(w, "kinematics", rel, data, stamp)
+                    if phys is not None and res is not None:
+                        t0 = pc()
+                        pmsgs, _ = phys.handle(kmsgs["body_kinematics"], reports["physics"])
+                        timings["physics_s"] += pc() - t0
+                        for rel, data in pmsgs.items():
+                            write(w, "physics", rel, data, stamp)
+                if progress and frames % chunk == 0:
+                    progress(chunk)
+        if progress and frames % chunk:
+            progress(frames % chunk)
+        sync = sync_report(ingest.sync, messages, by_sensor)
+        for k, site in enumerate(IMU_SITES):
+            if messages[site] and not accepted[k]:
+                why = ", ".join(f"{c} {n}" for c, n in sync["drops_by_sensor"].get(site, {}).items())
+                raise bag_io.BagError(f"{bag}: IMU {site}: all {messages[site]} samples dropped ({why})")
+        if frames == 0:
+            raise bag_io.BagError(f"{bag}: no synchronised IMU frame ({sync['samples_accepted']} samples accepted, "
+                                  f"{sync['dropped']} dropped: {sync['drops']})")
+        state = ingest.calibration_state
+        if prefix_run is not None:
+            notes += [f"calibration {r}" for r in prefix_run.results]
+            if not state.calibrated:
+                raise ValueError(f"{bag}: the calibration prefix did not calibrate the ingest "
+                                 f"({'; '.join(prefix_run.results) or 'no step ran'}; {ingest.last_result})")
+            notes.append(f"calibration: {ingest.last_result}")
+        w.set_calibration(state.calibration)
         if gt is not None:
             for topic, msgtype, log_ns, raw in bag_raw.read_raw(bag, [bag_io.GROUND_TRUTH_TOPIC]):
                 w.write_raw(topic, msgtype, log_ns, raw)   # copied byte for byte
-        timings["write_s"] = time.perf_counter() - t
-        timings["total_s"] = time.perf_counter() - t_start
+        else:
+            notes.append("no ground truth")
+        line = drops_line(sync)
+        if line:
+            notes.append(line)
+        timings["total_s"] = pc() - t_start
+        summary: dict[str, Any] = {
+            "bag": str(bag), "out": str(out_path), "frames": int(frames), "stages": list(opts.stages),
+            "calibration": cal_source, "init": opts.init, "dual_pd": not opts.single_pd, "height_m": height,
+            "weights": str(resolve_weights_path(opts.weights)) if kin is not None else None,
+            "backend": kin.estimator.backend if kin is not None else None,
+            "notes": notes, "ingest": sync, "written": written,
+            "stages_report": {name: report_summary(reports[name]) for name in GRAPH.names},
+        }
+        if phys is not None:
+            counts = reports["physics"].counts
+            summary.update({"not_ok_frames": int(phys.not_ok),
+                            "fallback_frames": int(counts.get("status:FALLBACK", 0)),
+                            "failed_frames": int(counts.get("status:FAILED", 0)),
+                            "mass_kg": float(phys.optimizer.humanoid.total_mass),
+                            "solver": phys.optimizer.solver.name,
+                            "joint_model": phys.optimizer.config.humanoid.joint_model})
         summary["timings"] = {k: round(v, 4) for k, v in timings.items()}
-        summary["frames_per_s"] = round(n / timings["total_s"], 2) if timings["total_s"] > 0 else None
+        summary["frames_per_s"] = round(frames / timings["total_s"], 2) if timings["total_s"] > 0 else None
         w.set_metadata("process", {k: v for k, v in summary.items() if k not in ("out",)})
     return summary
 
@@ -605,9 +514,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="comma-separated prefix of ingest,kinematics,physics (default: all)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for several bags (default 1)")
     ap.add_argument("--weights", default=None, help="kinematics weights file (default: the shipped weights)")
-    ap.add_argument("--no-learned-init", action="store_true",
-                    help="start the LSTMs from zero state (ablation; default: learned init from the first "
-                         "ground-truth frame)")
+    ap.add_argument("--backend", default="int8", help="kinematics inference backend: int8 (the node's default), "
+                    "script, eager, module")
+    ap.add_argument("--init", choices=INIT_MODES, default="tpose",
+                    help="initial state: tpose (the nodes' live protocol, default) or ground-truth (the first "
+                         "ground-truth frame's pose and position, the paper's offline protocol)")
     ap.add_argument("--single-pd", action="store_true", help="rotation PD only (ablation; default: dual PD)")
     ap.add_argument("--calibration", choices=CALIBRATION_MODES, default="auto",
                     help="known (bag metadata), prefix (solved from the calibration prefix), auto (default)")
@@ -627,7 +538,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def format_summary(results: list[dict[str, Any]]) -> str:
-    lines = [f"{'bag':<24} {'frames':>7} {'dropped':>7} {'frames/s':>9} {'kin s':>7} {'phys s':>7} {'write s':>8} "
+    lines = [f"{'bag':<24} {'frames':>7} {'dropped':>7} {'frames/s':>9} {'kin s':>7} {'phys s':>7} "
              f"{'not OK':>6}  calibration"]
     notes = []
     for r in results:
@@ -640,7 +551,7 @@ def format_summary(results: list[dict[str, Any]]) -> str:
         lines.append(f"{name:<24} {r['frames']:>7} {r.get('ingest', {}).get('dropped', 0):>7} "
                      f"{r.get('frames_per_s') or float('nan'):>9.1f} "
                      f"{tm.get('kinematics_s', float('nan')):>7.2f} {tm.get('physics_s', float('nan')):>7.2f} "
-                     f"{tm.get('write_s', float('nan')):>8.2f} {r.get('not_ok_frames', '-'):>6}  "
+                     f"{r.get('not_ok_frames', '-'):>6}  "
                      f"{r['calibration']}")
     return "\n".join(lines + notes)
 
@@ -650,7 +561,7 @@ def main(argv: list[str] | None = None) -> int:
     err = lambda msg: print(f"{PROG}: error: {' '.join(str(msg).split())}", file=sys.stderr)  # noqa: E731
     try:
         opts = ProcessOptions(stages=tuple(s.strip() for s in args.stages.split(",") if s.strip()),
-                              weights=args.weights, learned_init=not args.no_learned_init,
+                              weights=args.weights, backend=args.backend, init=args.init,
                               single_pd=args.single_pd, calibration=args.calibration, height_m=args.height_m,
                               mass_kg=args.mass_kg, solver=args.solver, joint_model=args.joint_model,
                               storage=args.storage,
@@ -659,7 +570,7 @@ def main(argv: list[str] | None = None) -> int:
         err(exc)
         return 2
     if "kinematics" in opts.stages:  # fail early, once, on missing weights
-        from pip_kinematics.ros.kinematics_node import resolve_weights_path
+        from pip_kinematics.core.estimator import resolve_weights_path
 
         try:
             w = resolve_weights_path(opts.weights)

@@ -48,18 +48,6 @@ def _frame(k: int, calibrated: bool = True) -> ImuFrame:
 CONFIG_YAML = Path(__file__).resolve().parents[2] / "pip_kinematics" / "config" / "kinematics.yaml"
 
 
-def test_config_yaml_holds_the_defaults():
-    import yaml
-
-    from pip_kinematics.ros.kinematics_node import PARAMETERS
-
-    values = yaml.safe_load(CONFIG_YAML.read_text())["/**/kinematics"]["ros__parameters"]
-    specs = {s.name: s for s in PARAMETERS}
-    assert set(values) == set(specs) - {"initial_root_translation"}   # NaN default: documented in a comment
-    for name, value in values.items():
-        assert value == specs[name].default, name
-
-
 def test_outputs_carry_the_input_stamps_and_sigint_exits_0(start_ros_node, ros_node, untrained_weights):
     node, executor = ros_node
     proc = start_ros_node("pip_kinematics", "kinematics", ros_args=["--params-file", str(CONFIG_YAML),
@@ -132,8 +120,8 @@ def _in_process_node(weights, **params):
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     node = KinematicsNode(context=ctx, parameter_overrides=overrides)
     out = []
-    node.kinematics_pub.publish = lambda m: out.append(("kin", deserialize_message(m, BodyKinematics)))
-    node.pose_pub.publish = lambda m: out.append(("pose", deserialize_message(m, BodyPose)))
+    node.pubs["body_kinematics"].publish = lambda m: out.append(("kin", deserialize_message(m, BodyKinematics)))
+    node.pubs["kinematics_pose"].publish = lambda m: out.append(("pose", deserialize_message(m, BodyPose)))
     return node, ctx, out
 
 
@@ -147,7 +135,7 @@ def test_stream_rules_uncalibrated_invalid_duplicate_gap(untrained_weights):
     import rclpy
     import numpy as np
 
-    from pip_kinematics.ros.kinematics_node import integrate_root_translation
+    from pip_kinematics.core.root_translation import integrate as integrate_root_translation
 
     node, ctx, out = _in_process_node(untrained_weights)
     try:

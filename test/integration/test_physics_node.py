@@ -55,21 +55,9 @@ def _standing_kinematics(k: int, nan: bool = False) -> BodyKinematics:
 CONFIG_YAML = Path(__file__).resolve().parents[2] / "pip_physics" / "config" / "physics.yaml"
 
 
-def test_config_yaml_lists_every_parameter_with_its_default():
-    import yaml
-
-    from pip_physics.ros.physics_node import NODE_PARAMETERS, config_param_specs
-
-    values = yaml.safe_load(CONFIG_YAML.read_text())["/**/physics"]["ros__parameters"]
-    specs = list(NODE_PARAMETERS) + config_param_specs()
-    assert set(values) == {s.name for s in specs}
-    for s in specs:
-        assert values[s.name] == s.default, s.name
-
-
 def test_parameters_map_onto_the_config_dataclasses():
     from pip_physics.core.config import PhysicsConfig
-    from pip_physics.ros.physics_node import config_from_params, config_param_specs
+    from pip_physics.runtime.physics_stage import config_from_params, config_param_specs
 
     specs = config_param_specs()
     assert config_from_params({s.name: s.default for s in specs}) == PhysicsConfig()

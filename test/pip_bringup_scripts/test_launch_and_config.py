@@ -42,13 +42,10 @@ def test_rviz_config_shows_the_model_tf_and_both_wrenches():
     assert doc["Visualization Manager"]["Global Options"]["Fixed Frame"] == "pelvis"
 
 
-def test_ingest_yaml_lists_every_parameter_with_its_default_and_type():
-    from pip_kinematics.ros.imu_ingest_node import PARAMETERS, sync_config
+def test_the_ingest_yaml_configures_the_synchroniser():
+    from pip_kinematics.runtime.ingest_stage import sync_config
 
     values = yaml.safe_load(INGEST_YAML.read_text())["/**/imu_ingest"]["ros__parameters"]
-    assert set(values) == {p.name for p in PARAMETERS}
-    for p in PARAMETERS:
-        assert values[p.name] == p.default and type(values[p.name]) is type(p.default), p.name
     cfg = sync_config(values, values["sensor_names"])
     assert cfg.stamp_sensor == 5 and cfg.output_rate_hz == 60.0
     with pytest.raises(ValueError, match="sync.stamp_sensor"):

@@ -106,22 +106,32 @@ def test_message_contents(bags, untrained_weights, tmp_path):
     cf = first["/pip/contact_forces"]
     feet = [c.name for c in cf.contacts if any(w in c.name for w in ("heel", "toe", "sole"))]
     assert len(feet) == 8 and all(n.startswith(("left_", "right_")) for n in feet)
-    # kinematics_pose starts at the first ground-truth root translation (offline protocol)
-    gt = bag_io.read_pose_topic(bags["plain"])
+    # kinematics_pose starts where the node starts it: (0, 0, T-pose pelvis height) (the live protocol)
+    from pip_kinematics.core.skeleton import Skeleton
+
     rt = first["/pip/kinematics_pose"].root_translation
-    np.testing.assert_allclose([rt.x, rt.y, rt.z], gt.root_translation[0], atol=1e-12)
+    np.testing.assert_allclose([rt.x, rt.y, rt.z], [0.0, 0.0, Skeleton(1.75).pelvis_height], atol=1e-12)
 
 
-def test_learned_init_changes_the_first_frame(bags, untrained_weights, tmp_path):
+def test_ground_truth_init_seeds_from_the_first_ground_truth_frame(bags, untrained_weights, tmp_path):
+    """``--init ground-truth`` (the paper's offline protocol): the learned initialisation and the translation
+    start from the first ground-truth frame; the default (the live T-pose seed) gives another first frame."""
     a = process_bag(bags["plain"], tmp_path / "a", ProcessOptions(weights=str(untrained_weights),
                                                                   stages=("ingest", "kinematics")))
     b = process_bag(bags["plain"], tmp_path / "b", ProcessOptions(weights=str(untrained_weights),
                                                                   stages=("ingest", "kinematics"),
-                                                                  learned_init=False))
+                                                                  init="ground-truth"))
+
+    def first(path, topic):
+        return next(m for _, _, _, m in bag_io.read_bag(path, [topic]))
+
     def first_vel(path):
-        msg = next(m for _, _, _, m in bag_io.read_bag(path, ["/pip/body_kinematics"]))
-        return np.array([[v.x, v.y, v.z] for v in msg.joint_velocity])
+        return np.array([[v.x, v.y, v.z] for v in first(path, "/pip/body_kinematics").joint_velocity])
+
     assert not np.allclose(first_vel(a["out"]), first_vel(b["out"]))
+    gt = bag_io.read_pose_topic(bags["plain"])
+    rt = first(b["out"], "/pip/kinematics_pose").root_translation
+    np.testing.assert_allclose([rt.x, rt.y, rt.z], gt.root_translation[0], atol=1e-12)
     topics = bag_io.bag_topics(a["out"])
     assert "/pip/body_kinematics" in topics and "/pip/joint_states" not in topics
 

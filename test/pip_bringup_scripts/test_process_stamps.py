@@ -22,7 +22,7 @@ from synthetic_motion import walking_motion  # noqa: E402
 from pip_bringup_scripts import bag_io  # noqa: E402
 from pip_bringup_scripts.convert import ConvertOptions, convert_take, random_calibration  # noqa: E402
 from pip_bringup_scripts.process import (  # noqa: E402
-    ProcessOptions, drops_line, ingest_sync_config, main, prefix_problem, process_bag, read_synced_imu,
+    ProcessOptions, drops_line, ingest_sync_config, main, prefix_problem, process_bag,
 )
 from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights  # noqa: E402
 from pip_kinematics.core.skeleton import IMU_SITES  # noqa: E402
@@ -73,19 +73,28 @@ def imu_frame_stamps(out: Path) -> np.ndarray:
 
 
 def test_a_clean_bag_passes_through_unchanged(clean, tmp_path):
-    """The synchroniser changes nothing on a clean 60 Hz bag: the frames are the bag's samples."""
+    """The synchroniser changes nothing on a clean 60 Hz bag: one frame per sample stamp, none resampled, and
+    the calibrated orientations are the known calibration applied to the bag's samples."""
+    from pip_kinematics.core import rotations as rot
+    from pip_kinematics.core.ingest import ingest
+
     stamps, r_is, f_s = bag_io.read_imu_arrays(clean)
-    imu = read_synced_imu(clean)
-    np.testing.assert_array_equal(imu.stamps, stamps)
-    np.testing.assert_allclose(imu.r_is, r_is, atol=1e-12)
-    np.testing.assert_array_equal(imu.f_s, f_s)
-    assert not imu.resampled.any() and imu.report["dropped"] == 0 and imu.report["resampling"] is False
     s = process_bag(clean, tmp_path, INGEST)
     assert s["frames"] == FRAMES and s["ingest"]["drops"] == {} and drops_line(s["ingest"]) is None
+    assert s["ingest"]["resampling"] is False
+    frames = [m for _, _, _, m in bag_io.read_bag(s["out"], ["/pip/imu_frame"])]
+    np.testing.assert_array_equal([header_ns(m) for m in frames], stamps)
+    assert all(m.calibrated and not m.resampled for m in frames)
+    cal = bag_io.read_calibration(clean)
+    for k in (0, FRAMES // 2, FRAMES - 1):
+        r_mb, a_m = ingest(r_is[k], f_s[k], cal)
+        q = np.array([[o.x, o.y, o.z, o.w] for o in frames[k].orientation])
+        np.testing.assert_allclose(rot.quat_to_matrix(q), r_mb, atol=1e-12)
+        np.testing.assert_allclose([[a.x, a.y, a.z] for a in frames[k].free_acceleration], a_m, atol=1e-12)
 
 
 def test_the_node_configuration_is_used():
-    from pip_kinematics.ros.imu_ingest_node import PARAMETERS
+    from pip_kinematics.runtime.ingest_stage import PARAMETERS
 
     cfg, defaults = ingest_sync_config(), {p.name: p.default for p in PARAMETERS}
     assert cfg.tolerance_s == defaults["sync.tolerance"] and cfg.sensor_timeout_s == defaults["sync.sensor_timeout"]
@@ -169,7 +178,7 @@ def test_a_sensor_with_only_bad_samples_fails_the_bag_naming_it(clean, tmp_path,
 
     bag = rewrite(clean, tmp_path / "nan", nan)
     with pytest.raises(bag_io.BagError, match=f"IMU left_shank: all {FRAMES} samples dropped \\(nan {FRAMES}\\)"):
-        read_synced_imu(bag)
+        process_bag(bag, tmp_path / "direct", INGEST)
     assert main([str(bag), "--out", str(tmp_path / "cli"), "--stages", "ingest", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "left_shank" in err[0] and err[0].startswith("pip-process: error:")

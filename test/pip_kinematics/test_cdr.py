@@ -1,4 +1,4 @@
-"""The wire fast path (pip_kinematics.ros.cdr) against rclpy's own serialisation of the messages that
+"""The wire fast path (pip_kinematics.runtime.cdr) against rclpy's own serialisation of the messages that
 msg_conversions (the reference mapping) builds from the same arrays."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu, JointState
 
 from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES
-from pip_kinematics.ros import cdr
+from pip_kinematics.runtime import cdr
 from pip_kinematics.ros import msg_conversions as mc
 
 RNG = np.random.default_rng(0)

@@ -22,6 +22,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from . import root_translation
 from .cache import CachedTake, load_cache
 from .metrics import aggregate, evaluate_motion, foot_contact_labels, positional_error
 from .rotations import project_to_so3
@@ -53,12 +54,10 @@ def baseline_motion(take: CachedTake, mean_pose: np.ndarray) -> tuple[np.ndarray
 
 
 def integrate_root_velocity(root_velocity_world: np.ndarray, start: np.ndarray, dt: float) -> np.ndarray:
-    """Pelvis positions (N, 3) from world pelvis velocities (N, 3) m/s: p(0) = start, p(t) = p(t-1) + v(t) dt."""
+    """Pelvis positions (N, 3) from world pelvis velocities (N, 3) m/s on a regular ``dt`` (s) grid
+    (:mod:`.root_translation`'s rule)."""
     v = np.asarray(root_velocity_world, dtype=np.float64)
-    out = np.empty_like(v)
-    out[0] = start
-    out[1:] = np.asarray(start, np.float64) + np.cumsum(v[1:] * dt, axis=0)
-    return out
+    return root_translation.integrate(root_translation.grid_stamps(len(v), 1.0 / dt), v, start, max_gap_s=2.0 * dt)
 
 
 def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True):

@@ -1,6 +1,6 @@
 """The reference mapping between numpy arrays and rclpy messages (scripts, tools and the tests use it).
 
-The nodes and ``pip-process`` write and read the same messages as CDR bytes with :mod:`pip_kinematics.ros.cdr`
+The nodes and ``pip-process`` write and read the same messages as CDR bytes with :mod:`pip_kinematics.runtime.cdr`
 (no message objects on the hot path); its tests hold every encoder and decoder to this module.
 
 Conventions (ARCHITECTURE.md §3-4): stamps are ``int`` nanoseconds <-> ``builtin_interfaces/Time``; quaternions
@@ -27,6 +27,9 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Header
 
 from pip_kinematics.core import rotations as rot
+from pip_kinematics.runtime.messages import (BodyKinematicsArrays, BodyPoseArrays, ContactForcesArrays, ImuFrameArrays,
+                                             ImuSample, JointStateArrays, OdometryArrays, as_quaternion,
+                                             as_quaternions, contact_arrays)
 
 __all__ = [
     "ns_to_time", "time_to_ns", "stamp_ns", "make_header",
@@ -68,22 +71,6 @@ def make_header(stamp: int, frame_id: str = "") -> Header:
 
 
 # --- geometry lists ----------------------------------------------------------------------------------------
-
-def as_quaternions(r: np.ndarray) -> np.ndarray:
-    """(N, 4) xyzw quaternions from (N, 4) quaternions or (N, 3, 3) rotation matrices."""
-    r = np.asarray(r, dtype=np.float64)
-    if r.ndim >= 2 and r.shape[-2:] == (3, 3):
-        return rot.matrix_to_quat(r)
-    if r.shape[-1] != 4:
-        raise ValueError(f"expected quaternions (N, 4) or rotation matrices (N, 3, 3), got shape {r.shape}")
-    return r
-
-
-def as_quaternion(r) -> np.ndarray:
-    """One xyzw quaternion (4,) from a quaternion (4,) or a rotation matrix (3, 3)."""
-    r = np.asarray(r, dtype=np.float64)
-    return as_quaternions(r[None] if r.ndim == 2 else r).reshape(4)
-
 
 def quaternions_to_array(qs: Sequence[Quaternion]) -> np.ndarray:
     """List of ``geometry_msgs/Quaternion`` -> (N, 4) xyzw."""
@@ -132,20 +119,6 @@ def _f32(values) -> array.array:
 
 # --- sensor_msgs/Imu ---------------------------------------------------------------------------------------
 
-@dataclass(frozen=True, eq=False)
-class ImuSample:
-    """One ``sensor_msgs/Imu`` as arrays (REP 145): ``orientation`` (4,) xyzw R_IS, ``angular_velocity`` (3,)
-    rad/s and ``linear_acceleration`` (3,) m/s^2 (specific force) in the sensor frame; ``has_orientation`` is
-    False when ``orientation_covariance[0] == -1`` (REP 145: "no orientation estimate")."""
-
-    stamp_ns: int
-    frame_id: str
-    orientation: np.ndarray
-    angular_velocity: np.ndarray
-    linear_acceleration: np.ndarray
-    has_orientation: bool = True
-
-
 def imu_to_arrays(msg: Imu) -> ImuSample:
     o = msg.orientation
     return ImuSample(stamp_ns(msg), msg.header.frame_id, np.array((o.x, o.y, o.z, o.w), dtype=np.float64),
@@ -173,20 +146,6 @@ def imu_from_arrays(stamp: int, orientation, linear_acceleration, angular_veloci
 
 # --- pip_msgs/ImuFrame -------------------------------------------------------------------------------------
 
-@dataclass(frozen=True, eq=False)
-class ImuFrameArrays:
-    """``pip_msgs/ImuFrame``: ``orientation`` (N, 4) xyzw bone orientations in the world (raw R_IS when not
-    calibrated), ``free_acceleration`` (N, 3) m/s^2 world (shape (0, 3) when absent)."""
-
-    stamp_ns: int
-    sensor_names: tuple[str, ...]
-    orientation: np.ndarray
-    free_acceleration: np.ndarray
-    calibrated: bool = False
-    resampled: bool = False
-    frame_id: str = "odom"
-
-
 def imu_frame_to_arrays(msg: ImuFrame) -> ImuFrameArrays:
     return ImuFrameArrays(stamp_ns(msg), tuple(msg.sensor_names), quaternions_to_array(msg.orientation),
                           vectors_to_array(msg.free_acceleration), bool(msg.calibrated), bool(msg.resampled),
@@ -211,20 +170,6 @@ def imu_frame_from_arrays(stamp: int, sensor_names: Sequence[str], orientation, 
 
 # --- pip_msgs/BodyKinematics ------------------------------------------------------------------------------
 
-@dataclass(frozen=True, eq=False)
-class BodyKinematicsArrays:
-    """``pip_msgs/BodyKinematics``: ``local_rotation`` (24, 4) xyzw, ``joint_velocity`` (24, 3) m/s world,
-    ``joint_position`` (24, 3) m root-relative (world axes), ``contact_probability`` (2,) (left, right)."""
-
-    stamp_ns: int
-    joint_names: tuple[str, ...]
-    local_rotation: np.ndarray
-    joint_velocity: np.ndarray
-    joint_position: np.ndarray
-    contact_probability: np.ndarray
-    frame_id: str = "odom"
-
-
 def body_kinematics_to_arrays(msg: BodyKinematics) -> BodyKinematicsArrays:
     return BodyKinematicsArrays(stamp_ns(msg), tuple(msg.joint_names), quaternions_to_array(msg.local_rotation),
                                 vectors_to_array(msg.joint_velocity), vectors_to_array(msg.joint_position),
@@ -242,19 +187,6 @@ def body_kinematics_from_arrays(stamp: int, joint_names: Sequence[str], local_ro
 
 # --- pip_msgs/BodyPose --------------------------------------------------------------------------------------
 
-@dataclass(frozen=True, eq=False)
-class BodyPoseArrays:
-    """``pip_msgs/BodyPose``: ``local_rotation`` (24, 4) xyzw, ``root_translation`` (3,) m, ``joint_position``
-    (24, 3) m global (world)."""
-
-    stamp_ns: int
-    joint_names: tuple[str, ...]
-    local_rotation: np.ndarray
-    root_translation: np.ndarray
-    joint_position: np.ndarray
-    frame_id: str = "odom"
-
-
 def body_pose_to_arrays(msg: BodyPose) -> BodyPoseArrays:
     return BodyPoseArrays(stamp_ns(msg), tuple(msg.joint_names), quaternions_to_array(msg.local_rotation),
                           _vec(msg.root_translation), vectors_to_array(msg.joint_position), msg.header.frame_id)
@@ -269,27 +201,6 @@ def body_pose_from_arrays(stamp: int, joint_names: Sequence[str], local_rotation
 
 # --- pip_msgs/ContactForces ---------------------------------------------------------------------------------
 
-@dataclass(frozen=True, eq=False)
-class ContactForcesArrays:
-    """``pip_msgs/ContactForces``: per contact ``names`` (K,), ``positions`` (K, 3) m, ``forces`` (K, 3) N (on the
-    body, world), ``in_contact`` (K,) bool; ``total_force`` (3,) N; ``center_of_pressure`` and
-    ``zero_moment_point`` (3,) m (NaN when undefined); ``solver_status`` (ContactForces.SOLVER_*),
-    ``solve_time`` s, ``fallback_count``."""
-
-    stamp_ns: int
-    names: tuple[str, ...]
-    positions: np.ndarray
-    forces: np.ndarray
-    in_contact: np.ndarray
-    total_force: np.ndarray
-    center_of_pressure: np.ndarray
-    zero_moment_point: np.ndarray
-    solver_status: int = ContactForces.SOLVER_OK
-    solve_time: float = 0.0
-    fallback_count: int = 0
-    frame_id: str = "odom"
-
-
 def contact_forces_to_arrays(msg: ContactForces) -> ContactForcesArrays:
     c = msg.contacts
     return ContactForcesArrays(
@@ -297,17 +208,6 @@ def contact_forces_to_arrays(msg: ContactForces) -> ContactForcesArrays:
         vectors_to_array([p.force for p in c]), np.array([p.in_contact for p in c], dtype=bool),
         _vec(msg.total_force), _vec(msg.center_of_pressure), _vec(msg.zero_moment_point), int(msg.solver_status),
         float(msg.solve_time), int(msg.fallback_count), msg.header.frame_id)
-
-
-def contact_arrays(names: Sequence[str], positions, forces, in_contact):
-    """(positions (K, 3), forces (K, 3), in_contact (K,) bool) checked to have one row per name (ValueError)."""
-    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    frc = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
-    flags = np.asarray(in_contact, dtype=bool).reshape(-1)
-    if not len(names) == len(pos) == len(frc) == len(flags):
-        raise ValueError(f"contact arrays differ in length: {len(names)} names, {len(pos)} positions, "
-                         f"{len(frc)} forces, {len(flags)} flags")
-    return pos, frc, flags
 
 
 def contact_forces_from_arrays(stamp: int, names: Sequence[str], positions, forces, in_contact, *,
@@ -328,18 +228,6 @@ def contact_forces_from_arrays(stamp: int, names: Sequence[str], positions, forc
 
 
 # --- sensor_msgs/JointState ---------------------------------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class JointStateArrays:
-    """``sensor_msgs/JointState``: ``position`` rad, ``velocity`` rad/s, ``effort`` N*m, each (J,) or (0,)."""
-
-    stamp_ns: int
-    names: tuple[str, ...]
-    position: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
-    frame_id: str = ""
-
 
 def joint_state_to_arrays(msg: JointState) -> JointStateArrays:
     return JointStateArrays(stamp_ns(msg), tuple(msg.name), np.array(msg.position, dtype=np.float64),
@@ -362,20 +250,6 @@ def joint_state_from_arrays(stamp: int, names: Sequence[str], position, velocity
 
 
 # --- nav_msgs/Odometry and geometry_msgs/WrenchStamped -------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class OdometryArrays:
-    """``nav_msgs/Odometry``: pose of ``child_frame_id`` in ``frame_id`` (position (3,) m, orientation (4,) xyzw);
-    twist in ``child_frame_id`` (linear (3,) m/s, angular (3,) rad/s)."""
-
-    stamp_ns: int
-    frame_id: str
-    child_frame_id: str
-    position: np.ndarray
-    orientation: np.ndarray
-    linear_velocity: np.ndarray
-    angular_velocity: np.ndarray
-
 
 def odometry_to_arrays(msg: Odometry) -> OdometryArrays:
     o = msg.pose.pose.orientation

@@ -22,13 +22,14 @@ One module for all three nodes (``pip_physics`` imports it from here):
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import signal
 import sys
 import textwrap
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
@@ -36,13 +37,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
 
-from pip_kinematics.ros.cdr import CdrError
+from pip_kinematics.runtime.cdr import CdrError
+from pip_kinematics.runtime.graph import GRAPH, NodeSpec, TopicSpec
+from pip_kinematics.runtime.params import ConfigError, ParamSpec
 
-DEFAULT_NAMESPACE = "pip"
+DEFAULT_NAMESPACE = GRAPH.namespace
 """Default namespace of every PIP node: relative names resolve to /pip/... (remappable with ``-r __ns:=/x``)."""
 
 LATCHED_QOS = QoSProfile(
@@ -62,6 +66,47 @@ STREAM_QOS = QoSProfile(
 )
 """Reliable keep-last-60 (1 s at 60 Hz): pipeline stage to stage. The networks' state needs every frame, so a
 stage that stalls briefly (start-up, a loaded machine) must find its backlog queued, not overwritten."""
+
+
+
+
+def qos_of(topic: TopicSpec, depth: int | None = None) -> QoSProfile:
+    """The QoS profile a graph topic names (:mod:`pip_kinematics.runtime.graph`); ``depth`` overrides the
+    history depth (the sensor profile's ``imu_qos_depth``)."""
+    base = {"stream": STREAM_QOS, "latched": LATCHED_QOS, "sensor": qos_profile_sensor_data}[topic.qos]
+    return QoSProfile(history=base.history, depth=base.depth if depth is None else int(depth),
+                      reliability=base.reliability, durability=base.durability)
+
+
+def message_class(type_name: str):
+    """The rclpy message class of a type string (``pip_msgs/msg/ImuFrame``)."""
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+QOS_OVERRIDES = QoSOverridingOptions.with_default_policies()
+"""Every stream endpoint accepts the standard QoS override parameters (read-only, at start-up), e.g.
+``-p qos_overrides./pip/imu_frame.subscription.depth:=120`` or ``...reliability:=best_effort``."""
+
+
+def raw_subscription(node: Node, topic: TopicSpec, callback: Callable[[bytes], None], depth: int | None = None):
+    """A subscription to a graph topic that hands ``callback`` the message's CDR bytes (decoded by the stage);
+    ``depth`` overrides a sensor-QoS topic's history depth."""
+    return node.create_subscription(message_class(topic.type), topic.name, callback,
+                                    qos_of(topic, depth if topic.qos == "sensor" else None), raw=True,
+                                    qos_overriding_options=QOS_OVERRIDES)
+
+
+def create_endpoints(node: Node, spec: NodeSpec, callbacks: dict[str, Callable[[bytes], None]] | None = None
+                     ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """({relative topic: publisher}, {relative topic: subscription}) of a graph node: every topic it publishes,
+    and a :func:`raw_subscription` for each topic it takes that ``callbacks`` names."""
+    pubs = {t.name: node.create_publisher(message_class(t.type), t.name, qos_of(t),
+                                          qos_overriding_options=QOS_OVERRIDES)
+            for t in spec.publishes}
+    subs = {t.name: raw_subscription(node, t, callbacks[t.name]) for t in spec.subscribes
+            if callbacks and t.name in callbacks}
+    return pubs, subs
 
 
 # --------------------------------------------------------------------------------------------------- health
@@ -112,7 +157,7 @@ class NodeHealth:
 
     def decode(self, decoder: Callable[[bytes], Any], data: bytes, what: str) -> Any:
         """``decoder(data)`` for a raw subscription's bytes, or None after counting ``drop:malformed`` and
-        warning (throttled) when they are not a ``what`` message (:class:`~pip_kinematics.ros.cdr.CdrError`)."""
+        warning (throttled) when they are not a ``what`` message (:class:`~pip_kinematics.runtime.cdr.CdrError`)."""
         try:
             return decoder(data)
         except CdrError as exc:
@@ -187,55 +232,54 @@ class NodeHealth:
         print(f"[{self._node.get_name()}] {line}", flush=True)
 
 
+class NodeReporter:
+    """The :class:`~pip_kinematics.runtime.report.Reporter` of a node: counts go to its :class:`NodeHealth`,
+    lines to its logger; warnings of one ``key`` at most once per ``throttle_s`` (rclpy throttles per call site,
+    and every stage warning comes through this one)."""
+
+    def __init__(self, node: Node, health: NodeHealth, throttle_s: float = 5.0) -> None:
+        self._log = node.get_logger()
+        self._health = health
+        self._throttle_ns = int(throttle_s * 1e9)
+        self._last: dict[str, int] = {}
+
+    def count(self, name: str, n: int = 1) -> None:
+        self._health.count(name, n)
+
+    def info(self, text: str) -> None:
+        self._log.info(text)
+
+    def warning(self, text: str, key: str | None = None) -> None:
+        key = key or text
+        now = time.monotonic_ns()
+        last = self._last.get(key)
+        if last is None or now - last >= self._throttle_ns:
+            self._last[key] = now
+            self._log.warning(text)
+
+
 # ----------------------------------------------------------------------------------------------- parameters
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """One ROS parameter: name, default, description and constraints.
-
-    ``min``/``max`` (with optional ``step``) become the descriptor's integer or floating-point range (rclpy then
-    rejects out-of-range values itself); ``choices`` and ``check`` are enforced by the on-set callback that
-    :func:`declare_parameters` installs. ``read_only`` parameters can only be given at startup
-    (``--ros-args -p name:=value`` or a YAML file).
-    """
-
-    name: str
-    default: Any
-    description: str
-    min: float | int | None = None
-    max: float | int | None = None
-    step: float | int = 0
-    read_only: bool = False
-    choices: tuple = ()
-    check: Callable[[Any], str | None] | None = field(default=None, compare=False)
-    """Returns an error text for an invalid value, None when valid."""
-
-    def descriptor(self) -> ParameterDescriptor:
-        desc = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.choices:
-            desc.additional_constraints = "one of: " + ", ".join(map(str, self.choices))
-        if self.min is not None or self.max is not None:
-            if isinstance(self.default, bool):
-                raise ValueError(f"parameter {self.name}: a bool cannot have a range")
-            if isinstance(self.default, int):
-                desc.integer_range = [IntegerRange(
-                    from_value=int(self.min if self.min is not None else -(2 ** 63)),
-                    to_value=int(self.max if self.max is not None else 2 ** 63 - 1),
-                    step=int(self.step))]
-            else:
-                desc.floating_point_range = [FloatingPointRange(
-                    from_value=float(self.min if self.min is not None else -float("inf")),
-                    to_value=float(self.max if self.max is not None else float("inf")),
-                    step=float(self.step))]
-        return desc
-
-    def validate(self, value: Any) -> str | None:
-        if self.choices and value not in self.choices:
-            return f"{self.name}={value!r} is not one of {list(self.choices)}"
-        if self.check is not None:
-            return self.check(value)
-        return None
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The ROS ``ParameterDescriptor`` of a :class:`~pip_kinematics.runtime.params.ParamSpec`."""
+    desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        desc.additional_constraints = "one of: " + ", ".join(map(str, spec.choices))
+    if spec.min is not None or spec.max is not None:
+        if isinstance(spec.default, bool):
+            raise ValueError(f"parameter {spec.name}: a bool cannot have a range")
+        if isinstance(spec.default, int):
+            desc.integer_range = [IntegerRange(
+                from_value=int(spec.min if spec.min is not None else -(2 ** 63)),
+                to_value=int(spec.max if spec.max is not None else 2 ** 63 - 1),
+                step=int(spec.step))]
+        else:
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.min if spec.min is not None else -float("inf")),
+                to_value=float(spec.max if spec.max is not None else float("inf")),
+                step=float(spec.step))]
+    return desc
 
 
 def declare_parameters(node: Node, specs: Iterable[ParamSpec],
@@ -251,13 +295,13 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec],
     specs = list(specs)
     by_name = {s.name: s for s in specs}
     for s in specs:
-        node.declare_parameter(s.name, s.default, s.descriptor())
+        node.declare_parameter(s.name, s.default, descriptor(s))
     values = {s.name: node.get_parameter(s.name).value for s in specs}
     errors = [e for s in specs if (e := s.validate(values[s.name]))]
     if not errors and cross_check is not None and (e := cross_check(dict(values))):
         errors.append(e)
     if errors:
-        raise ValueError(f"{node.get_name()}: invalid parameters: {'; '.join(errors)}")
+        raise ConfigError(f"{node.get_name()}: invalid parameters: {'; '.join(errors)}")
 
     def on_set(params) -> SetParametersResult:
         proposed = {s.name: node.get_parameter(s.name).value for s in specs}
@@ -379,7 +423,7 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
     try:
         try:
             node = node_factory()
-        except ValueError as exc:  # invalid configuration: say so in one line, exit non-zero
+        except ConfigError as exc:  # the user's configuration: one line, exit 2 (a bug keeps its traceback)
             print(f"error: {exc}", file=sys.stderr, flush=True)
             return 2
         executor = make_executor()

@@ -23,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .msg_conversions import (BodyKinematicsArrays, ImuFrameArrays, ImuSample, as_quaternion, as_quaternions,
+from .messages import (BodyKinematicsArrays, ImuFrameArrays, ImuSample, as_quaternion, as_quaternions,
                               contact_arrays)
 
 __all__ = ["CdrError", "CdrWriter", "CdrReader", "imu_frame_cdr", "body_kinematics_cdr", "body_pose_cdr",

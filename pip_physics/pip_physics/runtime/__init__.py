@@ -1,0 +1,1 @@
+"""The ROS-free physics stage (see pip_kinematics.runtime)."""
