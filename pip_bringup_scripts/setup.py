@@ -28,14 +28,14 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            "pip-convert = pip_bringup_scripts.convert:main",
-            "pip-replay = pip_bringup_scripts.replay:main",
-            "pip-record = pip_bringup_scripts.record:main",
-            "pip-pipeline = pip_bringup_scripts.pipeline:main",
-            "pip-process = pip_bringup_scripts.process:main",
-            "pip-evaluate = pip_bringup_scripts.evaluate:main",
-            "pip-bench = pip_bringup_scripts.bench:main",
-            "pip-demo = pip_bringup_scripts.demo:main",
+            "pip-convert = pip_bringup_scripts.entry:convert",
+            "pip-replay = pip_bringup_scripts.entry:replay",
+            "pip-record = pip_bringup_scripts.entry:record",
+            "pip-pipeline = pip_bringup_scripts.entry:pipeline",
+            "pip-process = pip_bringup_scripts.entry:process",
+            "pip-evaluate = pip_bringup_scripts.entry:evaluate",
+            "pip-bench = pip_bringup_scripts.entry:bench",
+            "pip-demo = pip_bringup_scripts.entry:demo",
         ],
     },
 )

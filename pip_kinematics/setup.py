@@ -29,11 +29,11 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            "imu_ingest = pip_kinematics.ros.entry:imu_ingest",
-            "kinematics = pip_kinematics.ros.entry:kinematics",
-            "pip-train = pip_kinematics.core.training:main",
-            "pip-build-cache = pip_kinematics.core.cache:main",
-            "pip-evaluate-split = pip_kinematics.core.evaluation:main",
+            "imu_ingest = pip_kinematics.entry:imu_ingest",
+            "kinematics = pip_kinematics.entry:kinematics",
+            "pip-train = pip_kinematics.entry:train",
+            "pip-build-cache = pip_kinematics.entry:build_cache",
+            "pip-evaluate-split = pip_kinematics.entry:evaluate_split",
         ],
     },
 )

@@ -28,7 +28,7 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            "physics = pip_physics.ros.entry:physics",
+            "physics = pip_physics.entry:physics",
         ],
     },
 )

@@ -553,6 +553,15 @@ def read_calibration(bag: str | Path) -> Calibration:
         raise BagError(f"{bag}: {exc}") from None
 
 
+DEFAULT_HEIGHT_M = 1.75
+
+
+def take_height_m(info: dict[str, Any]) -> float:
+    """The subject height of a take (``pip.take`` ``height_m``), m; :data:`DEFAULT_HEIGHT_M` when absent."""
+    h = info.get("height_m") if isinstance(info, dict) else None
+    return float(h) if isinstance(h, (int, float)) and h > 0 else DEFAULT_HEIGHT_M
+
+
 def read_take_info(bag: str | Path) -> dict[str, Any]:
     """The ``pip.take`` metadata dict (see the module docstring); {} if the bag has none."""
     d = _pip_meta(bag, "take")

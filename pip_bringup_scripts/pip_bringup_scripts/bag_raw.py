@@ -18,9 +18,11 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Iterator
 
+import numpy as np
+
 from . import bag_io
 
-__all__ = ["has_header", "cdr_stamp", "with_cdr_stamp", "read_raw", "bag_summary", "RawBagWriter",
+__all__ = ["has_header", "cdr_stamp", "with_cdr_stamp", "read_raw", "bag_summary", "bag_rate_hz", "RawBagWriter",
            "message_class"]
 
 _NS = 1_000_000_000
@@ -113,3 +115,15 @@ def message_class(msgtype: str):
         return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"message type {msgtype} is not available in this environment: {exc}") from None
+
+
+def bag_rate_hz(bag: str | Path) -> float | None:
+    """The IMU rate of a bag, Hz: ``pip.take`` ``fps`` when recorded, else from the pelvis topic's log times
+    (median of the first 200 intervals); None when it cannot be told."""
+    fps = bag_io.read_take_info(bag).get("fps")
+    if isinstance(fps, (int, float)) and fps > 0:
+        return float(fps)
+    stamps = [log for _, _, log, _ in read_raw(bag, [bag_io.imu_topic("pelvis")])][:200]
+    if len(stamps) < 3:
+        return None
+    return 1e9 / float(np.median(np.diff(stamps)))

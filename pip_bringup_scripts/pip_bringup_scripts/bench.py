@@ -47,10 +47,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")  # before numpy/torch are imported
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 PROG = "pip-bench"
 TARGETS_MS = {"kinematics": 1.0, "physics": 0.5, "pipeline": 1.5}

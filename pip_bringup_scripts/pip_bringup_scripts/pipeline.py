@@ -59,26 +59,22 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bag_io
+from pip_kinematics.runtime.graph import GRAPH
+
+from . import bag_io, bag_raw
 from .evaluate import json_ready
 from .bag_raw import RawBagWriter, bag_summary, cdr_stamp, has_header, read_raw, with_cdr_stamp
 from .processes import ManagedProcess, apply_ros_env, start_node, start_process, stop_all
 
 PROG = "pip-pipeline"
 
-#: Stage name -> (package, executable, output topics, the stage's main output).
-STAGES = {
-    "imu_ingest": ("pip_kinematics", "imu_ingest", ("/pip/imu_frame", "/pip/calibrated"), "/pip/imu_frame"),
-    "kinematics": ("pip_kinematics", "kinematics", ("/pip/body_kinematics", "/pip/kinematics_pose"),
-                   "/pip/body_kinematics"),
-    "physics": ("pip_physics", "physics", ("/pip/joint_states", "/pip/odom", "/pip/grf/left", "/pip/grf/right",
-                                           "/pip/contact_forces", "/pip/body_pose"), "/pip/joint_states"),
-}
-STAGE_ORDER = ("imu_ingest", "kinematics", "physics")
+STAGE_ORDER = GRAPH.names
+#: Stage name -> (package, executable, output topics, the stage's main output), from the graph table.
+STAGES = {n.name: (n.package, n.executable, tuple(t.absolute(GRAPH.namespace) for t in n.publishes),
+                   n.topic(n.main_output).absolute(GRAPH.namespace)) for n in GRAPH.nodes}
 #: Topics linking consecutive stages (both ends must be in the graph before replaying).
-LINKS = {("imu_ingest", "kinematics"): "/pip/imu_frame", ("kinematics", "physics"): "/pip/body_kinematics"}
-FINAL_TYPES = {"/pip/imu_frame": "pip_msgs/msg/ImuFrame", "/pip/body_kinematics": "pip_msgs/msg/BodyKinematics",
-               "/pip/joint_states": "sensor_msgs/msg/JointState"}
+LINKS = {(a, b): GRAPH.link(a, b) for a, b in zip(STAGE_ORDER, STAGE_ORDER[1:])}
+FINAL_TYPES = GRAPH.outputs()
 DIAGNOSTICS_TOPIC = "/diagnostics"
 SUMMARY_NAME = "pip_pipeline.json"
 _FINAL_RE = re.compile(r"^\[(?P<node>[^\]]+)\] final counts: (?P<body>.*)$", re.M)
@@ -295,17 +291,6 @@ class CalibrationDriver:
 
 # --- the run ----------------------------------------------------------------------------------------------
 
-def _bag_rate_hz(bag: Path, imu_topic: str) -> float | None:
-    info = bag_io.read_take_info(bag)
-    fps = info.get("fps")
-    if isinstance(fps, (int, float)) and fps > 0:
-        return float(fps)
-    stamps = [log for _, _, log, _ in read_raw(bag, [imu_topic])][:200]
-    if len(stamps) < 3:
-        return None
-    return 1e9 / float(np.median(np.diff(stamps)))
-
-
 def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear procedure, commented by step
     args = parse_args(argv)
     err = lambda msg: print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)  # noqa: E731
@@ -371,11 +356,13 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
         calibration_note = str(path)
     if args.as_fast_as_possible:   # bursts: the best-effort IMU subscriptions must buffer them
         ingest_args += ["-p", "imu_qos_depth:=1000"]
-    rate_hz = _bag_rate_hz(args.bag, imu_topics[-1])
+    rate_hz = bag_raw.bag_rate_hz(args.bag)
     if rate_hz:
         ingest_args += ["-p", f"sync.input_rate:={float(rate_hz)!r}"]   # a float literal: a DOUBLE parameter
     common = [a for f in args.params_file for a in ("--params-file", str(f.resolve()))]
-    node_args = {"imu_ingest": ingest_args, "kinematics": [], "physics": []}
+    height = f"{bag_io.take_height_m(bag_io.read_take_info(args.bag))!r}"   # the subject's, as pip-process uses
+    node_args = {"imu_ingest": ingest_args, "kinematics": ["-p", f"height_m:={height}"],
+                 "physics": ["-p", f"humanoid.height_m:={height}"]}
     if args.weights:
         node_args["kinematics"] += ["-p", f"weights:={Path(args.weights).resolve()}"]
 

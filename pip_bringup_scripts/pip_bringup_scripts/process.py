@@ -46,7 +46,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -290,7 +289,7 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     timings = {"ingest_s": 0.0, "kinematics_s": 0.0, "physics_s": 0.0}
     topics = bag_io.bag_topics(bag)
     info = bag_io.read_take_info(bag)
-    height = opts.height_m if opts.height_m is not None else float(info.get("height_m") or 1.75)
+    height = opts.height_m if opts.height_m is not None else bag_io.take_height_m(info)
     index = {bag_io.imu_topic(site): i for i, site in enumerate(IMU_SITES)}
     missing = [t for t in index if t not in topics]
     if missing:
@@ -300,7 +299,8 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     notes = [m for m in (cal_note,) if m]
 
     reports = {name: CountingReporter() for name in GRAPH.names}
-    ingest = IngestStage(source=f"{PROG} {bag.name}")
+    rate_hz = bag_raw.bag_rate_hz(bag)      # as pip-pipeline sets it: no rate estimation holding the first frames
+    ingest = IngestStage({"sync.input_rate": float(rate_hz)} if rate_hz else {}, source=f"{PROG} {bag.name}")
     prefix_run = None
     if cal_source == "known":
         ingest.set_calibration(CalibrationState(bag_io.read_calibration(bag), True, True), "file")
@@ -432,14 +432,6 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
 # ---------------------------------------------------------------------------------------- several bags
 
 
-def _worker_init() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("MKL_NUM_THREADS", "1")
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def _worker(bag: str, out_dir: str, opts: ProcessOptions, queue) -> dict[str, Any]:
     try:
         return process_bag(bag, out_dir, opts, progress=(lambda n: queue.put(n)) if queue is not None else None)
@@ -481,8 +473,7 @@ def process_bags(bags: list[str | Path], out_dir: str | Path, opts: ProcessOptio
         ctx = mp.get_context("spawn")
         with ctx.Manager() as manager:
             queue = manager.Queue()
-            with ProcessPoolExecutor(max_workers=min(jobs, len(bags)), mp_context=ctx,
-                                     initializer=_worker_init) as pool:
+            with ProcessPoolExecutor(max_workers=min(jobs, len(bags)), mp_context=ctx) as pool:
                 futures = [pool.submit(_worker, str(b), str(out_dir), opts, queue) for b in bags]
                 pending = set(futures)
                 while pending:
@@ -584,10 +575,6 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         err(f"no such bag: {', '.join(missing)}")
         return 2
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    import torch
-
-    torch.set_num_threads(1)
     t0 = time.perf_counter()
     try:
         results = process_bags(args.bags, args.out, opts, jobs=args.jobs,

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
+from pip_kinematics.process_start import single_thread_blas
+
 DOMAIN_ID_MIN = 1
 DOMAIN_ID_MAX = 100
 """Domain ids this project picks from (Fast DDS on Linux accepts 0..101 with default ports; 0 is everyone's)."""
@@ -112,7 +114,8 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None,
     """Environment for the ROS processes of one run.
 
     Copies ``base`` (default ``os.environ``), then sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
-    ``ROS_DOMAIN_ID`` (``domain_id`` or :func:`choose_domain_id`), ``PYTHONUNBUFFERED=1``, and prepends the venv
+    ``ROS_DOMAIN_ID`` (``domain_id`` or :func:`choose_domain_id`), ``PYTHONUNBUFFERED=1``, one BLAS thread
+    (:func:`~pip_kinematics.process_start.single_thread_blas`, unless set), and prepends the venv
     prefix to ``AMENT_PREFIX_PATH``; removes the deprecated ``ROS_LOCALHOST_ONLY`` (it conflicts with the
     discovery range).
     """
@@ -122,6 +125,7 @@ def ros_env(domain_id: int | None = None, base: Mapping[str, str] | None = None,
     env.pop("ROS_LOCALHOST_ONLY", None)
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
+    single_thread_blas(env)
     prefix = str(venv_prefix())
     parts = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     if prefix not in parts:

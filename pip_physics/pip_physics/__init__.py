@@ -1,4 +1,5 @@
 """pip_physics: humanoid model, dual PD controller and QP physics optimizer (PIP ROS 2).
 
-``pip_physics.core`` is ROS-free (numpy/pinocchio/QP solvers); ``pip_physics.ros`` holds the node shell.
+``pip_physics.core`` (numpy/pinocchio/QP solvers) and ``pip_physics.runtime`` (the physics stage) are ROS-free;
+``pip_physics.ros`` holds the node shell.
 """

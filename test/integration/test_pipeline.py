@@ -127,3 +127,47 @@ def test_whole_chain_on_a_converted_test_take(tmp_path):
     js = [cdr_stamp(r) for _, _, _, r in read_raw(out, ["/pip/joint_states"])]
     assert len(js) == frames and set(js) <= in_stamps, "every output stamp is an input stamp (bag time in OUT)"
     print(f"whole chain: {frames}/{frames} frames, latency {summary['latency_ms']}")
+    assert_same_as_offline(SAMPLE_BAG, out, tmp_path / "offline")
+
+
+def _numbers(value, skip: frozenset = frozenset({"solve_time"})) -> list[float]:
+    """Every number of a decoded message, depth first (``skip``: fields that are wall-clock measurements)."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(value):
+        return [x for f in dataclasses.fields(value) if f.name not in skip and f.name != "__msgtype__"
+                for x in _numbers(getattr(value, f.name), skip)]
+    if isinstance(value, np.ndarray):
+        return value.astype(np.float64).ravel().tolist()
+    if isinstance(value, (list, tuple)):
+        return [x for v in value for x in _numbers(v, skip)]
+    if isinstance(value, (bool, int, float, np.number)):
+        return [float(value)]
+    return []
+
+
+def assert_same_as_offline(bag: Path, live_out: Path, offline_dir: Path) -> None:
+    """Offline is the graph run in one process: ``pip-process`` with its defaults gives, on every topic the nodes
+    publish, the same messages as the live run: the same count, the same stamps in the same order and the same
+    values. Tolerance: exact (max |difference| 0), since both run the same stage objects on the same bytes; only
+    ``solve_time`` (a wall-clock measurement) is left out."""
+    from pip_bringup_scripts.process import ProcessOptions, process_bag
+    from pip_kinematics.runtime.graph import GRAPH
+
+    offline = Path(process_bag(bag, offline_dir, ProcessOptions())["out"])
+    worst = {}
+    for topic in GRAPH.outputs():
+        if topic == "/pip/calibrated":   # a latched state, not a per-frame stream: pip-process writes none
+            continue
+        live = [m for _, _, _, m in bag_io.read_bag(live_out, [topic])]
+        off = [m for _, _, _, m in bag_io.read_bag(offline, [topic])]
+        assert len(live) == len(off), (topic, len(live), len(off))
+        stamp = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
+        assert [stamp(m) for m in live] == [stamp(m) for m in off], topic
+        a = np.array([_numbers(m) for m in live])
+        b = np.array([_numbers(m) for m in off])
+        assert a.shape == b.shape, topic
+        worst[topic] = float(np.max(np.abs(a - b), initial=0.0, where=np.isfinite(a - b)))
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=topic)
+    print(f"live vs offline, max |difference| per topic: {worst}")
+    assert all(v == 0.0 for v in worst.values()), worst

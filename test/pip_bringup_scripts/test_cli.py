@@ -201,13 +201,20 @@ def test_kinematics_node_stops_on_sigint_while_loading(ros_node, tmp_path):
 
 
 def test_a_ctrl_c_while_the_node_module_imports_exits_130_quietly(tmp_path, monkeypatch, capsys):
-    """The entry point's own rule, deterministically: an import interrupted by SIGINT returns 130, no traceback."""
-    from pip_kinematics.ros.entry import run_node_main
+    """The entry point's own rule, deterministically: an import interrupted by SIGINT returns 130, no traceback;
+    and it sets one BLAS thread (unless the user chose) before the module imports."""
+    from pip_kinematics.process_start import THREAD_VARIABLES, run_main
 
     (tmp_path / "slow_node_module.py").write_text("raise KeyboardInterrupt\n")
+    (tmp_path / "threads_probe.py").write_text("import os\nmain = lambda: [os.environ[v] for v in "
+                                               f"{THREAD_VARIABLES!r}]\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    assert run_node_main("slow_node_module") == 130
+    assert run_main("slow_node_module") == 130
     assert "interrupted while starting" in capsys.readouterr().err
+    for var in THREAD_VARIABLES:
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert run_main("threads_probe") == ["1", "3", "1"]
 
 
 @pytest.mark.integration

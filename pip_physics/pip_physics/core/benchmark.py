@@ -126,7 +126,6 @@ def bench_physics(n_frames: int = 1000, solvers: tuple[str, ...] = ("daqp", "osq
     """Benchmark (see module docstring). Returns {"runs": {solver: stats}, "same_problem": {solver: stats},
     "default_solver", "n_frames", "cpu_affinity"}; all times in ms. The same-QP comparison uses every
     ``compare_every``-th frame. OSQP needs thousands of ADMM iterations on this problem: ~2 min in all."""
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     default = default or PhysicsConfig().solver.name
     runs = {name: _run(name, n_frames, seed)[0] for name in solvers}
     _, comparison = _run(default, n_frames, seed, compare=tuple(solvers), compare_every=compare_every)
