@@ -1,6 +1,6 @@
 """``pip-bench``: per-frame latency of the cores on one thread pinned to one core (``make bench``).
 
-    pip-bench [kinematics|physics|pipeline|all|backlog] [--frames N] [--weights W] [--cpu K | --no-pin]
+    pip-bench [kinematics|physics|pipeline|all|backlog|offline] [--frames N] [--minutes M] [--weights W] [--cpu K | --no-pin]
               [--int8-path avx512f|avx2|generic] [--json OUT] [--work-dir DIR]
     pip-bench soak [--minutes M] [--json OUT]       (pip_bringup_scripts.soak: the three node processes, 60 Hz)
     pip-bench still [--frames N] [--json OUT]       (pip_bringup_scripts.long_run: a still body, supp. Fig. 9)
@@ -31,6 +31,8 @@ OpenBLAS's core type and threads, torch's version, threads and capability) in it
   threads and the CPU each used during the loop.
 * ``backlog`` (not in ``all``): :mod:`backlog` -- the three node processes at 4x real time and on a 240 Hz
   stream, frames dropped and latency over time.
+* ``offline`` (not in ``all``): :mod:`offline_bench` -- ``pip-process`` throughput on one long take with
+  ``--jobs 1`` and ``--jobs 2``; target >= 20x real time per core with physics.
 
 Pinning: the process is pinned to ONE core (``--cpu K``, default the last core it may run on; ``--no-pin`` keeps
 the affinity) and every library runs one thread (torch, OpenMP/BLAS). On a machine shared with other jobs the
@@ -270,6 +272,13 @@ def thread_census(before: dict[int, tuple[str, float]]) -> list[dict[str, Any]]:
             for tid, (name, cpu) in sorted(now.items(), key=lambda kv: kv[0] != main_tid)]
 
 
+def bench_offline_part(args: argparse.Namespace) -> dict[str, Any]:
+    """:func:`pip_bringup_scripts.offline_bench.bench_offline` (``--work-dir`` keeps its bags)."""
+    from .offline_bench import bench_offline
+
+    return bench_offline(args.minutes, args.work_dir)
+
+
 def bench_backlog_part(args: argparse.Namespace) -> dict[str, Any]:
     """:func:`pip_bringup_scripts.backlog.bench_backlog` in a temporary folder (or ``--work-dir``)."""
     import tempfile
@@ -335,6 +344,8 @@ PARTS: dict[str, tuple[Callable[[argparse.Namespace, str], dict], str]] = {
     "pipeline": (lambda a, b: bench_pipeline_part(a.frames, a.weights, b), "ingest + kinematics + physics"),
     "backlog": (lambda a, b: bench_backlog_part(a), "the three node processes at 4x real time and on a 240 Hz "
                 "stream (pip-pipeline; --frames unused)"),
+    "offline": (lambda a, b: bench_offline_part(a), "pip-process on one long take (--minutes) with --jobs 1 and "
+                "--jobs 2 (--frames unused; not pinned)"),
 }
 ALL = ("kinematics", "physics", "pipeline")
 #: long runs with options of their own: ``pip-bench soak|still [options]`` hands the rest of the command line over
@@ -360,7 +371,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="force the int8 product (a lower one than the CPU's, e.g. to emulate an AVX2-only CPU)")
     ap.add_argument("--json", type=Path, default=None, help="write all figures to this JSON file")
     ap.add_argument("--work-dir", type=Path, default=None,
-                    help="backlog: keep its bags, logs and recordings here (default: a temporary folder)")
+                    help="backlog, offline: keep their bags, logs and recordings here (default: a temporary folder)")
+    ap.add_argument("--minutes", type=float, default=2.1, help="offline: length of the long take (default 2.1)")
     args = ap.parse_args(argv)
     if args.frames < 10:
         ap.error("--frames must be >= 10")
@@ -375,7 +387,7 @@ def main(argv: list[str] | None = None) -> int:
         return importlib.import_module(DELEGATED[argv[0]][0]).main(argv[1:], prog=f"{PROG} {argv[0]}")
     args = parse_args(argv)
     # backlog's node processes would inherit the pinning: they run on every core, as they do live
-    core = None if args.no_pin or args.part == "backlog" else pin_to_one_core(args.cpu)
+    core = None if args.no_pin or args.part in ("backlog", "offline") else pin_to_one_core(args.cpu)
     import torch
 
     from .cpu_info import describe, summary_line
@@ -412,9 +424,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     print()
-    if set(results) - {"backlog"}:
+    if set(results) - {"backlog", "offline"}:
         print(format_table(results))
-    for part in ("physics", "backlog"):
+    for part in ("physics", "backlog", "offline"):
         if part in results:
             print()
             print(results[part]["table"])

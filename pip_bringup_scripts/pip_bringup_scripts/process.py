@@ -47,6 +47,7 @@ import dataclasses
 import json
 import math
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -276,7 +277,7 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     ``progress(n)`` is called with the number of IMU frames newly done. Raises :class:`bag_io.BagError` /
     ValueError on input problems (nothing is left behind: writing is atomic).
     """
-    from pip_kinematics.core.calibration_store import CalibrationState
+    from pip_kinematics.core.calibration_store import CalibrationState, load_calibration_file, save_calibration_file
     from pip_kinematics.core.estimator import resolve_weights_path
     from pip_kinematics.core.skeleton import IMU_SITES, Skeleton
     from pip_kinematics.runtime.graph import GRAPH
@@ -302,8 +303,12 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     rate_hz = bag_raw.bag_rate_hz(bag)      # as pip-pipeline sets it: no rate estimation holding the first frames
     ingest = IngestStage({"sync.input_rate": float(rate_hz)} if rate_hz else {}, source=f"{PROG} {bag.name}")
     prefix_run = None
-    if cal_source == "known":
-        ingest.set_calibration(CalibrationState(bag_io.read_calibration(bag), True, True), "file")
+    if cal_source == "known":   # through a calibration file, as pip-pipeline hands it to the node
+        with tempfile.TemporaryDirectory(prefix="pip-process-") as tmp:
+            path = save_calibration_file(Path(tmp) / "calibration.yaml",
+                                         CalibrationState(bag_io.read_calibration(bag), True, True),
+                                         source=f"{PROG}: known calibration of {bag}")
+            ingest.set_calibration(load_calibration_file(path), "file")
     else:
         prefix_run = PrefixCalibration(info["calibration_prefix"])
     kin = phys = None
