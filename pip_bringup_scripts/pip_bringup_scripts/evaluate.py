@@ -4,8 +4,8 @@
                  [--stamp-offset none|auto|NS] [--tolerance-ms MS] [--no-latency]
                  [--mass-kg KG] [--mass-model de_leva|pip] [--include-calibration]
 
-What it compares (metric definitions: :mod:`pip_kinematics.core.metrics`, ARCHITECTURE.md §4b)
--------------------------------------------------------------------------------------------------
+What it compares (metric definitions: :mod:`pip_kinematics.core.metrics`, docs/kinematics.md#evaluation-metrics)
+-----------------------------------------------------------------------------------------------------------------
 * Reference: ``/pip/ground_truth`` (``pip_msgs/BodyPose``) of REF_BAG (``--reference-topic`` to change it),
   without the frames of a calibration prefix (stamps before ``pip.take`` ``calibration_prefix.motion_start``;
   ``--include-calibration`` keeps them). Skeleton height: ``--height-m``, else ``pip.take`` ``height_m``, else
@@ -26,7 +26,7 @@ What it compares (metric definitions: :mod:`pip_kinematics.core.metrics`, ARCHIT
   live by ``pip-record``; latency = log time - header stamp of ``/pip/joint_states`` if present, else of each pose
   topic. Bags written offline (log time == header stamp) or whose stamps were mapped back to another clock (latency
   negative or over 60 s) give no latency figure, with a note.
-* Physics: ZMP distance (PIP_REFERENCE.md §4.3: floor from the foot-joint heights of
+* Physics: ZMP distance (docs/kinematics.md#zmp-distance: floor from the foot-joint heights of
   frames 2-29 + 1 cm, ZMP to the support segment / foot minus 0.1 m), the ZMP taken from ``/pip/contact_forces``
   ``zero_moment_point`` for ``/pip/body_pose`` when present (no pip_physics needed), else recomputed from the
   motion by ``pip_physics.core.zmp`` when importable (also for the other topics and the reference, so they

@@ -11,9 +11,10 @@ Usage::
 * Restamping (default): ``header.stamp`` of every message that has a header is moved to the wall clock (ROS
   time, system clock): ``new = bag stamp + (wall time at start - bag time at start)``, one offset for the whole
   replay. At ``--rate 1`` that is the wall time at which the message is due, i.e. "now" at its publish up to
-  scheduling jitter, so latency = receive time - header stamp holds as for live sensors (ARCHITECTURE.md §4);
-  the six samples of one frame keep one shared stamp, and the sample spacing stays the sensors' own at every
-  rate (a late publish does not jitter the stream; ``--rate 2`` does not look like a 120 Hz sensor).
+  scheduling jitter, so latency = receive time - header stamp holds as for live sensors
+  (docs/frames.md#stamps-and-rates); the six samples of one frame keep one shared stamp, and the sample spacing
+  stays the sensors' own at every rate (a late publish does not jitter the stream; ``--rate 2`` does not look like
+  a 120 Hz sensor).
   ``--keep-stamps`` publishes the bag's stamps unchanged.
 * ``--stamp-map FILE`` writes the mapping as JSON ``{"bag", "rate", "keep_stamps", "columns": ["bag_stamp_ns",
   "sent_stamp_ns", "publish_time_ns"], "stamps": [[...], ...], "offset_ns"}``: one row per distinct original

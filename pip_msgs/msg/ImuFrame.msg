@@ -1,6 +1,6 @@
 # One synchronised, calibrated frame of the six body-worn IMUs (output of imu_ingest, input of kinematics).
 #
-# All arrays are parallel and indexed like sensor_names. Default site order (ARCHITECTURE.md §1):
+# All arrays are parallel and indexed like sensor_names. Default site order (docs/frames.md#imu-sites):
 #   left_forearm, right_forearm, left_shank, right_shank, head, pelvis
 # Frame: the project's single world frame (REP 103: x forward, y left, z up; gravity (0, 0, -9.81) m/s^2).
 

@@ -30,7 +30,7 @@ needs_mocap = pytest.mark.shared_data(MOCAP)  # missing: a failure naming PIP_SH
 WALKS = ("cmu_bvh/07_09.bvh.gz", "cmu_bvh/07_10.bvh.gz", "cmu_bvh/07_11.bvh.gz", "cmu_bvh/02_01.bvh.gz",
          "cmu_amc/35/35_05.amc.gz", "cmu_amc/39/39_03.amc.gz")
 SITS = ("14_27", "14_28", "14_29", "14_30")
-U_CONTACT = 0.008  # m/frame at 60 Hz: the contact label's threshold (PIP_REFERENCE)
+U_CONTACT = 0.008  # m/frame at 60 Hz: the contact label's threshold (docs/kinematics.md#training-data-synthesis)
 
 
 @functools.lru_cache(maxsize=None)

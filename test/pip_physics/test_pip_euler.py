@@ -111,8 +111,8 @@ def test_physics_on_the_euler_model_stands_quietly():
 def test_a_turn_through_90_deg_of_heading_locks_the_euler_root_but_not_the_default_model():
     """A reference turning the standing body 120 deg about the vertical. The default (free-flyer) model follows it;
     the original's Euler root (middle angle = heading) stays finite and OK but cannot pass its lock at 90 deg: the
-    middle angle creeps towards 90 while the first and last wind up against each other (what the reference's list
-    of the original's choices, item 14, describes)."""
+    middle angle creeps towards 90 while the first and last wind up against each other
+    (docs/physics.md#the-originals-euler-angle-model)."""
     n = 240
     headings = {}
     for cfg in (HumanoidConfig(), EULER):

@@ -1,4 +1,4 @@
-"""Physics driven by ground-truth references of the CMU test takes (issue 5 acceptance; PIP_REFERENCE.md §3).
+"""Physics driven by ground-truth references of the CMU test takes (issue 5 acceptance; docs/physics.md).
 
 Each take is loaded with ``load_motion`` (never from the dataset cache: CI has none) and run ONCE through
 ``run_reference`` in a module-scoped fixture, with
@@ -22,7 +22,8 @@ Definitions (the figures are printed as a table with ``pytest -s``):
   flat); the 3D figure is reported next to it;
 * a foot the physics HOLDS: ``foot_in_contact`` and contact probability >= ``foot_probability_cap`` (the velocity
   bound then locks it). Its slide is the horizontal displacement per frame of its toe base (SMPL 10/11: the
-  point the foot rows anchor, PIP's contact joint, and the project's foot-skating point, ARCHITECTURE.md §4b).
+  point the foot rows anchor, PIP's contact joint, and the project's foot-skating point,
+  docs/kinematics.md#our-metrics).
   The sole corners on the floor are reported too (the rigid foot rolls about its toe base: see the xfail test);
 * penetration: depth below z = 0 of the 8 sole contact points (``metrics.contact_point_positions``) per frame;
 * absolute jitter: ``metrics.absolute_jitter`` of the physics pose vs that of the reference (GT) pose.

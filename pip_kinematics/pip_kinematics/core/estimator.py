@@ -1,4 +1,4 @@
-"""Online and offline kinematics estimation with the PIP RNN stack (PIP_REFERENCE.md §2; ARCHITECTURE.md §4b, §6).
+"""Online and offline kinematics estimation with the PIP RNN stack (docs/kinematics.md).
 
 :class:`KinematicsEstimator` takes one calibrated IMU frame at a time (bone orientations in world, free
 accelerations in world, m/s^2; IMU order ``skeleton.IMU_SITES``) and returns a :class:`KinematicsOutput`,
@@ -15,49 +15,26 @@ carrying the five networks' LSTM states. Initialisation (the paper's learned ini
 :meth:`KinematicsEstimator.run_sequence` processes a whole take at once (``KinematicsStack.forward_sequence``
 with ``nn.LSTM``) and equals frame-by-frame stepping (tested in float64 on 600 frames to 1e-6).
 
-Inference backends (``backend=``), measured on this machine: 2-core Xeon (Sapphire Rapids, KVM, 480 MB L3 shared
-with the other tenants), torch 2.13 CPU, 1 thread, full 5.8 M-parameter stack, fp32 unless noted, median / p99
-ms per frame. The load average was 1.5-2.7 on the 2 cores during these runs (other jobs), so an idle machine
-is somewhat faster; figures vary by +-15 % between runs.
+Inference backends (``backend=``; docs/kinematics.md#inference-backends; speeds: the README's "Accuracy and
+speed", the measurements behind the choices: docs/kinematics.md#measurements):
 
-Network part only (5 nets, one LSTM step each, no post-processing):
+==============  ==============================================================================================
+``"script"``    **default**: the fused kernel + post-processing, TorchScript
+``"int8"``      int8 LSTM matrices, the whole frame in C (:mod:`.step_int8`; the kinematics node's default)
+``"eager"``     the fused kernel without TorchScript
+``"module"``    reference ``nn.LSTM`` stack per frame, oneDNN disabled
+==============  ==============================================================================================
 
-=================================================================  ==============
-eager ``nn.LSTM`` (seq len 1), oneDNN (mkldnn) enabled (default)  3.6-6.9 / 5-8.6
-eager ``nn.LSTM``, ``torch.backends.mkldnn.enabled = False``       1.44 / 1.98
-``torch.jit.trace`` of the ``nn.LSTM`` stack, oneDNN enabled       3.08 / 4.08
-``torch.jit.trace`` of the ``nn.LSTM`` stack, oneDNN disabled      1.08 / 1.37
-per-step kernel with ``torch.lstm_cell``, TorchScript              1.03-1.06 / 1.31
-fused kernel (one GEMV per LSTM layer), eager                      0.97 / 1.25
-fused kernel, ``torch.jit.script``                                 0.86-0.88 / 1.12
-=================================================================  ==============
-
-Whole :meth:`KinematicsEstimator.step` (numpy in, numpy out, post-processing included; :func:`bench_kinematics`):
-
-==========================================================================  ===================
-``"script"`` (**default**): fused kernel + post-processing, TorchScript      1.09-1.15 / 1.5-5.9
-``"int8"``: int8 LSTM matrices, all in C (``step_int8.py``; see below)       0.29-0.32 / 0.5-0.6
-``"eager"``: the fused kernel without TorchScript                            1.30-1.34 / 1.8-2.0
-``"module"``: reference ``nn.LSTM`` stack per frame, oneDNN disabled         1.97-2.20 / 2.9-10
-==========================================================================  ===================
-
-(The p99 tails are preemptions by the other jobs on the two cores.) The step is memory-bound: eight 512x1024 fp32
-GEMVs (16 MB of weights, streamed from L3 once per frame) alone take 0.65 ms here (~25 GB/s; the same matrix
-repeated from L2 runs 4x faster) and bf16/fp16 GEMVs are no faster on this torch build. Hence the default kernel
-(1) fuses each LSTM layer's input and recurrent weights into one GEMV with both biases summed, (2) evaluates all
-four gates with one sigmoid (the cell gate's rows are scaled by 2 so that tanh(z) = 2 sigmoid(2z) - 1), and (3)
-runs input vector, networks and post-processing in one TorchScript graph without ``nn.LSTM``'s per-call
-overhead. It is exact (online == offline to ~1e-14 in float64). ``"int8"`` (the kinematics node's default)
-stores the two LSTM matrices of each net as int8 with one scale per row (4x fewer bytes) and runs the whole
-frame in C: the networks with float32 activations (only the weights are rounded), the input vector and the
-post-processing (:mod:`.step_int8`). The product has AVX-512, AVX2 and plain C versions, picked at import (the
-table's figure is AVX-512; AVX2 is ~10 % slower, plain C ~2.5x). Over the 20 test takes of the shared split
-(9811 frames, online from the first ground-truth frame) it differs from fp32 by 0.076 deg mean / 0.93 deg
-max in joint rotations, 0.66 mm mean in positions and 3.1 mm/s mean in velocities, far below the model's
-error; it is not bit-comparable with offline processing, hence not the estimator's default. (It replaces a
-TorchScript kernel on fbgemm's dynamic int8 linear, 0.60-0.63 ms, which rounded the activations too and used
-quantised-tensor APIs torch marks deprecated.) TorchScript itself is marked deprecated in torch 2.13 (still
-the fastest here for fp32; no LLVM fuser in this build; ONNX Runtime is not installed).
+The step is memory-bound: the eight 512x1024 fp32 LSTM matrices (16 MB of weights) are streamed from L3 once per
+frame. Hence the default kernel (1) fuses each LSTM layer's input and recurrent weights into one GEMV with both
+biases summed, (2) evaluates all four gates with one sigmoid (the cell gate's rows are scaled by 2 so that
+tanh(z) = 2 sigmoid(2z) - 1), and (3) runs input vector, networks and post-processing in one TorchScript graph
+without ``nn.LSTM``'s per-call overhead. It is exact (online == offline to ~1e-14 in float64). ``"int8"`` stores
+the two LSTM matrices of each net as int8 with one scale per row (4x fewer bytes) and runs the whole frame in C:
+the networks with float32 activations (only the weights are rounded), the input vector and the post-processing.
+The product has AVX-512, AVX2 and plain C versions, picked at import. It differs from fp32 by far less than the
+model's error, but is not bit-comparable with offline processing, hence not the estimator's default.
+TorchScript itself is marked deprecated in torch 2.13.
 """
 from __future__ import annotations
 

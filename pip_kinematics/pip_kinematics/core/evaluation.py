@@ -1,9 +1,9 @@
 """Evaluation of the kinematics networks on a dataset-cache split (the model card's figures).
 
-Protocol (ARCHITECTURE.md §4b; PIP_REFERENCE.md §4.2): synthetic IMUs of each take (no noise), offline
-processing seeded from the first ground-truth frame (learned initialisation; ``learned_init=False`` starts every
-LSTM from zero state, the paper's "w/o learning-init" ablation), metrics of :mod:`.metrics` per take, then the
-mean over takes per activity class and over all takes.
+Protocol (docs/kinematics.md#live-and-offline-protocol, #evaluation-metrics): synthetic IMUs of each take (no
+noise), offline processing seeded from the first ground-truth frame (learned initialisation;
+``learned_init=False`` starts every LSTM from zero state, the paper's "w/o learning-init" ablation), metrics of
+:mod:`.metrics` per take, then the mean over takes per activity class and over all takes.
 
 Baseline ("mean training pose, root orientation from the pelvis IMU"): every frame gets the chordal mean of the
 TRAIN split's local joint rotations (per joint, projected back onto SO(3)) and the pelvis IMU orientation as

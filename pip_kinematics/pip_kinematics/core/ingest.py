@@ -1,5 +1,5 @@
 """The ingest math: REP 145 sensor readings -> calibrated bone orientation + world free acceleration, and the
-calibration solvers (PIP_REFERENCE.md §1.3; ARCHITECTURE.md §3).
+calibration solvers (docs/calibration.md; frames: docs/frames.md).
 
 Frames (R_XY = orientation of frame Y expressed in X):
 

@@ -1,11 +1,11 @@
-"""Kinematics-only evaluation metrics (pure numpy), on motions of OUR skeleton (ARCHITECTURE.md §4b).
+"""Kinematics-only evaluation metrics (pure numpy), on motions of OUR skeleton (docs/kinematics.md#evaluation-metrics).
 
 A motion is ``local_rot`` (N, 24, 3, 3) joint rotations relative to the parent (root: relative to world) and
 ``root_translation`` (N, 3) world pelvis position (m), at 60 Hz, world REP 103 with the floor at z = 0.
 Functions take arrays; :func:`evaluate_motion` takes two motions (a ``MotionSequence`` or anything with
 ``local_rot`` / ``root_translation`` attributes, or a ``(local_rot, root_translation)`` pair).
 
-The paper's metrics follow PIP_REFERENCE.md §4.2 / §4.4:
+The paper's metrics follow docs/kinematics.md#evaluation-metrics and #translation-error:
 
 * **Reduced setting** (SIP, angular, positional error, relative jitter): on BOTH motions the local rotations of
   ``IGNORED_JOINTS`` (root included) are set to identity and the translation dropped, so "global" means
@@ -14,9 +14,9 @@ The paper's metrics follow PIP_REFERENCE.md §4.2 / §4.4:
   frames (population std, ``ddof=0``; the paper does not state the estimator -- at 600 frames the two differ by
   0.08 %). Averaging over sequences is :func:`aggregate`'s job.
 
-Ours (ARCHITECTURE.md §4b): translation drift per travelled-distance window, foot skating, penetration, latency,
-and the distance of a ZMP / CoP to the support (the ZMP itself is computed in ``pip_physics.core``; this package
-never imports it).
+Ours (docs/kinematics.md#our-metrics): translation drift per travelled-distance window, foot skating, penetration,
+latency, and the distance of a ZMP / CoP to the support (the ZMP itself is computed in ``pip_physics.core``; this
+package never imports it).
 
 Units are in every name: deg, cm, mm, m, km/s^3, ms.
 """
@@ -43,7 +43,7 @@ __all__ = [
 FPS = 60.0
 #: Ground-truth contact label threshold: a foot joint moving less than this per 60 Hz frame is in contact (m).
 CONTACT_LABEL_THRESHOLD_M = 0.008
-#: Foot radius subtracted from the ZMP-to-support distance (m), PIP_REFERENCE.md §4.3.
+#: Foot radius subtracted from the ZMP-to-support distance (m), docs/kinematics.md#zmp-distance.
 FOOT_RADIUS_M = 0.1
 #: The ankle bodies carrying ``Skeleton.foot_contact_points`` (left, right).
 ANKLE_JOINTS: tuple[int, int] = (7, 8)
@@ -157,7 +157,7 @@ def absolute_jitter(pred_local, pred_translation, skeleton: Skeleton, fps: float
 # --- translation ----------------------------------------------------------------------------------------
 
 def translation_drift(gt_translation, pred_translation, windows_m: Sequence[float] | None = None) -> dict:
-    """Translation error against travelled distance (PIP_REFERENCE.md §4.4, Fig. 3).
+    """Translation error against travelled distance (docs/kinematics.md#translation-error; PIP Fig. 3).
 
     ``gt_translation``, ``pred_translation`` (N, 3) root positions (m). The GT travelled path is the cumulative 3D
     length L(t) of the GT root trajectory. For a window W (m of GT path), each start frame s is paired with the
@@ -224,8 +224,9 @@ def foot_contact_labels(positions, threshold_m: float = CONTACT_LABEL_THRESHOLD_
     """Ground-truth contact labels (N, 2) bool (left, right) from global joint positions (N, 24, 3), m.
 
     A foot (FOOT_JOINTS 10/11) is in contact at frame t >= 1 if its 3D displacement since t-1 is below
-    ``threshold_m`` (0.008 m per 60 Hz frame, PIP_REFERENCE.md §2.5); frame 0 copies frame 1 (no previous frame);
-    a single frame is in contact. The same rule as the training labels (``synthesis.make_labels``, tested equal).
+    ``threshold_m`` (0.008 m per 60 Hz frame, docs/kinematics.md#training-data-synthesis); frame 0 copies frame 1
+    (no previous frame); a single frame is in contact. The same rule as the training labels
+    (``synthesis.make_labels``, tested equal).
     """
     pos = np.asarray(positions, dtype=np.float64)
     feet = pos[:, list(FOOT_JOINTS)]
@@ -304,7 +305,7 @@ def latency(header_stamps_ns, receive_ns) -> dict:
 # --- ZMP / CoP distance to the support ------------------------------------------------------------------
 
 def point_to_support_distance(point_xy, left_xy, right_xy, contact, foot_radius_m: float = FOOT_RADIUS_M):
-    """Per-frame distance (m) of a floor point (ZMP or CoP) to the support, PIP_REFERENCE.md §4.3 steps 5-6.
+    """Per-frame distance (m) of a floor point (ZMP or CoP) to the support, docs/kinematics.md#zmp-distance steps 2-3.
 
     ``point_xy``, ``left_xy``, ``right_xy`` (N, 2) on the floor plane (x, y of REP 103; the paper's x-z);
     ``contact`` (N, 2) bool (left, right). Both feet down: distance to the segment between the two foot points;
@@ -333,7 +334,7 @@ def point_to_support_distance(point_xy, left_xy, right_xy, contact, foot_radius_
 
 
 def zmp_floor_contact(positions, first: int = 2, last: int = 30, margin_m: float = 0.01) -> np.ndarray:
-    """Feet "down" (N, 2) bool for the ZMP distance, as PIP_REFERENCE.md §4.3 step 2-3.
+    """Feet "down" (N, 2) bool for the ZMP distance, as docs/kinematics.md#zmp-distance step 1.
 
     Floor height = mean height of the foot joints 10/11 (both) over frames ``first``..``last-1`` (the paper's frames
     2-29), plus ``margin_m``; a foot is down when its joint is at or below it. ``positions`` (N, 24, 3), m. Takes

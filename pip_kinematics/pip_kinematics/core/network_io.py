@@ -1,4 +1,4 @@
-"""The PIP network input vector x in R^72: the one definition (PIP_REFERENCE.md §1.4). numpy or torch.
+"""The PIP network input vector x in R^72: the one definition (docs/kinematics.md#network-input). numpy or torch.
 
 Inputs are the calibrated IMU quantities in world (REP 103), sites in ``IMU_SITES`` order (root = index 5, last):
 ``orientation`` R_i (..., 6, 3, 3) and ``free_acceleration`` a_i (..., 6, 3) in m/s^2 (gravity removed).

@@ -1,4 +1,4 @@
-"""The PIP kinematics RNN stack (PIP_REFERENCE.md §2.2-2.4): P_L, P_A, R_A, V_A, C_F and the learned initialisers.
+"""The PIP kinematics RNN stack: P_L, P_A, R_A, V_A, C_F and the learned initialisers (docs/kinematics.md).
 
 Data flow (one frame or a whole sequence, causal, unidirectional)::
 
@@ -7,7 +7,7 @@ Data flow (one frame or a whole sequence, causal, unidirectional)::
                                            ├─► V_A ─► 24 joint velocities, root frame, / vel_scale (72)
                                            └─► C_F ─► 2 foot-contact logits (left, right)
 
-Input ``x`` (PIP_REFERENCE.md §1.4, built by ``network_io.network_input``, numpy or torch):
+Input ``x`` (docs/kinematics.md#network-input, built by ``network_io.network_input``, numpy or torch):
 the 5 leaf accelerations relative to the pelvis IMU and rotated into its frame, the pelvis acceleration in the
 pelvis frame (m/s^2, NO scaling: PIP, not TransPose), then the 5 leaf orientations relative to the pelvis and the
 pelvis orientation in world, each 3x3 flattened row-major. World is REP 103 (x forward, y left, z up).
@@ -18,7 +18,7 @@ between) that maps the first frame's label (leaf positions, metres, root frame; 
 to the LSTM's initial (h, c); the others start from zero state. Sizes at the defaults: 5 800 184 parameters
 (23.2 MB fp32).
 
-Choices where the original code and paper disagree (the ⚠ marks of PIP_REFERENCE.md):
+Choices where the original code and paper disagree (docs/kinematics.md#network-stack):
 
 * Output sizes 69 (joints 1..23, root-relative so the root row is always zero) and 90 (the 15 reduced joints;
   ignored joints are identity by construction) as in the code, not 3J / 6J of the paper: the other rows carry no
@@ -30,7 +30,7 @@ Choices where the original code and paper disagree (the ⚠ marks of PIP_REFEREN
 * The "head" leaf is SMPL joint 12 (neck), as in the code (``skeleton.LEAF_JOINTS``).
 * The learned initialisation is used online too (paper and the author's advice), unlike the released live demo
   which starts from zero state.
-* The 1024 FCN outputs are read as (2 [h, c], layers, H) (PIP_REFERENCE.md §2.3).
+* The 1024 FCN outputs are read as (2 [h, c], layers, H) (docs/kinematics.md#learned-initialisation).
 
 Post-processing (:meth:`KinematicsStack.postprocess`): the 15 decoded 6D rotations are placed into a 24-joint
 array of root-relative global rotations (others identity), converted to local rotations by inverse kinematics

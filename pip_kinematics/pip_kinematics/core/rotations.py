@@ -1,12 +1,12 @@
 """Rotation conversions, vectorised over any leading batch shape.
 
-One module for every representation the project uses (ARCHITECTURE.md §8):
+One module for every representation the project uses (docs/frames.md#rotations-and-quaternions):
 
 * rotation matrices ``(..., 3, 3)`` -- the core's working form;
 * quaternions in ROS order ``xyzw`` (``quat_*``) and in ``wxyz`` order (``quat_wxyz_*``);
 * axis-angle / rotation vectors ``(..., 3)`` in radians (``axis_angle_*``; also the SO(3) log/exp);
 * the networks' 6D form: the first two COLUMNS of R stacked ``[R00, R10, R20, R01, R11, R21]``
-  (PIP_REFERENCE.md §1.2), decoded with Gram-Schmidt;
+  (PIP's and TransPose's), decoded with Gram-Schmidt;
 * Euler triples for any axis sequence scipy understands (``"XYZ"`` intrinsic, ``"xyz"`` extrinsic).
 
 The numpy side is a thin shape-preserving wrapper over :mod:`scipy.spatial.transform` (matrix -> quaternion of

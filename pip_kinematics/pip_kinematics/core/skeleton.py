@@ -1,10 +1,10 @@
 """The one body model of the project: SMPL-topology 24-joint skeleton, IMU sites, parametric adult skeleton.
 
-Frames (ARCHITECTURE.md §3): world is REP 103 (x forward, y left, z up), floor z = 0, metres. In the rest pose
-(T-pose) every bone frame is aligned with the world frame and the subject faces +x, so a joint's rest offset
+Frames (docs/frames.md#world-frame): world is REP 103 (x forward, y left, z up), floor z = 0, metres. In the rest
+pose (T-pose) every bone frame is aligned with the world frame and the subject faces +x, so a joint's rest offset
 (expressed in its parent's frame) is also its world offset in the T-pose.
 
-Bone proportions are the PIP physics skeleton's (PIP_REFERENCE.md §3.1), converted from SMPL axes (x left, y up,
+Bone proportions are the PIP physics skeleton's (docs/frames.md#skeleton), converted from SMPL axes (x left, y up,
 z forward) to ROS axes with C = [[0,0,1],[1,0,0],[0,1,0]], made left/right symmetric (mean of both sides) and scaled
 uniformly with ``height_m``. One deliberate change: the SMPL "foot" joints (10/11, toe base) are moved down to
 ``TOE_BASE_HEIGHT`` above the sole (the PIP skeleton puts them at ankle height), so that foot contact, skating and
@@ -58,7 +58,7 @@ DEPTH_FIRST_ORDER: tuple[int, ...] = depth_first_order()
 #: SMPL_TO_DEPTH_FIRST[j] = position of SMPL joint j in DEPTH_FIRST_ORDER (the inverse permutation).
 SMPL_TO_DEPTH_FIRST: tuple[int, ...] = tuple(int(k) for k in np.argsort(DEPTH_FIRST_ORDER))
 
-# --- joint sets (PIP_REFERENCE.md §2.1) ---------------------------------------------------------------
+# --- joint sets (docs/kinematics.md#joint-sets) --------------------------------------------------------
 
 LEAF_JOINTS: tuple[int, ...] = (7, 8, 12, 20, 21)          # ankles, neck (the "head" leaf), wrists
 FULL_JOINTS: tuple[int, ...] = tuple(range(1, 24))         # everything but the root
@@ -78,7 +78,7 @@ ROOT_SITE = 5
 
 _C = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # SMPL axes -> ROS axes
 
-# PIP physics skeleton offsets, SMPL axes (x left, y up, z forward), metres (PIP_REFERENCE.md §3.1).
+# PIP physics skeleton offsets, SMPL axes (x left, y up, z forward), metres (docs/frames.md#skeleton).
 _PIP_OFFSETS_SMPL = {
     1: (+0.0575, -0.0817, -0.0187), 2: (-0.0606, -0.0900, -0.0147), 3: (+0.0044, +0.1245, -0.0363),
     4: (+0.0443, -0.3881, +0.0087), 5: (-0.0440, -0.3830, -0.0042), 6: (+0.0044, +0.1360, +0.0269),

@@ -1,8 +1,10 @@
-"""Virtual IMUs, training labels and augmentation from a :class:`MotionSequence` (PIP_REFERENCE.md §2.5).
+"""Virtual IMUs, training labels and augmentation from a :class:`MotionSequence`.
 
-Frames and units (ARCHITECTURE.md §3): world is REP 103 (x forward, y left, z up), gravity (0, 0, -9.81), metres,
+The method: docs/kinematics.md#training-data-synthesis.
+
+Frames and units (docs/frames.md): world is REP 103 (x forward, y left, z up), gravity (0, 0, -9.81), metres,
 seconds, radians. Everything here is computed from the ground-truth motion alone; no calibration is involved
-(virtual sensors are mounted with identity sensor-to-bone rotation, PIP_REFERENCE.md §1.3).
+(virtual sensors are mounted with identity sensor-to-bone rotation, docs/calibration.md#synthetic-data).
 
 Virtual IMUs (:func:`synthesize_imu`)
 -------------------------------------
@@ -53,7 +55,7 @@ __all__ = [
     "network_input",
 ]
 
-#: Frame offset n of the acceleration second difference (PIP / TransPose, PIP_REFERENCE.md §2.5).
+#: Frame offset n of the acceleration second difference (PIP / TransPose, docs/kinematics.md#training-data-synthesis).
 ACC_SMOOTHING_N = 4
 #: Foot contact threshold u: displacement per 60 Hz frame (m) below which a foot is in contact.
 CONTACT_THRESHOLD_M = 0.008

@@ -1,4 +1,4 @@
-"""``pip-train``: train the five kinematics networks on the dataset cache (PIP_REFERENCE.md §2.4-2.6).
+"""``pip-train``: train the five kinematics networks on the dataset cache (docs/kinematics.md#training-protocol).
 
 Protocol (PIP supplementary A; TransPose §4.2-4.3 where PIP gives no value):
 
@@ -16,7 +16,7 @@ Protocol (PIP supplementary A; TransPose §4.2-4.3 where PIP gives no value):
 * validation: held-out TRAIN takes (``--val-fraction``, chosen by seed; the test split is never loaded), tiled
   into clips; early stopping after ``--patience`` epochs without improvement; the best epoch's weights are kept;
 * ``--finetune``: a second dataset cache (e.g. DIP-IMU train), only P_L (with I_PL), P_A and R_A, starting from
-  ``--init-weights``, at a lower learning rate (default 1e-4); V_A and C_F are copied (PIP_REFERENCE.md §2.6).
+  ``--init-weights``, at a lower learning rate (default 1e-4); V_A and C_F are copied.
 
 Determinism: the model of net k is initialised from ``seed``; the clip list and every epoch's noise/dropout RNG
 derive from (seed, net, epoch[, rank]), so a run is reproducible on a given thread count and ``--resume``
@@ -37,20 +37,12 @@ weights, history; written atomically after every epoch; ``weights_only``-loadabl
 (:func:`networks.save_weights`) is assembled from the finished checkpoints of all five nets (or ``--init-weights``
 for nets not trained) with a metadata dict of the training.
 
-Throughput and budget (measured here: 2-core Xeon, torch 2.13 CPU, full-size nets, fp32, 200-frame clips, the
-shared train split = 284 takes / 43.5 min, 255 train + 29 validation takes, 839 clips per epoch):
+Throughput and batch size: measured figures (clips/s per net, the batch-size comparison behind the shipped run's
+batch 64) are in docs/kinematics.md#measurements. Batch 64 suits the 43-minute CMU split (only a few Adam steps per
+epoch at 256); PIP's 256 suits AMASS (~25x more clips per epoch).
 
-* one process, 1 thread, machine otherwise quiet: P_L 72-76 clips/s (one epoch 11.3 s), V_A ~80, C_F 440-640;
-  the same at batch 64 and 256 (per clip). Without ``_keep_freed_memory`` ~1.3 s of page faults per step.
-* ``--jobs 2 --threads 1`` while other tenants loaded the two cores (load average 2.5-7): 20-32 clips/s per
-  process, i.e. 26-41 s per net-epoch for P_L / P_A / R_A / V_A and 1.4-2.5 s for C_F.
-* batch size at equal compute (P_L, 8 epochs of 839 clips): val MSE 0.0148 m^2 with batch 256 (the paper's,
-  only 4 Adam steps per epoch on this small data) vs 0.0074 with batch 64. PIP's 256 suits AMASS (~25x more
-  clips per epoch); on the 43-minute CMU split batch 64 trains twice as well in the same time.
-
-Recommended shipped run (fits 60 min wall on the 2 cores by construction; with the mirrored cache (1678
-clips per epoch) ~65 epochs per net on a quiet machine, ~22 under the load measured above; early stopping may
-end sooner)::
+Recommended shipped run (fits 60 min wall on the 2 cores by construction: ``--time-budget`` below; early
+stopping may end sooner)::
 
     pip-build-cache --data ../shared/data/mocap --out cache --mirror          # ~1 min
     pip-train --cache cache --out pip_kinematics/pip_kinematics/weights/kinematics.pt --checkpoint-dir /tmp/pip-train \
@@ -293,7 +285,7 @@ def masked_bce(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
 
 
 def net_loss(net: str, pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-    """The paper's loss of ``net`` (PIP_REFERENCE.md §2.4)."""
+    """The paper's loss of ``net`` (docs/kinematics.md#losses)."""
     if net == "va":
         return cumulative_velocity_loss(pred, target, mask)
     if net == "cf":

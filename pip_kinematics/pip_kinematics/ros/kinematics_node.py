@@ -16,9 +16,10 @@ runs too): one frame in, one frame out, LSTM state carried. Behaviour, in order 
   the kernel runs ``warmup_frames`` dummy frames (TorchScript specialises on the first calls) and the estimator is
   reset; only then ``kinematics/ready`` turns true. A missing or malformed weights file logs one clear error and
   the process exits with status 2 (no crash loop: a supervisor sees a configuration error, not a crash).
-- **Learned initialisation** (live protocol, ARCHITECTURE.md §4b): the first frame seeds I_PL with the leaf joint
-  positions of the calibration T-pose and I_VA with zero velocity. The integrated root translation starts at
-  ``initial_root_translation`` (NaN components: x = y = 0, z = the T-pose pelvis height of ``height_m``).
+- **Learned initialisation** (live protocol, docs/kinematics.md#live-and-offline-protocol): the first frame seeds
+  I_PL with the leaf joint positions of the calibration T-pose and I_VA with zero velocity. The integrated root
+  translation starts at ``initial_root_translation`` (NaN components: x = y = 0, z = the T-pose pelvis height of
+  ``height_m``).
 - **Gaps**: a stamp gap longer than ``reseed_after_gap_s`` re-seeds the networks from the LAST ESTIMATED pose (not
   from a T-pose) and the translation is not integrated across the gap (one frame's step is used). A stamp going
   backwards (a replay restarted) is treated the same way (``reseed:gap``, ``reseed:stamp_backwards`` in the

@@ -3,7 +3,7 @@
 The nodes and ``pip-process`` write and read the same messages as CDR bytes with :mod:`pip_kinematics.runtime.cdr`
 (no message objects on the hot path); its tests hold every encoder and decoder to this module.
 
-Conventions (ARCHITECTURE.md §3-4): stamps are ``int`` nanoseconds <-> ``builtin_interfaces/Time``; quaternions
+Conventions (docs/frames.md): stamps are ``int`` nanoseconds <-> ``builtin_interfaces/Time``; quaternions
 are ROS order (x, y, z, w) arrays ``(..., 4)``; vectors and points ``(..., 3)`` float64; world frame REP 103.
 Functions named ``*_from_arrays`` build a message, ``*_to_arrays`` return a small frozen dataclass of arrays.
 Rotation inputs may be given as quaternions ``(N, 4)`` or rotation matrices ``(N, 3, 3)`` (converted with

@@ -43,7 +43,7 @@ whose long axis is x, world z) orthogonalised against e_long; e_trans = e_long x
 r_trans about y; the foot has r_long about x, r_trans about y and r_sag about z (the table's two non-longitudinal
 foot radii differ by 5 %).
 
-``pip_segments`` reproduces the original PIP body (PIP_REFERENCE.md §3.1): 40 kg of point masses, each with a
+``pip_segments`` reproduces the original PIP body (docs/physics.md#body-model): 40 kg of point masses, each with a
 0.1 kg*m^2 isotropic inertia about its CoM, CoM offsets converted from SMPL to ROS axes with C and scaled by
 ``skeleton.scale``; plus, for every non-root joint, its three DoF links' 1e-5 kg and 3 x 0.1 kg*m^2 isotropic
 inertia lumped at the joint origin (a spherical joint cannot reproduce the three-revolute chain's M(q) exactly).
@@ -184,7 +184,8 @@ def de_leva_segments(skeleton: Skeleton, mass_kg: float = 70.0, sex: str = "male
     return segs
 
 
-# PIP_REFERENCE.md §3.1 mass table: (link, kg, SMPL body, CoM offset from that joint in SMPL axes (m)).
+# The original PIP body's mass table (docs/physics.md#body-model): (link, kg, SMPL body, CoM offset from that
+# joint in SMPL axes (m)).
 _PIP_MASSES = (
     ("root", 15.0, 0, (0.0, 0.0, 0.0)), ("spine_2_limb", 2.0, 0, (0.0022, 0.0607, -0.0182)),
     ("left_knee_limb", 2.0, 1, (0.0221, -0.1940, 0.0043)), ("right_knee_limb", 2.0, 2, (-0.0220, -0.1929, -0.0021)),
@@ -198,7 +199,7 @@ _PIP_MASSES = (
     ("left_lowarm_limb", 1.0, 18, (0.1205, 0.0, 0.0)), ("right_lowarm_limb", 1.0, 19, (-0.1305, 0.0, 0.0)),
     ("left_hand_limb", 0.5, 20, (0.0416, -0.0053, -0.0078)), ("right_hand_limb", 0.5, 21, (-0.0441, -0.0042, -0.0050)),
 )
-_C = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # SMPL axes -> ROS axes (ARCHITECTURE §3)
+_C = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # SMPL axes -> ROS axes (docs/frames.md)
 PIP_POINT_INERTIA = 0.1     # kg*m^2, isotropic, every PIP link
 PIP_DOF_LINK_MASS = 1e-5    # kg, each of the three DoF links per joint
 PIP_BASE_MASS = 1e-4        # kg (and 1e-4 kg*m^2), the URDF base link

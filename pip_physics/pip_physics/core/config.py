@@ -4,8 +4,8 @@ All fields are plain numbers/strings/bools so the node can declare one ROS param
 (``<group>.<field>``, e.g. ``weights.root_residual``).
 
 Cost weights (``QPWeights``) are the EFFECTIVE quadratic weights of a sum of squared residuals
-(cost = 1/2 sum_i w_i ||r_i||^2). PIP multiplies its coefficients INSIDE the norms (PIP_REFERENCE.md §3.7), so its
-effective weights are the squares of its parameters; ``QPWeights.pip_original()`` gives them:
+(cost = 1/2 sum_i w_i ||r_i||^2). PIP multiplies its coefficients INSIDE the norms (docs/physics.md#cost-weights),
+so its effective weights are the squares of its parameters; ``QPWeights.pip_original()`` gives them:
 
 ==================  ===========================  ===========  ==============  =====================================
 term                residual (units)             PIP (eff.)   ours (default)  why
@@ -18,30 +18,22 @@ root_residual       tau_root (N, N*m)            0.01         0.1             se
 joint_torque        tau (N*m)                    1e-4         1e-4            unchanged
 ==================  ===========================  ===========  ==============  =====================================
 
-Why. At rest the optimum splits the weight m*g between the root residual r and the n sole points as
-r = m g / (1 + n w_res / (w_force d_min^2)). With PIP's weights and our 8 sole points that is m g / 33: 3.1 % of
-m*g (measured 3.1-3.7 %, 14.6 N*m of residual torque, ZMP 4 cm from the CoP) is carried by the non-physical root
-force. The same floor-contact force price (w_force d_min^2 = 2.5e-3 per N^2) also biases the posture: the body
-leans to unload the heels and settles ~1.5 mm away with PIP's weights (8 mm with a larger w_res). Lowering the
-Signorini clamp d_min to 1 mm makes a floor point's force 25x cheaper (points 5 mm above the floor cost what PIP's
-floor points cost; 5 cm above, 2500x more than ours on the floor) and w_res = 0.1 makes the residual 10x dearer:
-r = m g / 8001. Measured in 10 s of quiet standing (test_optimizer.py): GRF error 0.014 %, residual 0.04 % of
-m*g and 0.26 N*m, root drift 0.32 mm, |ZMP - CoP| < 1 mm.
+Why (the measured figures behind these choices: docs/physics.md#measurements). At rest the optimum splits the
+weight m*g between the root residual r and the n sole points as r = m g / (1 + n w_res / (w_force d_min^2)). With
+PIP's weights and our 8 sole points that is m g / 33, carried by the non-physical root force. The same
+floor-contact force price (w_force d_min^2 = 2.5e-3 per N^2) also biases the posture: the body leans to unload the
+heels. Lowering the Signorini clamp d_min to 1 mm makes a floor point's force 25x cheaper (points 5 mm above the
+floor cost what PIP's floor points cost; 5 cm above, 2500x more than ours on the floor) and w_res = 0.1 makes the
+residual 10x dearer: r = m g / 8001.
 
 Position PD weights 8 (root, trunk, legs) and 1 (arms) (PIP: 1 everywhere). With held feet the distance walked
 is set by the stride the reference ROTATIONS give the legs; the reference VELOCITIES only enter through the
 position PD. At weight 1 the rotations win: driven by the shipped networks (whose leg rotations under-swing, like
-every regressed pose) the physics walked 15-25 % short of the ground truth and ended 0.81-1.43 m off on the six
-walking test takes, worse than the kinematics' own integrated root velocity (0.36-0.89 m); driven by the ground
-truth, 02_01 and 39_03 end 18.1 and 10.5 cm off. The arms do not carry the body: tracking their estimated
-velocities harder only pulls them off the estimated rotations (network-driven SIP error +0.5 to +1.3 deg at a
-uniform 5), so they keep PIP's 1. Measured with these defaults (test_reference_tracking.py prints the GT-driven
-table; pip-process + pip-evaluate give the network-driven figures): GT-driven end errors 1.0-5.0 cm on the six
-walks, joint-position error 0.79-1.34 cm, torque peaks 2.9-5.3x the median; network-driven end errors 0.30-0.97 m
-(kinematics 0.36-0.89 m), SIP error 4.9-10.1 deg (kinematics 4.6-8.1; 5.2-10.2 at weight 1). The price: the
-non-physical root residual force, which carries what the contacts cannot explain, averages 13.7-14.7 % of m*g on
-the cmu_bvh walks driven by ground truth (4.8-5.6 % at weight 1) and 4.4-8.4 % on the AMC walks and the turns.
-Quiet standing is unchanged (a still reference has no velocity to track).
+every regressed pose) the physics walked short of the ground truth, worse than the kinematics' own integrated
+root velocity. The arms do not carry the body: tracking their estimated velocities harder only pulls them off the
+estimated rotations, so they keep PIP's 1. The price: a larger non-physical root residual force (which carries
+what the contacts cannot explain) on walks. Quiet standing is unchanged (a still reference has no velocity to
+track).
 """
 from __future__ import annotations
 
@@ -89,22 +81,20 @@ class QPWeights:
 
 @dataclass(frozen=True)
 class VelocityBounds:
-    """PIP's next-step velocity boxes (PIP_REFERENCE.md §3.7), plus the foot anchor and rolling (optimizer.py).
+    """PIP's next-step velocity boxes, plus the foot anchor and rolling (optimizer.py; docs/physics.md#velocity-bounds).
 
     ``foot_anchor``: the point whose horizontal velocity a foot's rows bound -- "ball" (toe base, SMPL 10/11:
     PIP's contact joint; default), "sole_centre" or "edge" (the sole edge the foot stands on, blending in over
-    ``foot_edge_height``). Driven by ground truth (test_reference_tracking.py, default weights) "ball" keeps
-    the root within 1.0-5.0 cm of the GT on the six walks and the toe base within 0.3-1.6 mm a frame, but lets the
-    rigid toe tips slide 5-11 mm a frame in toe-off; "edge" holds the sole corners on the floor to 0.9-2.0 mm a
-    frame on the walks (2.3-4.2 in the turns) and the root within 1.6-7.0 cm, but then the toe base slides 4-11 mm
-    a frame (the GT's rigid toe tips themselves slide back 5-21 cm a take: a rigid foot cannot hold both). ``foot_roll_height`` /
+    ``foot_edge_height``). Driven by ground truth, "ball" holds the toe base and the root best but lets the rigid
+    toe tips slide in toe-off; "edge" holds the sole corners but then the toe base slides (a rigid foot cannot hold
+    both; figures: docs/physics.md#measurements). ``foot_roll_height`` /
     ``foot_roll_speed``: a held foot's heel (toe) corners may rise at up to foot_roll_speed when the reference
     foot's heel (toe) is higher than its toe (heel) by foot_roll_height (linear below; 0 disables rolling).
     ``foot_pivot_rate`` / ``foot_pivot_angle``: a held foot may yaw (pivot about its anchor, the ball of the foot)
     at up to foot_pivot_rate towards the reference foot's heading once that differs from the current one by
     foot_pivot_angle (linear below; 0 disables pivoting: the original yaw lock). PIP itself bounds only the foot
-    joint's linear velocity, so its feet pivot freely. Measured on the GT turns: max root orientation error
-    16_17 9.4 -> 2.8 deg, 16_19 6.7 -> 3.1, 06_11 8.3 -> 3.4; the walks unchanged.
+    joint's linear velocity, so its feet pivot freely. Pivoting lowers the root orientation error on the
+    ground-truth turns and leaves the walks unchanged (docs/physics.md#measurements).
     """
 
     foot_probability_cap: float = 0.85   # th(c) = -ln(min(c, cap-) / cap) m/s

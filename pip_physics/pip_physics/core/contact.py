@@ -1,4 +1,4 @@
-"""Contact selection from contact probabilities and heights (PIP_REFERENCE.md §3.5, z-up, with hysteresis).
+"""Contact selection from contact probabilities and heights (docs/physics.md#contact-selection; z-up, with hysteresis).
 
 Feet (the 4 sole points of each ankle body) and 14 non-foot candidate joints (PIP's list: hips, spine1-3, knees,
 shoulders, head, elbows, hand ends; NOT the pelvis, ankles, neck, collars, wrists, toe bases) can take ground
@@ -23,7 +23,7 @@ import numpy as np
 
 __all__ = ["ContactConfig", "ContactSelector", "NONFOOT_CANDIDATES"]
 
-#: Non-foot joints that may touch the floor (PIP_REFERENCE.md §3.5), SMPL indices.
+#: Non-foot joints that may touch the floor (PIP's candidates), SMPL indices.
 NONFOOT_CANDIDATES: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 9, 15, 16, 17, 18, 19, 22, 23)
 
 

@@ -10,9 +10,9 @@ with (t1, t2, n) a right-handed contact frame. ``inner=True`` (DEFAULT) gives th
 (mu_eff = mu cos(pi / num_facets)): every force it accepts satisfies the true cone, so the optimiser never uses
 friction the real contact lacks. ``inner=False`` gives the circumscribed (outer) pyramid (mu_eff = mu), which also
 accepts some forces outside the cone. With 4 facets, mu = 0.6 and the inner flag this is exactly PIP's cone
-(|f_x|, |f_y| <= mu/sqrt(2) f_z, PIP_REFERENCE.md §3.7, there y-up) written for our z-up normal. For
-``num_facets >= 3`` the rows imply ``n . f >= 0`` (unilateral contact). Optional bounds on the normal force are
-separate rows (``normal_force_rows``). Parameters:
+(|f_x|, |f_y| <= mu/sqrt(2) f_z, docs/physics.md#friction-cone-linearisation; PIP is y-up) written for our z-up
+normal. For ``num_facets >= 3`` the rows imply ``n . f >= 0`` (unilateral contact). Optional bounds on the normal
+force are separate rows (``normal_force_rows``). Parameters:
 
 ===============  ==========  ====================================================
 parameter        default     meaning

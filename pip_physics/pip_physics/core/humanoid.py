@@ -1,6 +1,6 @@
 """Singularity-free Pinocchio humanoid built from THE skeleton (``pip_kinematics.core.skeleton``).
 
-Model (ARCHITECTURE.md §3, §6):
+Model (docs/physics.md#body-model):
 
 * World REP 103 (x forward, y left, z up), gravity (0, 0, -9.81) m/s^2, floor z = 0, metres.
 * Root (SMPL 0, pelvis): ``JointModelFreeFlyer`` (nq 7 = translation + quaternion xyzw, nv 6 = linear then angular

@@ -1,6 +1,6 @@
 """PIP physics optimizer on Pinocchio: dual PD targets + contact QP + semi-implicit integration, per frame.
 
-Per frame, at the current state (q, v) (PIP_REFERENCE.md §3.4-3.8, our variant):
+Per frame, at the current state (q, v) (docs/physics.md; our variant of PIP's):
 
 1. Kinematics and dynamics at (q, v, ddq = 0): joint Jacobians and their time variation (WORLD frame), M (CRBA;
    Pinocchio >= 3 fills both triangles, tested against column-wise RNEA), h = C v + g (nonLinearEffects). Joint

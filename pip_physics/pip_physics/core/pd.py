@@ -1,4 +1,4 @@
-"""Dual PD controller on SO(3) (PIP_REFERENCE.md §3.6, paper Eqs. 3-6), singularity-free.
+"""Dual PD controller on SO(3) (docs/physics.md#dual-pd-controller; paper Eqs. 3-6), singularity-free.
 
 Rotation PD (all 24 joints, the root orientation included):
 
@@ -10,7 +10,7 @@ the parent, in the child frame; free-flyer: pelvis angular velocity in the pelvi
 angular components of ``pinocchio.difference(q, q_ref)`` and of v, so the desired accelerations are in the same
 coordinates as the QP's ddq. PIP's wrapped Euler-angle error is replaced by the log map: no gimbal lock.
 
-Position PD (joints 0..21 except the toe bases 10/11: 20 joints; PIP_REFERENCE.md §3.6):
+Position PD (joints 0..21 except the toe bases 10/11: 20 joints):
 
     r_ddot_des_j = kp_lin * (r_ref_j - r_j) - kd_lin * r_dot_j = kp_lin * dt * v_ref_j - kd_lin * r_dot_j   (m/s^2)
 

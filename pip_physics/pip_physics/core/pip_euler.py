@@ -1,7 +1,8 @@
 """PIP-faithful body model: the original's Euler-angle coordinates, kept ONLY to compare with it.
 
 ``HumanoidConfig(joint_model="pip_euler")`` (``make_humanoid``) builds this instead of the singularity-free
-:class:`~.humanoid.Humanoid`; the optimizer, QP, contacts and outputs are the same (PIP_REFERENCE.md §3.2, §3.9):
+:class:`~.humanoid.Humanoid`; the optimizer, QP, contacts and outputs are the same
+(docs/physics.md#the-originals-euler-angle-model):
 
 * Root: ``JointModelTranslation`` (world x, y, z) then three revolutes about the ROS y, z, x axes, i.e. the
   original's intrinsic XYZ Euler angles in SMPL axes (R_root = R_y(q3) R_z(q4) R_x(q5) in ROS axes). The MIDDLE
@@ -11,7 +12,7 @@
   1e-5 kg with the original's 0.1 kg*m^2 isotropic inertia for ``mass_model="pip"``, massless with the
   regularising inertia otherwise. nq = nv = 75, and v holds Euler-angle RATES (not angular velocities).
 * The rotation PD acts on wrapped Euler-angle differences, kp * wrap(theta_ref - theta) - kd * theta_dot, like the
-  original's, instead of on SO(3) (the reference's list of the original's choices, item 11).
+  original's, instead of on SO(3).
 
 Outputs are converted back to the default model's conventions (local rotations, angular velocities in the joint
 frames, joint torques in the joint frames, the root wrench in the pelvis frame), so every consumer (node,
@@ -33,7 +34,7 @@ from .urdf import PIP_AXIS_ORDER, _damped_solve, _rate_matrix
 __all__ = ["PipEulerHumanoid", "wrap_angle"]
 
 _REVOLUTE = {"x": pin.JointModelRX, "y": pin.JointModelRY, "z": pin.JointModelRZ}
-#: the original's intermediate DoF bodies (PIP_REFERENCE.md §3.3): mass (kg), isotropic inertia (kg*m^2)
+#: the original's intermediate DoF bodies: mass (kg), isotropic inertia (kg*m^2)
 PIP_DOF_BODY = (1e-5, 0.1)
 
 

@@ -1,6 +1,6 @@
 """Named blocks of the physics QP: variables and constraint rows by NAME, never by hand-computed offsets.
 
-The physics QP (optimizer.py; PIP_REFERENCE.md §3.7) over x = [ddq (nv) | lambda (3 * slots) | tau (nv - 6) |
+The physics QP (optimizer.py; docs/physics.md#the-qp) over x = [ddq (nv) | lambda (3 * slots) | tau (nv - 6) |
 tau_root (6)]:
 
     minimise   1/2 |task_A ddq - task_b|^2 + 1/2 ddq^T diag(ddq_diag) ddq + ddq_linear^T ddq

@@ -11,9 +11,9 @@ Backends (the default is chosen by measurement: ``pip_physics.core.benchmark.ben
   each with coefficient -1 and a diagonal cost, so they are eliminated exactly (tau_full = M ddq + h - Jc^T lambda);
   inactive contact slots are dropped. The remaining dense QP in y = [ddq; active lambda] (min 1/2 y^T H y + f^T y,
   lo <= A y <= hi) is turned into a least-distance problem with LAPACK: H = L L^T, y = y0 + L^-T w with y0 = -H^-1 f, so
-  DAQP solves min 1/2 |w|^2 s.t. lo - A y0 <= (A L^-T) w <= hi - A y0 in its least-distance mode (H = None; measured:
-  DAQP's own factorisation of the dense ~100-variable H costs ~0.3 ms per frame, the least-distance problem ~0.02 ms;
-  an explicit identity Hessian ~0.03 ms). H, f, the factorisation and A L^-T (by blocks) are the compiled kernels of
+  DAQP solves min 1/2 |w|^2 s.t. lo - A y0 <= (A L^-T) w <= hi - A y0 in its least-distance mode (H = None: faster
+  than DAQP's own factorisation of the dense ~100-variable H or an explicit identity Hessian; figures in
+  docs/physics.md#measurements). H, f, the factorisation and A L^-T (by blocks) are the compiled kernels of
   kernels.py (:func:`condense`, :func:`least_distance`): BLAS/LAPACK calls and copies, without numpy's per-call cost.
   If y0 already satisfies every row, DAQP is not called. Each solve is warm-started with the previous solve's duals
   when the rows mean the same constraints (:meth:`DaqpSolver._dual_start`; ``reset()`` forgets them).
@@ -236,8 +236,8 @@ class DaqpSolver(QPSolver):
 
     def _dual_start(self, key: tuple[bytes, bytes]) -> np.ndarray | None:
         """The last solve's duals (DAQP's ``dual_start``: its active set) when this QP has the same rows (``key``,
-        :meth:`_row_key`), else None (a cold start). Only a starting guess: measured on the benchmark, 9.3 -> 1.7
-        iterations and the same solutions."""
+        :meth:`_row_key`), else None (a cold start). Only a starting guess: fewer iterations, the same solutions
+        (docs/physics.md#measurements)."""
         w = self._warm
         return w[1] if w is not None and w[0] == key else None
 

@@ -4,7 +4,7 @@ AMASS files hold ``poses`` (N, 156) SMPL-H axis-angle (52 joints: 22 body, 15 le
 plain SMPL is accepted too), ``trans`` (N, 3) m, ``betas`` (16 or 10), ``mocap_framerate`` (Hz) and ``gender``;
 the world is z-up (W = I, heading arbitrary). Read without pickle support.
 
-Steps (PIP_REFERENCE.md §2.5, ARCHITECTURE.md §3):
+Steps (docs/kinematics.md#training-data-synthesis, docs/frames.md#dataset-conventions):
 
 1. SMPL-H 52 -> SMPL 24 joints: body joints 0..21, L_Hand (22) = SMPL-H joint 22 (left index 0), R_Hand (23) =
    SMPL-H joint 37 (right index 0).

@@ -3,7 +3,7 @@
 DIP-IMU files (``s_XX/<motion>.pkl``) are Python 2 pickles (latin-1) of a dict with ``imu_acc`` (N, 17, 3) world
 accelerations, ``imu_ori`` (N, 17, 3, 3) world bone orientations (already calibrated by the DIP authors; no
 T-pose step, TransPose #5) and ``gt`` (N, 72) SMPL axis-angle poses at 60 Hz. Preprocessing
-(PIP_REFERENCE.md §4.1), in this order:
+(docs/kinematics.md#test-sets), in this order:
 
 1. sensors [7, 8, 11, 12, 0, 2] = left forearm, right forearm, left shin, right shin, head, pelvis (our
    ``IMU_SITES`` order);

@@ -1,4 +1,4 @@
-"""The common motion representation every reader returns (ARCHITECTURE.md §3)."""
+"""The common motion representation every reader returns (docs/frames.md#world-frame)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -76,7 +76,7 @@ def _load_mocap(path, *, asf=None, height_m: float = 1.75, keep_rest_frame: bool
 def load_motion(path: str | os.PathLike, *, asf: str | os.PathLike | AsfSkeleton | None = None,
                 height_m: float = 1.75, keep_rest_frame: bool = False) -> MotionSequence:
     """Read a motion file and retarget it onto our skeleton of ``height_m``: 60 Hz, z up, floor z = 0, facing
-    +x at frame 0 (ARCHITECTURE.md §3). ``keep_rest_frame``: keep a BVH conversion's added T-pose (and blend)
+    +x at frame 0 (docs/frames.md#world-frame). ``keep_rest_frame``: keep a BVH conversion's added T-pose (and blend)
     frames. The take is named after the file (``07_10``)."""
     reader = reader_for(path)
     if reader is _load_mocap:

@@ -1,4 +1,4 @@
-"""Retargeting a source take (BVH, ASF/AMC) onto OUR skeleton (ARCHITECTURE.md §3).
+"""Retargeting a source take (BVH, ASF/AMC) onto OUR skeleton (docs/frames.md#retargeting).
 
 Skeleton maps
 -------------

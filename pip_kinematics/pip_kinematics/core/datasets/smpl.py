@@ -1,4 +1,4 @@
-"""SMPL conventions shared by the DIP-IMU, TotalCapture and AMASS loaders (ARCHITECTURE.md §3).
+"""SMPL conventions shared by the DIP-IMU, TotalCapture and AMASS loaders (docs/frames.md#dataset-conventions).
 
 * Joint layout: SMPL's 24 joints in SMPL index order ARE our joints (``skeleton.JOINT_NAMES``), so a pose maps
   joint by joint. SMPL body axes are x left, y up, z forward; ours (REP 103) x forward, y left, z up:

@@ -1,5 +1,5 @@
 """TotalCapture (real IMUs) -> :class:`ImuTake`: the DIP authors' SMPL-fitted pickles + the official Vicon
-translation, preprocessed as PIP_REFERENCE.md §4.1 describes.
+translation, preprocessed as docs/kinematics.md#test-sets describes.
 
 Inputs:
 
