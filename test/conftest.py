@@ -191,7 +191,7 @@ def write_untrained_weights(path) -> Path:
     """An UNTRAINED tiny random kinematics stack at ``path`` (tests of plumbing only, never accuracy)."""
     import torch
 
-    from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
+    from pip_kinematics.core.nets.networks import KinematicsStack, StackConfig, save_weights
 
     torch.manual_seed(0)
     save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), path,

@@ -190,7 +190,7 @@ def test_is_forbidden_names():
     for bad in ("rclpy", "rclpy.node", "std_msgs.msg", "pip_msgs", "builtin_interfaces.msg", "rosidl_parser",
                 "std_srvs.srv", "pip_kinematics.ros.node_common", "rcl_interfaces.msg"):
         assert is_forbidden(bad), bad
-    for ok in ("numpy", "scipy.spatial", "torch", "pinocchio", "osqp", "rosbags", "pip_kinematics.core.skeleton",
+    for ok in ("numpy", "scipy.spatial", "torch", "pinocchio", "osqp", "rosbags", "pip_kinematics.core.body.skeleton",
                "roma", "msgpack"):
         assert not is_forbidden(ok), ok
 

@@ -1,5 +1,5 @@
 """The three layers (docs/runtime.md): ``core`` and ``runtime`` import no ROS; the offline tools run the graph
-without rclpy; the live path does not import the offline one (datasets, training, evaluation).
+without rclpy; the live path does not import the offline one (``core.data``, ``core.learning``, the tools).
 
 The static check reads every import statement of the ROS-free packages (function-level imports included); the
 dynamic checks run the code in a fresh interpreter and look at ``sys.modules``.
@@ -20,9 +20,8 @@ ROS_FREE = [REPO / "pip_kinematics" / "pip_kinematics" / d for d in ("core", "ru
 ROS_ROOTS = ("rclpy", "rcl_interfaces", "builtin_interfaces", "rosidl_runtime_py", "pip_msgs", "std_msgs",
              "sensor_msgs", "geometry_msgs", "nav_msgs", "diagnostic_msgs", "tf2_msgs")
 ROS_PACKAGES = ("pip_kinematics.ros", "pip_physics.ros")
-OFFLINE = ("pip_kinematics.core.datasets", "pip_kinematics.core.training", "pip_kinematics.core.cache",
-           "pip_kinematics.core.synthesis", "pip_kinematics.core.evaluation", "pip_kinematics.core.metrics",
-           "pip_bringup_scripts")
+OFFLINE = ("pip_kinematics.core.data", "pip_kinematics.core.learning", "pip_bringup_scripts")
+"""The offline side: dataset readers, IMU synthesis and the cache; training, evaluation and metrics; the tools."""
 
 
 def _imports(path: Path) -> list[str]:

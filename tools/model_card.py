@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pip_kinematics.core.cache import load_cache, read_index
-from pip_kinematics.core.evaluation import (REPORTED, evaluate_split, format_table, initialisation_study,
+from pip_kinematics.core.data.cache import load_cache, read_index
+from pip_kinematics.core.learning.evaluation import (REPORTED, evaluate_split, format_table, initialisation_study,
                                             mean_training_pose)
-from pip_kinematics.core.networks import count_parameters, load_stack, save_weights
+from pip_kinematics.core.nets.networks import count_parameters, load_stack, save_weights
 
 
 def main(argv=None) -> int:
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
         "",
         "The five recurrent networks of PIP's kinematics module (P_L, P_A, R_A, V_A, C_F; 2-layer LSTMs, learned",
         f"initialisation I_PL / I_VA), {count_parameters(stack):,} parameters, fp32, loadable with "
-        "`torch.load(..., weights_only=True)` (`pip_kinematics.core.networks.load_stack`).",
+        "`torch.load(..., weights_only=True)` (`pip_kinematics.core.nets.networks.load_stack`).",
         "",
         "## Training data",
         f"- The shared CMU motion capture (`../shared/data/mocap`, the README's split): {counts['train']} train takes, "
@@ -115,7 +115,7 @@ def main(argv=None) -> int:
         "",
         "## Retraining (e.g. on AMASS)",
         "1. Convert the data into a dataset cache: for CMU-like folders `pip-build-cache --data DIR --out cache "
-        "--mirror`; AMASS takes load with `pip_kinematics.core.datasets.amass.load_amass(npz, smpl_model)` "
+        "--mirror`; AMASS takes load with `pip_kinematics.core.data.amass.load_amass(npz, smpl_model)` "
         "(your own licensed SMPL model) and `cache.build_cache(..., loader=...)`.",
         "2. `pip-train --cache cache --out weights.pt --checkpoint-dir /tmp/pip-train --jobs 2 --batch-size 64 "
         "--epochs 150 --patience 10 [--time-budget MIN] [--device cuda]`; for AMASS-scale data run it data-parallel "

@@ -48,9 +48,9 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 import yaml
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.ingest import Calibration
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, NUM_JOINTS
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.imu.ingest import Calibration
+from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES, NUM_JOINTS
 
 __all__ = [
     "BagError", "BagWriter", "PoseArrays", "STAMP0_NS", "FPS", "GROUND_TRUTH_TOPIC", "IMU_TOPIC_PREFIX",

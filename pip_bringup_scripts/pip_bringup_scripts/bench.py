@@ -10,7 +10,7 @@ OpenBLAS's core type and threads, torch's version, threads and capability) in it
 (``machine``). ``--int8-path`` forces a lower int8 product; with ``OPENBLAS_CORETYPE`` (e.g. ``Haswell``) and
 ``ATEN_CPU_CAPABILITY=avx2`` in the command's environment this emulates an AVX2-only CPU's code paths.
 
-* ``kinematics``: :func:`pip_kinematics.core.estimator.bench_kinematics` -- one
+* ``kinematics``: :func:`pip_kinematics.core.nets.estimator.bench_kinematics` -- one
   :meth:`KinematicsEstimator.step` per frame (numpy in, numpy out, post-processing included), TorchScript kernel,
   1 torch thread. Weights: ``--weights``, else the shipped weights, else a random full-size stack (same cost).
   Target median <= 1.0 ms.
@@ -73,7 +73,7 @@ def pin_to_one_core(cpu: int | None) -> int | None:
 
 def _weights_or_none(weights: str | None) -> str | None:
     """The weights file to use (``--weights``, else the shipped one), None when there is none (random stack)."""
-    from pip_kinematics.core.estimator import resolve_weights_path
+    from pip_kinematics.core.nets.estimator import resolve_weights_path
 
     try:
         path = resolve_weights_path(weights)
@@ -90,13 +90,13 @@ def _weights_or_none(weights: str | None) -> str | None:
 
 
 def bench_kinematics_part(frames: int, weights: str | None, backend: str) -> dict[str, Any]:
-    from pip_kinematics.core.estimator import bench_kinematics
+    from pip_kinematics.core.nets.estimator import bench_kinematics
 
     path = _weights_or_none(weights)
     r = bench_kinematics(path, frames=frames, warmup=min(200, max(20, frames // 10)), threads=1, backend=backend)
     r["weights"] = path or "random full-size stack"
     if backend == "int8":
-        from pip_kinematics.core.step_int8 import int8_path
+        from pip_kinematics.core.nets.step_int8 import int8_path
 
         r["int8_path"] = int8_path()   # which int8 product this CPU runs (avx512f, avx2 or generic)
     return r
@@ -117,7 +117,7 @@ def _pipeline_input(frames: int):
     """(stamps ns, R_IS (N, 6, 3, 3), f_S (N, 6, 3), calibration, initial pose, source) for the pipeline bench."""
     from pip_bringup_scripts import bag_io
     from pip_bringup_scripts.demo import SAMPLE_BAG
-    from pip_kinematics.core.ingest import Calibration, encode_rep145
+    from pip_kinematics.core.imu.ingest import Calibration, encode_rep145
 
     if (SAMPLE_BAG / "metadata.yaml").is_file():
         stamps, r_is, f_s = bag_io.read_imu_arrays(SAMPLE_BAG)
@@ -126,9 +126,9 @@ def _pipeline_input(frames: int):
         source = f"sample bag {SAMPLE_BAG.name} ({len(stamps)} frames, cycled)"
         init = gt.local_rot[0]
     else:
-        from pip_kinematics.core.datasets.motion import MotionSequence
-        from pip_kinematics.core.skeleton import Skeleton, tpose
-        from pip_kinematics.core.synthesis import synthesize_imu
+        from pip_kinematics.core.data.motion import MotionSequence
+        from pip_kinematics.core.body.skeleton import Skeleton, tpose
+        from pip_kinematics.core.data.synthesis import synthesize_imu
 
         sk = Skeleton()
         n = 600
@@ -151,7 +151,7 @@ def _pipeline_input(frames: int):
 def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[str, Any]:
     import torch
 
-    from pip_kinematics.core.ingest import ingest
+    from pip_kinematics.core.imu.ingest import ingest
     from pip_kinematics.runtime.kinematics_stage import KinematicsStage, kinematics_cdr, load_estimator
     from pip_physics.core.optimizer import PhysicsOptimizer
     from pip_physics.runtime.physics_stage import PhysicsStage, physics_cdr
@@ -159,8 +159,8 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
     torch.set_num_threads(1)
     path = _weights_or_none(weights)
     if path is None:
-        from pip_kinematics.core.estimator import KinematicsEstimator
-        from pip_kinematics.core.networks import KinematicsStack, StackConfig
+        from pip_kinematics.core.nets.estimator import KinematicsEstimator
+        from pip_kinematics.core.nets.networks import KinematicsStack, StackConfig
 
         torch.manual_seed(0)
         est = KinematicsEstimator(KinematicsStack(StackConfig()), threads=1, backend=backend)
@@ -224,7 +224,7 @@ def _isolated_stages(kin, phys, init, stamps, r_is, f_s, cal, kin_outputs) -> di
     """Each compute stage timed ALONE on the pipeline's inputs (ingest + kinematics on the IMU frames, then
     physics on the kinematics outputs recorded in the pipeline loop): the stages' own cost, without the cache
     and branch-predictor state that the other stages leave behind."""
-    from pip_kinematics.core.ingest import ingest
+    from pip_kinematics.core.imu.ingest import ingest
 
     n = len(kin_outputs)
     t = np.empty((n, 3))
@@ -394,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     if args.int8_path:
-        from pip_kinematics.core.step_int8 import set_int8_path
+        from pip_kinematics.core.nets.step_int8 import set_int8_path
 
         set_int8_path(args.int8_path)
     parts = ALL if args.part == "all" else (args.part,)

@@ -39,7 +39,7 @@ Errors: a malformed input prints ONE line ``pip-convert: error: FILE:LINE: probl
 stay). Takes that a dataset rule discards (DIP NaN left, AMASS <= 12 frames) are skipped with a warning. Hostile
 input is such an error too, in bounded memory: a FIFO, device or directory, a file or gzip stream beyond the
 readers' size limits, absurd values (positions beyond 10 km, frame times outside [1/2000, 1] s, a take more than
-half NaN; the limits are documented in ``pip_kinematics.core.datasets.source`` and the readers).
+half NaN; the limits are documented in ``pip_kinematics.core.data.source`` and the readers).
 """
 from __future__ import annotations
 
@@ -53,11 +53,11 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.datasets.errors import MotionFileError
-from pip_kinematics.core.datasets.motion import FPS, MotionSequence
-from pip_kinematics.core.ingest import GRAVITY, Calibration, encode_rep145
-from pip_kinematics.core.skeleton import IMU_SITES, NUM_JOINTS
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.motion import FPS, MotionSequence
+from pip_kinematics.core.imu.ingest import GRAVITY, Calibration, encode_rep145
+from pip_kinematics.core.body.skeleton import IMU_SITES, NUM_JOINTS
 
 from . import bag_io
 
@@ -167,7 +167,7 @@ def with_calibration_prefix(seq: MotionSequence, tpose_s: float, *, heading_s: f
 
 def build_bag_content(take, calibration: Calibration, opts: ConvertOptions, *, source_format: str) -> BagContent:
     """Arrays of one bag from a :class:`MotionSequence` (synthetic IMUs) or a ``dip.ImuTake`` (measured)."""
-    from pip_kinematics.core.synthesis import synthesize_imu
+    from pip_kinematics.core.data.synthesis import synthesize_imu
 
     measured = hasattr(take, "free_acceleration") and hasattr(take, "motion")
     seq: MotionSequence = take.motion if measured else take
@@ -256,7 +256,7 @@ def convert_take(take, opts: ConvertOptions, *, source_format: str, calibration:
 # --- loaders per subcommand ----------------------------------------------------------------------------
 
 def _load_motion(path: str, **kw) -> MotionSequence:
-    from pip_kinematics.core.datasets import load_motion
+    from pip_kinematics.core.data import load_motion
 
     return load_motion(path, **kw)
 
@@ -271,12 +271,12 @@ def _takes(args, opts: ConvertOptions) -> Iterator[tuple[str, Callable[[], Any]]
         for f in args.files:
             yield f, lambda f=f: _load_motion(f, asf=args.asf, height_m=h)
     elif args.format == "dip":
-        from pip_kinematics.core.datasets.dip import load_dip
+        from pip_kinematics.core.data.dip import load_dip
 
         for f in args.files:
             yield f, lambda f=f: load_dip(f, height_m=h)
     elif args.format == "totalcapture":
-        from pip_kinematics.core.datasets import totalcapture as tc
+        from pip_kinematics.core.data import totalcapture as tc
 
         pairs = tc.pair_takes(args.pickles, args.gt)
         for pair in pairs:
@@ -285,8 +285,8 @@ def _takes(args, opts: ConvertOptions) -> Iterator[tuple[str, Callable[[], Any]]
                       file=sys.stderr)
             yield str(pair.pickle), lambda pair=pair: tc.load_totalcapture_take(pair.pickle, pair.gt_file, height_m=h)
     elif args.format == "amass":
-        from pip_kinematics.core.datasets.amass import load_amass
-        from pip_kinematics.core.datasets.smpl import load_smpl_model
+        from pip_kinematics.core.data.amass import load_amass
+        from pip_kinematics.core.data.smpl import load_smpl_model
 
         model = load_smpl_model(args.smpl)
         for f in args.files:
@@ -336,7 +336,7 @@ def _one_line(text: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 2 error)."""
-    from pip_kinematics.core.datasets.dip import DiscardedSequence
+    from pip_kinematics.core.data.dip import DiscardedSequence
 
     args = _parser().parse_args(argv)
     err = lambda msg: print(f"{PROG}: error: {_one_line(msg)}", file=sys.stderr)  # noqa: E731

@@ -5,7 +5,7 @@
 
 * ``/proc/cpuinfo``: the first ``model name`` and the SIMD ``flags`` the kernels choose between
   (:data:`SIMD_FLAGS`);
-* the int8 product :mod:`pip_kinematics.core.step_int8` runs now (``avx512f``, ``avx2`` or ``generic``; it may have
+* the int8 product :mod:`pip_kinematics.core.nets.step_int8` runs now (``avx512f``, ``avx2`` or ``generic``; it may have
   been forced to a lower one);
 * every OpenBLAS loaded into the process (numpy and scipy each bring their own ``scipy_openblas``): found in
   ``/proc/self/maps`` and asked through ctypes for its kernel set (``*_get_corename``: the one its
@@ -97,7 +97,7 @@ def _torch_facts() -> dict[str, Any]:
 
 def _int8_path() -> str | None:
     try:
-        from pip_kinematics.core.step_int8 import int8_path
+        from pip_kinematics.core.nets.step_int8 import int8_path
     except ImportError:   # kernels not built: the record says so instead of failing the benchmark
         return None
     return int8_path()

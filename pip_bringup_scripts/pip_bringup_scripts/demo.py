@@ -84,7 +84,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def _weights(value: str | None) -> Path:
-    from pip_kinematics.core.estimator import resolve_weights_path
+    from pip_kinematics.core.nets.estimator import resolve_weights_path
 
     path = resolve_weights_path(value)        # FileNotFoundError names the places searched
     if not path.is_file():

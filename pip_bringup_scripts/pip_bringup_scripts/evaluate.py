@@ -4,7 +4,7 @@
                  [--stamp-offset none|auto|NS] [--tolerance-ms MS] [--no-latency]
                  [--mass-kg KG] [--mass-model de_leva|pip] [--include-calibration]
 
-What it compares (metric definitions: :mod:`pip_kinematics.core.metrics`, docs/kinematics.md#evaluation-metrics)
+What it compares (metric definitions: :mod:`pip_kinematics.core.learning.metrics`, docs/kinematics.md#evaluation-metrics)
 -----------------------------------------------------------------------------------------------------------------
 * Reference: ``/pip/ground_truth`` (``pip_msgs/BodyPose``) of REF_BAG (``--reference-topic`` to change it),
   without the frames of a calibration prefix (stamps before ``pip.take`` ``calibration_prefix.motion_start``;
@@ -49,9 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from pip_kinematics.core import metrics
-from pip_kinematics.core.rotations import matrix_to_quat
-from pip_kinematics.core.skeleton import NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
+from pip_kinematics.core.learning import metrics
+from pip_kinematics.core.body.rotations import matrix_to_quat
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
 
 from . import bag_io
 

@@ -6,45 +6,54 @@ Usage::
                  [--stages imu_ingest,kinematics,physics] [--calibration known|none|FILE]
                  [--params-file YAML ...] [--log-dir DIR] [--json FILE] [--keep-live] [--overwrite]
 
-Steps (every wait is bounded; progress lines every ``--progress-period`` s):
+Steps (every wait is bounded; progress lines every ``--progress-period`` s); :func:`main` calls one function per
+step, in this order:
 
 1. One ROS domain for the whole run (``ROS_DOMAIN_ID`` from the environment, else a free one) with
    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, shared by every process below (:mod:`processes`).
-2. Calibration for ``imu_ingest``: ``known`` (default) writes the bag's known calibration (``pip.calibration``
-   metadata of ``pip-convert`` bags) to ``DIR/calibration.yaml`` and passes it as ``calibration_file`` (not
-   overwritten by the node); ``none`` starts uncalibrated (frames carry raw orientations); any other value is a
-   calibration YAML to load; ``service`` (bags made with ``pip-convert --calibration-prefix``) starts uncalibrated
-   and calls the node's ``calibrate`` service, HEADING then TPOSE, while the replay is in each phase of the prefix
-   (:class:`CalibrationDriver`), as a user would live; the report compares the calibration the node wrote with
-   the bag's known one. ``sync.input_rate`` is set from the bag's rate so the ingest does not hold the first
-   frames while estimating it.
+2. Calibration for ``imu_ingest`` (:func:`plan_run`): ``known`` (default) writes the bag's known calibration
+   (``pip.calibration`` metadata of ``pip-convert`` bags) to ``DIR/calibration.yaml`` and passes it as
+   ``calibration_file`` (not overwritten by the node); ``none`` starts uncalibrated (frames carry raw
+   orientations); any other value is a calibration YAML to load; ``service`` (bags made with ``pip-convert
+   --calibration-prefix``) starts uncalibrated and calls the node's ``calibrate`` service, HEADING then TPOSE,
+   while the replay is in each phase of the prefix (:class:`CalibrationDriver`), as a user would live; the report
+   compares the calibration the node wrote with the bag's known one. ``sync.input_rate`` is set from the bag's
+   rate so the ingest does not hold the first frames while estimating it.
 3. The ``--stages`` nodes start, each in its own process group (logs in ``DIR``); the runner waits until each
-   one's latched ``/pip/<node>/ready`` is true and the links between them are visible in the graph.
+   one's latched ``/pip/<node>/ready`` is true and the links between them are visible in the graph
+   (:meth:`LiveRun.start_nodes`).
 4. ``pip-record`` starts on every output topic that the stages publish (``/pip/imu_frame``,
    ``/pip/body_kinematics``, ``/pip/kinematics_pose``, ``/pip/joint_states``, ``/pip/odom``, ``/pip/grf/left``,
    ``/pip/grf/right``, ``/pip/contact_forces``, ``/pip/body_pose``, ``/pip/calibrated``, ``/diagnostics``) and
-   the runner waits for its ``/pip/record/ready``.
+   the runner waits for its ``/pip/record/ready`` (:meth:`LiveRun.start_recorder`).
 5. ``pip-replay`` publishes the bag's six IMU topics at ``--rate`` (default 1.0 = real time), RESTAMPED to the
    wall clock (one constant offset, see :mod:`replay`), once its subscribers are matched; it writes the stamp map
-   (bag stamp -> sent stamp -> publish time) to ``DIR/stamp_map.json``.
-6. The tail: the runner waits until the last stage has answered every replayed frame, or nothing new came for
-   ``--tail-quiet`` s (bounded by ``--tail-timeout``), then stops recorder and nodes (SIGINT, then SIGKILL).
+   (bag stamp -> sent stamp -> publish time) to ``DIR/stamp_map.json`` (:meth:`LiveRun.replay`).
+6. The tail (:meth:`LiveRun.tail`): the runner waits until the last stage has answered every replayed frame, or
+   nothing new came for ``--tail-quiet`` s (bounded by ``--tail-timeout``); then until every node has published
+   a ``/diagnostics`` message BUILT AFTER the tail ended (one diagnostics period, 1 s by default; also bounded by
+   ``--tail-timeout``), so that the recording holds each node's counts with every frame counted. Then it stops the
+   nodes (SIGINT, then SIGKILL), and only then the recorder, which so records whatever the nodes publish while
+   they shut down (:meth:`LiveRun.close`).
 7. OUT is written from the live recording with every header stamp found in the stamp map MAPPED BACK to the input
    bag's clock (an exact byte patch of the CDR header), log times kept (= receive wall times): so
-   ``pip-evaluate --reference IN --estimate OUT`` pairs frames exactly, and OUT can be re-evaluated later.
-   ``OUT/pip_pipeline.json`` holds the summary and ``DIR/live/`` the raw recording with ``--keep-live``.
-8. Report: frames replayed and answered per stage, DROPPED frames (replayed - answered by the last stage), output
-   stamps that match no input stamp, the ingest's drop counters by cause (its final counts), the end-to-end
-   LATENCY per output topic = receive time (recorder) - publish time of the IMU sample (replay), median / p99 /
-   max, and the evaluation against the bag's ground truth (:func:`evaluate.evaluate_bags`; skipped with a note
-   when no stage publishes a pose topic yet, as with the node shells).
+   ``pip-evaluate --reference IN --estimate OUT`` pairs frames exactly, and OUT can be re-evaluated later
+   (:func:`write_mapped_bag`). ``OUT/pip_pipeline.json`` holds the summary and ``DIR/live/`` the raw recording
+   with ``--keep-live``.
+8. Report (:func:`collect_figures`, :func:`print_report`): frames replayed and answered per stage, DROPPED frames
+   (replayed - answered by the last stage), output stamps that match no input stamp, each node's counters from its
+   LAST ``/diagnostics`` status in the recording (:func:`node_diagnostics`; the ingest's drop counters by cause
+   among them), with how that status stands to the node's last output, the end-to-end LATENCY per output topic =
+   receive time (recorder) - publish time of the IMU sample (replay), median / p99 / max, and the evaluation
+   against the bag's ground truth (:func:`evaluate.evaluate_bags`; skipped with a note when no stage publishes a
+   pose topic yet, as with the node shells).
 
 ``--as-fast-as-possible`` is a stress mode: the ingest buffers the bursts (``imu_qos_depth`` 1000), but the
 reliable keep-last-60 links between the later stages drop frames that a stage cannot keep up with (reported as
 dropped). For exact processing of a whole bag faster than real time use ``pip-process`` (offline, no ROS).
 
 Exit status: 0 when the run completed (whatever the figures), 1 when a process failed or nothing came out,
-2 for bad arguments or an unreadable input bag.
+2 for bad arguments or an unreadable input bag, 130 when interrupted.
 """
 from __future__ import annotations
 
@@ -55,7 +64,9 @@ import re
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -72,12 +83,22 @@ STAGE_ORDER = GRAPH.names
 #: Stage name -> (package, executable, output topics, the stage's main output), from the graph table.
 STAGES = {n.name: (n.package, n.executable, tuple(t.absolute(GRAPH.namespace) for t in n.publishes),
                    n.topic(n.main_output).absolute(GRAPH.namespace)) for n in GRAPH.nodes}
+#: Stage name -> the counter of its main output in its diagnostics (NodeHealth names counters ``out:<topic>``).
+MAIN_OUTPUT_COUNTER = {n.name: f"out:{n.main_output}" for n in GRAPH.nodes}
 #: Topics linking consecutive stages (both ends must be in the graph before replaying).
 LINKS = {(a, b): GRAPH.link(a, b) for a, b in zip(STAGE_ORDER, STAGE_ORDER[1:])}
 FINAL_TYPES = GRAPH.outputs()
 DIAGNOSTICS_TOPIC = "/diagnostics"
 SUMMARY_NAME = "pip_pipeline.json"
-_FINAL_RE = re.compile(r"^\[(?P<node>[^\]]+)\] final counts: (?P<body>.*)$", re.M)
+_INT_RE = re.compile(r"-?\d+")
+
+
+class RunError(Exception):
+    """Ends the run with a message on stderr; ``code`` is the exit status (1: a process failed, 2: bad input)."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -124,6 +145,10 @@ def say(msg: str) -> None:
     print(f"[{PROG}] {msg}", flush=True)
 
 
+def err(msg) -> None:
+    print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)
+
+
 # --- post-processing (no rclpy) --------------------------------------------------------------------------
 
 def load_stamp_map(path: Path) -> dict:
@@ -135,7 +160,7 @@ def load_stamp_map(path: Path) -> dict:
 
 def analyse_live(live: Path, stamp_map: dict, topics: list[str]) -> dict:
     """Per output topic: message count, stamps matching an input stamp, and latency (receive - publish)."""
-    from pip_kinematics.core.metrics import latency
+    from pip_kinematics.core.learning.metrics import latency
 
     publish = dict(zip(stamp_map["sent"].tolist(), stamp_map["publish"].tolist()))
     per: dict[str, dict] = {}
@@ -182,19 +207,103 @@ def write_mapped_bag(live: Path, out: Path, stamp_map: dict, *, overwrite: bool,
     return n
 
 
-def parse_final_counts(log_text: str) -> dict[str, int]:
-    """The ``[<node>] final counts: k=v ...`` line that every PIP node prints at shutdown, as a dict."""
-    matches = list(_FINAL_RE.finditer(log_text))
-    if not matches:
+def stage_of_status(name: str) -> str:
+    """The node a ``DiagnosticStatus`` is about: NodeHealth names its status after the node's fully qualified name
+    (``/pip/imu_ingest``), so its last path component."""
+    return name.rstrip("/").rsplit("/", 1)[-1]
+
+
+def split_status_values(values) -> tuple[dict[str, int], dict[str, str]]:
+    """A status's ``KeyValue`` list as (counts, other values). NodeHealth writes its counters first, each as
+    ``str(int)``, then the values its node sets (rates such as ``60.0``, states, paths), then ``ready``; the
+    message does not mark where the counters end, so the counts are the INTEGER values: the counters plus any
+    integer a node sets as a value (physics' ``not_ok_frames``)."""
+    counts: dict[str, int] = {}
+    other: dict[str, str] = {}
+    for kv in values:
+        if _INT_RE.fullmatch(kv.value.strip()):
+            counts[kv.key] = int(kv.value)
+        else:
+            other[kv.key] = kv.value
+    return counts, other
+
+
+def node_diagnostics(live: Path, stages: Sequence[str]) -> dict[str, dict]:
+    """Each stage node's LAST ``/diagnostics`` status in the recording ``live``, and how it stands to the node's
+    last output there. Stages without a status in the recording are absent.
+
+    Per stage: ``status_name``, ``level`` (0 OK, 1 WARN, 2 ERROR, 3 STALE), ``message``, ``counts`` (its
+    counters, :func:`split_status_values`), ``values`` (the other key/values), ``stamp_ns`` (the array's header
+    stamp: the node's clock when it built the status), ``log_time_ns`` (receive time in the recording),
+    ``statuses`` (how many of its statuses the recording holds), ``output_messages`` and ``last_output_log_ns``
+    (messages on its main output topic in the recording, and the receive time of the last one; None when none),
+    ``after_last_output_s`` = (``stamp_ns`` - ``last_output_log_ns``) / 1e9 (None without an output): >= 0 when the
+    status was built after the recorder had received the node's last output, so its counters include every frame
+    it published (a stage counts a frame before it publishes it); < 0: the counters may miss the last frames.
+    ``output_counted``: whether the node's ``out:<main output>`` counter equals ``output_messages``.
+
+    "Last" is by header stamp (one node's statuses are received in order: this only guards against reordering
+    between readers). Counters changed after that status (e.g. during shutdown) are not in it.
+    """
+    wanted = {s: STAGES[s][3] for s in stages}
+    by_output = {topic: s for s, topic in wanted.items()}
+    last: dict[str, tuple[int, int, object]] = {}
+    statuses = dict.fromkeys(wanted, 0)
+    outputs = dict.fromkeys(wanted, 0)
+    last_output: dict[str, int | None] = dict.fromkeys(wanted)
+    if not live.exists():
         return {}
-    out = {}
-    for item in matches[-1].group("body").split():
-        k, _, v = item.partition("=")
-        try:
-            out[k] = int(v)
-        except ValueError:
+    store = bag_io.typestore()
+    for topic, msgtype, log_ns, raw in read_raw(live, [DIAGNOSTICS_TOPIC, *by_output]):
+        if topic in by_output:
+            stage = by_output[topic]
+            outputs[stage] += 1
+            last_output[stage] = log_ns if last_output[stage] is None else max(last_output[stage], log_ns)
             continue
-    return out
+        msg = store.deserialize_cdr(raw, msgtype)
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        for status in msg.status:
+            stage = stage_of_status(status.name)
+            if stage not in wanted:
+                continue
+            statuses[stage] += 1
+            if stage not in last or (stamp, log_ns) >= last[stage][:2]:
+                last[stage] = (stamp, log_ns, status)
+    out: dict[str, dict] = {}
+    for stage, (stamp, log_ns, status) in last.items():
+        counts, values = split_status_values(status.values)
+        level = status.level
+        level = int.from_bytes(level, "little") if isinstance(level, (bytes, bytearray)) else int(level)
+        end = last_output[stage]
+        counted = counts.get(MAIN_OUTPUT_COUNTER[stage])
+        out[stage] = {"status_name": status.name, "level": level, "message": status.message, "counts": counts,
+                      "values": values, "stamp_ns": stamp, "log_time_ns": log_ns, "statuses": statuses[stage],
+                      "output_messages": outputs[stage], "last_output_log_ns": end,
+                      "after_last_output_s": None if end is None else (stamp - end) / 1e9,
+                      "output_counted": counted == outputs[stage]}
+    return {s: out[s] for s in stages if s in out}
+
+
+def diagnostics_lines(diagnostics: dict[str, dict], stages: Sequence[str]) -> list[str]:
+    """One report line per stage: where its counts come from and whether they cover its last output."""
+    lines = []
+    for stage in stages:
+        d = diagnostics.get(stage)
+        if d is None:
+            lines.append(f"  {stage:10s} no /diagnostics status in the recording: no counts")
+            continue
+        age = d["after_last_output_s"]
+        if age is None:
+            when = "no output recorded"
+        elif age >= 0.0:
+            when = f"built {age:.2f} s after its last output"
+        else:
+            when = f"built {-age:.2f} s BEFORE its last output: its counts may miss the last frames"
+        counter = MAIN_OUTPUT_COUNTER[stage]
+        n = d["counts"].get(counter)
+        check = f"{counter}={n}" + (" = " if d["output_counted"] else " != ") + f"{d['output_messages']} recorded"
+        lines.append(f"  {stage:10s} last of {d['statuses']} statuses, {when}; {check}")
+    return lines
 
 
 def _fmt_ms(lat: dict) -> str:
@@ -206,7 +315,7 @@ def _fmt_ms(lat: dict) -> str:
 
 def calibration_report(cal_file: Path, bag: Path) -> dict:
     """State of the calibration the node wrote, and its angle to the bag's known calibration (deg)."""
-    from pip_kinematics.core.calibration_store import load_calibration_file
+    from pip_kinematics.core.imu.calibration_store import load_calibration_file
 
     try:
         state = load_calibration_file(cal_file)
@@ -289,71 +398,103 @@ class CalibrationDriver:
         self.pending = (name, self.client.call_async(self._request(step=code, duration=duration)), bag_now)
 
 
-# --- the run ----------------------------------------------------------------------------------------------
+# --- the run, step 2: what it needs, settled before any process starts ------------------------------------
 
-def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear procedure, commented by step
-    args = parse_args(argv)
-    err = lambda msg: print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)  # noqa: E731
+@dataclass
+class Plan:
+    """The inputs of a run (:func:`plan_run`): the checked input bag, the log folder and each node's arguments."""
 
-    # inputs ------------------------------------------------------------------------------------------
+    summary: dict                      #: :func:`bag_raw.bag_summary` of the input bag
+    imu_topics: list[str]              #: the six IMU topics replayed
+    log_dir: Path
+    stages: list[str]                  #: the ``--stages`` nodes, in stream order
+    node_args: dict[str, list[str]]    #: ROS arguments of each stage (the ``--params-file`` ones first)
+    calibration_note: str              #: how the ingest is calibrated, for the report
+    prefix: dict | None                #: the bag's calibration prefix with ``--calibration service``, else None
+
+    @property
+    def frames_in_bag(self) -> int:
+        return self.summary["topics"][self.imu_topics[-1]][1]
+
+    @property
+    def live(self) -> Path:
+        return self.log_dir / "live"
+
+    @property
+    def stamp_map_path(self) -> Path:
+        return self.log_dir / "stamp_map.json"
+
+    @property
+    def final_topic(self) -> str:
+        return STAGES[self.stages[-1]][3]
+
+    @property
+    def out_topics(self) -> list[str]:
+        return [t for s in self.stages for t in STAGES[s][2]]
+
+
+def check_input_bag(args: argparse.Namespace) -> tuple[dict, list[str]]:
+    """(summary, IMU topics) of ``--bag``; RunError (exit 2) for an unreadable bag, a missing IMU topic, or an
+    existing ``--out`` without ``--overwrite``."""
     try:
         summary = bag_summary(args.bag)
     except bag_io.BagError as exc:
-        err(exc)
-        return 2
+        raise RunError(str(exc), 2) from None
     imu_topics = [bag_io.imu_topic(s) for s in bag_io.IMU_SITES]
     missing = [t for t in imu_topics if t not in summary["topics"]]
     if missing:
-        err(f"{args.bag}: no IMU topic(s) {', '.join(missing)}")
-        return 2
+        raise RunError(f"{args.bag}: no IMU topic(s) {', '.join(missing)}", 2)
     if args.out.exists() and not args.overwrite:
-        err(f"{args.out}: exists already (choose another --out or pass --overwrite)")
-        return 2
-    frames_in_bag = summary["topics"][imu_topics[-1]][1]
+        raise RunError(f"{args.out}: exists already (choose another --out or pass --overwrite)", 2)
+    return summary, imu_topics
+
+
+def prepare_log_dir(args: argparse.Namespace) -> Path:
+    """``--log-dir`` (default OUT.logs next to OUT), created, without the leftovers of an earlier run into it."""
     log_dir = args.log_dir or args.out.with_name(args.out.name + ".logs")
     log_dir.mkdir(parents=True, exist_ok=True)
-    live = log_dir / "live"
-    stamp_map_path = log_dir / "stamp_map.json"
-    if live.exists():                                   # leftovers of an earlier run into the same folder
-        shutil.rmtree(live)
-    stamp_map_path.unlink(missing_ok=True)
-    stages = args.stage_list
-    final_topic = STAGES[stages[-1]][3]
+    if (log_dir / "live").exists():
+        shutil.rmtree(log_dir / "live")
+    (log_dir / "stamp_map.json").unlink(missing_ok=True)
+    return log_dir
 
-    # calibration and node arguments ------------------------------------------------------------------
-    from pip_kinematics.core.calibration_store import CalibrationState, save_calibration_file
+
+def calibration_arguments(args: argparse.Namespace, log_dir: Path) -> tuple[list[str], str, dict | None]:
+    """The ingest's calibration arguments for ``--calibration`` (module docstring, step 2): (ROS arguments, a note
+    for the report, the bag's calibration prefix or None). RunError (exit 2) when the bag cannot provide it."""
+    from pip_kinematics.core.imu.calibration_store import CalibrationState, save_calibration_file
 
     ingest_args = ["-p", "calibration.save:=false"]
-    calibration_note = "none (uncalibrated)"
-    prefix = None
     if args.calibration == "service":
         prefix = bag_io.read_take_info(args.bag).get("calibration_prefix")
         if not isinstance(prefix, dict):
-            err(f"--calibration service needs a bag with a calibration prefix (pip-convert --calibration-prefix); "
-                f"{args.bag} has none")
-            return 2
+            raise RunError(f"--calibration service needs a bag with a calibration prefix (pip-convert "
+                           f"--calibration-prefix); {args.bag} has none", 2)
         cal_file = log_dir / "calibration.yaml"
         cal_file.unlink(missing_ok=True)
-        ingest_args = ["-p", f"calibration_file:={cal_file}",
-                       "-p", f"calibration.reference_sensor:={prefix.get('reference_sensor', 'pelvis')}"]
-        calibration_note = f"through the imu_ingest calibrate service on the bag's prefix (written to {cal_file})"
-    elif args.calibration == "known":
+        return (["-p", f"calibration_file:={cal_file}",
+                 "-p", f"calibration.reference_sensor:={prefix.get('reference_sensor', 'pelvis')}"],
+                f"through the imu_ingest calibrate service on the bag's prefix (written to {cal_file})", prefix)
+    if args.calibration == "known":
         try:
             cal = bag_io.read_calibration(args.bag)
         except bag_io.BagError as exc:
-            err(f"{exc} (use --calibration none or PATH)")
-            return 2
+            raise RunError(f"{exc} (use --calibration none or PATH)", 2) from None
         cal_file = save_calibration_file(log_dir / "calibration.yaml", CalibrationState(cal, True, True),
                                          source=f"{PROG}: known calibration of {args.bag}")
-        ingest_args += ["-p", f"calibration_file:={cal_file}"]
-        calibration_note = f"the bag's known calibration ({cal_file})"
-    elif args.calibration != "none":
-        path = Path(args.calibration)
-        if not path.is_file():
-            err(f"--calibration {path}: no such file")
-            return 2
-        ingest_args += ["-p", f"calibration_file:={path.resolve()}"]
-        calibration_note = str(path)
+        return [*ingest_args, "-p", f"calibration_file:={cal_file}"], f"the bag's known calibration ({cal_file})", None
+    if args.calibration == "none":
+        return ingest_args, "none (uncalibrated)", None
+    path = Path(args.calibration)
+    if not path.is_file():
+        raise RunError(f"--calibration {path}: no such file", 2)
+    return [*ingest_args, "-p", f"calibration_file:={path.resolve()}"], str(path), None
+
+
+def node_arguments(args: argparse.Namespace, ingest_args: list[str]) -> dict[str, list[str]]:
+    """ROS arguments of every stage: the ``--params-file`` files, then the ingest's calibration and input rate, the
+    subject's height (as pip-process uses it) and the kinematics ``--weights``."""
+    ingest_args = list(ingest_args)
     if args.as_fast_as_possible:   # bursts: the best-effort IMU subscriptions must buffer them
         ingest_args += ["-p", "imu_qos_depth:=1000"]
     rate_hz = bag_raw.bag_rate_hz(args.bag)
@@ -365,207 +506,357 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one linear proce
                  "physics": ["-p", f"humanoid.height_m:={height}"]}
     if args.weights:
         node_args["kinematics"] += ["-p", f"weights:={Path(args.weights).resolve()}"]
+    return {stage: [*common, *a] for stage, a in node_args.items()}
 
-    env = apply_ros_env()
-    say(f"{args.bag}: {frames_in_bag} IMU frames, {summary['duration_s']:.1f} s; stages {', '.join(stages)}; "
-        f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (LOCALHOST); logs in {log_dir}/")
-    say(f"calibration: {calibration_note}")
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+def plan_run(args: argparse.Namespace) -> Plan:
+    """Check the input, prepare the log folder and the calibration, and build each node's arguments (RunError)."""
+    summary, imu_topics = check_input_bag(args)
+    log_dir = prepare_log_dir(args)
+    ingest_args, calibration_note, prefix = calibration_arguments(args, log_dir)
+    return Plan(summary=summary, imu_topics=imu_topics, log_dir=log_dir, stages=list(args.stage_list),
+                node_args=node_arguments(args, ingest_args), calibration_note=calibration_note, prefix=prefix)
 
-    from .bag_raw import message_class
-    from .ros_wait import ReadyWatcher, spin_until
 
-    procs: dict[str, ManagedProcess] = {}
-    result: dict = {"input": str(args.bag), "output": str(args.out), "stages": stages, "rate":
-                    None if args.as_fast_as_possible else args.rate, "log_dir": str(log_dir)}
-    status = 0
-    rclpy.init()
-    node = rclpy.create_node("pipeline_runner", namespace="/pip")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    out_count = [0]
-    last_out = [time.monotonic()]
+# --- the run, steps 3 to 6: the live part (rclpy) ----------------------------------------------------------
 
-    def on_output(_msg):
-        out_count[0] += 1
-        last_out[0] = time.monotonic()
+class DiagnosticsWatch:
+    """The runner's own ``/diagnostics`` subscription: the newest header stamp (node clock, ns) of each stage's
+    status, to know when every node has published its counts after the tail (:meth:`LiveRun.final_diagnostics`)."""
 
-    def failed() -> list[str]:
-        return [name for name, p in procs.items() if p.poll() is not None and name != "replay"]
+    def __init__(self, node, stages: Sequence[str]) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    def logs_tail(names) -> str:
-        return "\n".join(f"--- {n} (exit {procs[n].poll()}) ---\n{procs[n].read_log()[-2500:]}" for n in names)
-
-    try:
-        # 3. nodes ----------------------------------------------------------------------------------------
-        for stage in stages:
-            pkg, exe, _, _ = STAGES[stage]
-            procs[stage] = start_node(pkg, exe, ros_args=[*common, *node_args[stage]], env=env, log_dir=log_dir)
-            say(f"started {pkg}/{exe} (pid {procs[stage].pid})")
-        ready = ReadyWatcher(node, stages)
-        t0 = time.monotonic()
-        ok = spin_until(executor, lambda: ready.all_ready or bool(failed()), args.timeout)
-        if not (ok and ready.all_ready):
-            dead = failed()
-            err((f"node(s) exited at startup: {', '.join(dead)}" if dead else
-                 f"not ready within {args.timeout:g} s: {', '.join(ready.not_ready())}") + "\n"
-                + logs_tail(dead or ready.not_ready()))
-            return 1
-        links = [t for (a, b), t in LINKS.items() if a in stages and b in stages]
-        spin_until(executor, lambda: all(node.count_publishers(t) and node.count_subscribers(t) for t in links),
-                   args.timeout)
-        # the runner's own endpoint on the last stage's output, matched BEFORE any frame flows (an endpoint that
-        # is discovered while frames flow misses the first ones)
+        self.stages = list(stages)
+        self.newest: dict[str, int] = {}
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        out_sub = node.create_subscription(message_class(FINAL_TYPES[final_topic]), final_topic, on_output, qos)
-        spin_until(executor, lambda: out_sub.get_publisher_count() > 0, args.timeout)
+        self.sub = node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_message, qos)
+
+    def _on_message(self, msg) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        for status in msg.status:
+            stage = stage_of_status(status.name)
+            if stage in self.stages:
+                self.newest[stage] = max(self.newest.get(stage, stamp), stamp)
+
+    def not_since(self, stamp_ns: int) -> list[str]:
+        """The stages with no status built after ``stamp_ns`` (wall clock, ns)."""
+        return [s for s in self.stages if self.newest.get(s, -1) <= stamp_ns]
+
+
+class LiveRun:
+    """The ROS side of one run: the runner's node, the processes it starts, and the bounded waits of steps 3 to 6.
+    Each step raises :class:`RunError` when it fails; :meth:`close` stops everything (always call it)."""
+
+    def __init__(self, args: argparse.Namespace, plan: Plan, env: dict[str, str]) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.args, self.plan, self.env = args, plan, env
+        self.procs: dict[str, ManagedProcess] = {}
+        self.driver: CalibrationDriver | None = None
+        self.diagnostics: DiagnosticsWatch | None = None
+        self.out_count = 0
+        self.last_out = time.monotonic()
+        rclpy.init()
+        self.node = rclpy.create_node("pipeline_runner", namespace="/pip")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    # helpers ----------------------------------------------------------------------------------------------
+    def _on_output(self, _msg) -> None:
+        self.out_count += 1
+        self.last_out = time.monotonic()
+
+    def failed(self) -> list[str]:
+        """The processes (all but the replay, which ends by itself) that have exited."""
+        return [name for name, p in self.procs.items() if p.poll() is not None and name != "replay"]
+
+    def logs_tail(self, names) -> str:
+        return "\n".join(f"--- {n} (exit {self.procs[n].poll()}) ---\n{self.procs[n].read_log()[-2500:]}"
+                         for n in names)
+
+    def _spin_until(self, predicate, timeout_s: float) -> bool:
+        from .ros_wait import spin_until
+
+        return spin_until(self.executor, predicate, timeout_s)
+
+    def _progress(self) -> str:
+        return f"{self.plan.final_topic}: {self.out_count}/{self.plan.frames_in_bag} frames"
+
+    # step 3 -----------------------------------------------------------------------------------------------
+    def start_nodes(self) -> None:
+        """Start the stage nodes; wait until each is ready, the links between them and the runner's own
+        subscription to the last stage's output are matched (before any frame flows: an endpoint discovered while
+        frames flow misses the first ones)."""
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from .bag_raw import message_class
+        from .ros_wait import ReadyWatcher
+
+        args, plan, node = self.args, self.plan, self.node
+        for stage in plan.stages:
+            pkg, exe, _, _ = STAGES[stage]
+            self.procs[stage] = start_node(pkg, exe, ros_args=plan.node_args[stage], env=self.env,
+                                           log_dir=plan.log_dir)
+            say(f"started {pkg}/{exe} (pid {self.procs[stage].pid})")
+        ready = ReadyWatcher(node, plan.stages)
+        t0 = time.monotonic()
+        ok = self._spin_until(lambda: ready.all_ready or bool(self.failed()), args.timeout)
+        if not (ok and ready.all_ready):
+            dead = self.failed()
+            raise RunError((f"node(s) exited at startup: {', '.join(dead)}" if dead else
+                            f"not ready within {args.timeout:g} s: {', '.join(ready.not_ready())}") + "\n"
+                           + self.logs_tail(dead or ready.not_ready()))
+        links = [t for (a, b), t in LINKS.items() if a in plan.stages and b in plan.stages]
+        self._spin_until(lambda: all(node.count_publishers(t) and node.count_subscribers(t) for t in links),
+                         args.timeout)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        out_sub = node.create_subscription(message_class(FINAL_TYPES[plan.final_topic]), plan.final_topic,
+                                           self._on_output, qos)
+        self._spin_until(lambda: out_sub.get_publisher_count() > 0, args.timeout)
+        self.diagnostics = DiagnosticsWatch(node, plan.stages)
         say(f"nodes ready in {time.monotonic() - t0:.1f} s")
 
-        # 4. recorder -------------------------------------------------------------------------------------
-        rec_topics = [t for s in stages for t in STAGES[s][2]] + [DIAGNOSTICS_TOPIC]
-        procs["record"] = start_process(
-            [sys.executable, "-m", "pip_bringup_scripts.record", "--out", str(live), "--discovery-timeout", "3",
-             *rec_topics], name="record", env=env, log_dir=log_dir)
-        rec_ready = ReadyWatcher(node, ["record"])
-        if not spin_until(executor, lambda: rec_ready.all_ready or bool(failed()), args.timeout) \
-                or not rec_ready.all_ready:
-            err(f"recorder not ready within {args.timeout:g} s\n" + logs_tail(["record"]))
-            return 1
+    # step 4 -----------------------------------------------------------------------------------------------
+    def start_recorder(self) -> None:
+        """Start pip-record on every output topic of the stages and /diagnostics; wait for its ready."""
+        from .ros_wait import ReadyWatcher
 
-        # 5. replay ---------------------------------------------------------------------------------------
-        replay_cmd = [sys.executable, "-m", "pip_bringup_scripts.replay", str(args.bag), "--topics", *imu_topics,
-                      "--stamp-map", str(stamp_map_path), "--wait-timeout", str(args.timeout),
+        rec_topics = [*self.plan.out_topics, DIAGNOSTICS_TOPIC]
+        self.procs["record"] = start_process(
+            [sys.executable, "-m", "pip_bringup_scripts.record", "--out", str(self.plan.live),
+             "--discovery-timeout", "3", *rec_topics], name="record", env=self.env, log_dir=self.plan.log_dir)
+        rec_ready = ReadyWatcher(self.node, ["record"])
+        if not self._spin_until(lambda: rec_ready.all_ready or bool(self.failed()), self.args.timeout) \
+                or not rec_ready.all_ready:
+            raise RunError(f"recorder not ready within {self.args.timeout:g} s\n" + self.logs_tail(["record"]))
+
+    # step 5 -----------------------------------------------------------------------------------------------
+    def replay(self) -> None:
+        """Start pip-replay (with --calibration service, the calibration driver first) and spin until it ends,
+        with a progress line every --progress-period s."""
+        args, plan = self.args, self.plan
+        replay_cmd = [sys.executable, "-m", "pip_bringup_scripts.replay", str(args.bag), "--topics",
+                      *plan.imu_topics, "--stamp-map", str(plan.stamp_map_path), "--wait-timeout", str(args.timeout),
                       "--progress-period", "1e9", "--settle", f"{args.settle:g}"]
         replay_cmd += ["--as-fast-as-possible"] if args.as_fast_as_possible else ["--rate", f"{args.rate:g}"]
-        driver = None
-        if prefix:   # its endpoints must be discovered BEFORE frames flow (discovery stalls the first frames)
-            driver = CalibrationDriver(node, prefix)
-            if not spin_until(executor, lambda: driver.client.service_is_ready()
-                              and driver.sub.get_publisher_count() > 0, args.timeout):
-                err("the imu_ingest calibrate service did not appear\n" + logs_tail(["imu_ingest"]))
-                return 1
-        procs["replay"] = start_process(replay_cmd, name="replay", env=env, log_dir=log_dir)
-        if driver is not None:
-            driver.replay = procs["replay"]
-        say(f"replaying {args.bag} at "
-            + ("full speed" if args.as_fast_as_possible else f"rate {args.rate:g}") + f" -> {final_topic}")
-        t_replay = time.monotonic()
-        expected_s = summary["duration_s"] / (args.rate if not args.as_fast_as_possible else 1e9)
-        next_line = t_replay + args.progress_period
-        while procs["replay"].poll() is None:
-            executor.spin_once(timeout_sec=0.05)
-            if driver is not None:
-                driver.poll()
-            if failed():
-                err("a node stopped during the replay\n" + logs_tail(failed()))
-                return 1
-            if time.monotonic() - t_replay > expected_s + args.timeout + args.tail_timeout:
-                err("the replay did not finish in time\n" + logs_tail(["replay"]))
-                return 1
+        if plan.prefix:   # its endpoints must be discovered BEFORE frames flow (discovery stalls the first frames)
+            driver = self.driver = CalibrationDriver(self.node, plan.prefix)
+            if not self._spin_until(lambda: driver.client.service_is_ready()
+                                    and driver.sub.get_publisher_count() > 0, args.timeout):
+                raise RunError("the imu_ingest calibrate service did not appear\n" + self.logs_tail(["imu_ingest"]))
+        replay = self.procs["replay"] = start_process(replay_cmd, name="replay", env=self.env, log_dir=plan.log_dir)
+        if self.driver is not None:
+            self.driver.replay = replay
+        say(f"replaying {args.bag} at " + ("full speed" if args.as_fast_as_possible else f"rate {args.rate:g}")
+            + f" -> {plan.final_topic}")
+        self.t_replay = time.monotonic()
+        expected_s = plan.summary["duration_s"] / (args.rate if not args.as_fast_as_possible else 1e9)
+        next_line = self.t_replay + args.progress_period
+        while replay.poll() is None:
+            self.executor.spin_once(timeout_sec=0.05)
+            if self.driver is not None:
+                self.driver.poll()
+            if self.failed():
+                raise RunError("a node stopped during the replay\n" + self.logs_tail(self.failed()))
+            if time.monotonic() - self.t_replay > expected_s + args.timeout + args.tail_timeout:
+                raise RunError("the replay did not finish in time\n" + self.logs_tail(["replay"]))
             if time.monotonic() >= next_line:
                 next_line += args.progress_period
-                say(f"{time.monotonic() - t_replay:6.1f} s | {final_topic}: {out_count[0]}/{frames_in_bag} frames "
-                    f"({100.0 * out_count[0] / max(frames_in_bag, 1):.0f}%)")
-        if procs["replay"].poll() != 0:
-            err(f"pip-replay failed (exit {procs['replay'].poll()})\n" + logs_tail(["replay"]))
-            return 1
+                say(f"{time.monotonic() - self.t_replay:6.1f} s | {self._progress()} "
+                    f"({100.0 * self.out_count / max(plan.frames_in_bag, 1):.0f}%)")
+        if replay.poll() != 0:
+            raise RunError(f"pip-replay failed (exit {replay.poll()})\n" + self.logs_tail(["replay"]))
 
-        # 6. tail -----------------------------------------------------------------------------------------
+    # step 6 -----------------------------------------------------------------------------------------------
+    def tail(self) -> None:
+        """Wait until every frame is answered, or --tail-quiet s without one (at most --tail-timeout s)."""
+        args = self.args
         t_tail = time.monotonic()
-        spin_until(executor, lambda: out_count[0] >= frames_in_bag or bool(failed())
-                   or time.monotonic() - last_out[0] > args.tail_quiet, args.tail_timeout)
-        if driver is not None:
-            driver.poll()
-            result["calibration_steps"] = driver.results
-        say(f"replay done in {time.monotonic() - t_replay:.1f} s; {final_topic}: {out_count[0]}/{frames_in_bag} "
-            f"frames (tail {time.monotonic() - t_tail:.1f} s)")
+        self._spin_until(lambda: self.out_count >= self.plan.frames_in_bag or bool(self.failed())
+                         or time.monotonic() - self.last_out > args.tail_quiet, args.tail_timeout)
+        if self.driver is not None:
+            self.driver.poll()
+        say(f"replay done in {time.monotonic() - self.t_replay:.1f} s; {self._progress()} "
+            f"(tail {time.monotonic() - t_tail:.1f} s)")
+
+    def final_diagnostics(self) -> list[str]:
+        """Wait (at most --tail-timeout s) until every node has published a /diagnostics status built after now,
+        i.e. after the tail: the recording then holds counts that include the node's last frame. Returns the
+        nodes that did not (their counts in the report are older: it says by how much)."""
+        since = time.time_ns()   # the nodes stamp their statuses with their ROS clock: the system clock here
+        watch = self.diagnostics
+        self._spin_until(lambda: not watch.not_since(since) or bool(self.failed()), self.args.tail_timeout)
+        late = watch.not_since(since)
+        if late:
+            say(f"no /diagnostics after the tail from {', '.join(late)} within {self.args.tail_timeout:g} s")
+        return late
+
+    def close(self) -> dict[str, int]:
+        """Stop the nodes (SIGINT, then SIGKILL), then the recorder and the replay, then the runner's node;
+        the exit code of every process started, in start order."""
+        import rclpy
+
+        nodes = [p for name, p in self.procs.items() if name in STAGES]
+        others = [p for name, p in self.procs.items() if name not in STAGES]
+        codes = stop_all(nodes, timeout=10.0, kill_timeout=5.0)   # the recorder still records while they stop
+        codes.update(stop_all(others, timeout=10.0, kill_timeout=5.0))
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+        return {name: codes[name] for name in self.procs}
+
+
+def run_live(args: argparse.Namespace, plan: Plan, env: dict[str, str], result: dict) -> int:
+    """Steps 3 to 6; adds ``exit_codes`` (and ``calibration_steps``) to ``result``. Returns 0, or the exit
+    status of a failed run (1; 130 when interrupted)."""
+    from rclpy.executors import ExternalShutdownException
+
+    run = LiveRun(args, plan, env)
+    status = 0
+    try:
+        run.start_nodes()
+        run.start_recorder()
+        run.replay()
+        run.tail()
+        if run.driver is not None:
+            result["calibration_steps"] = run.driver.results
+        run.final_diagnostics()
+    except RunError as exc:
+        err(exc)
+        status = exc.code
     except (KeyboardInterrupt, ExternalShutdownException):
         err("interrupted")
         status = 130
     finally:
-        codes = stop_all(list(procs.values()), timeout=10.0, kill_timeout=5.0)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        result["exit_codes"] = codes
+        codes = result["exit_codes"] = run.close()
         bad = {n: c for n, c in codes.items() if c != 0}
         if bad:
             say(f"processes that did not exit cleanly: {bad}")
-    if status or not stamp_map_path.is_file():
-        return status or 1
+    return status
 
-    # 7. output bag and figures ---------------------------------------------------------------------------
-    stamp_map = load_stamp_map(stamp_map_path)
-    out_topics = [t for s in stages for t in STAGES[s][2]]
-    per_topic = analyse_live(live, stamp_map, out_topics)
+
+# --- the run, steps 7 and 8: OUT, figures, report (no rclpy) ---------------------------------------------
+
+def collect_figures(args: argparse.Namespace, plan: Plan, stamp_map: dict, diagnostics: dict[str, dict]) -> dict:
+    """The summary fields: frames and latency per topic from the live recording (:func:`analyse_live`), the
+    nodes' counts from their last /diagnostics there (``diagnostics``, :func:`node_diagnostics`: counters in
+    ``node_final_counts``, the rest of the status in ``node_diagnostics``), and the calibration report."""
+    per_topic = analyse_live(plan.live, stamp_map, plan.out_topics)
     frames_replayed = int(len(stamp_map["bag"]))
-    answered = per_topic.get(final_topic, {}).get("matched_frames", 0)
-    final_counts = {s: parse_final_counts(procs[s].read_log()) for s in stages}
+    answered = per_topic.get(plan.final_topic, {}).get("matched_frames", 0)
+    final_counts = {s: diagnostics[s]["counts"] if s in diagnostics else {} for s in plan.stages}
     ingest_counts = final_counts.get("imu_ingest", {})
-    drops = {k.split(":", 1)[1]: v for k, v in ingest_counts.items() if k.startswith("drop:") and v}
-    result.update({
+    fields = {
         "frames_replayed": frames_replayed,
         "frames_answered": answered,
         "dropped_frames": frames_replayed - answered,
-        "final_topic": final_topic,
+        "final_topic": plan.final_topic,
         "unmatched_output_stamps": sum(v["unmatched_stamps"] for v in per_topic.values()),
         "topics": per_topic,
-        "ingest_drops": drops,
+        "ingest_drops": {k.split(":", 1)[1]: v for k, v in ingest_counts.items() if k.startswith("drop:") and v},
         "node_final_counts": final_counts,
-        "latency_ms": per_topic.get(final_topic, {}).get("latency"),
+        "node_diagnostics": {s: {k: v for k, v in d.items() if k != "counts"} for s, d in diagnostics.items()},
+        "latency_ms": per_topic.get(plan.final_topic, {}).get("latency"),
         "stamp_offset_ns": stamp_map["doc"].get("offset_ns"),
-    })
+    }
+    if plan.prefix:
+        fields["calibration"] = calibration_report(plan.log_dir / "calibration.yaml", args.bag)
+    return fields
+
+
+def write_out(args: argparse.Namespace, plan: Plan, stamp_map: dict, result: dict) -> int:
+    """Step 7: OUT from the live recording, stamps mapped back (:func:`write_mapped_bag`); drops the live
+    recording unless --keep-live. Returns the number of messages written."""
     meta = {"pipeline": {k: result[k] for k in ("input", "stages", "rate", "frames_replayed", "dropped_frames",
                                                   "final_topic", "stamp_offset_ns")}}
-    n_written = write_mapped_bag(live, args.out, stamp_map, overwrite=args.overwrite, metadata=json_ready(meta))
+    n_written = write_mapped_bag(plan.live, args.out, stamp_map, overwrite=args.overwrite, metadata=json_ready(meta))
     if not args.keep_live:
-        shutil.rmtree(live, ignore_errors=True)
+        shutil.rmtree(plan.live, ignore_errors=True)
+    return n_written
 
+
+def evaluate_out(args: argparse.Namespace, result: dict) -> str | None:
+    """``result["evaluation"]`` (None with --no-evaluate, ``{"skipped": why}`` when it cannot be done); returns
+    its table, or None with --no-evaluate."""
     if args.no_evaluate:
         result["evaluation"] = None
-    else:
-        from .evaluate import EvaluationError, evaluate_bags, format_table
+        return None
+    from .evaluate import EvaluationError, evaluate_bags, format_table
 
-        try:
-            result["evaluation"] = evaluate_bags(args.bag, args.out, want_latency=False)
-            evaluation_text = format_table(result["evaluation"])
-        except (EvaluationError, bag_io.BagError, ValueError) as exc:
-            result["evaluation"] = {"skipped": str(exc)}
-            evaluation_text = f"skipped: {exc}"
+    try:
+        result["evaluation"] = evaluate_bags(args.bag, args.out, want_latency=False)
+        return format_table(result["evaluation"])
+    except (EvaluationError, bag_io.BagError, ValueError) as exc:
+        result["evaluation"] = {"skipped": str(exc)}
+        return f"skipped: {exc}"
 
-    # 8. report ------------------------------------------------------------------------------------------
+
+def print_report(plan: Plan, result: dict, evaluation_text: str | None, diagnostics: dict[str, dict]) -> None:
+    """Step 8: the report lines (module docstring)."""
+    final_topic, per_topic = plan.final_topic, result["topics"]
     say("-" * 78)
-    say(f"frames replayed {frames_replayed}; answered on {final_topic}: {answered}; "
-        f"DROPPED {frames_replayed - answered}")
+    say(f"frames replayed {result['frames_replayed']}; answered on {final_topic}: {result['frames_answered']}; "
+        f"DROPPED {result['dropped_frames']}")
     for t, v in per_topic.items():
         say(f"  {t:24s} {v['messages']:6d} msgs, {v['matched_frames']:6d} frames, "
             f"{v['unmatched_stamps']} unmatched stamps; latency {_fmt_ms(v['latency'])}")
-    missing_topics = [t for t in out_topics if t not in per_topic and t != "/pip/calibrated"]
+    missing_topics = [t for t in plan.out_topics if t not in per_topic and t != "/pip/calibrated"]
     if missing_topics:
         say(f"  not published (yet): {', '.join(missing_topics)}")
     say(f"output stamps matching no input stamp: {result['unmatched_output_stamps']}")
-    say("ingest drops by cause: " + (", ".join(f"{k}={v}" for k, v in drops.items()) or "none"))
-    if prefix:
-        result["calibration"] = calibration_report(log_dir / "calibration.yaml", args.bag)
+    say("node counts (each node's last /diagnostics status in the recording):")
+    for line in diagnostics_lines(diagnostics, plan.stages):
+        say(line)
+    say("ingest drops by cause: " + (", ".join(f"{k}={v}" for k, v in result["ingest_drops"].items()) or "none"))
+    if plan.prefix:
         for step in result.get("calibration_steps", []):
             say(f"calibration {step['step']}: {'accepted' if step['accepted'] else 'REFUSED'}: {step['message']}")
         say(f"calibration result: {result['calibration']['text']}")
     say(f"END-TO-END LATENCY (IMU publish -> {final_topic} receive): {_fmt_ms(result['latency_ms'])}")
-    if not args.no_evaluate:
+    if evaluation_text is not None:
         say("evaluation against the ground truth:")
         for line in evaluation_text.splitlines():
             say(f"  {line}")
+
+
+def write_summary(args: argparse.Namespace, result: dict) -> None:
+    """The summary JSON: OUT/pip_pipeline.json, and --json."""
     text = json.dumps(json_ready(result), indent=1)
     (args.out / SUMMARY_NAME).write_text(text)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        plan = plan_run(args)                                                       # step 2
+    except RunError as exc:
+        err(exc)
+        return exc.code
+    env = apply_ros_env()                                                           # step 1
+    say(f"{args.bag}: {plan.frames_in_bag} IMU frames, {plan.summary['duration_s']:.1f} s; stages "
+        f"{', '.join(plan.stages)}; ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (LOCALHOST); logs in {plan.log_dir}/")
+    say(f"calibration: {plan.calibration_note}")
+    result: dict = {"input": str(args.bag), "output": str(args.out), "stages": plan.stages, "rate":
+                    None if args.as_fast_as_possible else args.rate, "log_dir": str(plan.log_dir)}
+    status = run_live(args, plan, env, result)                                      # steps 3 to 6
+    if status or not plan.stamp_map_path.is_file():
+        return status or 1
+    stamp_map = load_stamp_map(plan.stamp_map_path)
+    diagnostics = node_diagnostics(plan.live, plan.stages)
+    result.update(collect_figures(args, plan, stamp_map, diagnostics))               # figures for step 8
+    n_written = write_out(args, plan, stamp_map, result)                            # step 7
+    evaluation_text = evaluate_out(args, result)
+    print_report(plan, result, evaluation_text, diagnostics)                        # step 8
+    write_summary(args, result)
     say(f"wrote {args.out} ({n_written} messages, header stamps in bag time) and {args.out / SUMMARY_NAME}")
-    if answered == 0:
-        err(f"no frame came out on {final_topic}")
+    if result["frames_answered"] == 0:
+        err(f"no frame came out on {plan.final_topic}")
         return 1
     return 0
 

@@ -77,8 +77,8 @@ def _foot_of(name: str) -> int | None:
 
 def load_run(reference: str | Path, estimate: str | Path) -> RunData:
     """Read both bags and align the estimate topics to the reference frames by header stamp."""
-    from pip_kinematics.core import metrics
-    from pip_kinematics.core.skeleton import Skeleton, forward_kinematics
+    from pip_kinematics.core.learning import metrics
+    from pip_kinematics.core.body.skeleton import Skeleton, forward_kinematics
 
     ref = bag_io.read_pose_topic(reference)
     info = bag_io.read_take_info(reference)
@@ -140,7 +140,7 @@ def load_run(reference: str | Path, estimate: str | Path) -> RunData:
 def flexion_deg(local_rot: np.ndarray, joint: int) -> np.ndarray:
     """Flexion angle (deg) of a hip (1, 2) or knee (4, 5): the y angle of the intrinsic y-x-z decomposition,
     signed so that flexion is positive (hip: thigh forward = negative rotation about y; knee: positive)."""
-    from pip_kinematics.core import rotations as rot
+    from pip_kinematics.core.body import rotations as rot
 
     r = local_rot[:, joint]
     ok = np.all(np.isfinite(r.reshape(len(r), -1)), axis=1)
@@ -259,7 +259,7 @@ def plot_root_path(run: RunData, path: Path) -> Path:
 def write_animation(run: RunData, path: Path, fps: float = 10.0, max_seconds: float = 8.0,
                     progress: Callable[[int, int], None] | None = None) -> Path | None:
     """Stick figures (physics pose, else kinematics pose, vs. truth) from the motion start, ``fps`` frames/s."""
-    from pip_kinematics.core.skeleton import PARENTS
+    from pip_kinematics.core.body.skeleton import PARENTS
 
     plt = _mpl()
     from matplotlib import animation

@@ -127,7 +127,7 @@ def sync_report(sync, messages: dict[str, int], by_sensor: dict[tuple[int, str],
     """The synchroniser's counters as a summary: ``messages`` per site, ``frames_in`` / ``frames_out``, ``dropped``
     (total), ``drops`` {cause: n} and ``drops_by_sensor`` {site: {cause: n}} (non-zero only; ``malformed`` =
     undecodable bytes, the node's decode drop), ``events`` (non-zero), ``input_rate_hz``, ``resampling``."""
-    from pip_kinematics.core.skeleton import IMU_SITES
+    from pip_kinematics.core.body.skeleton import IMU_SITES
 
     per: dict[str, dict[str, int]] = {}
     for (i, cause), k in sorted(by_sensor.items()):
@@ -277,9 +277,9 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     ``progress(n)`` is called with the number of IMU frames newly done. Raises :class:`bag_io.BagError` /
     ValueError on input problems (nothing is left behind: writing is atomic).
     """
-    from pip_kinematics.core.calibration_store import CalibrationState, load_calibration_file, save_calibration_file
-    from pip_kinematics.core.estimator import resolve_weights_path
-    from pip_kinematics.core.skeleton import IMU_SITES, Skeleton
+    from pip_kinematics.core.imu.calibration_store import CalibrationState, load_calibration_file, save_calibration_file
+    from pip_kinematics.core.nets.estimator import resolve_weights_path
+    from pip_kinematics.core.body.skeleton import IMU_SITES, Skeleton
     from pip_kinematics.runtime.graph import GRAPH
     from pip_kinematics.runtime.ingest_stage import IngestStage
     from pip_kinematics.runtime.kinematics_stage import stage_from_params as kinematics_stage
@@ -566,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
         err(exc)
         return 2
     if "kinematics" in opts.stages:  # fail early, once, on missing weights
-        from pip_kinematics.core.estimator import resolve_weights_path
+        from pip_kinematics.core.nets.estimator import resolve_weights_path
 
         try:
             w = resolve_weights_path(opts.weights)

@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import threading
 import time
@@ -159,7 +160,7 @@ def start_pipeline_nodes(bag: Path, log_dir: Path, env: dict, weights: str | Non
                          ingest_args: tuple = ()) -> dict[str, ManagedProcess]:
     """Start the three nodes (the bag's known calibration for imu_ingest, 60 Hz input declared); logs in
     ``log_dir``. The caller stops them (:func:`processes.stop_all`)."""
-    from pip_kinematics.core.calibration_store import CalibrationState, save_calibration_file
+    from pip_kinematics.core.imu.calibration_store import CalibrationState, save_calibration_file
 
     log_dir.mkdir(parents=True, exist_ok=True)
     cal = save_calibration_file(log_dir / "calibration.yaml", CalibrationState(bag_io.read_calibration(bag), True,
@@ -183,6 +184,22 @@ def _growth(a: float | None, b: float | None) -> float | None:
 
 
 # --------------------------------------------------------------------------------------------------- run
+
+
+def parse_final_counts(log_text: str) -> dict[str, int]:
+    """The ``[<node>] final counts: k=v ...`` line that every PIP node prints at shutdown, as a dict (the soak
+    records no bag, so it cannot read the nodes' last ``/diagnostics`` as pip-pipeline does)."""
+    matches = list(re.finditer(r"^\[(?P<node>[^\]]+)\] final counts: (?P<body>.*)$", log_text, re.M))
+    if not matches:
+        return {}
+    out = {}
+    for item in matches[-1].group("body").split():
+        k, _, v = item.partition("=")
+        try:
+            out[k] = int(v)
+        except ValueError:
+            continue
+    return out
 
 
 def run_soak(minutes: float, *, bag: str | Path = SAMPLE_BAG, weights: str | None = None, rate_hz: float = 60.0,
@@ -209,7 +226,6 @@ def run_soak(minutes: float, *, bag: str | Path = SAMPLE_BAG, weights: str | Non
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from .pipeline import parse_final_counts
     from .ros_wait import ReadyWatcher, spin_until
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

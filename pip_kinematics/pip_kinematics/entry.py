@@ -13,12 +13,12 @@ def kinematics() -> int:
 
 
 def train() -> int:
-    return run_main("pip_kinematics.core.training")
+    return run_main("pip_kinematics.core.learning.training")
 
 
 def build_cache() -> int:
-    return run_main("pip_kinematics.core.cache")
+    return run_main("pip_kinematics.core.data.cache")
 
 
 def evaluate_split() -> int:
-    return run_main("pip_kinematics.core.evaluation")
+    return run_main("pip_kinematics.core.learning.evaluation")

@@ -23,9 +23,9 @@ from std_msgs.msg import Bool  # noqa: E402
 from pip_bringup_scripts import bag_io, convert  # noqa: E402
 from pip_bringup_scripts.processes import start_node, start_process, stop_process  # noqa: E402
 from pip_bringup_scripts.ros_wait import ReadyWatcher, spin_until, wait_for_matches  # noqa: E402
-from pip_kinematics.core import rotations as rot  # noqa: E402
-from pip_kinematics.core.calibration_store import load_calibration_file  # noqa: E402
-from pip_kinematics.core.skeleton import IMU_JOINTS, IMU_SITES, Skeleton, forward_kinematics  # noqa: E402
+from pip_kinematics.core.body import rotations as rot  # noqa: E402
+from pip_kinematics.core.imu.calibration_store import load_calibration_file  # noqa: E402
+from pip_kinematics.core.body.skeleton import IMU_JOINTS, IMU_SITES, Skeleton, forward_kinematics  # noqa: E402
 from pip_kinematics.ros.msg_conversions import imu_frame_to_arrays  # noqa: E402
 from pip_kinematics.ros.node_common import LATCHED_QOS, STREAM_QOS  # noqa: E402
 

@@ -23,8 +23,8 @@ from sensor_msgs.msg import Imu  # noqa: E402
 
 from pip_bringup_scripts.processes import start_node, stop_process  # noqa: E402
 from pip_bringup_scripts.ros_wait import ReadyWatcher, spin_until, wait_for_matches  # noqa: E402
-from pip_kinematics.core import rotations as rot  # noqa: E402
-from pip_kinematics.core.skeleton import IMU_SITES  # noqa: E402
+from pip_kinematics.core.body import rotations as rot  # noqa: E402
+from pip_kinematics.core.body.skeleton import IMU_SITES  # noqa: E402
 from pip_kinematics.ros.msg_conversions import imu_frame_to_arrays, imu_from_arrays  # noqa: E402
 from pip_kinematics.ros.node_common import STREAM_QOS  # noqa: E402
 

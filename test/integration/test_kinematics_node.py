@@ -17,7 +17,7 @@ from pip_msgs.msg import BodyKinematics, BodyPose, ImuFrame  # noqa: E402
 
 from pip_bringup_scripts.processes import stop_process  # noqa: E402
 from pip_bringup_scripts.ros_wait import ReadyWatcher, spin_until, wait_for_matches  # noqa: E402
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES  # noqa: E402
+from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES  # noqa: E402
 from pip_kinematics.ros.node_common import STREAM_QOS  # noqa: E402
 
 pytestmark = pytest.mark.integration
@@ -135,7 +135,7 @@ def test_stream_rules_uncalibrated_invalid_duplicate_gap(untrained_weights):
     import rclpy
     import numpy as np
 
-    from pip_kinematics.core.root_translation import integrate as integrate_root_translation
+    from pip_kinematics.core.body.root_translation import integrate as integrate_root_translation
 
     node, ctx, out = _in_process_node(untrained_weights)
     try:

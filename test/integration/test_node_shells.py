@@ -25,7 +25,7 @@ from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 from pip_bringup_scripts.processes import start_node, start_process, stop_all  # noqa: E402
 from pip_bringup_scripts.ros_wait import ReadyWatcher, spin_until, wait_for_matches  # noqa: E402
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES  # noqa: E402
+from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES  # noqa: E402
 from pip_kinematics.ros.node_common import STREAM_QOS  # noqa: E402
 
 pytestmark = pytest.mark.integration

@@ -16,8 +16,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from pip_bringup_scripts.processes import stop_process  # noqa: E402
 from pip_bringup_scripts.ros_wait import ReadyWatcher, spin_until, wait_for_matches  # noqa: E402
-from pip_kinematics.core import rotations as rot  # noqa: E402
-from pip_kinematics.core.skeleton import JOINT_NAMES  # noqa: E402
+from pip_kinematics.core.body import rotations as rot  # noqa: E402
+from pip_kinematics.core.body.skeleton import JOINT_NAMES  # noqa: E402
 from pip_kinematics.ros.node_common import STREAM_QOS  # noqa: E402
 
 pytestmark = pytest.mark.integration

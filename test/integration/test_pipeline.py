@@ -8,6 +8,9 @@ pip-replay, each in its own process group, one ROS domain):
 * the whole chain (imu_ingest, kinematics with the shipped weights, physics) on the demo's sample bag (the CMU
   test take 16_17, converted): ZERO dropped frames, every output stamp of every topic equals an input stamp,
   latency to /pip/joint_states reported (median, p99) and every metric present for both pose topics.
+
+In both, each node's counts in the summary come from its last /diagnostics status in the live recording: built
+after its last output, and its main-output counter equals the frames recorded on that topic.
 """
 from __future__ import annotations
 
@@ -61,6 +64,15 @@ def run_pipeline(take: Path, out: Path, *extra: str, timeout: float = 240.0) -> 
     return proc.returncode, text, summary
 
 
+def _counts_ok(summary: dict, frames: int) -> None:
+    """Every node's counts (its last /diagnostics in the recording) cover its last output: ``frames`` counted."""
+    main_out = {"imu_ingest": "out:imu_frame", "kinematics": "out:body_kinematics", "physics": "out:joint_states"}
+    for stage in summary["stages"]:
+        diag = summary["node_diagnostics"][stage]
+        assert diag["after_last_output_s"] >= 0.0 and diag["output_counted"], (stage, diag)
+        assert summary["node_final_counts"][stage][main_out[stage]] == frames, (stage, summary["node_final_counts"])
+
+
 def _latency_ok(lat: dict | None) -> bool:
     return bool(lat) and lat["count"] > 0 and all(math.isfinite(lat[k]) and lat[k] >= 0.0
                                                    for k in ("median_ms", "p99_ms", "max_ms"))
@@ -76,6 +88,8 @@ def test_ingest_plumbing_zero_drops_input_stamps_and_service_calibration(prefix_
     assert summary["dropped_frames"] == 0 and summary["frames_answered"] == frames, text
     assert summary["unmatched_output_stamps"] == 0
     assert summary["ingest_drops"] == {}
+    _counts_ok(summary, frames)
+    assert summary["node_final_counts"]["imu_ingest"]["srv:calibrate"] == 2, "HEADING and TPOSE requests counted"
     assert _latency_ok(summary["latency_ms"]), summary["latency_ms"]
     assert "END-TO-END LATENCY" in text and "DROPPED 0" in text
     assert "skipped" in summary["evaluation"], "no pose topic from the ingest alone"
@@ -112,6 +126,8 @@ def test_whole_chain_on_a_converted_test_take(tmp_path):
     assert summary["dropped_frames"] == 0, text
     assert summary["unmatched_output_stamps"] == 0 and all(t["unmatched_stamps"] == 0 for t in topics.values())
     assert all(t["duplicate_stamps"] == 0 for t in topics.values())
+    _counts_ok(summary, frames)
+    assert summary["ingest_drops"] == {}, summary["node_final_counts"]["imu_ingest"]
     for topic in ("/pip/imu_frame", "/pip/body_kinematics", "/pip/joint_states", "/pip/body_pose"):
         assert topics[topic]["matched_frames"] == frames, (topic, text)
     assert _latency_ok(summary["latency_ms"])

@@ -16,7 +16,7 @@ import pytest
 from pip_bringup_scripts import bag_io, convert  # noqa: E402
 from pip_bringup_scripts.bag_raw import cdr_stamp, read_raw, with_cdr_stamp  # noqa: E402
 from pip_bringup_scripts.processes import start_process, stop_process  # noqa: E402
-from pip_kinematics.core.skeleton import IMU_SITES  # noqa: E402
+from pip_kinematics.core.body.skeleton import IMU_SITES  # noqa: E402
 
 sys.path.append(str(Path(__file__).resolve().parents[1] / "pip_kinematics"))  # the synthetic-motion helper
 from synthetic_motion import walking_motion  # noqa: E402

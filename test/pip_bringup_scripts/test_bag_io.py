@@ -9,9 +9,9 @@ import pytest
 import yaml
 
 from pip_bringup_scripts import bag_io
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.ingest import Calibration
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.imu.ingest import Calibration
+from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
 
 N = 40
 

@@ -67,7 +67,7 @@ def test_setup_lists_every_executable_of_the_issue():
 
 
 def test_kinematics_backend_choices_are_the_estimators():
-    from pip_kinematics.core.estimator import BACKENDS
+    from pip_kinematics.core.nets.estimator import BACKENDS
     from pip_kinematics.runtime.kinematics_stage import BACKEND_CHOICES
 
     assert BACKEND_CHOICES == BACKENDS

@@ -14,10 +14,11 @@ import pytest
 
 from pip_bringup_scripts import bag_io
 from pip_bringup_scripts.convert import main, with_calibration_prefix
-from pip_kinematics.core import ingest, rotations as rot
-from pip_kinematics.core.datasets import load_motion
-from pip_kinematics.core.skeleton import IMU_SITES
-from pip_kinematics.core.synthesis import synthesize_imu
+from pip_kinematics.core.imu import ingest
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data import load_motion
+from pip_kinematics.core.body.skeleton import IMU_SITES
+from pip_kinematics.core.data.synthesis import synthesize_imu
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pip_kinematics"))
 import foreign_fixtures as ff  # noqa: E402
@@ -242,7 +243,7 @@ def _check_measured_bag(bag: Path, take):
 
 
 def test_dip_conversion(tmp_path):
-    from pip_kinematics.core.datasets.dip import load_dip
+    from pip_kinematics.core.data.dip import load_dip
 
     seq = ff.demo_motion(70, walk=False)
     imu = synthesize_imu(seq)
@@ -257,7 +258,7 @@ def test_dip_conversion(tmp_path):
 
 
 def test_totalcapture_conversion_with_prefix(tmp_path):
-    from pip_kinematics.core.datasets import totalcapture as tc
+    from pip_kinematics.core.data import totalcapture as tc
 
     seq = ff.demo_motion(80)
     imu = synthesize_imu(seq)
@@ -282,7 +283,7 @@ def test_totalcapture_conversion_with_prefix(tmp_path):
 
 @pytest.mark.parametrize("model_format", ["npz", "pkl"])
 def test_amass_conversion(tmp_path, model_format):
-    from pip_kinematics.core.datasets.amass import load_amass
+    from pip_kinematics.core.data.amass import load_amass
 
     arrays = ff.fake_smpl_arrays(1.6)
     model = (ff.write_smpl_npz if model_format == "npz" else ff.write_smpl_pkl)(tmp_path / f"m.{model_format}", arrays)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from pip_bringup_scripts import bag_io, evaluate
-from pip_kinematics.core import metrics
-from pip_kinematics.core.rotations import rot_x
-from pip_kinematics.core.skeleton import Skeleton, forward_kinematics, tpose
+from pip_kinematics.core.learning import metrics
+from pip_kinematics.core.body.rotations import rot_x
+from pip_kinematics.core.body.skeleton import Skeleton, forward_kinematics, tpose
 
 N = 150                 # 2.5 s at 60 Hz
 SPEED = 0.3             # m/s along +x: 5 mm per frame (the feet are in contact by the GT labels)

@@ -20,7 +20,7 @@ from synthetic_motion import walking_motion  # noqa: E402
 from pip_bringup_scripts import bag_io  # noqa: E402
 from pip_bringup_scripts.convert import ConvertOptions, convert_take, random_calibration  # noqa: E402
 from pip_bringup_scripts.process import ProcessOptions, main, process_bag, process_bags  # noqa: E402
-from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights  # noqa: E402
+from pip_kinematics.core.nets.networks import KinematicsStack, StackConfig, save_weights  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -107,7 +107,7 @@ def test_message_contents(bags, untrained_weights, tmp_path):
     feet = [c.name for c in cf.contacts if any(w in c.name for w in ("heel", "toe", "sole"))]
     assert len(feet) == 8 and all(n.startswith(("left_", "right_")) for n in feet)
     # kinematics_pose starts where the node starts it: (0, 0, T-pose pelvis height) (the live protocol)
-    from pip_kinematics.core.skeleton import Skeleton
+    from pip_kinematics.core.body.skeleton import Skeleton
 
     rt = first["/pip/kinematics_pose"].root_translation
     np.testing.assert_allclose([rt.x, rt.y, rt.z], [0.0, 0.0, Skeleton(1.75).pelvis_height], atol=1e-12)

@@ -24,8 +24,8 @@ from pip_bringup_scripts.convert import ConvertOptions, convert_take, random_cal
 from pip_bringup_scripts.process import (  # noqa: E402
     ProcessOptions, drops_line, ingest_sync_config, main, prefix_problem, process_bag,
 )
-from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights  # noqa: E402
-from pip_kinematics.core.skeleton import IMU_SITES  # noqa: E402
+from pip_kinematics.core.nets.networks import KinematicsStack, StackConfig, save_weights  # noqa: E402
+from pip_kinematics.core.body.skeleton import IMU_SITES  # noqa: E402
 
 torch.set_num_threads(1)
 FRAMES = 48
@@ -75,8 +75,8 @@ def imu_frame_stamps(out: Path) -> np.ndarray:
 def test_a_clean_bag_passes_through_unchanged(clean, tmp_path):
     """The synchroniser changes nothing on a clean 60 Hz bag: one frame per sample stamp, none resampled, and
     the calibrated orientations are the known calibration applied to the bag's samples."""
-    from pip_kinematics.core import rotations as rot
-    from pip_kinematics.core.ingest import ingest
+    from pip_kinematics.core.body import rotations as rot
+    from pip_kinematics.core.imu.ingest import ingest
 
     stamps, r_is, f_s = bag_io.read_imu_arrays(clean)
     s = process_bag(clean, tmp_path, INGEST)

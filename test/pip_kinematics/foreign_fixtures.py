@@ -24,9 +24,9 @@ from types import FunctionType
 import numpy as np
 import scipy.sparse
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.datasets.motion import MotionSequence
-from pip_kinematics.core.skeleton import NUM_JOINTS, PARENTS, Skeleton, tpose
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data.motion import MotionSequence
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, PARENTS, Skeleton, tpose
 
 C = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
@@ -271,7 +271,7 @@ def motion_to_amass(seq: MotionSequence, smpl_arrays: dict, betas: np.ndarray, f
                     yaw: float = 0.7, shift=(1.5, -2.0, 0.0)) -> dict[str, np.ndarray]:
     """AMASS arrays of ``seq`` (60 Hz) at ``fps`` (120: frames duplicated by linear interpolation), turned by
     ``yaw`` about z and shifted, on the fake SMPL model: pelvis = (trans + J_0) scaled by 1/ratio."""
-    from pip_kinematics.core.datasets.smpl import SmplModel, hip_to_ankle
+    from pip_kinematics.core.data.smpl import SmplModel, hip_to_ankle
 
     model = SmplModel(smpl_arrays["v_template"], smpl_arrays["shapedirs"], smpl_arrays["J_regressor"])
     ratio = hip_to_ankle(seq.skeleton.rest_positions) / model.hip_to_ankle(betas)

@@ -15,7 +15,7 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from synthetic_motion import standing_motion, walking_motion  # noqa: E402
 
-from pip_kinematics.core.networks import KinematicsStack, StackConfig  # noqa: E402
+from pip_kinematics.core.nets.networks import KinematicsStack, StackConfig  # noqa: E402
 
 TINY = StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))
 SMALL = StackConfig(hidden=32, contact_hidden=8, init_widths=(16, 32))
@@ -33,7 +33,7 @@ def tiny_stack(config: StackConfig = TINY, seed: int = 0, dtype=torch.float32) -
 
 def imu_stream(n: int, seed: int = 0):
     """Smooth, realistic-ish IMU input: a synthetic walk's bone orientations and mount accelerations."""
-    from pip_kinematics.core.synthesis import synthesize_imu
+    from pip_kinematics.core.data.synthesis import synthesize_imu
 
     seq = walking_motion(n, seed=seed)
     imu = synthesize_imu(seq)
@@ -57,7 +57,7 @@ def tiny_loader(path: str, asf, height_m: float):
 def build_tiny_cache(root: Path, n_walk: int = 4, n_stand: int = 2, mirror: bool = False) -> Path:
     """A dataset cache (cache.build_cache with a synthetic loader) of ``n_walk + n_stand`` train takes
     (``mirror``: plus their mirrored copies)."""
-    from pip_kinematics.core.cache import build_cache
+    from pip_kinematics.core.data.cache import build_cache
 
     data = root / "mocap"
     (data / "cmu_bvh").mkdir(parents=True, exist_ok=True)
@@ -74,8 +74,8 @@ def ddp_worker(rank: int, world: int, port: int, cache_dir: str, out_dir: str) -
     """One rank of the two-process gloo test: train P_L for one epoch, save the final parameters."""
     import torch.distributed as dist
 
-    from pip_kinematics.core.cache import load_cache
-    from pip_kinematics.core.training import TrainConfig, prepare_takes, split_validation, train_net
+    from pip_kinematics.core.data.cache import load_cache
+    from pip_kinematics.core.learning.training import TrainConfig, prepare_takes, split_validation, train_net
 
     os.environ.setdefault("GLOO_SOCKET_IFNAME", "lo")
     torch.set_num_threads(1)

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.datasets.motion import MotionSequence
-from pip_kinematics.core.skeleton import JOINT_INDEX, Skeleton, tpose
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data.motion import MotionSequence
+from pip_kinematics.core.body.skeleton import JOINT_INDEX, Skeleton, tpose
 
 J = JOINT_INDEX
 

@@ -1,4 +1,4 @@
-"""ASF/AMC reader/writer (pip_kinematics.core.datasets.asf_amc): conventions, round trips, strict errors."""
+"""ASF/AMC reader/writer (pip_kinematics.core.data.asf_amc): conventions, round trips, strict errors."""
 from __future__ import annotations
 
 import os
@@ -11,15 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.datasets import MotionFileError, load_motion
-from pip_kinematics.core.datasets.asf_amc import (AmcMotion, AsfBone, AsfSkeleton, asf_amc_to_source, parse_amc,
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data import MotionFileError, load_motion
+from pip_kinematics.core.data.asf_amc import (AmcMotion, AsfBone, AsfSkeleton, asf_amc_to_source, parse_amc,
                                                   parse_asf, read_amc, read_asf, read_asf_amc, write_amc,
                                                   write_asf)
-from pip_kinematics.core.datasets.retarget import (SkeletonMap, register_skeleton_map, retarget,
+from pip_kinematics.core.data.retarget import (SkeletonMap, register_skeleton_map, retarget,
                                                    unregister_skeleton_map)
-from pip_kinematics.core.datasets.source import ASF_UNIT_M, axes_to_ros, source_fk
-from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
+from pip_kinematics.core.data.source import ASF_UNIT_M, axes_to_ros, source_fk
+from pip_kinematics.core.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
 from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -1,4 +1,4 @@
-"""BVH reader/writer (pip_kinematics.core.datasets.bvh): round trips, strict errors, rest-frame detection, units."""
+"""BVH reader/writer (pip_kinematics.core.data.bvh): round trips, strict errors, rest-frame detection, units."""
 from __future__ import annotations
 
 import gzip
@@ -11,13 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.datasets import MotionFileError, load_motion
-from pip_kinematics.core.datasets.bvh import detect_rest_frames, parse_bvh, read_bvh, write_bvh
-from pip_kinematics.core.datasets.retarget import (SkeletonMap, register_skeleton_map, retarget, sole_points,
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data import MotionFileError, load_motion
+from pip_kinematics.core.data.bvh import detect_rest_frames, parse_bvh, read_bvh, write_bvh
+from pip_kinematics.core.data.retarget import (SkeletonMap, register_skeleton_map, retarget, sole_points,
                                                    unregister_skeleton_map)
-from pip_kinematics.core.datasets.source import ASF_UNIT_M, SourceMotion, axes_to_ros
-from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
+from pip_kinematics.core.data.source import ASF_UNIT_M, SourceMotion, axes_to_ros
+from pip_kinematics.core.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
 from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
 MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout

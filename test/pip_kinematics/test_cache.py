@@ -1,4 +1,4 @@
-"""Training dataset cache (pip_kinematics.core.cache)."""
+"""Training dataset cache (pip_kinematics.core.data.cache)."""
 from __future__ import annotations
 
 import json
@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pip_kinematics.core import cache as cache_mod
-from pip_kinematics.core.cache import (ACTIVITY_CLASSES, ARRAY_SHAPES, README_TEST_TAKES, CacheError, activity_class,
+from pip_kinematics.core.data import cache as cache_mod
+from pip_kinematics.core.data.cache import (ACTIVITY_CLASSES, ARRAY_SHAPES, README_TEST_TAKES, CacheError, activity_class,
                                        build_cache, discover_takes, load_cache, read_take, summarize, take_arrays,
                                        write_take)
 

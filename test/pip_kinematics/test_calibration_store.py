@@ -1,4 +1,4 @@
-"""pip_kinematics.core.calibration_store: the calibration YAML that imu_ingest loads and writes."""
+"""pip_kinematics.core.imu.calibration_store: the calibration YAML that imu_ingest loads and writes."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,9 +6,9 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.calibration_store import CalibrationState, load_calibration_file, save_calibration_file
-from pip_kinematics.core.ingest import Calibration
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.imu.calibration_store import CalibrationState, load_calibration_file, save_calibration_file
+from pip_kinematics.core.imu.ingest import Calibration
 
 
 def _calibration(seed: int = 0) -> Calibration:

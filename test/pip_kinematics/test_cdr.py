@@ -10,7 +10,7 @@ from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ImuFrame
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu, JointState
 
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES
+from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES
 from pip_kinematics.runtime import cdr
 from pip_kinematics.ros import msg_conversions as mc
 
@@ -59,7 +59,7 @@ def test_body_kinematics_and_pose(frame_id):
 
 
 def test_rotation_matrices_are_accepted_like_quaternions():
-    from pip_kinematics.core import rotations as rot
+    from pip_kinematics.core.body import rotations as rot
 
     q = _quats(24)
     args = (RNG.normal(size=(24, 3)), RNG.normal(size=(24, 3)), [0.2, 0.9])

@@ -1,4 +1,4 @@
-"""Online / offline kinematics estimator (pip_kinematics.core.estimator)."""
+"""Online / offline kinematics estimator (pip_kinematics.core.nets.estimator)."""
 from __future__ import annotations
 
 import os
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.estimator import (BACKENDS, KinematicsEstimator, KinematicsOutput, StepKernel,
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.nets.estimator import (BACKENDS, KinematicsEstimator, KinematicsOutput, StepKernel,
                                            bench_kinematics, leaf_positions_of_pose)
-from pip_kinematics.core.network_io import network_input
-from pip_kinematics.core.networks import KinematicsStack, StackConfig, save_weights
-from pip_kinematics.core.skeleton import LEAF_JOINTS, Skeleton, forward_kinematics, tpose
+from pip_kinematics.core.nets.network_io import network_input
+from pip_kinematics.core.nets.networks import KinematicsStack, StackConfig, save_weights
+from pip_kinematics.core.body.skeleton import LEAF_JOINTS, Skeleton, forward_kinematics, tpose
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from kinematics_fixtures import FIELDS, SMALL, TINY, imu_stream, tiny_stack  # noqa: E402

@@ -12,11 +12,11 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import foreign_fixtures as ff  # noqa: E402
 
-from pip_kinematics.core import rotations as rot  # noqa: E402
-from pip_kinematics.core.datasets import amass, dip, safe_pickle, smpl  # noqa: E402
-from pip_kinematics.core.datasets import totalcapture as tc  # noqa: E402
-from pip_kinematics.core.datasets.errors import MotionFileError  # noqa: E402
-from pip_kinematics.core.synthesis import synthesize_imu  # noqa: E402
+from pip_kinematics.core.body import rotations as rot  # noqa: E402
+from pip_kinematics.core.data import amass, dip, safe_pickle, smpl  # noqa: E402
+from pip_kinematics.core.data import totalcapture as tc  # noqa: E402
+from pip_kinematics.core.data.errors import MotionFileError  # noqa: E402
+from pip_kinematics.core.data.synthesis import synthesize_imu  # noqa: E402
 
 
 # --- safe_pickle --------------------------------------------------------------------------------------
@@ -283,7 +283,7 @@ def test_smpl_model_npz_and_pkl_agree(smpl_files):
     betas = np.linspace(-1, 1, 10)
     np.testing.assert_allclose(a.rest_joints(betas), b.rest_joints(betas), atol=1e-15)
     np.testing.assert_allclose(a.rest_joints(), arrays["J_regressor"] @ arrays["v_template"])
-    from pip_kinematics.core.skeleton import Skeleton
+    from pip_kinematics.core.body.skeleton import Skeleton
 
     assert abs(a.hip_to_ankle() - smpl.hip_to_ankle(Skeleton(1.6).rest_positions)) < 2e-2
 

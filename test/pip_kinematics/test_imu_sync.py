@@ -1,4 +1,4 @@
-"""ImuSynchronizer (pip_kinematics.core.imu_sync): grouping, every bad-input case, timeouts, rates, resampling."""
+"""ImuSynchronizer (pip_kinematics.core.imu.imu_sync): grouping, every bad-input case, timeouts, rates, resampling."""
 from __future__ import annotations
 
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.imu_sync import DROP_CAUSES, EVENTS, ImuSyncConfig, ImuSynchronizer, slerp, site_index
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.imu.imu_sync import DROP_CAUSES, EVENTS, ImuSyncConfig, ImuSynchronizer, slerp, site_index
 
 N = 6
 P60 = 1e9 / 60.0

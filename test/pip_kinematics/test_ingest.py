@@ -1,4 +1,4 @@
-"""REP 145 ingest math and calibration solvers (pip_kinematics.core.ingest)."""
+"""REP 145 ingest math and calibration solvers (pip_kinematics.core.imu.ingest)."""
 from __future__ import annotations
 
 import json
@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import yaml
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.ingest import (GRAVITY, Calibration, CalibrationSolver, calibrated_orientation,
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.imu.ingest import (GRAVITY, Calibration, CalibrationSolver, calibrated_orientation,
                                         encode_rep145, free_acceleration, imu_sample_problems, ingest, ingest_quat,
                                         mean_rotation, quaternion_problem, solve_heading, solve_tpose, yaw_only)
-from pip_kinematics.core.skeleton import IMU_SITES
-from pip_kinematics.core.synthesis import synthesize_imu
+from pip_kinematics.core.body.skeleton import IMU_SITES
+from pip_kinematics.core.data.synthesis import synthesize_imu
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # importlib mode: the helper beside this file
 from synthetic_motion import walking_motion  # noqa: E402

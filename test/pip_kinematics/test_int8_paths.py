@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core import step_int8
-from pip_kinematics.core.estimator import KinematicsEstimator, default_weights_path
-from pip_kinematics.core.networks import load_stack
+from pip_kinematics.core.nets import step_int8
+from pip_kinematics.core.nets.estimator import KinematicsEstimator, default_weights_path
+from pip_kinematics.core.nets.networks import load_stack
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from kinematics_fixtures import FIELDS, imu_stream  # noqa: E402

@@ -1,13 +1,13 @@
-"""Each metric of pip_kinematics.core.metrics on hand-computable cases."""
+"""Each metric of pip_kinematics.core.learning.metrics on hand-computable cases."""
 import json
 import math
 
 import numpy as np
 import pytest
 
-from pip_kinematics.core import metrics as M
-from pip_kinematics.core.rotations import rot_x, rot_z
-from pip_kinematics.core.skeleton import Skeleton, forward_kinematics, tpose
+from pip_kinematics.core.learning import metrics as M
+from pip_kinematics.core.body.rotations import rot_x, rot_z
+from pip_kinematics.core.body.skeleton import Skeleton, forward_kinematics, tpose
 
 SK = Skeleton(1.75)
 N = 30
@@ -148,8 +148,8 @@ def test_contact_labels_threshold():
 
 
 def test_contact_labels_equal_the_training_labels():
-    from pip_kinematics.core.datasets.motion import MotionSequence
-    from pip_kinematics.core.synthesis import CONTACT_THRESHOLD_M, make_labels
+    from pip_kinematics.core.data.motion import MotionSequence
+    from pip_kinematics.core.data.synthesis import CONTACT_THRESHOLD_M, make_labels
 
     rng = np.random.default_rng(0)
     rot, trans = standing(n=40)

@@ -8,8 +8,8 @@ import pytest
 
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
-from pip_kinematics.core import rotations as rot  # noqa: E402
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES  # noqa: E402
+from pip_kinematics.core.body import rotations as rot  # noqa: E402
+from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES  # noqa: E402
 from pip_kinematics.ros import msg_conversions as mc  # noqa: E402
 
 RNG = np.random.default_rng(0)

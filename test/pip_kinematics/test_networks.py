@@ -1,4 +1,4 @@
-"""The PIP kinematics networks (pip_kinematics.core.networks): shapes, parameter counts, learned init,
+"""The PIP kinematics networks (pip_kinematics.core.nets.networks): shapes, parameter counts, learned init,
 post-processing and the weights file."""
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.networks import (NET_NAMES, KinematicsStack, StackConfig, WeightsFileError, count_parameters,
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.nets.networks import (NET_NAMES, KinematicsStack, StackConfig, WeightsFileError, count_parameters,
                                           load_stack, load_weights, reduced_global_to_local, save_weights)
-from pip_kinematics.core.skeleton import IGNORED_JOINTS, PARENTS, REDUCED_JOINTS, global_to_local
+from pip_kinematics.core.body.skeleton import IGNORED_JOINTS, PARENTS, REDUCED_JOINTS, global_to_local
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from kinematics_fixtures import TINY, tiny_stack  # noqa: E402

@@ -23,9 +23,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pip_kinematics.core.datasets import MotionFileError
-from pip_kinematics.core.datasets.asf_amc import read_asf, read_asf_amc
-from pip_kinematics.core.datasets.bvh import read_bvh
+from pip_kinematics.core.data import MotionFileError
+from pip_kinematics.core.data.asf_amc import read_asf, read_asf_amc
+from pip_kinematics.core.data.bvh import read_bvh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from tiny_mocap import TINY_AMC, TINY_ASF  # noqa: E402
@@ -146,7 +146,7 @@ def test_fuzz_asf_amc(tmp_path, operations, which):
 
 @pytest.fixture(scope="module")
 def dataset_seeds(tmp_path_factory):
-    from pip_kinematics.core.synthesis import synthesize_imu
+    from pip_kinematics.core.data.synthesis import synthesize_imu
 
     d = tmp_path_factory.mktemp("seeds")
     seq = ff.demo_motion(20)
@@ -163,9 +163,9 @@ def dataset_seeds(tmp_path_factory):
 
 
 def test_dataset_seeds_are_valid(tmp_path, dataset_seeds):
-    from pip_kinematics.core.datasets.amass import load_amass
-    from pip_kinematics.core.datasets.dip import load_dip
-    from pip_kinematics.core.datasets.totalcapture import load_totalcapture_take
+    from pip_kinematics.core.data.amass import load_amass
+    from pip_kinematics.core.data.dip import load_dip
+    from pip_kinematics.core.data.totalcapture import load_totalcapture_take
 
     assert load_dip(_write(tmp_path, "a.pkl", dataset_seeds["dip"])).num_frames == 8
     load_totalcapture_take(_write(tmp_path, "b.pkl", dataset_seeds["tc"]), _write(tmp_path, "g.txt", dataset_seeds["gt"]))
@@ -175,7 +175,7 @@ def test_dataset_seeds_are_valid(tmp_path, dataset_seeds):
 @settings(max_examples=60, **FUZZ)
 @given(operations=ops, compress=st.booleans())
 def test_fuzz_dip_pickle(tmp_path, dataset_seeds, operations, compress):
-    from pip_kinematics.core.datasets.dip import load_dip
+    from pip_kinematics.core.data.dip import load_dip
 
     data = mutate(dataset_seeds["dip"], operations)
     p = _write(tmp_path, "f.pkl", gzip.compress(data, 1) if compress else data)
@@ -190,7 +190,7 @@ def test_fuzz_dip_pickle(tmp_path, dataset_seeds, operations, compress):
 @settings(max_examples=40, **FUZZ)
 @given(operations=ops, which=st.sampled_from(["tc", "gt"]))
 def test_fuzz_totalcapture(tmp_path, dataset_seeds, operations, which):
-    from pip_kinematics.core.datasets.totalcapture import load_totalcapture_take
+    from pip_kinematics.core.data.totalcapture import load_totalcapture_take
 
     pk = _write(tmp_path, "f.pkl", mutate(dataset_seeds["tc"], operations) if which == "tc" else dataset_seeds["tc"])
     gt = _write(tmp_path, "g.txt", mutate(dataset_seeds["gt"], operations) if which == "gt" else dataset_seeds["gt"])
@@ -205,7 +205,7 @@ def test_fuzz_totalcapture(tmp_path, dataset_seeds, operations, which):
 @settings(max_examples=60, **FUZZ)
 @given(operations=ops, which=st.sampled_from(["amass", "smpl_npz"]))
 def test_fuzz_amass_npz(tmp_path, dataset_seeds, operations, which):
-    from pip_kinematics.core.datasets.amass import load_amass
+    from pip_kinematics.core.data.amass import load_amass
 
     take = _write(tmp_path, "f.npz", mutate(dataset_seeds["amass"], operations) if which == "amass"
                   else dataset_seeds["amass"])
@@ -232,7 +232,7 @@ def weights_bytes(tmp_path_factory):
 @settings(max_examples=60, **FUZZ)
 @given(operations=ops)
 def test_fuzz_weights(tmp_path, weights_bytes, operations):
-    from pip_kinematics.core.networks import WeightsFileError, load_weights
+    from pip_kinematics.core.nets.networks import WeightsFileError, load_weights
 
     p = _write(tmp_path, "w.pt", mutate(weights_bytes, operations))
     try:
@@ -249,7 +249,7 @@ def test_weights_legacy_deflated_or_non_regular_are_refused(tmp_path, weights_by
 
     import torch
 
-    from pip_kinematics.core.networks import WeightsFileError, load_weights
+    from pip_kinematics.core.nets.networks import WeightsFileError, load_weights
 
     torch.save({"format": "x"}, tmp_path / "legacy.pt", _use_new_zipfile_serialization=False)
     src = zipfile.ZipFile(_write(tmp_path, "w.pt", weights_bytes))
@@ -265,9 +265,9 @@ def test_weights_legacy_deflated_or_non_regular_are_refused(tmp_path, weights_by
 
 @pytest.fixture(scope="module")
 def calibration_bytes(tmp_path_factory):
-    from pip_kinematics.core import rotations as rot
-    from pip_kinematics.core.calibration_store import CalibrationState, save_calibration_file
-    from pip_kinematics.core.ingest import Calibration
+    from pip_kinematics.core.body import rotations as rot
+    from pip_kinematics.core.imu.calibration_store import CalibrationState, save_calibration_file
+    from pip_kinematics.core.imu.ingest import Calibration
 
     cal = Calibration(rot.rot_z(0.3), np.stack([rot.rot_z(0.1 * k) for k in range(6)]))
     return save_calibration_file(tmp_path_factory.mktemp("c") / "c.yaml", CalibrationState(cal, True, True)).read_bytes()
@@ -280,7 +280,7 @@ YAML_HOSTILE = [b"&a [*a]", b"[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[
 @settings(max_examples=100, **FUZZ)
 @given(operations=ops, extra=st.sampled_from(YAML_HOSTILE), at=st.integers(0, 2**31))
 def test_fuzz_calibration_yaml(tmp_path, calibration_bytes, operations, extra, at):
-    from pip_kinematics.core.calibration_store import load_calibration_file
+    from pip_kinematics.core.imu.calibration_store import load_calibration_file
 
     data = mutate(calibration_bytes, operations)
     k = at % (len(data) + 1)
@@ -395,7 +395,7 @@ def _expect_refusal(code: str, tmp: Path, words: str) -> float:
 
 
 _TRY = """
-from pip_kinematics.core.datasets import MotionFileError
+from pip_kinematics.core.data import MotionFileError
 try:
     {call}
     print("ACCEPTED")
@@ -407,7 +407,7 @@ except MotionFileError as exc:
 def test_bomb_bvh_header_declares_1e9_frames(tmp_path):
     text = BVH_TEXT.replace(b"Frames: 3", b"Frames: 1000000000")
     _write(tmp_path, "h.bvh", text)
-    _expect_refusal(_TRY.format(call="from pip_kinematics.core.datasets.bvh import read_bvh; read_bvh('h.bvh')"),
+    _expect_refusal(_TRY.format(call="from pip_kinematics.core.data.bvh import read_bvh; read_bvh('h.bvh')"),
                     tmp_path, "joint-frames")
 
 
@@ -417,7 +417,7 @@ def test_bomb_bvh_absurd_joint_count(tmp_path):
     text = (b"HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n" + joints + b"}\nMOTION\nFrames: 1000\n"
             b"Frame Time: 0.01\n" + b"1\n" * 1000)
     _write(tmp_path, "j.bvh", text)
-    _expect_refusal(_TRY.format(call="from pip_kinematics.core.datasets.bvh import read_bvh; read_bvh('j.bvh')"),
+    _expect_refusal(_TRY.format(call="from pip_kinematics.core.data.bvh import read_bvh; read_bvh('j.bvh')"),
                     tmp_path, "joint-frames")
 
 
@@ -431,7 +431,7 @@ def test_bomb_amc_many_dofless_bones(tmp_path):
     _write(tmp_path, "t.asf", asf)
     amc = b":DEGREES\n" + b"".join(b"%d\nroot 0 0 0 0 0 0\nfemur 0 0 0\ntibia 0\n" % k for k in range(1, 1001))
     _write(tmp_path, "t_01.amc", amc)
-    _expect_refusal(_TRY.format(call="from pip_kinematics.core.datasets.asf_amc import read_asf_amc; "
+    _expect_refusal(_TRY.format(call="from pip_kinematics.core.data.asf_amc import read_asf_amc; "
                                      "read_asf_amc('t_01.amc', 't.asf')"), tmp_path, "joint-frames")
 
 
@@ -444,7 +444,7 @@ def gzip_bomb(mib: int) -> bytes:
 def test_bomb_gzip_pickle(tmp_path):
     """A DIP 'pickle' of 300 kB inflating to 300 MiB (limit 256 MiB): refused by the counting pass."""
     _write(tmp_path, "b.pkl", gzip_bomb(300))
-    _expect_refusal(_TRY.format(call="from pip_kinematics.core.datasets.dip import load_dip; load_dip('b.pkl')"),
+    _expect_refusal(_TRY.format(call="from pip_kinematics.core.data.dip import load_dip; load_dip('b.pkl')"),
                     tmp_path, "inflates beyond")
 
 
@@ -468,7 +468,7 @@ def test_bomb_npz_member_and_header(tmp_path):
     """An npz member declaring 3 GiB inflated, and one whose .npy header declares 10^12 floats (8 TB)."""
     _npz_with_header(tmp_path / "zip.npz", (4,), b"\x00" * 32, declare_size=3 * 2**30)
     _npz_with_header(tmp_path / "hdr.npz", (10**12,), b"\x00" * 64)
-    code = "from pip_kinematics.core.datasets.smpl import read_npz\n"
+    code = "from pip_kinematics.core.data.smpl import read_npz\n"
     _expect_refusal(_TRY.format(call=code + "    read_npz('zip.npz')"), tmp_path, "inflate to more than")
     _expect_refusal(_TRY.format(call=code + "    read_npz('hdr.npz')"), tmp_path, "declares")
 
@@ -481,5 +481,5 @@ def test_bomb_sparse_smpl_shape(tmp_path):
     ff.write_py2_pickle(tmp_path / "big.pkl", {"v_template": arrays["v_template"],
                                                "J_regressor": scipy.sparse.csc_matrix((40000, 40000))})
     assert (tmp_path / "big.pkl").stat().st_size < 1e6
-    _expect_refusal(_TRY.format(call="from pip_kinematics.core.datasets.smpl import load_smpl_model; "
+    _expect_refusal(_TRY.format(call="from pip_kinematics.core.data.smpl import load_smpl_model; "
                                      "load_smpl_model('big.pkl')"), tmp_path, "inconsistent structure")

@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.datasets import MotionFileError, load_motion, load_source
-from pip_kinematics.core.datasets.registry import register_reader, take_name
-from pip_kinematics.core.datasets.resample import resample_linear, resample_rotations, resample_times
-from pip_kinematics.core.datasets.retarget import (SkeletonMap, _runs, _smooth, find_skeleton_map, register_skeleton_map,
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data import MotionFileError, load_motion, load_source
+from pip_kinematics.core.data.registry import register_reader, take_name
+from pip_kinematics.core.data.resample import resample_linear, resample_rotations, resample_times
+from pip_kinematics.core.data.retarget import (SkeletonMap, _runs, _smooth, find_skeleton_map, register_skeleton_map,
                                                    retarget, skeleton_maps, sole_points, unregister_skeleton_map)
-from pip_kinematics.core.datasets.source import axes_to_ros, source_fk
-from pip_kinematics.core.skeleton import JOINT_NAMES
+from pip_kinematics.core.data.source import axes_to_ros, source_fk
+from pip_kinematics.core.body.skeleton import JOINT_NAMES
 from pip_kinematics.core.paths import mocap_dir  # noqa: E402
 
 MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout

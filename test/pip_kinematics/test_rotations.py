@@ -4,7 +4,7 @@ import pytest
 import torch
 from hypothesis import given, settings, strategies as st
 
-from pip_kinematics.core import rotations as R
+from pip_kinematics.core.body import rotations as R
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
 """The SHIPPED kinematics weights on the shared test split (synthetic IMUs, no noise).
 
-Acceptance of the kinematics issue, measured the way the model card is (``pip_kinematics.core.evaluation``), but
+Acceptance of the kinematics issue, measured the way the model card is (``pip_kinematics.core.learning.evaluation``), but
 from the raw shared takes (CI has no dataset cache): per activity class, the networks beat the baseline "mean
 training pose, root orientation from the pelvis IMU" by at least 30 % on SIP and on positional error; the
 learned initialisation is used (first-frame outputs differ from a zero-state start) and lowers the error over the
@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core.cache import CachedTake, discover_takes, take_arrays, trim_boundary_glitches
-from pip_kinematics.core.datasets import load_motion
-from pip_kinematics.core.datasets.motion import FPS
-from pip_kinematics.core.estimator import KinematicsEstimator, default_weights_path
-from pip_kinematics.core.evaluation import baseline_motion, estimate_take
-from pip_kinematics.core.metrics import positional_error, sip_error
-from pip_kinematics.core.networks import load_weights
+from pip_kinematics.core.data.cache import CachedTake, discover_takes, take_arrays, trim_boundary_glitches
+from pip_kinematics.core.data import load_motion
+from pip_kinematics.core.data.motion import FPS
+from pip_kinematics.core.nets.estimator import KinematicsEstimator, default_weights_path
+from pip_kinematics.core.learning.evaluation import baseline_motion, estimate_take
+from pip_kinematics.core.learning.metrics import positional_error, sip_error
+from pip_kinematics.core.nets.networks import load_weights
 from pip_kinematics.core.paths import mocap_dir
-from pip_kinematics.core.skeleton import Skeleton
+from pip_kinematics.core.body.skeleton import Skeleton
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core import rotations as R
-from pip_kinematics.core import skeleton as S
+from pip_kinematics.core.body import rotations as R
+from pip_kinematics.core.body import skeleton as S
 
 
 def test_topology_tables_agree():

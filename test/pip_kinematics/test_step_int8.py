@@ -1,4 +1,4 @@
-"""The estimator's int8 backend in C (pip_kinematics.core.step_int8, _kernels.rnn_step / frame_input /
+"""The estimator's int8 backend in C (pip_kinematics.core.nets.step_int8, _kernels.rnn_step / frame_input /
 frame_output): against float64 numpy references, the TorchScript-able fp32 StepKernel and bad buffers, on every
 int8 product this CPU has (generic always). The whole estimator on each product: test_int8_paths.py."""
 from __future__ import annotations
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core import step_int8
-from pip_kinematics.core.estimator import StepKernel, _states_to_list
-from pip_kinematics.core.network_io import network_input
-from pip_kinematics.core.networks import NET_NAMES
-from pip_kinematics.core.step_int8 import (Int8Block, Int8StepKernel, frame_input, frame_output, quantize_rows,
+from pip_kinematics.core.nets import step_int8
+from pip_kinematics.core.nets.estimator import StepKernel, _states_to_list
+from pip_kinematics.core.nets.network_io import network_input
+from pip_kinematics.core.nets.networks import NET_NAMES
+from pip_kinematics.core.nets.step_int8 import (Int8Block, Int8StepKernel, frame_input, frame_output, quantize_rows,
                                            rnn_step)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))

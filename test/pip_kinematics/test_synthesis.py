@@ -1,4 +1,4 @@
-"""Virtual IMU synthesis, labels, augmentation and the network input vector (pip_kinematics.core.synthesis)."""
+"""Virtual IMU synthesis, labels, augmentation and the network input vector (pip_kinematics.core.data.synthesis)."""
 from __future__ import annotations
 
 import os
@@ -7,11 +7,11 @@ import sys
 import numpy as np
 import pytest
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.network_io import INPUT_DIM, network_input, split_network_input
-from pip_kinematics.core.skeleton import (FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS,
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.nets.network_io import INPUT_DIM, network_input, split_network_input
+from pip_kinematics.core.body.skeleton import (FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS,
                                           REDUCED_JOINTS)
-from pip_kinematics.core.synthesis import (ImuNoiseModel, apply_noise, make_labels, mirror, rotate_heading,
+from pip_kinematics.core.data.synthesis import (ImuNoiseModel, apply_noise, make_labels, mirror, rotate_heading,
                                            second_difference, synthesize_imu)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # importlib mode: the helper beside this file
@@ -230,7 +230,7 @@ def test_network_input_torch_matches_numpy():
 # --- a real take (needs the readers and the shared data) ------------------------------------------------
 
 def _real_take(name: str):
-    from pip_kinematics.core.datasets import load_motion
+    from pip_kinematics.core.data import load_motion
 
     path = os.path.join(MOCAP, name)
     if not os.path.exists(path):

@@ -1,4 +1,4 @@
-"""Training of the kinematics networks (pip_kinematics.core.training): losses, clips, one epoch, CLI, DDP."""
+"""Training of the kinematics networks (pip_kinematics.core.learning.training): losses, clips, one epoch, CLI, DDP."""
 from __future__ import annotations
 
 import os
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core.cache import load_cache
-from pip_kinematics.core.networks import NET_NAMES, load_stack, load_weights
-from pip_kinematics.core.training import (TrainConfig, cumulative_velocity_loss, load_checkpoint, main, make_batch,
+from pip_kinematics.core.data.cache import load_cache
+from pip_kinematics.core.nets.networks import NET_NAMES, load_stack, load_weights
+from pip_kinematics.core.learning.training import (TrainConfig, cumulative_velocity_loss, load_checkpoint, main, make_batch,
                                           masked_mse, prepare_takes, sample_clips, split_validation, tile_clips,
                                           train_net)
 
@@ -174,7 +174,7 @@ def test_two_process_gloo_ddp_ranks_agree(tiny_cache, tmp_path, monkeypatch):
 
 
 def test_torchrun_two_cpu_processes_cli(tiny_cache, tmp_path):
-    """``torchrun --nproc-per-node 2 -m pip_kinematics.core.training`` on gloo: both ranks train, rank 0 writes."""
+    """``torchrun --nproc-per-node 2 -m pip_kinematics.core.learning.training`` on gloo: both ranks train, rank 0 writes."""
     import subprocess
 
     base = tmp_path / "base.pt"
@@ -191,7 +191,7 @@ def test_torchrun_two_cpu_processes_cli(tiny_cache, tmp_path):
                                                         if p]))
     out = tmp_path / "ddp.pt"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc-per-node", "2",
-           "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), "-m", "pip_kinematics.core.training",
+           "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), "-m", "pip_kinematics.core.learning.training",
            "--cache", str(tiny_cache), "--checkpoint-dir", str(tmp_path / "ck"), "--init-weights", str(base),
            "--nets", "pl", "--clip-len", "40", "--batch-size", "8", "--epochs", "1", "--no-progress",
            "--out", str(out)]

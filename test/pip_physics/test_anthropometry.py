@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pip_kinematics.core.skeleton import Skeleton
+from pip_kinematics.core.body.skeleton import Skeleton
 from pip_physics.core import anthropometry as an
 
 

@@ -3,8 +3,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, Skeleton, forward_kinematics
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, Skeleton, forward_kinematics
 from pip_physics.core.humanoid import FOOT_ANKLES, Humanoid, HumanoidConfig
 
 

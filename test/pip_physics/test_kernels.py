@@ -269,7 +269,7 @@ def test_joint_state_matches_scipy_euler_angles_and_the_rate_matrix(pip_faithful
     """Every axis order of the URDF (and the PIP-faithful one): angles = scipy's intrinsic Euler angles, rates =
     the damped solve with the numpy rate matrix, efforts = E^T tau; at an exact gimbal lock the angles still
     rebuild the rotation."""
-    from pip_kinematics.core import rotations
+    from pip_kinematics.core.body import rotations
     from pip_physics.core import urdf
 
     rng = np.random.default_rng(8)

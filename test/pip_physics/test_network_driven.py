@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import torch
 
-from pip_kinematics.core import metrics
-from pip_kinematics.core.datasets import load_motion
-from pip_kinematics.core.estimator import KinematicsEstimator, default_weights_path
+from pip_kinematics.core.learning import metrics
+from pip_kinematics.core.data import load_motion
+from pip_kinematics.core.nets.estimator import KinematicsEstimator, default_weights_path
 from pip_kinematics.core.paths import mocap_dir
-from pip_kinematics.core.skeleton import forward_kinematics
-from pip_kinematics.core.synthesis import synthesize_imu
+from pip_kinematics.core.body.skeleton import forward_kinematics
+from pip_kinematics.core.data.synthesis import synthesize_imu
 from pip_physics.core.optimizer import PhysicsOptimizer, SolverStatus, run_reference, stack_outputs
 
 WALKS = {"07_09": "cmu_bvh/07_09.bvh.gz", "07_10": "cmu_bvh/07_10.bvh.gz", "07_11": "cmu_bvh/07_11.bvh.gz",

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import forward_kinematics
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import forward_kinematics
 from pip_physics.core.config import PhysicsConfig, QPWeights, SolverConfig
 from pip_physics.core.optimizer import PhysicsOptimizer, SolverStatus, run_reference, stack_outputs
 from pip_physics.core.solvers import QPSolver, register_solver

@@ -3,7 +3,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pip_kinematics.core import rotations
+from pip_kinematics.core.body import rotations
 from pip_physics.core.humanoid import Humanoid
 from pip_physics.core.pd import (POSITION_PD_JOINTS, PDGains, position_pd, rotation_error, rotation_pd,
                                  rotation_pd_pinocchio)

@@ -5,8 +5,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import NUM_JOINTS, forward_kinematics
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, forward_kinematics
 from pip_physics.core.config import PhysicsConfig
 from pip_physics.core.humanoid import Humanoid, HumanoidConfig, make_humanoid
 from pip_physics.core.optimizer import PhysicsOptimizer, SolverStatus, run_reference, stack_outputs

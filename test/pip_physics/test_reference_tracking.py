@@ -33,11 +33,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pip_kinematics.core import metrics, rotations
-from pip_kinematics.core.datasets import load_motion
+from pip_kinematics.core.learning import metrics
+
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.data import load_motion
 from pip_kinematics.core.paths import mocap_dir
-from pip_kinematics.core.skeleton import forward_kinematics
-from pip_kinematics.core.synthesis import make_labels
+from pip_kinematics.core.body.skeleton import forward_kinematics
+from pip_kinematics.core.data.synthesis import make_labels
 from pip_physics.core.optimizer import PhysicsOptimizer, SolverStatus, run_reference, stack_outputs
 from pip_physics.core.pd import rotation_error
 
@@ -195,7 +197,7 @@ def test_the_glitch_filter_only_removes_the_known_capture_glitch(tracked):
 def test_a_held_foot_rolls_onto_its_toes_only_when_rolling_is_enabled(roll_height):
     """Both feet held (c = 1); the reference pitches the left foot 25 deg heel-up over 0.75 s. With rolling the
     heel leaves the floor while the toe corners and the toe base stay put; without it the foot stays flat."""
-    from pip_kinematics.core import rotations as rot
+    from pip_kinematics.core.body import rotations as rot
     from pip_physics.core.config import PhysicsConfig, VelocityBounds
 
     opt = PhysicsOptimizer(PhysicsConfig(velocity=VelocityBounds(foot_roll_height=roll_height)))
@@ -272,7 +274,7 @@ def test_zmp_from_the_root_rows_equals_the_centroidal_momentum_zmp():
 def test_held_feet_pivot_towards_the_reference_heading_only_when_pivoting_is_enabled(pivot_rate):
     """Both feet held (c = 1); the reference turns the whole body 40 deg about the vertical in 1 s. A held foot
     may pivot on its ball (toe base fixed) towards the reference heading; with pivoting off its yaw is locked."""
-    from pip_kinematics.core import rotations as rot
+    from pip_kinematics.core.body import rotations as rot
     from pip_physics.core.config import PhysicsConfig, VelocityBounds
 
     opt = PhysicsOptimizer(PhysicsConfig(velocity=VelocityBounds(foot_pivot_rate=pivot_rate)))

@@ -5,8 +5,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import JOINT_NAMES
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import JOINT_NAMES
 from pip_physics.core.humanoid import Humanoid
 from pip_physics.core.urdf import (JOINT_AXIS_ORDER, URDF_JOINT_NAMES, from_joint_state_positions, humanoid_urdf,
                                    to_joint_state)

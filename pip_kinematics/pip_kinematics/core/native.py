@@ -5,7 +5,7 @@ build."""
 from __future__ import annotations
 
 try:
-    from . import _kernels
+    from pip_kinematics.core import _kernels
 except ImportError as exc:  # pragma: no cover - a build problem, reported with its remedy
     raise ImportError("pip_kinematics.core._kernels is not built: run `make setup` (or `pip install -e "
                       "pip_kinematics` with a C compiler and the Python headers)") from exc

@@ -15,19 +15,19 @@ Topics and services (relative names, default namespace ``/pip``; all remappable)
 What it does (:class:`pip_kinematics.runtime.ingest_stage.IngestStage`, the stage ``pip-process`` runs too;
 this node feeds it the subscriptions' bytes, publishes what it returns and serves the calibration service):
 
-1. Every Imu sample goes to :class:`pip_kinematics.core.imu_sync.ImuSynchronizer`, which validates it (NaN,
+1. Every Imu sample goes to :class:`pip_kinematics.core.imu.imu_sync.ImuSynchronizer`, which validates it (NaN,
    quaternion norm, zero / duplicate / backward stamps, out-of-range force; each drop counted by cause), groups
    the six sensors by stamp within ``sync.tolerance``, stops output while a sensor is silent longer than
    ``sync.sensor_timeout`` (diagnostics ERROR; PIP needs all six) and resamples other rates onto the
    ``output_rate`` grid (``resampled = true``). A sample whose ``orientation_covariance[0]`` is -1 (REP 145:
    no orientation) is dropped as ``no_orientation``.
-2. Calibration (docs/calibration.md, :mod:`pip_kinematics.core.ingest`): the service ACCEPTS a step and returns
+2. Calibration (docs/calibration.md, :mod:`pip_kinematics.core.imu.ingest`): the service ACCEPTS a step and returns
    at once; the following synchronised frames are collected (driven by their stamps, never blocking the executor)
    for ``duration`` s (0 = ``calibration.duration``), then the core solver runs. HEADING (one reference sensor
    held x forward / z up) gives R_MI; TPOSE gives R_SB. A new HEADING invalidates the T-pose part: run TPOSE
    after it. ``calibrated`` turns true once both parts are done (or were loaded from ``calibration_file``).
    A step whose frames stop arriving for ``max(2 s, 4 * sync.sensor_timeout)`` fails (diagnostics).
-   Each successful step is written to ``calibration_file`` (YAML, :mod:`pip_kinematics.core.calibration_store`;
+   Each successful step is written to ``calibration_file`` (YAML, :mod:`pip_kinematics.core.imu.calibration_store`;
    ``calibration.save``), which is loaded at start (a missing file is created by the first step; a malformed one
    stops the node with exit status 2).
 3. Output: calibrated frames carry R_MB = R_MI R_IS R_SB and the world free acceleration

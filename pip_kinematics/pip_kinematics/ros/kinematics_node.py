@@ -77,7 +77,7 @@ class KinematicsNode(Node):
         self.pubs, self.subs = create_endpoints(self, SPEC, {"imu_frame": self._on_frame})
         t0 = time.perf_counter()
         try:
-            from pip_kinematics.core.estimator import resolve_weights_path
+            from pip_kinematics.core.nets.estimator import resolve_weights_path
 
             t_import = time.perf_counter()
             self.stage = stage_from_params(p)

@@ -7,7 +7,7 @@ Conventions (docs/frames.md): stamps are ``int`` nanoseconds <-> ``builtin_inter
 are ROS order (x, y, z, w) arrays ``(..., 4)``; vectors and points ``(..., 3)`` float64; world frame REP 103.
 Functions named ``*_from_arrays`` build a message, ``*_to_arrays`` return a small frozen dataclass of arrays.
 Rotation inputs may be given as quaternions ``(N, 4)`` or rotation matrices ``(N, 3, 3)`` (converted with
-:mod:`pip_kinematics.core.rotations`); outputs are always quaternions.
+:mod:`pip_kinematics.core.body.rotations`); outputs are always quaternions.
 
 float32 message fields (``contact_probability``, ``solve_time``) round to float32 on assignment: compare them
 with a float32 tolerance after a round trip.
@@ -26,7 +26,7 @@ from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ContactPoint, 
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Header
 
-from pip_kinematics.core import rotations as rot
+from pip_kinematics.core.body import rotations as rot
 from pip_kinematics.runtime.messages import (BodyKinematicsArrays, BodyPoseArrays, ContactForcesArrays, ImuFrameArrays,
                                              ImuSample, JointStateArrays, OdometryArrays, as_quaternion,
                                              as_quaternions, contact_arrays)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pip_kinematics.core.skeleton import IMU_SITES
+from pip_kinematics.core.body.skeleton import IMU_SITES
 
 NAMESPACE = "pip"
 QOS_PROFILES = ("stream", "latched", "sensor")

@@ -2,12 +2,12 @@
 ``pip_msgs/ImuFrame`` bytes out, with its state (the synchroniser's buffers, the calibration and a running
 calibration step). No ROS: the ``imu_ingest`` node and ``pip-process`` run this same object (docs/runtime.md).
 
-1. Every Imu sample goes to :class:`pip_kinematics.core.imu_sync.ImuSynchronizer`, which validates it (NaN,
+1. Every Imu sample goes to :class:`pip_kinematics.core.imu.imu_sync.ImuSynchronizer`, which validates it (NaN,
    quaternion norm, zero / duplicate / backward stamps, out-of-range force; each drop counted by cause), groups
    the six sensors by stamp within ``sync.tolerance``, stops output while a sensor is silent longer than
    ``sync.sensor_timeout`` and resamples other rates onto the ``output_rate`` grid (``resampled = true``). A
    sample whose ``orientation_covariance[0]`` is -1 (REP 145: no orientation) is dropped as ``no_orientation``.
-2. Calibration (docs/calibration.md, :mod:`pip_kinematics.core.ingest`): :meth:`IngestStage.start_calibration`
+2. Calibration (docs/calibration.md, :mod:`pip_kinematics.core.imu.ingest`): :meth:`IngestStage.start_calibration`
    starts a step; the following synchronised frames are collected (driven by their stamps) for its duration, then
    the core solver runs. HEADING gives R_MI, TPOSE gives R_SB; a new HEADING invalidates the T-pose part.
    Each successful step is written to ``calibration_file`` when set (``calibration.save``).
@@ -22,11 +22,11 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.calibration_store import CalibrationState, load_calibration_file, save_calibration_file
-from pip_kinematics.core.imu_sync import ImuSyncConfig, ImuSynchronizer, SyncFrame
-from pip_kinematics.core.ingest import GRAVITY, Calibration, CalibrationSolver, free_acceleration, ingest
-from pip_kinematics.core.skeleton import IMU_SITES
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.imu.calibration_store import CalibrationState, load_calibration_file, save_calibration_file
+from pip_kinematics.core.imu.imu_sync import ImuSyncConfig, ImuSynchronizer, SyncFrame
+from pip_kinematics.core.imu.ingest import GRAVITY, Calibration, CalibrationSolver, free_acceleration, ingest
+from pip_kinematics.core.body.skeleton import IMU_SITES
 from pip_kinematics.runtime import cdr
 from pip_kinematics.runtime.params import ConfigError, ParamSpec, resolve
 from pip_kinematics.runtime.report import Reporter

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.root_translation import DT, RootIntegrator
-from pip_kinematics.core.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.body.root_translation import DT, RootIntegrator
+from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
 from pip_kinematics.runtime import cdr
 from pip_kinematics.runtime.messages import ImuFrameArrays
 from pip_kinematics.runtime.params import ConfigError, ParamSpec
@@ -32,7 +32,7 @@ __all__ = ["BACKEND_CHOICES", "DT", "PARAMETERS", "KinematicsResult", "Kinematic
            "default_root_translation", "imu_frame_arrays", "kinematics_cdr"]
 
 BACKEND_CHOICES = ("script", "eager", "module", "int8")
-"""``pip_kinematics.core.estimator.BACKENDS`` (a test holds them equal), written here so that importing this
+"""``pip_kinematics.core.nets.estimator.BACKENDS`` (a test holds them equal), written here so that importing this
 module does not import torch: ``--help`` stays fast and the node creates its endpoints before the torch import."""
 
 
@@ -67,12 +67,12 @@ PARAMETERS = (
 
 def load_estimator(weights: str | os.PathLike | None, *, device: str = "cpu", threads: int | None = 1,
                    backend: str = "int8", height_m: float = 1.75, reseed_after_gap_s: float = 0.5):
-    """A :class:`~pip_kinematics.core.estimator.KinematicsEstimator`, or :class:`ConfigError` with one clear
+    """A :class:`~pip_kinematics.core.nets.estimator.KinematicsEstimator`, or :class:`ConfigError` with one clear
     sentence (missing, unreadable or malformed file, wrong shapes). ``device="cuda"`` without CUDA falls back to
     CPU (the caller warns: compare ``estimator.device``)."""
     import torch
 
-    from pip_kinematics.core.estimator import KinematicsEstimator, resolve_weights_path
+    from pip_kinematics.core.nets.estimator import KinematicsEstimator, resolve_weights_path
 
     try:
         path = resolve_weights_path(weights)
@@ -138,7 +138,7 @@ class KinematicsResult:
     """One processed frame: the estimator output, the integrated root translation (3,) and the global joint
     positions (24, 3) of ``kinematics_pose`` (world, m)."""
 
-    output: object  # pip_kinematics.core.estimator.KinematicsOutput
+    output: object  # pip_kinematics.core.nets.estimator.KinematicsOutput
     root_translation: np.ndarray
     joint_positions: np.ndarray
 

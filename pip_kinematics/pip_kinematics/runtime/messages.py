@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pip_kinematics.core import rotations as rot
+from pip_kinematics.core.body import rotations as rot
 
 def as_quaternions(r: np.ndarray) -> np.ndarray:
     """(N, 4) xyzw quaternions from (N, 4) quaternions or (N, 3, 3) rotation matrices."""

@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pip_kinematics.core.skeleton import HEAD_TOP_ABOVE_HEAD, Skeleton
+from pip_kinematics.core.body.skeleton import HEAD_TOP_ABOVE_HEAD, Skeleton
 
 __all__ = ["SegmentRow", "Segment", "load_de_leva", "default_table_path", "de_leva_segments", "pip_segments",
            "ANTHROPOMETRY_ENV"]

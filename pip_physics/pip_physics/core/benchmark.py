@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import NUM_JOINTS, forward_kinematics
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, forward_kinematics
 
 from .config import PhysicsConfig, SolverConfig
 from .optimizer import PhysicsOptimizer, SolverStatus

@@ -1,4 +1,4 @@
-"""Singularity-free Pinocchio humanoid built from THE skeleton (``pip_kinematics.core.skeleton``).
+"""Singularity-free Pinocchio humanoid built from THE skeleton (``pip_kinematics.core.body.skeleton``).
 
 Model (docs/physics.md#body-model):
 
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
 
 from . import kernels
 from .anthropometry import Segment, de_leva_segments, pip_segments

@@ -62,7 +62,7 @@ from enum import IntEnum
 import numpy as np
 import pinocchio as pin
 
-from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
+from pip_kinematics.core.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from . import kernels
 from .config import PhysicsConfig

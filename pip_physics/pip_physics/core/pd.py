@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from pip_kinematics.core import rotations
+from pip_kinematics.core.body import rotations
 
 from . import kernels
 

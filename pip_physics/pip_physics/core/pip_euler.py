@@ -24,8 +24,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .humanoid import Humanoid
 from .pd import PDGains

@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pip_kinematics.core import rotations
-from pip_kinematics.core.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS
+from pip_kinematics.core.body import rotations
+from pip_kinematics.core.body.skeleton import DEPTH_FIRST_ORDER, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from . import kernels
 from .humanoid import FOOT_ANKLES, SOLE_FRAMES, Humanoid

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from pip_kinematics.core import rotations as rot
-from pip_kinematics.core.skeleton import JOINT_NAMES, NUM_JOINTS
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.body.skeleton import JOINT_NAMES, NUM_JOINTS
 from pip_kinematics.runtime import cdr
 from pip_kinematics.runtime.messages import BodyKinematicsArrays
 from pip_kinematics.runtime.params import ConfigError, ParamSpec

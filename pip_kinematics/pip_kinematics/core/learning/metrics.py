@@ -27,8 +27,8 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .rotations import geodesic_angle
-from .skeleton import FOOT_JOINTS, IGNORED_JOINTS, NUM_JOINTS, SIP_JOINTS, Skeleton, forward_kinematics
+from pip_kinematics.core.body.rotations import geodesic_angle
+from pip_kinematics.core.body.skeleton import FOOT_JOINTS, IGNORED_JOINTS, NUM_JOINTS, SIP_JOINTS, Skeleton, forward_kinematics
 
 __all__ = [
     "FPS", "CONTACT_LABEL_THRESHOLD_M", "FOOT_RADIUS_M", "ANKLE_JOINTS",

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import MotionFileError
+from pip_kinematics.core.data.errors import MotionFileError
 
 __all__ = ["ChumpyArray", "CscMatrix", "load", "loads", "to_plain"]
 
@@ -383,7 +383,7 @@ def loads(data: bytes, *, path: str | Path = "<bytes>", smpl: bool = False) -> A
 def load(path: str | Path, *, smpl: bool = False) -> Any:
     """Read and unpickle ``path`` (a regular file, plain or gzip-compressed, at most :data:`MAX_PICKLE_BYTES` on
     disk and inflated) with :func:`loads`."""
-    from .source import read_bytes
+    from pip_kinematics.core.data.source import read_bytes
 
     raw = read_bytes(path, max_bytes=MAX_PICKLE_BYTES, max_decompressed=MAX_PICKLE_BYTES, what="pickle")
     return loads(raw, path=path, smpl=smpl)

@@ -37,7 +37,7 @@ holds exactly these float32 arrays, N = frames, world = REP 103 (x forward, y le
 ``contact``            (N, 2)           foot contact labels (left, right), 1.0 = contact
 =====================  ===============  ============================================================================
 
-The formulas are those of :mod:`pip_kinematics.core.synthesis`. No noise is baked in: training adds its own.
+The formulas are those of :mod:`pip_kinematics.core.data.synthesis`. No noise is baked in: training adds its own.
 
 Split: the ``split`` column of ``MANIFEST_extra.tsv`` where a take is listed, else the README's test list
 (``README_TEST_TAKES``), else train. Activity classes: the README's classes for test takes; for the others a
@@ -61,9 +61,9 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from .datasets.motion import FPS, MotionSequence
-from .skeleton import IMU_JOINTS, Skeleton
-from .synthesis import ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, make_labels, mirror, synthesize_imu
+from pip_kinematics.core.data.motion import FPS, MotionSequence
+from pip_kinematics.core.body.skeleton import IMU_JOINTS, Skeleton
+from pip_kinematics.core.data.synthesis import ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, make_labels, mirror, synthesize_imu
 
 __all__ = [
     "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
@@ -299,13 +299,14 @@ def read_take(path: str | os.PathLike, *, frames: int | None = None) -> dict[str
 # --- index, reading ----------------------------------------------------------------------------------
 
 def code_digest() -> str:
-    """sha256 (16 hex) of the code that determines the arrays: the readers (``datasets/*.py``), ``skeleton.py``,
-    ``rotations.py`` and ``synthesis.py``. A cache built by other code is rebuilt rather than reused."""
+    """sha256 (16 hex) of the code that determines the arrays: the readers and the IMU synthesis (``data/*.py``
+    but this file), ``body/skeleton.py`` and ``body/rotations.py``. A cache built by other code is rebuilt rather
+    than reused."""
     import hashlib
 
-    core = Path(__file__).resolve().parent
-    files = sorted((core / "datasets").glob("*.py")) + [core / n for n in ("skeleton.py", "rotations.py",
-                                                                           "synthesis.py")]
+    core = Path(__file__).resolve().parents[1]
+    files = sorted(p for p in (core / "data").glob("*.py") if p.name != "cache.py") + \
+        [core / "body" / n for n in ("skeleton.py", "rotations.py")]
     h = hashlib.sha256()
     for f in files:
         if f.is_file():
@@ -404,7 +405,7 @@ def load_cache(cache_dir: str | os.PathLike, split: str | Iterable[str] | None =
 # --- building ----------------------------------------------------------------------------------------
 
 def _default_loader(path: str, asf: str | None, height_m: float) -> MotionSequence:
-    from .datasets import load_motion  # the readers (bvh.py, asf_amc.py, retarget.py)
+    from pip_kinematics.core.data import load_motion  # the readers (bvh.py, asf_amc.py, retarget.py)
 
     return load_motion(path, asf=asf, height_m=height_m)
 
@@ -486,7 +487,7 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
     Up-to-date archives of an existing compatible cache are reused unless ``force`` (same parameters and
     ``code_digest``, same source size and mtime); entries of splits not selected are kept (also with ``force``).
     ``only`` is a glob on the relative source path (e.g. ``"cmu_bvh/07_*"``).
-    ``loader(path, asf, height_m) -> MotionSequence`` defaults to :func:`pip_kinematics.core.datasets.load_motion`
+    ``loader(path, asf, height_m) -> MotionSequence`` defaults to :func:`pip_kinematics.core.data.load_motion`
     (it must be picklable when ``jobs > 1``). A take that fails is listed in ``failed`` and the build goes on.
     ``mirror_train`` adds a left/right mirrored copy of every TRAIN take (id ``<id>~mirror``, ``mirror_of`` in its
     index entry): augmentation that doubles the training data; test takes are never mirrored.

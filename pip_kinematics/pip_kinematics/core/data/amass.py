@@ -28,13 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..skeleton import Skeleton
-from .dip import MAX_POSE_RAD, DiscardedSequence
-from .errors import MotionFileError
-from .motion import FPS, MotionSequence
-from .resample import resample_linear, resample_rotations
-from .source import MAX_FRAME_TIME_S, MIN_FRAME_TIME_S, check_translation_m
-from .smpl import W_Z_UP, SmplModel, hip_to_ankle, load_smpl_model, normalize_take, read_npz, smpl_pose_to_local_rot
+from pip_kinematics.core.body.skeleton import Skeleton
+from pip_kinematics.core.data.dip import MAX_POSE_RAD, DiscardedSequence
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.motion import FPS, MotionSequence
+from pip_kinematics.core.data.resample import resample_linear, resample_rotations
+from pip_kinematics.core.data.source import MAX_FRAME_TIME_S, MIN_FRAME_TIME_S, check_translation_m
+from pip_kinematics.core.data.smpl import W_Z_UP, SmplModel, hip_to_ankle, load_smpl_model, normalize_take, read_npz, smpl_pose_to_local_rot
 
 __all__ = ["SMPLH_TO_SMPL", "MIN_FRAMES", "smplh_to_smpl_pose", "resample_to_60", "load_amass"]
 

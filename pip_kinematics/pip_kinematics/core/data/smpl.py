@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import rotations as rot
-from ..skeleton import NUM_JOINTS, Skeleton, forward_kinematics
-from . import safe_pickle
-from .errors import MotionFileError
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, Skeleton, forward_kinematics
+from pip_kinematics.core.data import safe_pickle
+from pip_kinematics.core.data.errors import MotionFileError
 
 __all__ = ["C_SMPL", "W_Y_UP", "W_Z_UP", "SmplModel", "load_smpl_model", "smpl_pose_to_local_rot",
            "world_orientation_to_ros", "heading_correction", "normalize_take", "floor_height", "hip_to_ankle",
@@ -121,7 +121,7 @@ def _check_npz_members(fh, p: str) -> None:
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     """All arrays of an ``.npz`` WITHOUT pickle support (object arrays are refused: they would unpickle), a
     regular file of at most :data:`MAX_NPZ_BYTES`, members checked first (:func:`_check_npz_members`)."""
-    from .source import open_regular
+    from pip_kinematics.core.data.source import open_regular
 
     p = str(path)
     with open_regular(p, max_bytes=MAX_NPZ_BYTES, what=".npz archive") as fh:
@@ -210,7 +210,7 @@ def normalize_take(local_rot: np.ndarray, root_translation: np.ndarray, skeleton
     (..., 3, 3) (e.g. measured IMU data in the same world) are rotated by H too. Returns
     ``(local_rot, root_translation, vectors, rotations, H)``.
     """
-    from .retarget import estimate_floor
+    from pip_kinematics.core.data.retarget import estimate_floor
 
     local = np.array(local_rot, dtype=np.float64)
     h = heading_correction(local[0, 0])
@@ -226,6 +226,6 @@ def normalize_take(local_rot: np.ndarray, root_translation: np.ndarray, skeleton
 
 def floor_height(seq) -> float:
     """The floor estimate of a :class:`MotionSequence` (0 after :func:`normalize_take`)."""
-    from .retarget import estimate_floor
+    from pip_kinematics.core.data.retarget import estimate_floor
 
     return estimate_floor(seq.skeleton, seq.global_rot, seq.positions)

@@ -6,7 +6,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..skeleton import NUM_JOINTS, Skeleton, forward_kinematics
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, Skeleton, forward_kinematics
 
 FPS = 60.0
 DT = 1.0 / FPS

@@ -28,12 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import rotations as rot
-from ..skeleton import Skeleton
-from . import safe_pickle
-from .errors import MotionFileError
-from .motion import FPS, MotionSequence
-from .smpl import W_Y_UP, normalize_take, smpl_pose_to_local_rot, world_orientation_to_ros
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.body.skeleton import Skeleton
+from pip_kinematics.core.data import safe_pickle
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.motion import FPS, MotionSequence
+from pip_kinematics.core.data.smpl import W_Y_UP, normalize_take, smpl_pose_to_local_rot, world_orientation_to_ros
 
 __all__ = ["DIP_SENSORS", "NAN_FILL_PASSES", "TRIM_FRAMES", "ImuTake", "DiscardedSequence", "fill_nan",
            "load_dip", "imu_take_from_smpl"]

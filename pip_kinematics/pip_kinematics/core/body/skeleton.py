@@ -17,7 +17,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .native import _kernels
+from pip_kinematics.core.native import _kernels
 
 # --- topology ---------------------------------------------------------------------------------------
 

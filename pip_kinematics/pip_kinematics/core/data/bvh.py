@@ -22,9 +22,9 @@ from itertools import chain
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .errors import MotionFileError
-from .retarget import find_skeleton_map
-from .source import (MAX_ANGLE_DEG, MAX_FRAME_TIME_S, MAX_JOINT_FRAMES, MAX_TRANSLATION_M, MIN_FRAME_TIME_S,
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.retarget import find_skeleton_map
+from pip_kinematics.core.data.source import (MAX_ANGLE_DEG, MAX_FRAME_TIME_S, MAX_JOINT_FRAMES, MAX_TRANSLATION_M, MIN_FRAME_TIME_S,
                      LENGTH_UNITS_M, SourceMotion, check_translation_m, detect_length_unit, open_text_for_write,
                      read_text)
 

@@ -27,7 +27,7 @@ Data parallel: under ``torchrun`` (or any initialised ``torch.distributed`` proc
 the per-rank batch is ``batch_size / world_size`` (the global batch stays 256); validation is split and
 all-reduced, so every rank takes the same early-stopping decision; rank 0 writes checkpoints and the weights.
 Example: ``MASTER_ADDR=127.0.0.1 GLOO_SOCKET_IFNAME=lo torchrun --nproc-per-node 2 -m
-pip_kinematics.core.training --cache cache --out weights.pt``.
+pip_kinematics.core.learning.training --cache cache --out weights.pt``.
 
 Parallel processes on one machine (no DDP): ``--jobs N`` trains disjoint groups of nets in N processes with
 ``--threads`` threads each (balanced by cost: P_L, P_A, R_A, V_A cost about the same, C_F ~10 %).
@@ -74,8 +74,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .network_io import network_input
-from .networks import (NET_NAMES, PAPER_NAMES, KinematicsStack, RNNBlock, StackConfig, WEIGHTS_VERSION,
+from pip_kinematics.core.nets.network_io import network_input
+from pip_kinematics.core.nets.networks import (NET_NAMES, PAPER_NAMES, KinematicsStack, RNNBlock, StackConfig, WEIGHTS_VERSION,
                        load_weights, save_weights)
 
 __all__ = ["TrainConfig", "TrainTake", "prepare_takes", "split_validation", "sample_clips",
@@ -676,7 +676,7 @@ def _train_group(args_dict: dict, nets: List[str], position: int) -> Dict[str, d
     torch.set_num_threads(args.threads)
     _keep_freed_memory()
     cfg, stack_config = _configs(args)
-    from .cache import load_cache
+    from pip_kinematics.core.data.cache import load_cache
 
     takes = prepare_takes(load_cache(args.cache, split="train"), stack_config.vel_scale)
     train, val = split_validation(takes, cfg.val_fraction, cfg.seed)
@@ -835,7 +835,7 @@ def _write_out(args, cfg: TrainConfig, stack_config: StackConfig, infos: Dict[st
     base_meta: dict = {}
     if args.init_weights:
         _, _, base_meta = load_weights(args.init_weights)
-    from .cache import read_index
+    from pip_kinematics.core.data.cache import read_index
 
     index = read_index(args.cache)
     train_entries = [t for t in index["takes"] if t["split"] == "train"]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .native import _kernels
+from pip_kinematics.core.native import _kernels
 
 __all__ = [
     "quat_to_matrix", "matrix_to_quat", "quat_wxyz_to_matrix", "matrix_to_quat_wxyz",

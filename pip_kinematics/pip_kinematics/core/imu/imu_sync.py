@@ -4,7 +4,7 @@ The ``imu_ingest`` node is a thin wrapper around :class:`ImuSynchronizer` (the i
 a plain class, the node converts messages and publishes). Input: one call of :meth:`ImuSynchronizer.add` per
 sensor sample (sensor index in ``skeleton.IMU_SITES`` order, header stamp in ns, REP 145 orientation quaternion
 x, y, z, w = R_IS, specific force f_S in m/s^2). Output: :class:`SyncFrame` objects holding all six sensors at one
-stamp; the node then applies :func:`pip_kinematics.core.ingest.ingest` with its current calibration.
+stamp; the node then applies :func:`pip_kinematics.core.imu.ingest.ingest` with its current calibration.
 
 Pipeline of one sample (every rejection is counted by cause in :attr:`ImuSynchronizer.drops`)
 ---------------------------------------------------------------------------------------------
@@ -52,9 +52,9 @@ from functools import cached_property
 
 import numpy as np
 
-from . import rotations as rot
-from .ingest import GRAVITY
-from .skeleton import IMU_SITES, ROOT_SITE
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.imu.ingest import GRAVITY
+from pip_kinematics.core.body.skeleton import IMU_SITES, ROOT_SITE
 
 __all__ = ["DROP_CAUSES", "EVENTS", "ImuSyncConfig", "SyncFrame", "Drop", "ImuSynchronizer", "slerp", "site_index"]
 

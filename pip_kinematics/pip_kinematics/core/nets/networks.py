@@ -56,9 +56,9 @@ from typing import Dict, Optional, Tuple
 import torch
 from torch import Tensor, nn
 
-from .network_io import INPUT_DIM  # 72
-from .rotations import torch_sixd_to_matrix
-from .skeleton import IGNORED_JOINTS, LEAF_JOINTS, NUM_JOINTS, PARENTS, REDUCED_JOINTS
+from pip_kinematics.core.nets.network_io import INPUT_DIM  # 72
+from pip_kinematics.core.body.rotations import torch_sixd_to_matrix
+from pip_kinematics.core.body.skeleton import IGNORED_JOINTS, LEAF_JOINTS, NUM_JOINTS, PARENTS, REDUCED_JOINTS
 
 __all__ = [
     "NET_NAMES", "INPUT_DIM", "StackConfig", "RNNBlock", "KinematicsStack",
@@ -354,7 +354,7 @@ def _open_weights(path: str):
     legacy non-zip format, which allocates storages of a size the file declares, is refused)."""
     import zipfile
 
-    from .safe_files import FileRefused, open_regular
+    from pip_kinematics.core.safe_files import FileRefused, open_regular
 
     try:
         fh = open_regular(path, max_bytes=MAX_WEIGHTS_BYTES, what="weights file")

@@ -44,10 +44,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import rotations as rot
-from .datasets.motion import MotionSequence
-from .network_io import network_input  # re-exported; the one definition lives in network_io
-from .skeleton import FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS, REDUCED_JOINTS
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data.motion import MotionSequence
+from pip_kinematics.core.nets.network_io import network_input  # re-exported; the one definition lives in network_io
+from pip_kinematics.core.body.skeleton import FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS, REDUCED_JOINTS
 
 __all__ = [
     "ACC_SMOOTHING_N", "CONTACT_THRESHOLD_M", "VirtualImu", "ImuNoiseModel", "Labels",

@@ -24,9 +24,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .errors import MotionFileError
-from .retarget import find_skeleton_map
-from .source import (INCH_M, MAX_ANGLE_DEG, MAX_JOINT_FRAMES, SourceMotion, check_translation_m, open_text_for_write,
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.retarget import find_skeleton_map
+from pip_kinematics.core.data.source import (INCH_M, MAX_ANGLE_DEG, MAX_JOINT_FRAMES, SourceMotion, check_translation_m, open_text_for_write,
                      read_text)
 
 __all__ = ["AsfBone", "AsfSkeleton", "AmcMotion", "read_asf", "parse_asf", "read_amc", "parse_amc",

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import yaml
 
-from . import safe_files
-from .ingest import Calibration
+from pip_kinematics.core import safe_files
+from pip_kinematics.core.imu.ingest import Calibration
 
 __all__ = ["CALIBRATION_FORMAT", "CalibrationState", "load_calibration_file", "save_calibration_file"]
 
@@ -110,7 +110,7 @@ def save_calibration_file(path: str | Path, state: CalibrationState, *, source: 
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf8") as fh:
-            fh.write("# PIP IMU calibration (pip_kinematics.core.calibration_store); quaternions x, y, z, w\n")
+            fh.write("# PIP IMU calibration (pip_kinematics.core.imu.calibration_store); quaternions x, y, z, w\n")
             yaml.safe_dump(doc, fh, sort_keys=False, default_flow_style=None)
         os.replace(tmp, path)
     except BaseException:

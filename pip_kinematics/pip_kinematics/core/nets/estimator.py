@@ -50,17 +50,17 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .network_io import network_input
-from .networks import INPUT_DIM, NET_NAMES, NUM_LEAF, KinematicsStack, StackConfig, load_stack
-from .skeleton import IGNORED_JOINTS, LEAF_JOINTS, NUM_JOINTS, PARENTS, REDUCED_JOINTS, Skeleton, \
+from pip_kinematics.core.nets.network_io import network_input
+from pip_kinematics.core.nets.networks import INPUT_DIM, NET_NAMES, NUM_LEAF, KinematicsStack, StackConfig, load_stack
+from pip_kinematics.core.body.skeleton import IGNORED_JOINTS, LEAF_JOINTS, NUM_JOINTS, PARENTS, REDUCED_JOINTS, Skeleton, \
     forward_kinematics
-from .step_int8 import Int8StepKernel
+from pip_kinematics.core.nets.step_int8 import Int8StepKernel
 
 __all__ = ["KinematicsOutput", "KinematicsEstimator", "StepKernel", "bench_kinematics", "BACKENDS",
            "leaf_positions_of_pose", "default_weights_path", "resolve_weights_path", "SHIPPED_WEIGHTS"]
 
 #: The shipped weights (trained on the shared CMU train split; model card beside it), inside the package.
-SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "pip_kinematics.pt"
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "pip_kinematics.pt"
 
 
 def default_weights_path() -> Path:
@@ -429,7 +429,7 @@ def bench_kinematics(weights_path: Optional[str] = None, frames: int = 2000, war
 
 
 def main(argv=None) -> int:
-    """``python -m pip_kinematics.core.estimator [--weights W] [--backend B]``: print the per-frame latency."""
+    """``python -m pip_kinematics.core.nets.estimator [--weights W] [--backend B]``: print the per-frame latency."""
     import argparse
     import json
 

@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from . import rotations as rot
-from .skeleton import IMU_SITES
+from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.body.skeleton import IMU_SITES
 
 __all__ = [
     "GRAVITY", "Calibration", "calibrated_orientation", "free_acceleration", "ingest", "ingest_quat",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..rotations import quat_slerp
+from pip_kinematics.core.body.rotations import quat_slerp
 
 __all__ = ["resample_times", "resample_rotations", "resample_linear", "slerp_quat"]
 

@@ -28,10 +28,10 @@ from typing import List, Sequence
 import numpy as np
 from torch import Tensor, nn
 
-from .native import _kernels
-from .network_io import INPUT_DIM
-from .networks import NET_NAMES, KinematicsStack
-from .skeleton import IGNORED_JOINTS, PARENTS, REDUCED_JOINTS
+from pip_kinematics.core.native import _kernels
+from pip_kinematics.core.nets.network_io import INPUT_DIM
+from pip_kinematics.core.nets.networks import NET_NAMES, KinematicsStack
+from pip_kinematics.core.body.skeleton import IGNORED_JOINTS, PARENTS, REDUCED_JOINTS
 
 __all__ = ["Int8Block", "Int8StepKernel", "quantize_rows", "int8_path", "set_int8_path", "int8_paths_available"]
 

@@ -8,7 +8,7 @@ A :class:`SkeletonMap` names, for each of our joints (and five bone tips: ``left
 43-joint, ``cmu_motionbuilder_bvh`` 31-joint, ``cmu_3dsmax_bvh``, ``cmu_asf``; HDM05's ASF uses CMU's names, so
 ``cmu_asf`` serves it). To add a skeleton::
 
-    from pip_kinematics.core.datasets.retarget import SkeletonMap, register_skeleton_map
+    from pip_kinematics.core.data.retarget import SkeletonMap, register_skeleton_map
     register_skeleton_map(SkeletonMap(
         name="my_rig", landmarks={"pelvis": "Hips", "left_hip": "L_Thigh", ...},   # our name -> source name
         straighten=LEGS + ARMS))                                                    # if its rest is not a T-pose
@@ -58,12 +58,12 @@ from typing import Mapping
 
 import numpy as np
 
-from ..skeleton import (JOINT_NAMES, NUM_JOINTS, PARENTS, TOE_BASE_HEIGHT, Skeleton, forward_kinematics,
+from pip_kinematics.core.body.skeleton import (JOINT_NAMES, NUM_JOINTS, PARENTS, TOE_BASE_HEIGHT, Skeleton, forward_kinematics,
                         global_to_local)
-from .errors import MotionFileError
-from .motion import FPS, MotionSequence
-from .resample import resample_linear, resample_rotations
-from .source import SourceMotion, axes_to_ros, source_fk
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.motion import FPS, MotionSequence
+from pip_kinematics.core.data.resample import resample_linear, resample_rotations
+from pip_kinematics.core.data.source import SourceMotion, axes_to_ros, source_fk
 
 __all__ = ["SkeletonMap", "register_skeleton_map", "unregister_skeleton_map", "find_skeleton_map",
            "skeleton_maps", "retarget", "RetargetInfo", "translation_scale",

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .. import safe_files
-from .errors import MotionFileError
+from pip_kinematics.core import safe_files
+from pip_kinematics.core.data.errors import MotionFileError
 
 __all__ = ["SourceMotion", "source_fk", "read_text", "read_bytes", "open_regular", "open_text_for_write",
            "detect_length_unit", "check_translation_m", "LENGTH_UNITS_M", "INCH_M", "ASF_UNIT_M", "axes_to_ros",

@@ -10,13 +10,13 @@ from __future__ import annotations
 import os
 from typing import Callable
 
-from ..skeleton import Skeleton
-from .asf_amc import AsfSkeleton, read_asf_amc
-from .bvh import read_bvh
-from .errors import MotionFileError
-from .motion import MotionSequence
-from .retarget import retarget
-from .source import SourceMotion, check_translation_m
+from pip_kinematics.core.body.skeleton import Skeleton
+from pip_kinematics.core.data.asf_amc import AsfSkeleton, read_asf_amc
+from pip_kinematics.core.data.bvh import read_bvh
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.motion import MotionSequence
+from pip_kinematics.core.data.retarget import retarget
+from pip_kinematics.core.data.source import SourceMotion, check_translation_m
 
 __all__ = ["load_motion", "load_source", "register_reader", "reader_for", "take_name"]
 

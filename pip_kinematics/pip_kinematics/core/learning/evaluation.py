@@ -22,11 +22,11 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from . import root_translation
-from .cache import CachedTake, load_cache
-from .metrics import aggregate, evaluate_motion, foot_contact_labels, positional_error
-from .rotations import project_to_so3
-from .skeleton import NUM_JOINTS, Skeleton, forward_kinematics
+from pip_kinematics.core.body import root_translation
+from pip_kinematics.core.data.cache import CachedTake, load_cache
+from pip_kinematics.core.learning.metrics import aggregate, evaluate_motion, foot_contact_labels, positional_error
+from pip_kinematics.core.body.rotations import project_to_so3
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, Skeleton, forward_kinematics
 
 __all__ = ["mean_training_pose", "baseline_motion", "integrate_root_velocity", "estimate_take",
            "evaluate_split", "initialisation_study", "main"]
@@ -64,8 +64,8 @@ def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True):
     """Offline kinematics of one take: (local_rot (N, 24, 3, 3), root_translation (N, 3), contact prob (N, 2))."""
     import torch
 
-    from .estimator import _OUTPUT_FIELDS, KinematicsOutput
-    from .network_io import network_input
+    from pip_kinematics.core.nets.estimator import _OUTPUT_FIELDS, KinematicsOutput
+    from pip_kinematics.core.nets.network_io import network_input
 
     ori = np.asarray(take["orientation"], np.float64)
     acc = np.asarray(take["free_acceleration"], np.float64)
@@ -87,7 +87,7 @@ def _contact_ref(take: CachedTake, sk: Skeleton) -> np.ndarray:
 def evaluate_split(cache_dir: str, weights: str, *, split: str = "test", learned_init: bool = True,
                    baseline: bool = True, threads: int = 1) -> dict:
     """Per-take and per-class metrics of the networks (and of the baseline) on ``split`` of the cache."""
-    from .estimator import KinematicsEstimator
+    from pip_kinematics.core.nets.estimator import KinematicsEstimator
 
     test = load_cache(cache_dir, split=split)
     if not test:
@@ -116,8 +116,8 @@ def evaluate_split(cache_dir: str, weights: str, *, split: str = "test", learned
 def initialisation_study(cache_dir: str, weights: str, *, split: str = "test", frames: int = 60,
                          threads: int = 1) -> dict:
     """Positional and SIP error over the first ``frames`` frames of each take, with and without learned init."""
-    from .estimator import KinematicsEstimator
-    from .metrics import sip_error
+    from pip_kinematics.core.nets.estimator import KinematicsEstimator
+    from pip_kinematics.core.learning.metrics import sip_error
 
     test = load_cache(cache_dir, split=split)
     sk = Skeleton(test[0].height_m)

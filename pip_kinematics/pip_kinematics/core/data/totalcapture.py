@@ -30,12 +30,12 @@ from typing import Iterator
 
 import numpy as np
 
-from ..skeleton import Skeleton
-from . import safe_pickle
-from .dip import ImuTake, _field, check_imu_values, check_nan_fraction, imu_take_from_smpl
-from .errors import MotionFileError
-from .smpl import W_Y_UP
-from .source import INCH_M, check_translation_m, read_text
+from pip_kinematics.core.body.skeleton import Skeleton
+from pip_kinematics.core.data import safe_pickle
+from pip_kinematics.core.data.dip import ImuTake, _field, check_imu_values, check_nan_fraction, imu_take_from_smpl
+from pip_kinematics.core.data.errors import MotionFileError
+from pip_kinematics.core.data.smpl import W_Y_UP
+from pip_kinematics.core.data.source import INCH_M, check_translation_m, read_text
 
 __all__ = ["TC_SENSOR_ORDER", "SUBJECTS", "SKIPPED", "TakePair", "read_gt_translation", "pair_takes",
            "recalibrate_acceleration_bias", "load_totalcapture_take", "load_totalcapture"]
@@ -133,7 +133,7 @@ def recalibrate_acceleration_bias(measured: np.ndarray, synthetic: np.ndarray) -
 def load_totalcapture_take(pickle_path: str | Path, gt_file: str | Path, *, height_m: float = 1.75,
                            recalibrate: bool = True, name: str | None = None) -> ImuTake:
     """One TotalCapture take (see the module docstring)."""
-    from ..synthesis import synthesize_imu  # synthesis imports datasets.motion; keep the import local
+    from pip_kinematics.core.data.synthesis import synthesize_imu  # synthesis imports datasets.motion; keep the import local
 
     p = str(pickle_path)
     d = safe_pickle.load(p)

@@ -1,0 +1,1 @@
+"""The body model: skeleton, rotations, the root-translation integrator."""

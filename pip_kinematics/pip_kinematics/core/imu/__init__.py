@@ -1,0 +1,1 @@
+"""IMU input: the synchroniser, the calibration (solvers and file store), the per-frame ingest."""

@@ -1,0 +1,1 @@
+"""The kinematics networks: the stack, its input, the estimator and its int8 kernel."""
