@@ -20,7 +20,7 @@ ROS_FREE = [REPO / "pip_kinematics" / "pip_kinematics" / d for d in ("core", "ru
 ROS_ROOTS = ("rclpy", "rcl_interfaces", "builtin_interfaces", "rosidl_runtime_py", "pip_msgs", "std_msgs",
              "sensor_msgs", "geometry_msgs", "nav_msgs", "diagnostic_msgs", "tf2_msgs")
 ROS_PACKAGES = ("pip_kinematics.ros", "pip_physics.ros")
-OFFLINE = ("pip_kinematics.core.data", "pip_kinematics.core.learning", "pip_bringup_scripts")
+OFFLINE = ("pip_kinematics.core.data", "pip_kinematics.core.learning", "pip_kinematics.tools", "pip_bringup_scripts")
 """The offline side: dataset readers, IMU synthesis and the cache; training, evaluation and metrics; the tools."""
 
 

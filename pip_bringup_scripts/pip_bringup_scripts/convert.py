@@ -8,7 +8,8 @@ Usage::
     pip-convert totalcapture --pickles DIR --gt DIR --out DIR
     pip-convert amass FILE.npz... --smpl MODEL(.npz|.pkl) --out DIR
     common options: --storage mcap|sqlite3  --height M  --seed N  --calibration-prefix S  --heading-seconds S
-                    --blend-seconds S  --reference-sensor SITE  --overwrite  --quiet
+                    --blend-seconds S  --reference-sensor SITE  --imu-noise none|realistic|FILE  --overwrite
+                    --quiet
 
 One bag per input take, ``DIR/<take>/`` (layout and metadata: :mod:`bag_io`). For BVH, AMC and AMASS the IMU
 data are SYNTHESISED from the ground truth (:func:`synthesis.synthesize_imu`); DIP-IMU and TotalCapture bags carry
@@ -29,6 +30,12 @@ The calibration is stored in the bag, so ``ingest(R_IS, f_S, calibration)`` give
 3. BLEND (``--blend-seconds``, default 1 s): every joint slerps from identity to the take's first frame and the
    pelvis moves linearly to its first position, with quintic smootherstep timing (no velocity or acceleration
    step); then the take follows.
+
+``--imu-noise realistic`` (or a JSON file of :class:`~pip_kinematics.core.data.imu_errors.ImuErrorModel`
+fields) adds the errors of real body-worn IMUs (filter tilt and heading error, drift, jitter, residual mounting
+error, soft-tissue slip, accelerometer bias and noise; docs/imu_errors.md) to the synthesised calibrated readings
+before they are un-calibrated; one draw per take, seeded by ``--seed`` and the take name, recorded in the bag
+metadata (``pip.take.imu_errors``). The ground truth is untouched.
 
 The ground truth covers the prefix too (the T-pose, then the blend). The IMU readings of the prefix are
 synthesised (also for measured takes, whose real data start at the take's first frame). Phase boundaries are
@@ -56,8 +63,10 @@ import numpy as np
 from pip_kinematics.core.body import rotations as rot
 from pip_kinematics.core.data.errors import MotionFileError
 from pip_kinematics.core.data.motion import FPS, MotionSequence
+from pip_kinematics.core.data.imu_errors import NO_ERRORS, ImuErrorModel, apply_imu_errors, error_model
+from pip_kinematics.core.data.synthesis import TPOSE_LOCAL, with_hold
 from pip_kinematics.core.imu.ingest import GRAVITY, Calibration, encode_rep145
-from pip_kinematics.core.body.skeleton import IMU_SITES, NUM_JOINTS
+from pip_kinematics.core.body.skeleton import IMU_SITES
 
 from . import bag_io
 
@@ -81,6 +90,7 @@ class ConvertOptions:
     reference_sensor: str = "pelvis"
     overwrite: bool = False
     progress: bool | None = None     # None: tqdm decides (off when stderr is not a terminal)
+    imu_errors: ImuErrorModel = NO_ERRORS
 
     def __post_init__(self) -> None:
         if self.storage not in bag_io.STORAGES:
@@ -133,36 +143,18 @@ class BagContent:
     info: dict = field(default_factory=dict)
 
 
-def _smootherstep(x: np.ndarray) -> np.ndarray:
-    """Quintic ease 0 -> 1 with zero first and second derivatives at both ends (no acceleration step)."""
-    return x**3 * (x * (6.0 * x - 15.0) + 10.0)
-
-
 def with_calibration_prefix(seq: MotionSequence, tpose_s: float, *, heading_s: float = 3.0,
                             blend_s: float = 1.0) -> tuple[MotionSequence, dict[str, int]]:
-    """``seq`` with the standing T-pose (``heading_s + tpose_s``) and the blend prepended (module docstring).
+    """``seq`` with the standing T-pose (``heading_s + tpose_s``, facing world x) and the blend prepended (module
+    docstring; :func:`pip_kinematics.core.data.synthesis.with_hold`).
 
     Returns the longer sequence and the phase boundaries as frame indices ``{"heading": 0, "tpose": h,
     "blend": h + t, "motion": h + t + b}``."""
     h = int(round(heading_s * seq.fps))
     t = int(round(tpose_s * seq.fps))
     b = int(round(blend_s * seq.fps))
-    still = h + t
-    local = np.empty((still + b + seq.num_frames, NUM_JOINTS, 3, 3))
-    tr = np.empty((len(local), 3))
-    local[:still] = np.eye(3)
-    start = seq.root_translation[0]
-    stand = np.array([start[0], start[1], seq.skeleton.pelvis_height])
-    tr[:still] = stand
-    if b:
-        s = _smootherstep(np.arange(1, b + 1) / (b + 1.0))                # (b,) in (0, 1)
-        log = rot.so3_log(seq.local_rot[0])                             # (24, 3)
-        local[still:still + b] = rot.so3_exp(s[:, None, None] * log[None])
-        tr[still:still + b] = stand + s[:, None] * (start - stand)
-    local[still + b:] = seq.local_rot
-    tr[still + b:] = seq.root_translation
-    out = MotionSequence(seq.name, local, tr, seq.skeleton, seq.fps, seq.source, seq.activity)
-    return out, {"heading": 0, "tpose": h, "blend": still, "motion": still + b}
+    out = with_hold(seq, TPOSE_LOCAL, h + t, b, at="start")
+    return out, {"heading": 0, "tpose": h, "blend": h + t, "motion": h + t + b}
 
 
 def build_bag_content(take, calibration: Calibration, opts: ConvertOptions, *, source_format: str) -> BagContent:
@@ -185,6 +177,12 @@ def build_bag_content(take, calibration: Calibration, opts: ConvertOptions, *, s
     if measured:
         r_mb[k0:] = take.orientation
         a_m[k0:] = take.free_acceleration
+    errors_seed = None
+    if not opts.imu_errors.is_zero:
+        if measured:
+            raise ValueError("--imu-noise adds errors to synthetic IMUs; this take's IMU data are measured")
+        errors_seed = [int(opts.seed) % 2**32, *seq.name.encode()]  # per take, reproducible from --seed and the name
+        r_mb, a_m = apply_imu_errors(r_mb, a_m, opts.imu_errors, fps=gt.fps, rng=np.random.default_rng(errors_seed))
     r_is, f_s = encode_rep145(r_mb, a_m, calibration)
     ref = IMU_SITES.index(opts.reference_sensor)
     if phases and phases["tpose"] > 0:
@@ -201,6 +199,7 @@ def build_bag_content(take, calibration: Calibration, opts: ConvertOptions, *, s
         "num_frames": int(gt.num_frames), "height_m": float(seq.skeleton.height_m), "seed": int(opts.seed),
         "imu_sites": list(IMU_SITES), "imu_source": "measured" if measured else "synthetic",
         "stamp0_ns": int(bag_io.STAMP0_NS), "motion_start_index": int(k0), "calibration_prefix": None,
+        "imu_errors": None if errors_seed is None else {"model": opts.imu_errors.to_dict(), "seed": int(opts.seed)},
     }
     if phases:
         info["calibration_prefix"] = {
@@ -307,6 +306,9 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--blend-seconds", type=float, default=1.0, help="T-pose -> first frame blend, s (1)")
     common.add_argument("--reference-sensor", default="pelvis", choices=IMU_SITES,
                         help="sensor held aligned with the world in the heading phase (pelvis)")
+    common.add_argument("--imu-noise", default="none", metavar="none|realistic|FILE",
+                        help="sensor errors added to synthetic IMUs: none, realistic (docs/imu_errors.md) or a "
+                        "JSON file of the model's fields; drawn per take from --seed and the take name (none)")
     common.add_argument("--overwrite", action="store_true", help="replace existing bags")
     common.add_argument("--quiet", action="store_true", help="no progress bars or summary")
     common.add_argument("--debug", action="store_true", help="show tracebacks of unexpected errors")
@@ -344,7 +346,8 @@ def main(argv: list[str] | None = None) -> int:
         opts = ConvertOptions(out=args.out, storage=args.storage, height_m=args.height, seed=args.seed,
                               calibration_prefix_s=args.calibration_prefix, heading_s=args.heading_seconds,
                               blend_s=args.blend_seconds, reference_sensor=args.reference_sensor,
-                              overwrite=args.overwrite, progress=False if args.quiet else None)
+                              overwrite=args.overwrite, progress=False if args.quiet else None,
+                              imu_errors=error_model(args.imu_noise))
     except ValueError as exc:
         err(exc)
         return 2

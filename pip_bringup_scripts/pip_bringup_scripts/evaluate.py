@@ -51,7 +51,7 @@ import numpy as np
 
 from pip_kinematics.core.learning import metrics
 from pip_kinematics.core.body.rotations import matrix_to_quat
-from pip_kinematics.core.body.skeleton import NUM_JOINTS, PARENTS, Skeleton, forward_kinematics
+from pip_kinematics.core.body.skeleton import NUM_JOINTS, PARENTS, Skeleton, foot_side, forward_kinematics
 
 from . import bag_io
 
@@ -84,22 +84,6 @@ def _xyz(p) -> tuple[float, float, float]:
     return (float(p.x), float(p.y), float(p.z))
 
 
-#: A contact point belongs to a foot when its name contains one of these (non-foot points: joint names).
-FOOT_POINT_WORDS = ("heel", "toe", "sole", "foot", "ankle")
-
-
-def _foot_of(name: str) -> int | None:
-    """0 (left) / 1 (right) for a sole contact point name such as ``left_heel`` / ``r_sole_3``; None otherwise."""
-    n = name.lower()
-    if not any(w in n for w in FOOT_POINT_WORDS):
-        return None
-    if n.startswith(("left", "l_")):
-        return 0
-    if n.startswith(("right", "r_")):
-        return 1
-    return None
-
-
 def pose_topics(topics: dict[str, tuple[str, int]], reference_topic: str = REFERENCE_TOPIC) -> list[str]:
     """The BodyPose topics with messages, ground truth excluded, in :data:`PREFERRED_ORDER` then alphabetically."""
     found = [t for t, (ty, n) in topics.items() if ty == BODY_POSE_TYPE and n > 0 and t != reference_topic]
@@ -130,7 +114,7 @@ def read_side_topics(bag: str | Path, topics: dict[str, tuple[str, int]], pose: 
         elif topic == CONTACT_FORCES_TOPIC:
             feet = np.zeros(2, dtype=bool)
             for c in msg.contacts:
-                f = _foot_of(c.name)
+                f = foot_side(c.name)
                 if f is not None and c.in_contact:
                     feet[f] = True
             forces[_stamp(msg)] = {"zmp": _xyz(msg.zero_moment_point), "cop": _xyz(msg.center_of_pressure),

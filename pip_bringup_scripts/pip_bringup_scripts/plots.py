@@ -68,17 +68,10 @@ class RunData:
     solver_not_ok: int
 
 
-def _foot_of(name: str) -> int | None:
-    n = name.lower()
-    if not any(w in n for w in ("heel", "toe", "sole")):
-        return None
-    return 0 if n.startswith(("left", "l_")) else 1 if n.startswith(("right", "r_")) else None
-
-
 def load_run(reference: str | Path, estimate: str | Path) -> RunData:
     """Read both bags and align the estimate topics to the reference frames by header stamp."""
     from pip_kinematics.core.learning import metrics
-    from pip_kinematics.core.body.skeleton import Skeleton, forward_kinematics
+    from pip_kinematics.core.body.skeleton import Skeleton, foot_side, forward_kinematics
 
     ref = bag_io.read_pose_topic(reference)
     info = bag_io.read_take_info(reference)
@@ -123,7 +116,7 @@ def load_run(reference: str | Path, estimate: str | Path) -> RunData:
             else:
                 fz = np.zeros(2)
                 for c in msg.contacts:
-                    f = _foot_of(c.name)
+                    f = foot_side(c.name)
                     if f is not None:
                         fz[f] += c.force.z
                         phys_contact[i, f] |= bool(c.in_contact)

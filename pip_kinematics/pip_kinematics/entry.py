@@ -13,12 +13,12 @@ def kinematics() -> int:
 
 
 def train() -> int:
-    return run_main("pip_kinematics.core.learning.training")
+    return run_main("pip_kinematics.tools.train")
 
 
 def build_cache() -> int:
-    return run_main("pip_kinematics.core.data.cache")
+    return run_main("pip_kinematics.tools.build_cache")
 
 
 def evaluate_split() -> int:
-    return run_main("pip_kinematics.core.learning.evaluation")
+    return run_main("pip_kinematics.tools.evaluate_split")

@@ -177,21 +177,35 @@ def test_record_stops_on_sigint_and_finalises_the_bag(tmp_path):
 
 @pytest.mark.integration
 def test_kinematics_node_stops_on_sigint_while_loading(ros_node, tmp_path):
-    """SIGINT right after ``~/ready`` went out false: the node is importing torch / loading its weights."""
+    """SIGINT right after ``~/ready`` went out false: the node is importing torch / loading its weights.
+
+    The torch import is held back by 20 s (an import hook in a ``sitecustomize`` on the node's PYTHONPATH), so the
+    signal lands during the start-up on any machine, however fast it loads and however slow discovery is."""
     from std_msgs.msg import Bool
 
     from pip_bringup_scripts.ros_wait import spin_until
     from pip_kinematics.ros.node_common import LATCHED_QOS
 
+    hook = tmp_path / "slow_torch"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(
+        "import sys, time\n"
+        "class _SlowTorch:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'torch':\n"
+        "            time.sleep(20.0)\n"
+        "        return None\n"
+        "sys.meta_path.insert(0, _SlowTorch())\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(hook), os.environ.get("PYTHONPATH")) if p))
     node, executor = ros_node
     states: list[bool] = []
     node.create_subscription(Bool, "/pip/kinematics/ready", lambda m: states.append(bool(m.data)), LATCHED_QOS)
     proc = start_process([find_executable("pip_kinematics", "kinematics")], name="kinematics",
-                         env=dict(os.environ), log_dir=tmp_path)
+                         env=env, log_dir=tmp_path)
     try:
         assert spin_until(executor, lambda: bool(states) or proc.poll() is not None, 60.0), proc.read_log()
         assert states and states[0] is False, f"ready states {states}\n{proc.read_log()}"
-        loading = "loaded in" not in proc.read_log()
+        loading = "loaded" not in proc.read_log()
         code = _sigint(proc)
     finally:
         stop_process(proc)

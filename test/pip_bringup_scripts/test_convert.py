@@ -229,6 +229,32 @@ def test_existing_bag_is_not_overwritten(tmp_path, capsys):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["t"]
 
 
+@needs_mocap
+def test_imu_noise_changes_the_imus_only_seeded_and_recorded(converted, tmp_path, capsys):
+    from pip_kinematics.core.data.imu_errors import REALISTIC
+
+    plain_dir, _, _ = converted
+    src = str(MOCAP / BVH_TAKES["07_10"])
+    for out in ("a", "b"):
+        assert main(["bvh", src, "--out", str(tmp_path / out), "--imu-noise", "realistic", "--quiet"]) == 0
+    plain, a, b = plain_dir / "07_10", tmp_path / "a" / "07_10", tmp_path / "b" / "07_10"
+    cal = bag_io.read_calibration(a)
+    (_, r_p, f_p), (_, r_a, f_a), (_, r_b, f_b) = (bag_io.read_imu_arrays(x) for x in (plain, a, b))
+    np.testing.assert_array_equal(r_a, r_b)                          # seeded: --seed and the take name
+    np.testing.assert_array_equal(f_a, f_b)
+    clean, noisy = ingest.ingest(r_p, f_p, cal), ingest.ingest(r_a, f_a, cal)
+    ang = np.degrees(rot.geodesic_angle(noisy[0], clean[0]))
+    assert 1.0 < np.median(ang) < 10.0
+    assert 0.05 < np.median(np.linalg.norm(noisy[1] - clean[1], axis=-1)) < 1.0
+    gt_plain, gt_noisy = bag_io.read_pose_topic(plain), bag_io.read_pose_topic(a)
+    np.testing.assert_array_equal(gt_noisy.local_rot, gt_plain.local_rot)   # the ground truth is untouched
+    info = bag_io.read_take_info(a)["imu_errors"]
+    assert info["seed"] == 0 and info["model"] == REALISTIC.to_dict()
+    assert bag_io.read_take_info(plain)["imu_errors"] is None
+    assert main(["bvh", src, "--out", str(tmp_path / "c"), "--imu-noise", "nonsense"]) == 2
+    assert "not 'none', 'realistic' or a JSON file" in capsys.readouterr().err
+
+
 # --- measured datasets and AMASS on fabricated files -------------------------------------------------------
 
 def _check_measured_bag(bag: Path, take):
@@ -255,6 +281,7 @@ def test_dip_conversion(tmp_path):
     assert main(["dip", str(good), str(gap), "--out", str(out), "--quiet"]) == 0      # NaN take skipped
     assert sorted(p.name for p in out.iterdir()) == ["s_10_05"]
     _check_measured_bag(out / "s_10_05", load_dip(good))
+    assert main(["dip", str(good), "--out", str(tmp_path / "noisy"), "--imu-noise", "realistic", "--quiet"]) == 2
 
 
 def test_totalcapture_conversion_with_prefix(tmp_path):

@@ -243,8 +243,17 @@ def test_calibration_prefix_frames_are_left_out(bags):
 
 
 def test_foot_point_names():
-    assert [evaluate._foot_of(n) for n in ("left_heel", "right_toe_2", "l_sole", "r_sole", "left_knee",
-                                            "right_hand", "head")] == [0, 1, 0, 1, None, None, None]
+    """One rule for which contact is a sole point of which foot; every name the physics gives its contacts
+    follows it (sole corners -> their side, the non-foot joints -> None)."""
+    from pip_kinematics.core.body.skeleton import JOINT_NAMES, foot_side
+    from pip_physics.core.optimizer import PhysicsOptimizer
+
+    assert [foot_side(n) for n in ("left_heel", "right_toe_2", "l_sole", "r_sole", "left_knee",
+                                   "right_hand", "head")] == [0, 1, 0, 1, None, None, None]
+    names = PhysicsOptimizer().reset(np.tile(np.eye(3), (24, 1, 1))).contact_names
+    sides = [foot_side(n) for n in names]
+    assert sides[:8] == [0] * 4 + [1] * 4 and all(s is None for s in sides[8:])
+    assert all(n in JOINT_NAMES for n in names[8:])
 
 
 def test_vectorised_configurations_equal_pose_to_q(monkeypatch):

@@ -10,15 +10,17 @@ import numpy as np
 import pytest
 
 from pip_kinematics.core.data import cache as cache_mod
+from pip_kinematics.tools import build_cache as build_cache_tool
 from pip_kinematics.core.data.cache import (ACTIVITY_CLASSES, ARRAY_SHAPES, README_TEST_TAKES, CacheError, activity_class,
                                        build_cache, discover_takes, load_cache, read_take, summarize, take_arrays,
                                        write_take)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # importlib mode: the helper beside this file
 from synthetic_motion import fake_loader, walking_motion  # noqa: E402
-from pip_kinematics.core.paths import mocap_dir  # noqa: E402
+from pip_kinematics.core.paths import mocap_dir, mocap_dirs  # noqa: E402
 
 MOCAP = mocap_dir()  # $PIP_MOCAP_DIR, else the shared folder beside the checkout
+EXTRA = mocap_dirs()[-1] if len(mocap_dirs()) > 1 else MOCAP.parent / "mocap_extra"
 
 
 def make_data_root(root: Path, broken: bool = False) -> Path:
@@ -71,7 +73,7 @@ def test_failures_are_counted_not_fatal_and_cli(tmp_path, monkeypatch, capsys):
     data = make_data_root(tmp_path / "mocap", broken=True)
     out = tmp_path / "cache"
     monkeypatch.setattr(cache_mod, "_default_loader", fake_loader)
-    rc = cache_mod.main(["--data", str(data), "--out", str(out), "--quiet"])
+    rc = build_cache_tool.main(["--data", str(data), "--out", str(out), "--quiet"])
     printed = capsys.readouterr()
     assert rc == 1
     assert "2 built, 0 reused, 1 failed" in printed.out
@@ -79,7 +81,7 @@ def test_failures_are_counted_not_fatal_and_cli(tmp_path, monkeypatch, capsys):
     assert "test   walk" in printed.out and "train  all" in printed.out
     index = json.loads((out / "index.json").read_text())
     assert index["failed"][0]["file"] == "cmu_amc/35/35_broken.amc.gz"
-    assert cache_mod.main(["--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+    assert build_cache_tool.main(["--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
 
 
 def test_parallel_build_matches_serial(tmp_path):
@@ -136,25 +138,32 @@ def test_activity_classes():
     assert activity_class("cmu_amc", "127_03", "Run") == "run"
     assert activity_class("cmu_amc", "13_01", "forward jump") == "jump"
     assert activity_class("cmu_amc", "14_01", "mop floor") == "other"
+    assert activity_class("cmu_amc", "14_06", "jumping jacks, jog, squats, side twists, stretches") == "exercise"
+    assert activity_class("cmu_bvh_3dsmax", "14_03", "exercise: stretching, jumping jacks, squats") == "exercise"
+    assert activity_class("cmu_amc", "13_31") == "exercise"
     assert activity_class("cmu_bvh", "dance_salsa_01") == "dance"
     assert activity_class("cmu_bvh", "07_05") == "walk"
     assert activity_class("cmu_bvh_31joint", "06_11", "basketball - forward dribble, 90-degree right turns") == "turn"
 
 
-@pytest.mark.shared_data(MOCAP / "MANIFEST_extra.tsv")
+@pytest.mark.shared_data(MOCAP / "MANIFEST_extra.tsv", EXTRA / "MANIFEST_extra.tsv")
 def test_split_of_the_shared_data():
-    takes = discover_takes(MOCAP)
+    takes = discover_takes([MOCAP, EXTRA])
     by_source: dict[str, int] = {}
     for t in takes:
         by_source[t.source] = by_source.get(t.source, 0) + 1
         assert t.activity in ACTIVITY_CLASSES
         if t.source == "cmu_amc":
             assert t.asf is not None and t.asf.endswith(".asf")
-    assert by_source == {"cmu_amc": 180, "cmu_bvh": 67, "cmu_bvh_31joint": 54, "cmu_bvh_3dsmax": 3}
+    assert by_source == {"cmu_amc": 180 + 8, "cmu_bvh": 67, "cmu_bvh_31joint": 54, "cmu_bvh_3dsmax": 3 + 1}
     test = {(t.source, t.stem): t.activity for t in takes if t.split == "test"}
-    assert test == README_TEST_TAKES   # manifest and README agree, nothing else is test
+    assert test == README_TEST_TAKES   # manifests and README agree, nothing else is test (13_31: mocap_extra)
     s = summarize([{"split": t.split, "activity": t.activity, "frames": 60} for t in takes])
-    assert s["test"]["all"]["takes"] == 20 and s["train"]["all"]["takes"] == len(takes) - 20
+    assert s["test"]["all"]["takes"] == 21 and s["train"]["all"]["takes"] == len(takes) - 21
+    assert s["train"]["exercise"]["takes"] >= 5 and s["test"]["exercise"]["takes"] == 1
+    assert [t for t in discover_takes(MOCAP) if t.split == "test"].__len__() == 20   # the old folder alone
+    with pytest.raises(CacheError, match="in two data roots"):
+        discover_takes([MOCAP, MOCAP])
 
 
 def test_real_takes_build(tmp_path):
@@ -166,3 +175,31 @@ def test_real_takes_build(tmp_path):
     assert {t.activity for t in takes} == {"walk"}
     for t in takes:
         assert t.num_frames > 100 and np.abs(t["free_acceleration"]).max() < 200.0
+
+
+def test_hold_copies_of_train_takes(tmp_path):
+    data = make_data_root(tmp_path / "mocap")
+    for k in range(2, 12):   # more train takes, so that the seeded HOLD_FRACTION picks some
+        (data / "cmu_amc" / "35" / f"35_{k:02d}.amc.gz").write_bytes(b"x")
+    out = tmp_path / "cache"
+    rep = build_cache(data, out, loader=fake_loader, progress=False, holds_train=True, mirror_train=True)
+    index = json.loads((out / "index.json").read_text())
+    holds = [t for t in index["takes"] if t.get("augmentation") == "hold"]
+    assert 1 <= len(holds) <= 8 and index["holds_train"] is True
+    for h in holds:
+        assert h["id"].endswith("~hold") and h["split"] == "train" and h["augmented_from"] + "~hold" == h["id"]
+        assert h["frames"] == h["hold"]["hold_frames"] + h["hold"]["blend_frames"] + h["hold"]["motion_frames"]
+    assert not any(t["id"].startswith("cmu_bvh/07_10~") for t in index["takes"])   # test takes: no copies
+    again = build_cache(data, out, loader=fake_loader, progress=False, holds_train=True, mirror_train=True)
+    assert not again.built and {t["id"] for t in again.index["takes"]} == {t["id"] for t in index["takes"]}
+    from pip_kinematics.core.learning.training import prepare_takes, split_validation
+
+    takes = prepare_takes(load_cache(out, split="train"))
+    held = holds[0]["augmented_from"]
+    assert {t.group for t in takes if t.name == holds[0]["id"]} == {held}
+    for seed in range(20):   # a held-out take's copies are held out with it; its hold copy is validated on
+        train, val = split_validation(takes, 0.3, seed)
+        names, val_names = {t.name for t in train}, {t.name for t in val}
+        assert (held in names) == (holds[0]["id"] in names)
+        assert (held in val_names) == (holds[0]["id"] in val_names)
+        assert not any(t.name.endswith("~mirror") for t in val)

@@ -11,8 +11,9 @@ from pip_kinematics.core.body import rotations as rot
 from pip_kinematics.core.nets.network_io import INPUT_DIM, network_input, split_network_input
 from pip_kinematics.core.body.skeleton import (FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS,
                                           REDUCED_JOINTS)
-from pip_kinematics.core.data.synthesis import (ImuNoiseModel, apply_noise, make_labels, mirror, rotate_heading,
-                                           second_difference, synthesize_imu)
+from pip_kinematics.core.data.imu_errors import NO_ERRORS, REALISTIC
+from pip_kinematics.core.data.synthesis import (STAND_LOCAL, TPOSE_LOCAL, hold_variant, make_labels, mirror,
+                                                rotate_heading, second_difference, synthesize_imu, with_hold)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # importlib mode: the helper beside this file
 from synthetic_motion import standing_motion, stopping_motion, walking_motion  # noqa: E402
@@ -97,24 +98,50 @@ def test_orientation_and_mount_points():
     np.testing.assert_allclose(imu.mount_position[:, 4], head, atol=1e-12)
 
 
-def test_noise_model():
+def test_synthesize_imu_with_an_error_model_is_seeded_and_leaves_the_mount_points():
     seq = walking_motion(400, seed=2)
     clean = synthesize_imu(seq)
-    same = apply_noise(clean, ImuNoiseModel(), rng=0)
+    same = synthesize_imu(seq, errors=NO_ERRORS, rng=0)
     np.testing.assert_array_equal(same.orientation, clean.orientation)
-    noisy = synthesize_imu(seq, noise=ImuNoiseModel(orientation_std=0.02, acceleration_std=0.5), rng=7)
-    d_acc = noisy.free_acceleration - clean.free_acceleration
-    assert np.std(d_acc) == pytest.approx(0.5, rel=0.05)
-    ang = rot.geodesic_angle(noisy.orientation, clean.orientation)
-    assert np.sqrt(np.mean(ang**2)) == pytest.approx(0.02 * np.sqrt(3), rel=0.05)
-    again = synthesize_imu(seq, noise=ImuNoiseModel(orientation_std=0.02, acceleration_std=0.5), rng=7)
-    np.testing.assert_array_equal(again.free_acceleration, noisy.free_acceleration)  # seeded
-    biased = apply_noise(clean, ImuNoiseModel(acceleration_bias_std=0.3, orientation_bias_std=0.05), rng=1)
-    bias_bone = np.einsum("nsji,nsj->nsi", clean.orientation, biased.free_acceleration - clean.free_acceleration)
-    assert np.ptp(bias_bone, axis=0).max() < 1e-9           # a constant bias in the sensor frame
-    assert np.ptp(rot.geodesic_angle(biased.orientation, clean.orientation), axis=0).max() < 1e-9
-    with pytest.raises(ValueError, match="acceleration_std"):
-        ImuNoiseModel(acceleration_std=-1.0)
+    noisy = synthesize_imu(seq, errors=REALISTIC, rng=7)
+    again = synthesize_imu(seq, errors=REALISTIC, rng=7)
+    np.testing.assert_array_equal(again.free_acceleration, noisy.free_acceleration)
+    np.testing.assert_array_equal(noisy.mount_position, clean.mount_position)
+    ang = np.degrees(rot.geodesic_angle(noisy.orientation, clean.orientation))
+    assert 1.0 < np.median(ang) < 10.0
+
+
+def test_hold_blends_a_still_pose_into_and_out_of_a_take():
+    seq = walking_motion(120, seed=4)
+    start = with_hold(seq, TPOSE_LOCAL, 60, 30, at="start")
+    assert start.num_frames == 210
+    np.testing.assert_allclose(start.local_rot[:60], np.broadcast_to(np.eye(3), (60, 24, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(start.root_translation[:60, 2], seq.skeleton.pelvis_height)
+    np.testing.assert_array_equal(start.local_rot[90:], seq.local_rot)
+    end = with_hold(seq, STAND_LOCAL, 60, 30, at="end", face_take=True)
+    np.testing.assert_array_equal(end.local_rot[:120], seq.local_rot)
+    np.testing.assert_allclose(end.local_rot[-1, 1:], STAND_LOCAL[1:], atol=1e-12)
+    fwd = seq.local_rot[-1, 0][:2, 0]
+    np.testing.assert_allclose(end.local_rot[-1, 0][:2, 0], fwd / np.linalg.norm(fwd), atol=1e-9)
+    for out, blend in ((start, slice(59, 91)), (end, slice(119, 151))):
+        # minimum-jerk blend: no joint turns faster than 1.9x its mean rate over the blend (smootherstep's peak)
+        r = out.local_rot[blend]
+        step = rot.geodesic_angle(r[1:], r[:-1])
+        total = rot.geodesic_angle(r[-1], r[0])
+        assert np.all(step <= 1.9 * total / (len(r) - 1) + 1e-9)
+        assert np.abs(np.diff(out.root_translation[blend], axis=0)).max() < 0.05
+    pos = with_hold(seq, STAND_LOCAL, 5, 0, at="start").positions[0]
+    assert pos[20, 2] < pos[16, 2] - 0.4 and pos[21, 2] < pos[17, 2] - 0.4   # the stand's wrists hang down
+
+
+def test_hold_variant_is_a_function_of_its_generator():
+    seq = walking_motion(600, seed=5)
+    a, how = hold_variant(seq, np.random.default_rng(3))
+    b, how_b = hold_variant(seq, np.random.default_rng(3))
+    np.testing.assert_array_equal(a.local_rot, b.local_rot)
+    assert how == how_b and how["pose"] in ("tpose", "stand") and how["at"] in ("start", "end")
+    assert a.num_frames == how["hold_frames"] + how["blend_frames"] + how["motion_frames"]
+    assert how["motion_frames"] == 240   # 4 s of the 10 s take
 
 
 # --- labels ---------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Training of the kinematics networks (pip_kinematics.core.learning.training): losses, clips, one epoch, CLI, DDP."""
+"""Training of the kinematics networks (pip_kinematics.core.learning.training; the CLI pip_kinematics.tools.train):
+losses, clips, one epoch, CLI, DDP."""
 from __future__ import annotations
 
 import os
@@ -12,9 +13,10 @@ import torch
 
 from pip_kinematics.core.data.cache import load_cache
 from pip_kinematics.core.nets.networks import NET_NAMES, load_stack, load_weights
-from pip_kinematics.core.learning.training import (TrainConfig, cumulative_velocity_loss, load_checkpoint, main, make_batch,
+from pip_kinematics.core.learning.training import (TrainConfig, cumulative_velocity_loss, load_checkpoint, make_batch,
                                           masked_mse, prepare_takes, sample_clips, split_validation, tile_clips,
                                           train_net)
+from pip_kinematics.tools.train import main
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from kinematics_fixtures import TINY, build_tiny_cache, ddp_worker  # noqa: E402
@@ -69,6 +71,28 @@ def test_clip_sampling_and_batches(tiny_takes):
     np.testing.assert_array_equal(b["init"][0], t[0].vel[5])
     assert "upstream" not in make_batch(t, [(0, 0, 40)], "pl", 40)
     assert "init" not in make_batch(t, [(0, 0, 40)], "ra", 40)
+
+
+def test_imu_error_augmentation_draws_fresh_errors_on_a_share_of_the_clips(tiny_cache):
+    from pip_kinematics.core.data.imu_errors import REALISTIC
+
+    clean = prepare_takes(load_cache(tiny_cache, split="train"))
+    kept = prepare_takes(load_cache(tiny_cache, split="train"), keep_imu=True)
+    clips = [(0, 0, 40)] * 40
+    np.testing.assert_array_equal(make_batch(kept, clips, "pl", 40)["x"], make_batch(clean, clips, "pl", 40)["x"])
+    b = make_batch(kept, clips, "pl", 40, (REALISTIC, 0.5, np.random.default_rng(1)))
+    changed = [not np.array_equal(b["x"][j], clean[0].x[:40]) for j in range(40)]
+    assert 10 <= sum(changed) <= 30                       # about half of the clips
+    noisy = [j for j in range(40) if changed[j]]
+    assert not np.array_equal(b["x"][noisy[0]], b["x"][noisy[1]])   # a fresh draw per clip
+    again = make_batch(kept, clips, "pl", 40, (REALISTIC, 0.5, np.random.default_rng(1)))
+    np.testing.assert_array_equal(again["x"], b["x"])
+    with pytest.raises(ValueError, match="keep_imu"):
+        make_batch(clean, clips, "pl", 40, (REALISTIC, 1.0, np.random.default_rng(1)))
+    cfg = TrainConfig(imu_errors=REALISTIC.to_dict(), imu_error_share=0.5)
+    assert cfg.error_model() == REALISTIC and TrainConfig(imu_errors=REALISTIC.to_dict()).error_model() is None
+    with pytest.raises(ValueError, match="imu_error_share"):
+        TrainConfig(imu_error_share=1.5)
 
 
 def test_validation_split_is_by_take_and_seeded(tiny_takes, tmp_path):
@@ -128,6 +152,13 @@ def test_cli_train_resume_finetune(tiny_cache, tmp_path, capsys):
     assert meta["hyperparameters"]["train"]["clip_len"] == 40
     assert torch.load(out, weights_only=True)["format"] == "pip_ros2.kinematics_weights"
     assert load_checkpoint(ck / "pl.ckpt")["epoch"] == 1
+    assert meta["hyperparameters"]["train"]["imu_errors"] is None
+
+    noisy = tmp_path / "noisy.pt"   # IMU-error augmentation from the command line: recorded in the metadata
+    assert main(common + ["--epochs", "1", "--nets", "pl", "--out", str(noisy), "--init-weights", str(out),
+                          "--imu-noise", "realistic", "--checkpoint-dir", str(tmp_path / "ck_noisy")]) == 0
+    train_meta = load_stack(noisy)[1]["hyperparameters"]["train"]
+    assert train_meta["imu_error_share"] == 0.5 and train_meta["imu_errors"]["tilt_std_deg"] == 1.0
 
     # resume one net to a second epoch: continues from the checkpoint
     out2 = tmp_path / "w2.pt"
@@ -174,7 +205,7 @@ def test_two_process_gloo_ddp_ranks_agree(tiny_cache, tmp_path, monkeypatch):
 
 
 def test_torchrun_two_cpu_processes_cli(tiny_cache, tmp_path):
-    """``torchrun --nproc-per-node 2 -m pip_kinematics.core.learning.training`` on gloo: both ranks train, rank 0 writes."""
+    """``torchrun --nproc-per-node 2 -m pip_kinematics.tools.train`` on gloo: both ranks train, rank 0 writes."""
     import subprocess
 
     base = tmp_path / "base.pt"
@@ -191,7 +222,7 @@ def test_torchrun_two_cpu_processes_cli(tiny_cache, tmp_path):
                                                         if p]))
     out = tmp_path / "ddp.pt"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc-per-node", "2",
-           "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), "-m", "pip_kinematics.core.learning.training",
+           "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), "-m", "pip_kinematics.tools.train",
            "--cache", str(tiny_cache), "--checkpoint-dir", str(tmp_path / "ck"), "--init-weights", str(base),
            "--nets", "pl", "--clip-len", "40", "--batch-size", "8", "--epochs", "1", "--no-progress",
            "--out", str(out)]

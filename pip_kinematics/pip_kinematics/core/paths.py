@@ -46,6 +46,13 @@ def mocap_dir() -> Path:
     return Path(env) if env else shared_dir() / "data" / "mocap"
 
 
+def mocap_dirs() -> list[Path]:
+    """Every shared mocap folder: :func:`mocap_dir` and, when it exists, ``mocap_extra`` beside it (later
+    additions, same formats)."""
+    extra = shared_dir() / "data" / "mocap_extra"
+    return [mocap_dir()] + ([extra] if extra.is_dir() else [])
+
+
 def anthropometry_csv() -> Path:
     """de Leva (1996) segment parameters."""
     return shared_dir() / "data" / "anthropometry" / "de_leva_1996.csv"

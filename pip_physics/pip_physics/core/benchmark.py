@@ -156,7 +156,3 @@ def format_bench(result: dict) -> str:
             lines.append(f"{name:<10} {r['solve_median_ms']:>9.3f} {r['solve_p99_ms']:>8.3f} {r['failures']:>12d} "
                          f"{r['max_force_diff_N']:>25.3g} {r['max_ddq_diff']:>14.3g}")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    print(format_bench(bench_physics()))

@@ -265,3 +265,17 @@ def global_to_local(global_rot):
 def tpose(batch_shape: tuple[int, ...] = ()) -> np.ndarray:
     """Identity local rotations (..., 24, 3, 3): the rest pose."""
     return np.broadcast_to(np.eye(3), batch_shape + (NUM_JOINTS, 3, 3)).copy()
+
+
+SOLE_POINT_WORDS = ("heel", "toe", "sole")
+"""A contact point whose name holds one of these words and starts with its side is a sole point of that foot
+(the physics names its sole corners ``left_heel_right_edge`` ... ``right_toe_left_edge``)."""
+
+
+def foot_side(name: str) -> int | None:
+    """0 (left) / 1 (right) for a sole contact point's name (``left_heel_right_edge``, ``r_sole``); None for any
+    other contact (a non-foot joint such as ``left_knee``). The one rule the evaluation and the plots use."""
+    n = name.lower()
+    if not any(w in n for w in SOLE_POINT_WORDS):
+        return None
+    return 0 if n.startswith(("left", "l_")) else 1 if n.startswith(("right", "r_")) else None

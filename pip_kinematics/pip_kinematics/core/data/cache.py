@@ -1,5 +1,5 @@
 """The training dataset cache: every mocap take converted once to virtual IMUs + labels, reused by training and
-evaluation (``pip-build-cache``).
+evaluation (built by ``pip-build-cache``, :mod:`pip_kinematics.tools.build_cache`).
 
 Format (version 1)
 ------------------
@@ -46,37 +46,39 @@ keyword rule on the manifest description (``activity_class``), or a table for th
 """
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import fnmatch
 import json
 import os
-import sys
 import tempfile
 import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
 from pip_kinematics.core.data.motion import FPS, MotionSequence
 from pip_kinematics.core.body.skeleton import IMU_JOINTS, Skeleton
-from pip_kinematics.core.data.synthesis import ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, make_labels, mirror, synthesize_imu
+from pip_kinematics.core.data.synthesis import (ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, hold_variant, make_labels, mirror,
+                                                synthesize_imu)
 
 __all__ = [
     "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
-    "TakeSource", "CachedTake", "BuildReport", "discover_takes", "activity_class", "take_arrays", "write_take",
-    "read_take", "read_index", "code_digest", "build_cache", "load_cache", "summarize", "format_summary", "main",
+    "TakeSource", "CachedTake", "BuildReport", "data_roots", "discover_takes", "activity_class", "take_arrays", "write_take",
+    "read_take", "read_index", "code_digest", "build_cache", "load_cache", "summarize", "format_summary",
 ]
 
 CACHE_FORMAT = "pip_ros2.dataset_cache"
 CACHE_VERSION = 1
 INDEX_NAME = "index.json"
 MIRROR_SUFFIX = "~mirror"  # id/name suffix of a mirrored train take (build_cache(mirror_train=True))
+HOLD_SUFFIX = "~hold"  # id/name suffix of a train take with a still hold (build_cache(holds_train=True))
 MANIFEST_NAME = "MANIFEST_extra.tsv"
 MIN_FRAMES = 13  # PIP discards sequences of <= 12 frames
+#: Share of the train takes that get a still-hold copy (``holds_train``), chosen per take id.
+HOLD_FRACTION = 0.35
 
 #: Per-frame shape of each array of a take archive (all float32).
 ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
@@ -84,12 +86,15 @@ ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
     "leaf_pos": (5, 3), "full_pos": (23, 3), "reduced_6d": (15, 6), "velocity": (24, 3), "contact": (2,),
 }
 
-ACTIVITY_CLASSES = ("walk", "run", "jump", "turn", "sit_stand", "stairs", "playground", "dance", "other")
+ACTIVITY_CLASSES = (
+    "walk", "run", "jump", "turn", "sit_stand", "stairs", "playground", "dance", "exercise", "other",
+)
 
 #: The README's test takes with their classes, by (source folder, stem).
 README_TEST_TAKES: dict[tuple[str, str], str] = {
     **{("cmu_bvh", s): "walk" for s in ("07_09", "07_10", "07_11", "02_01")},
     ("cmu_amc", "35_05"): "walk", ("cmu_amc", "39_03"): "walk",
+    ("cmu_amc", "13_31"): "exercise",
     ("cmu_bvh", "09_08"): "run", ("cmu_bvh", "09_09"): "run", ("cmu_amc", "127_12"): "run",
     ("cmu_bvh", "13_39"): "jump", ("cmu_bvh", "13_40"): "jump",
     ("cmu_amc", "16_17"): "turn", ("cmu_amc", "16_19"): "turn", ("cmu_bvh_31joint", "06_11"): "turn",
@@ -106,7 +111,8 @@ CMU_BVH_CLASSES: dict[str, str] = {
 # keyword rules on a manifest description, first match wins
 _RULES: tuple[tuple[tuple[str, ...], str], ...] = (
     (("dance",), "dance"), (("playground",), "playground"), (("sit ", "sit,", "stand up"), "sit_stand"),
-    (("steps", "stair"), "stairs"), (("jumping jacks",), "other"), (("turn",), "turn"),
+    (("steps", "stair"), "stairs"),
+    (("exercise", "jumping jacks", "squat", "side twist", "stretch", "bend over"), "exercise"), (("turn",), "turn"),
     (("jump", "hop", "leap"), "jump"), (("run", "jog"), "run"), (("walk",), "walk"),
 )
 
@@ -197,9 +203,29 @@ def _find_asf(amc: Path, stem: str) -> Path | None:
     return None
 
 
-def discover_takes(data_root: str | os.PathLike) -> list[TakeSource]:
-    """Every BVH/AMC take (plain or .gz) under ``data_root``, sorted, with its split and activity class."""
-    root = Path(data_root).resolve()
+def data_roots(data_root) -> list[Path]:
+    """The data folder(s) of ``data_root``: one path, or a sequence of paths (e.g. ``mocap`` and ``mocap_extra``)."""
+    roots = [data_root] if isinstance(data_root, (str, os.PathLike)) else list(data_root)
+    if not roots:
+        raise CacheError("no data root given")
+    return [Path(r).resolve() for r in roots]
+
+
+def discover_takes(data_root) -> list[TakeSource]:
+    """Every BVH/AMC take (plain or .gz) under ``data_root`` (one folder or several, :func:`data_roots`), sorted
+    by folder then path, with its split and activity class. Two folders holding the same take id is an error."""
+    takes: list[TakeSource] = []
+    seen: dict[str, str] = {}
+    for root in data_roots(data_root):
+        for t in _discover_one(root):
+            if t.id in seen:
+                raise CacheError(f"take {t.id} is in two data roots: {seen[t.id]} and {t.path}")
+            seen[t.id] = t.path
+            takes.append(t)
+    return takes
+
+
+def _discover_one(root: Path) -> list[TakeSource]:
     if not root.is_dir():
         raise CacheError(f"{root}: data root is not a directory")
     manifest = _read_manifest(root)
@@ -436,8 +462,8 @@ def trim_boundary_glitches(seq: MotionSequence, max_passes: int = 4) -> MotionSe
     return seq
 
 
-def _build_one(job: tuple[TakeSource, str, float, Callable | None, bool]) -> tuple[list[dict], str | None]:
-    take, out_dir, height_m, loader, mirror_train = job
+def _build_one(job: tuple[TakeSource, str, float, Callable | None, bool, bool]) -> tuple[list[dict], str | None]:
+    take, out_dir, height_m, loader, mirror_train, holds_train = job
     try:
         if take.rel.lower().endswith((".amc", ".amc.gz")) and take.asf is None:
             raise CacheError("no ASF skeleton file next to it")
@@ -458,6 +484,15 @@ def _build_one(job: tuple[TakeSource, str, float, Callable | None, bool]) -> tup
             "source_bytes": st.st_size, "source_mtime_ns": st.st_mtime_ns,
         }
         entries = [entry]
+        if holds_train and take.split == "train":
+            rng = np.random.default_rng(list(take.id.encode()))
+            if rng.random() < HOLD_FRACTION:  # a still T-pose / stand held into or out of the take: extra TRAIN
+                held, how = hold_variant(seq, rng)
+                npz_h = f"{take.source}/{take.stem}{HOLD_SUFFIX}.npz"
+                write_take(Path(out_dir) / npz_h, take_arrays(held))
+                entries.append(dict(entry, id=take.id + HOLD_SUFFIX, name=take.stem + HOLD_SUFFIX, npz=npz_h,
+                                    frames=held.num_frames, seconds=round(held.num_frames / FPS, 4),
+                                    augmentation="hold", hold=how, augmented_from=take.id))
         if mirror_train and take.split == "train":  # left/right mirrored copy: an extra TRAIN take
             npz_m = f"{take.source}/{take.stem}{MIRROR_SUFFIX}.npz"
             write_take(Path(out_dir) / npz_m, take_arrays(mirror(seq)))
@@ -478,10 +513,10 @@ class BuildReport:
     failed: tuple[tuple[str, str], ...]
 
 
-def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
+def build_cache(data_root, out_dir: str | os.PathLike, *,
                 split: str | Iterable[str] = ("train", "test"), jobs: int = 1, height_m: float = 1.75,
                 force: bool = False, only: str | None = None, loader: Callable | None = None,
-                progress: bool = True, mirror_train: bool = False) -> BuildReport:
+                progress: bool = True, mirror_train: bool = False, holds_train: bool = False) -> BuildReport:
     """Convert every take of ``data_root`` in ``split`` into ``out_dir`` (format in the module docstring).
 
     Up-to-date archives of an existing compatible cache are reused unless ``force`` (same parameters and
@@ -490,7 +525,10 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
     ``loader(path, asf, height_m) -> MotionSequence`` defaults to :func:`pip_kinematics.core.data.load_motion`
     (it must be picklable when ``jobs > 1``). A take that fails is listed in ``failed`` and the build goes on.
     ``mirror_train`` adds a left/right mirrored copy of every TRAIN take (id ``<id>~mirror``, ``mirror_of`` in its
-    index entry): augmentation that doubles the training data; test takes are never mirrored.
+    index entry): augmentation that doubles the training data; test takes are never mirrored. ``holds_train``
+    adds, for a seeded ``HOLD_FRACTION`` of the train takes, a copy with a still T-pose or straight stand held into
+    or out of the take (id ``<id>~hold``, :func:`synthesis.hold_variant`, ``hold`` in its index entry says how).
+    ``data_root`` is one folder or several (:func:`data_roots`).
     """
     from tqdm import tqdm
 
@@ -506,7 +544,7 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
              if t.split in splits and (only is None or fnmatch.fnmatch(t.rel, only))]
     params = {"version": CACHE_VERSION, "skeleton_height_m": float(height_m), "fps": FPS,
               "synthesis": _synthesis_params(height_m), "code_digest": code_digest(),
-              "mirror_train": bool(mirror_train)}
+              "mirror_train": bool(mirror_train), "holds_train": bool(holds_train)}
 
     old: dict[str, dict] = {}
     if (out / INDEX_NAME).is_file():
@@ -528,8 +566,9 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
             fresh = False
         if fresh and not force and e.get("split") == t.split:
             entries[t.id] = dict(e, activity=t.activity, description=t.description)
-            if mirror_train and t.split == "train":
-                entries[mirrored["id"]] = dict(mirrored, activity=t.activity, description=t.description)
+            for extra in (old.get(t.id + HOLD_SUFFIX), mirrored if mirror_train else None):
+                if extra is not None and t.split == "train":
+                    entries[extra["id"]] = dict(extra, activity=t.activity, description=t.description)
             reused.append(t.id)
         else:
             todo.append(t)
@@ -539,7 +578,7 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
             entries[tid] = e
 
     built, failed = [], []
-    jobs_args = [(t, str(out), float(height_m), loader, bool(mirror_train)) for t in todo]
+    jobs_args = [(t, str(out), float(height_m), loader, bool(mirror_train), bool(holds_train)) for t in todo]
     bar = tqdm(total=len(todo), desc="pip-build-cache", unit="take", disable=not progress or not todo)
     if jobs == 1 or len(todo) <= 1:
         results: Iterable = ((t, _build_one(a)) for t, a in zip(todo, jobs_args))
@@ -565,7 +604,8 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
     index = {
         "format": CACHE_FORMAT, **params,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "data_root": str(Path(data_root).resolve()),
+        "data_root": [str(r) for r in data_roots(data_root)] if len(data_roots(data_root)) > 1
+        else str(data_roots(data_root)[0]),
         "arrays": {k: list(v) for k, v in ARRAY_SHAPES.items()}, "dtype": "float32",
         "takes": sorted(entries.values(), key=lambda e: e["id"]),
         "failed": [{"file": f, "error": e} for f, e in failed],
@@ -574,7 +614,7 @@ def build_cache(data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
     return BuildReport(index, tuple(built), tuple(reused), tuple(failed))
 
 
-# --- reporting and CLI ---------------------------------------------------------------------------------
+# --- reporting -------------------------------------------------------------------------------------------
 
 def summarize(takes: Iterable[dict]) -> dict[str, dict[str, dict[str, float]]]:
     """Counts per split: ``{split: {"all" | activity: {"takes", "frames", "minutes"}}}`` from index entries."""
@@ -598,43 +638,3 @@ def format_summary(summary: dict[str, dict[str, dict[str, float]]]) -> str:
             c = rows[cls]
             lines.append(f"{split:<6} {cls:<11} {c['takes']:>6} {c['frames']:>8} {c['minutes']:>8.2f}")
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``pip-build-cache --data DIR --out DIR [--jobs N]``: exit 0 when every take converted, 1 when some failed,
-    2 on a usage error (bad data root, nothing to convert)."""
-    ap = argparse.ArgumentParser(prog="pip-build-cache", description="Build the training dataset cache (virtual "
-                                 "IMUs + labels, one .npz per take) from a mocap folder with the README's split.")
-    ap.add_argument("--data", default=os.environ.get("PIP_MOCAP_DIR", "../shared/data/mocap"),
-                    help="mocap root (default: $PIP_MOCAP_DIR or ../shared/data/mocap)")
-    ap.add_argument("--out", default="cache", help="cache directory (default: cache)")
-    ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    ap.add_argument("--height", type=float, default=1.75, help="skeleton height in m (default 1.75)")
-    ap.add_argument("--split", default="train,test", help="comma-separated splits to build (default train,test)")
-    ap.add_argument("--only", default=None, help="glob on the relative source path, e.g. 'cmu_bvh/07_*'")
-    ap.add_argument("--force", action="store_true", help="rebuild archives that look up to date")
-    ap.add_argument("--mirror", action="store_true",
-                    help="also store a left/right mirrored copy of every train take (augmentation)")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    try:
-        report = build_cache(args.data, args.out, split=tuple(s for s in args.split.split(",") if s),
-                             jobs=args.jobs, height_m=args.height, force=args.force, only=args.only,
-                             progress=not args.quiet, mirror_train=args.mirror)
-    except (CacheError, ValueError) as exc:
-        print(f"pip-build-cache: error: {exc}", file=sys.stderr)
-        return 2
-    idx = report.index
-    if not idx["takes"] and not report.failed:
-        print(f"pip-build-cache: error: no takes found under {args.data}", file=sys.stderr)
-        return 2
-    print(f"pip-build-cache: {args.out}: {len(report.built)} built, {len(report.reused)} reused, "
-          f"{len(report.failed)} failed; skeleton {idx['skeleton_height_m']} m, {idx['fps']:g} Hz")
-    print(format_summary(summarize(idx["takes"])))
-    for f, e in report.failed:
-        print(f"FAILED {f}: {e}")
-    return 1 if report.failed else 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -45,14 +45,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from pip_kinematics.core.body import rotations as rot
+from pip_kinematics.core.data.imu_errors import ImuErrorModel, apply_imu_errors
 from pip_kinematics.core.data.motion import MotionSequence
 from pip_kinematics.core.nets.network_io import network_input  # re-exported; the one definition lives in network_io
 from pip_kinematics.core.body.skeleton import FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS, REDUCED_JOINTS
 
 __all__ = [
-    "ACC_SMOOTHING_N", "CONTACT_THRESHOLD_M", "VirtualImu", "ImuNoiseModel", "Labels",
-    "second_difference", "synthesize_imu", "apply_noise", "make_labels", "mirror", "rotate_heading",
-    "network_input",
+    "ACC_SMOOTHING_N", "CONTACT_THRESHOLD_M", "VirtualImu", "Labels",
+    "second_difference", "synthesize_imu", "make_labels", "mirror", "rotate_heading",
+    "network_input", "TPOSE_LOCAL", "STAND_LOCAL", "smootherstep", "with_hold", "hold_variant",
 ]
 
 #: Frame offset n of the acceleration second difference (PIP / TransPose, docs/kinematics.md#training-data-synthesis).
@@ -115,57 +116,18 @@ def second_difference(x: np.ndarray, dt: float, n: int = ACC_SMOOTHING_N) -> np.
     return a
 
 
-@dataclass(frozen=True)
-class ImuNoiseModel:
-    """Optional sensor error model applied on top of the ideal virtual IMUs (all standard deviations, >= 0).
-
-    ``orientation_std`` (rad): per-frame white rotation noise, a rotation vector with this std per axis, applied in
-    the bone frame (R' = R exp(w)). ``orientation_bias_std`` (rad): per-take, per-sensor constant misalignment
-    (imperfect device-to-bone calibration), same form. ``acceleration_std`` (m/s^2): per-frame, per-axis white noise
-    in world. ``acceleration_bias_std`` (m/s^2): per-take, per-sensor constant bias in the sensor (bone) frame,
-    rotated into world with the true bone orientation (a residual the gravity removal leaves).
-    """
-
-    orientation_std: float = 0.0
-    orientation_bias_std: float = 0.0
-    acceleration_std: float = 0.0
-    acceleration_bias_std: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("orientation_std", "orientation_bias_std", "acceleration_std", "acceleration_bias_std"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0.0):
-                raise ValueError(f"ImuNoiseModel.{name} must be finite and >= 0, got {v}")
-
-
-def apply_noise(imu: VirtualImu, noise: ImuNoiseModel, rng=None) -> VirtualImu:
-    """A copy of ``imu`` with :class:`ImuNoiseModel` errors drawn from ``rng`` (Generator or seed)."""
-    rng = np.random.default_rng(rng)
-    n = imu.num_frames
-    ori = imu.orientation
-    acc = imu.free_acceleration
-    if noise.orientation_bias_std > 0.0:
-        ori = ori @ rot.so3_exp(rng.normal(0.0, noise.orientation_bias_std, (6, 3)))
-    if noise.orientation_std > 0.0:
-        ori = ori @ rot.so3_exp(rng.normal(0.0, noise.orientation_std, (n, 6, 3)))
-    if noise.acceleration_bias_std > 0.0:
-        bias = rng.normal(0.0, noise.acceleration_bias_std, (6, 3))
-        acc = acc + np.einsum("nsij,sj->nsi", imu.orientation, bias)
-    if noise.acceleration_std > 0.0:
-        acc = acc + rng.normal(0.0, noise.acceleration_std, acc.shape)
-    return VirtualImu(ori, imu.mount_position, acc, imu.fps)
-
-
-def synthesize_imu(seq: MotionSequence, *, noise: ImuNoiseModel | None = None, rng=None,
+def synthesize_imu(seq: MotionSequence, *, errors: ImuErrorModel | None = None, rng=None,
                    n: int = ACC_SMOOTHING_N) -> VirtualImu:
-    """Virtual IMUs of ``seq`` (see the module docstring); ``noise`` (optional) drawn from ``rng``."""
+    """Virtual IMUs of ``seq`` (see the module docstring); with ``errors``, one draw of that sensor error model
+    (:mod:`pip_kinematics.core.data.imu_errors`) from ``rng`` (a Generator or a seed)."""
     glob = seq.global_rot[:, list(IMU_JOINTS)]                      # (N, 6, 3, 3)
     joint_pos = seq.positions[:, list(IMU_JOINTS)]                  # (N, 6, 3)
     mount = joint_pos + np.einsum("nsij,sj->nsi", glob, seq.skeleton.imu_mount_offsets)
     acc = second_difference(mount, 1.0 / seq.fps, n)
     imu = VirtualImu(glob.copy(), mount, acc, float(seq.fps))
-    if noise is not None:
-        imu = apply_noise(imu, noise, rng)
+    if errors is not None and not errors.is_zero:
+        ori, acc = apply_imu_errors(imu.orientation, imu.free_acceleration, errors, fps=imu.fps, rng=rng)
+        imu = VirtualImu(ori, mount, acc, imu.fps)
     return imu
 
 
@@ -240,3 +202,74 @@ def rotate_heading(seq: MotionSequence, yaw: float) -> MotionSequence:
     trans = seq.root_translation @ rz.T
     return replace(seq, local_rot=local, root_translation=trans)
 
+
+
+# --- still holds (the calibration T-pose, quiet standing) ---------------------------------------------------
+
+#: Held poses as local rotations (24, 3, 3): the calibration T-pose (every joint at rest) and a straight stand with
+#: the arms down (the shoulders turned 77 deg about the world x axis, wrists 0.27 m beside the hips).
+TPOSE_LOCAL = np.tile(np.eye(3), (24, 1, 1))
+STAND_LOCAL = TPOSE_LOCAL.copy()
+STAND_LOCAL[16] = rot.rot_x(-1.35)
+STAND_LOCAL[17] = rot.rot_x(1.35)
+
+
+def smootherstep(x: np.ndarray) -> np.ndarray:
+    """Quintic ease 0 -> 1 with zero first and second derivatives at both ends (no acceleration step)."""
+    return x**3 * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def with_hold(seq: MotionSequence, pose: np.ndarray, hold_frames: int, blend_frames: int, *, at: str = "start",
+              face_take: bool = False) -> MotionSequence:
+    """``seq`` with a still ``pose`` held for ``hold_frames`` and blended into (``at="start"``) or out of
+    (``at="end"``) the take's boundary frame over ``blend_frames`` (minimum-jerk timing, :func:`smootherstep`).
+
+    The held body stands on the floor (pelvis at the skeleton's standing height) above the boundary frame's root;
+    it faces world x (``pose``'s root rotation, the calibration convention) or, with ``face_take``, the boundary
+    frame's heading. The blend interpolates every joint on SO(3) from the held rotation to the take's."""
+    if at not in ("start", "end"):
+        raise ValueError(f"at must be 'start' or 'end', got {at!r}")
+    if hold_frames < 0 or blend_frames < 0:
+        raise ValueError("hold_frames and blend_frames must be >= 0")
+    edge = 0 if at == "start" else seq.num_frames - 1
+    held = np.array(pose, dtype=np.float64)
+    if face_take:
+        fwd = seq.local_rot[edge, 0][:, 0]
+        held[0] = rot.rot_z(float(np.arctan2(fwd[1], fwd[0]))) @ held[0]
+    end = seq.root_translation[edge]
+    stand = np.array([end[0], end[1], seq.skeleton.pelvis_height])
+    local = np.empty((hold_frames + blend_frames, len(held), 3, 3))
+    tr = np.empty((len(local), 3))
+    local[:hold_frames] = held
+    tr[:hold_frames] = stand
+    if blend_frames:
+        s = smootherstep(np.arange(1, blend_frames + 1) / (blend_frames + 1.0))    # (b,) in (0, 1)
+        log = rot.so3_log(np.swapaxes(held, -1, -2) @ seq.local_rot[edge])          # (24, 3)
+        local[hold_frames:] = held[None] @ rot.so3_exp(s[:, None, None] * log[None])
+        tr[hold_frames:] = stand + s[:, None] * (end - stand)
+    if at == "start":
+        local, tr = np.concatenate([local, seq.local_rot]), np.concatenate([tr, seq.root_translation])
+    else:
+        local, tr = (np.concatenate([seq.local_rot, local[::-1]]),
+                     np.concatenate([seq.root_translation, tr[::-1]]))
+    return replace(seq, local_rot=local, root_translation=tr)
+
+
+def hold_variant(seq: MotionSequence, rng: np.random.Generator, *, motion_s: float = 4.0
+                 ) -> tuple[MotionSequence, dict]:
+    """A training copy of ``seq`` with a still pose held into or out of it (augmentation, docs/kinematics.md).
+
+    Drawn from ``rng``: the T-pose (70 %) or the straight stand; held 1-3 s; blended over 0.5-1.5 s into the
+    first (60 %) or out of the last ``motion_s`` seconds of the take; facing world x (as in a calibration) or the
+    take's heading (50 %). Returns the copy and the draw (plain data for the cache index)."""
+    fps = seq.fps
+    tpose = bool(rng.random() < 0.7)
+    hold = int(round(rng.uniform(1.0, 3.0) * fps))
+    blend = int(round(rng.uniform(0.5, 1.5) * fps))
+    at = "start" if rng.random() < 0.6 else "end"
+    face_take = bool(rng.random() < 0.5)
+    k = min(seq.num_frames, int(round(motion_s * fps)))
+    part = seq.slice(0, k) if at == "start" else seq.slice(seq.num_frames - k, seq.num_frames)
+    out = with_hold(part, TPOSE_LOCAL if tpose else STAND_LOCAL, hold, blend, at=at, face_take=face_take)
+    return out, {"pose": "tpose" if tpose else "stand", "hold_frames": hold, "blend_frames": blend, "at": at,
+                 "face_take": face_take, "motion_frames": k}

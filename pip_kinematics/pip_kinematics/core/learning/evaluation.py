@@ -1,4 +1,5 @@
-"""Evaluation of the kinematics networks on a dataset-cache split (the model card's figures).
+"""Evaluation of the kinematics networks on a dataset-cache split (the model card's figures; the command line,
+``pip-evaluate-split``, is :mod:`pip_kinematics.tools.evaluate_split`).
 
 Protocol (docs/kinematics.md#live-and-offline-protocol, #evaluation-metrics): synthetic IMUs of each take (no
 noise), offline processing seeded from the first ground-truth frame (learned initialisation;
@@ -14,9 +15,6 @@ pelvis velocity integrated from the first ground-truth position, :func:`integrat
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from collections import defaultdict
 from typing import Iterable, Sequence
 
@@ -29,7 +27,7 @@ from pip_kinematics.core.body.rotations import project_to_so3
 from pip_kinematics.core.body.skeleton import NUM_JOINTS, Skeleton, forward_kinematics
 
 __all__ = ["mean_training_pose", "baseline_motion", "integrate_root_velocity", "estimate_take",
-           "evaluate_split", "initialisation_study", "main"]
+           "evaluate_split", "initialisation_study", "format_table"]
 
 REPORTED = ("sip_error_deg", "angular_error_deg", "positional_error_cm", "relative_jitter_km_s3",
             "absolute_jitter_km_s3", "foot_skating_mm_per_frame", "penetration_mean_mm",
@@ -155,38 +153,3 @@ def format_table(result: dict, metrics: Sequence[str] = REPORTED) -> str:
             extra = f" {b['sip_error_deg']:.3g} | {b['positional_error_cm']:.3g} | {gs:.0%} | {gp:.0%} |"
         lines.append(f"| {cls} | {counts[cls]} | {vals} |{extra}")
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``pip-evaluate-split --cache DIR --weights W [--split test] [--json OUT] [--init-study]``."""
-    ap = argparse.ArgumentParser(prog="pip-evaluate-split", description="Evaluate the kinematics networks on a "
-                                 "dataset-cache split (synthetic IMUs), per activity class, against the baseline.")
-    ap.add_argument("--cache", required=True)
-    ap.add_argument("--weights", required=True)
-    ap.add_argument("--split", default="test")
-    ap.add_argument("--json", default=None, help="write all figures here")
-    ap.add_argument("--no-learned-init", action="store_true")
-    ap.add_argument("--init-study", action="store_true", help="also compare the first 60 frames with/without init")
-    ap.add_argument("--threads", type=int, default=1)
-    args = ap.parse_args(argv)
-    try:
-        res = evaluate_split(args.cache, args.weights, split=args.split, learned_init=not args.no_learned_init,
-                             threads=args.threads)
-        if args.init_study:
-            res["initialisation_study"] = initialisation_study(args.cache, args.weights, split=args.split,
-                                                               threads=args.threads)
-    except (ValueError, OSError) as exc:
-        print(f"pip-evaluate-split: error: {exc}", file=sys.stderr)
-        return 2
-    print(format_table(res))
-    if "initialisation_study" in res:
-        s = res["initialisation_study"]
-        print(f"first {s['frames']} frames: with learned init {s['with_mean']}, zero state {s['without_mean']}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1, default=float)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

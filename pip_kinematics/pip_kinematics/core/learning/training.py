@@ -1,4 +1,5 @@
-"""``pip-train``: train the five kinematics networks on the dataset cache (docs/kinematics.md#training-protocol).
+"""Training of the five kinematics networks on the dataset cache (docs/kinematics.md#training-protocol); the
+command line, ``pip-train``, is :mod:`pip_kinematics.tools.train` (the ``--options`` below are its).
 
 Protocol (PIP supplementary A; TransPose §4.2-4.3 where PIP gives no value):
 
@@ -25,44 +26,37 @@ continues exactly where a checkpoint left off.
 Data parallel: under ``torchrun`` (or any initialised ``torch.distributed`` process group) each net is wrapped in
 ``DistributedDataParallel`` (gloo on CPU, nccl on CUDA); a ``DistributedSampler`` splits each epoch's clip list,
 the per-rank batch is ``batch_size / world_size`` (the global batch stays 256); validation is split and
-all-reduced, so every rank takes the same early-stopping decision; rank 0 writes checkpoints and the weights.
-Example: ``MASTER_ADDR=127.0.0.1 GLOO_SOCKET_IFNAME=lo torchrun --nproc-per-node 2 -m
-pip_kinematics.core.learning.training --cache cache --out weights.pt``.
+all-reduced, so every rank takes the same early-stopping decision; rank 0 writes checkpoints and the weights
+(the ``torchrun`` command: :mod:`pip_kinematics.tools.train`).
 
-Parallel processes on one machine (no DDP): ``--jobs N`` trains disjoint groups of nets in N processes with
-``--threads`` threads each (balanced by cost: P_L, P_A, R_A, V_A cost about the same, C_F ~10 %).
+Parallel processes on one machine (no DDP): ``--jobs N`` (:func:`train_nets`) trains disjoint groups of nets in N
+processes with ``--threads`` threads each (balanced by cost: P_L, P_A, R_A, V_A cost about the same, C_F ~10 %).
 
 Files: ``--checkpoint-dir`` (outside the repository) holds ``<net>.ckpt`` per net (model, optimizer, best
 weights, history; written atomically after every epoch; ``weights_only``-loadable). The final ``--out`` file
-(:func:`networks.save_weights`) is assembled from the finished checkpoints of all five nets (or ``--init-weights``
-for nets not trained) with a metadata dict of the training.
+(:func:`networks.save_weights`, :func:`assemble_weights`) is assembled from the finished checkpoints of all five
+nets (:func:`best_states_from_checkpoints`; or ``--init-weights`` for nets not trained) with a metadata dict of the
+training (:func:`training_metadata`).
 
 Throughput and batch size: measured figures (clips/s per net, the batch-size comparison behind the shipped run's
 batch 64) are in docs/kinematics.md#measurements. Batch 64 suits the 43-minute CMU split (only a few Adam steps per
 epoch at 256); PIP's 256 suits AMASS (~25x more clips per epoch).
 
-Recommended shipped run (fits 60 min wall on the 2 cores by construction: ``--time-budget`` below; early
-stopping may end sooner)::
-
-    pip-build-cache --data ../shared/data/mocap --out cache --mirror          # ~1 min
-    pip-train --cache cache --out pip_kinematics/pip_kinematics/weights/kinematics.pt --checkpoint-dir /tmp/pip-train \
-        --jobs 2 --threads 1 --batch-size 64 --epochs 150 --patience 10 --time-budget 60
+The recommended shipped run: :mod:`pip_kinematics.tools.train`.
 
 Mirrored copies (``mirror_of`` in the cache index) are trained on but never validated on, and a held-out take's
 mirror is held out with it.
 
-``--time-budget`` splits each process's minutes among its nets by cost and never starts an epoch that would
-overrun; an unfinished net keeps its best epoch and ``--resume`` continues it later. On a GPU:
-``--device cuda`` (batch 256 is then cheap).
+``--time-budget`` (the ``deadline`` of :func:`train_group`) splits each process's minutes among its nets by cost
+and never starts an epoch that would overrun; an unfinished net keeps its best epoch and ``--resume`` continues it
+later. On a GPU: ``--device cuda`` (batch 256 is then cheap).
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import datetime as _dt
 import math
 import os
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -74,13 +68,16 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pip_kinematics.core.data.imu_errors import ImuErrorModel, apply_imu_errors
+from pip_kinematics.core.data.motion import FPS as _FPS
 from pip_kinematics.core.nets.network_io import network_input
 from pip_kinematics.core.nets.networks import (NET_NAMES, PAPER_NAMES, KinematicsStack, RNNBlock, StackConfig, WEIGHTS_VERSION,
                        load_weights, save_weights)
 
 __all__ = ["TrainConfig", "TrainTake", "prepare_takes", "split_validation", "sample_clips",
            "tile_clips", "make_batch", "net_loss", "cumulative_velocity_loss", "train_net", "NetResult",
-           "assemble_weights", "load_checkpoint", "CHECKPOINT_FORMAT", "main"]
+           "assemble_weights", "load_checkpoint", "CHECKPOINT_FORMAT", "train_group", "train_nets",
+           "best_states_from_checkpoints", "training_metadata"]
 
 CHECKPOINT_FORMAT = "pip_ros2.kinematics_checkpoint"
 CHECKPOINT_VERSION = 1
@@ -88,7 +85,6 @@ FINETUNE_NETS = ("pl", "pa", "ra")
 #: Relative training cost per net (full size), for balancing ``--jobs`` groups.
 NET_COST = {"pl": 1.0, "pa": 0.97, "ra": 1.0, "va": 1.03, "cf": 0.12}
 VEL_WINDOWS = (1, 3, 9, 27)
-_ASSEMBLY_MARGIN_S = 15.0  # kept free of the --time-budget for writing the weights
 
 # what each net reads (upstream ground truth, then x), predicts, and seeds its initialiser with
 _NET_UPSTREAM = {"pl": None, "pa": "leaf", "ra": "joints", "va": "joints", "cf": "joints"}
@@ -112,6 +108,8 @@ class TrainConfig:
     seed: int = 0
     min_frames: int = 13                  # shorter takes are skipped (PIP drops <= 12 frames)
     grad_clip: float = 0.0                # max gradient norm, 0 = off (PIP: none)
+    imu_errors: Optional[dict] = None     # ImuErrorModel fields drawn on a share of the clips (None: clean IMUs)
+    imu_error_share: float = 0.0          # share of the training clips that get a fresh draw of imu_errors
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.clip_len < 2 or self.batch_size < 1:
@@ -128,6 +126,17 @@ class TrainConfig:
             raise ValueError("noise levels and grad_clip must be >= 0")
         if self.min_frames < 2:
             raise ValueError(f"min_frames must be >= 2, got {self.min_frames}")
+        if not 0.0 <= self.imu_error_share <= 1.0:
+            raise ValueError(f"imu_error_share must be in [0, 1], got {self.imu_error_share}")
+        if self.imu_errors is not None:
+            ImuErrorModel.from_dict(self.imu_errors)  # validates the fields
+
+    def error_model(self) -> Optional[ImuErrorModel]:
+        """The IMU error model of the training augmentation, or None when no clip gets errors."""
+        if self.imu_errors is None or self.imu_error_share == 0.0:
+            return None
+        model = ImuErrorModel.from_dict(self.imu_errors)
+        return None if model.is_zero else model
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -140,7 +149,9 @@ class TrainTake:
     """One take as the trainer reads it, float32, N frames: ``x`` (N, 72) network input; ``leaf`` (N, 15) and
     ``joints`` (N, 69) root-frame positions (m); ``sixd`` (N, 90); ``vel`` (N, 72) root-frame velocity / vel_scale;
     ``contact`` (N, 2). ``name`` and ``activity`` for reporting; ``group``: the original take's id, shared by a
-    take and its mirrored copy (``pip-build-cache --mirror``), so that validation holds out both."""
+    take and its augmented copies (``pip-build-cache --mirror --holds``), so that validation holds out all.
+    ``orientation`` (N, 6, 3, 3) / ``free_acceleration`` (N, 6, 3): the IMU readings behind ``x``, kept when the
+    training draws IMU errors (:attr:`TrainConfig.imu_errors`), else None."""
 
     name: str
     activity: str
@@ -151,6 +162,9 @@ class TrainTake:
     vel: np.ndarray
     contact: np.ndarray
     group: str = ""
+    orientation: Optional[np.ndarray] = None
+    free_acceleration: Optional[np.ndarray] = None
+    augmentation: str = ""
 
     @property
     def num_frames(self) -> int:
@@ -161,10 +175,10 @@ class TrainTake:
         return bool(self.group) and self.group != self.name
 
 
-def prepare_takes(takes: Iterable, vel_scale: float = 3.0) -> List[TrainTake]:
+def prepare_takes(takes: Iterable, vel_scale: float = 3.0, keep_imu: bool = False) -> List[TrainTake]:
     """:class:`TrainTake` list from cached takes (``cache.CachedTake`` or any mapping with the cache's arrays:
     orientation, free_acceleration, leaf_pos, full_pos, reduced_6d, velocity, contact; optional name, activity,
-    mirror_of)."""
+    mirror_of, augmented_from). ``keep_imu`` keeps the IMU arrays (for IMU-error augmentation)."""
     out = []
     for k, t in enumerate(takes):
         get = (lambda key, t=t: np.asarray(t[key]))
@@ -172,29 +186,33 @@ def prepare_takes(takes: Iterable, vel_scale: float = 3.0) -> List[TrainTake]:
         name = getattr(t, "id", None) or (t.get("name") if isinstance(t, Mapping) else None) or f"take{k}"
         activity = getattr(t, "activity", None) or (t.get("activity", "") if isinstance(t, Mapping) else "")
         entry = getattr(t, "entry", None) or (t if isinstance(t, Mapping) else {})
-        group = entry.get("mirror_of") or name
+        group = entry.get("mirror_of") or entry.get("augmented_from") or name
         f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
         out.append(TrainTake(
             name=str(name), activity=str(activity),
             x=f32(network_input(get("orientation"), get("free_acceleration"))),
             leaf=f32(get("leaf_pos").reshape(n, 15)), joints=f32(get("full_pos").reshape(n, 69)),
             sixd=f32(get("reduced_6d").reshape(n, 90)), vel=f32(get("velocity").reshape(n, 72) / vel_scale),
-            contact=f32(get("contact").reshape(n, 2)), group=str(group)))
+            contact=f32(get("contact").reshape(n, 2)), group=str(group),
+            orientation=f32(get("orientation")) if keep_imu else None,
+            free_acceleration=f32(get("free_acceleration")) if keep_imu else None,
+            augmentation=str(entry.get("augmentation") or ("mirror" if entry.get("mirror_of") else ""))))
     return out
 
 
 def split_validation(takes: Sequence[TrainTake], fraction: float, seed: int
                      ) -> Tuple[List[TrainTake], List[TrainTake]]:
     """(train, validation) by whole takes: ``ceil(fraction * n)`` of the n original takes, chosen by ``seed``, are
-    held out together with their augmented copies (mirrors), which are dropped rather than validated on. No
-    validation when fewer than 2 original takes or ``fraction`` = 0 (early stopping then watches the training
-    loss)."""
+    held out together with their augmented copies. Mirrors are dropped rather than validated on; hold copies (a
+    still T-pose or stand into or out of the take) are validated on, since every live session starts from a
+    calibration T-pose. No validation when fewer than 2 original takes or ``fraction`` = 0 (early stopping then
+    watches the training loss)."""
     groups = sorted({t.group or t.name for t in takes})
     n = len(groups)
     k = 0 if fraction <= 0 or n < 2 else min(n - 1, max(1, math.ceil(fraction * n)))
     held = set(np.random.default_rng([seed, 9176]).permutation(groups)[:k].tolist())
     train = [t for t in takes if (t.group or t.name) not in held]
-    val = [t for t in takes if (t.group or t.name) in held and not t.is_augmented]
+    val = [t for t in takes if (t.group or t.name) in held and t.augmentation in ("", "hold")]
     return train, val
 
 
@@ -230,10 +248,12 @@ def tile_clips(lengths: Sequence[int], clip_len: int, min_frames: int = 13) -> L
     return clips
 
 
-def make_batch(takes: Sequence[TrainTake], clips: Sequence[Clip], net: str, clip_len: int
-               ) -> Dict[str, np.ndarray]:
+def make_batch(takes: Sequence[TrainTake], clips: Sequence[Clip], net: str, clip_len: int,
+               errors: Optional[Tuple[ImuErrorModel, float, np.random.Generator]] = None) -> Dict[str, np.ndarray]:
     """Padded arrays of one batch for ``net``: ``upstream`` (B, T, 15|69) ground truth fed upstream (absent for
-    P_L), ``x`` (B, T, 72), ``target`` (B, T, out), ``init`` (B, d) first-frame label (P_L, V_A), ``mask`` (B, T)."""
+    P_L), ``x`` (B, T, 72), ``target`` (B, T, out), ``init`` (B, d) first-frame label (P_L, V_A), ``mask`` (B, T).
+    ``errors`` = (model, share, rng): each clip, with probability ``share``, gets ``x`` from a fresh draw of the
+    IMU error model on its readings (the takes must keep them, :func:`prepare_takes`)."""
     b, tlen = len(clips), max(c[2] for c in clips) if clips else clip_len
     up_key, tgt_key, init_key = _NET_UPSTREAM[net], _NET_TARGET[net], _NET_INIT.get(net)
     t0 = takes[clips[0][0]]
@@ -245,7 +265,14 @@ def make_batch(takes: Sequence[TrainTake], clips: Sequence[Clip], net: str, clip
         out["init"] = np.zeros((b, getattr(t0, init_key).shape[1]), np.float32)
     for j, (i, s, m) in enumerate(clips):
         t = takes[i]
-        out["x"][j, :m] = t.x[s:s + m]
+        if errors is not None and errors[2].random() < errors[1]:
+            if t.orientation is None or t.free_acceleration is None:
+                raise ValueError(f"{t.name}: IMU-error augmentation needs prepare_takes(..., keep_imu=True)")
+            ori, acc = apply_imu_errors(t.orientation[s:s + m], t.free_acceleration[s:s + m], errors[0],
+                                        fps=_FPS, rng=errors[2])
+            out["x"][j, :m] = network_input(ori, acc)
+        else:
+            out["x"][j, :m] = t.x[s:s + m]
         out["mask"][j, :m] = 1.0
         out["target"][j, :m] = getattr(t, tgt_key)[s:s + m]
         if up_key:
@@ -506,13 +533,16 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
         mine = [clips[i] for i in _rank_share(len(clips), rank, world, cfg.seed, epoch)]
         torch.manual_seed(_seed_for(cfg.seed, net_idx, epoch, rank))
         gen = torch.Generator().manual_seed(_seed_for(cfg.seed, net_idx, epoch, rank, 1))
+        err_model = cfg.error_model()
+        errors = None if err_model is None else (err_model, cfg.imu_error_share,
+                                                  np.random.default_rng([cfg.seed, net_idx, epoch, rank, 2]))
         model.train()
         run_loss, run_frames = 0.0, 0.0
         steps = range(0, len(mine), per_rank_batch)
         bar = tqdm(steps, desc=f"{PAPER_NAMES[net]} epoch {epoch}/{cfg.epochs}", unit="batch", leave=False,
                    disable=not progress or rank != 0, position=position, dynamic_ncols=True)
         for k in bar:
-            batch = make_batch(train_takes, mine[k:k + per_rank_batch], net, cfg.clip_len)
+            batch = make_batch(train_takes, mine[k:k + per_rank_batch], net, cfg.clip_len, errors)
             inp, init, target, mask = _batch_tensors(batch, net, cfg, dev, noise=True, gen=gen)
             loss = net_loss(net, ddp_model(inp, init), target, mask)
             opt.zero_grad(set_to_none=True)
@@ -599,6 +629,8 @@ def assemble_weights(out: os.PathLike | str, stack_config: StackConfig, nets: Ma
     return stack
 
 
+# --- training several nets (what ``pip-train`` runs) ------------------------------------------------------
+
 def _partition(nets: Sequence[str], jobs: int) -> List[List[str]]:
     """Greedy longest-first split of ``nets`` into ``jobs`` groups of similar total cost."""
     groups: List[List[str]] = [[] for _ in range(min(jobs, len(nets)))]
@@ -608,52 +640,6 @@ def _partition(nets: Sequence[str], jobs: int) -> List[List[str]]:
         groups[g].append(n)
         load[g] += NET_COST[n]
     return [sorted(g, key=NET_NAMES.index) for g in groups if g]
-
-
-# --- CLI ------------------------------------------------------------------------------------------------
-
-def _repo_root() -> Optional[Path]:
-    p = Path(__file__).resolve()
-    for parent in p.parents:
-        if (parent / ".git").exists():
-            return parent
-    return None
-
-
-def _parse(argv) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="pip-train", description="Train the PIP kinematics networks on a dataset "
-                                 "cache (pip-build-cache) and write one weights file.")
-    ap.add_argument("--cache", required=True, help="dataset cache directory (its train split is used)")
-    ap.add_argument("--out", default=None, help="final weights file (written when all five nets have weights)")
-    ap.add_argument("--nets", default=None, help="comma-separated subset of pl,pa,ra,va,cf (default: all; "
-                    "finetune: pl,pa,ra)")
-    ap.add_argument("--epochs", type=int, default=TrainConfig.epochs)
-    ap.add_argument("--max-clips", type=int, default=None, help="clips per epoch (default: ceil(N/200) per take)")
-    ap.add_argument("--clip-len", type=int, default=TrainConfig.clip_len)
-    ap.add_argument("--batch-size", type=int, default=TrainConfig.batch_size, help="global batch (all ranks)")
-    ap.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3; finetune 1e-4)")
-    ap.add_argument("--patience", type=int, default=TrainConfig.patience, help="early-stopping patience (epochs)")
-    ap.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction,
-                    help="fraction of the TRAIN takes held out for validation")
-    ap.add_argument("--leaf-noise", type=float, default=TrainConfig.leaf_noise)
-    ap.add_argument("--joint-noise", type=float, default=TrainConfig.joint_noise)
-    ap.add_argument("--grad-clip", type=float, default=0.0)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1)")
-    ap.add_argument("--jobs", type=int, default=1, help="train groups of nets in this many processes")
-    ap.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
-    ap.add_argument("--checkpoint-dir", default=os.path.join(tempfile.gettempdir(), "pip-train-checkpoints"),
-                    help="per-net checkpoints (outside the repository)")
-    ap.add_argument("--resume", action="store_true", help="continue from the checkpoints in --checkpoint-dir")
-    ap.add_argument("--time-budget", type=float, default=None, metavar="MIN",
-                    help="wall-clock minutes for the whole run: each process shares them among its nets by cost "
-                    "and starts no epoch it cannot finish (unfinished nets can be --resume-d)")
-    ap.add_argument("--finetune", action="store_true", help="fine-tune P_L, P_A, R_A of --init-weights on --cache")
-    ap.add_argument("--init-weights", default=None, help="weights file to start from / take other nets from")
-    ap.add_argument("--hidden", type=int, default=StackConfig.hidden)
-    ap.add_argument("--contact-hidden", type=int, default=StackConfig.contact_hidden)
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return ap.parse_args(argv)
 
 
 def _keep_freed_memory() -> None:
@@ -670,31 +656,6 @@ def _keep_freed_memory() -> None:
         pass
 
 
-def _train_group(args_dict: dict, nets: List[str], position: int) -> Dict[str, dict]:
-    """Train ``nets`` one after the other in this process (also the ``--jobs`` worker entry point)."""
-    args = argparse.Namespace(**args_dict)
-    torch.set_num_threads(args.threads)
-    _keep_freed_memory()
-    cfg, stack_config = _configs(args)
-    from pip_kinematics.core.data.cache import load_cache
-
-    takes = prepare_takes(load_cache(args.cache, split="train"), stack_config.vel_scale)
-    train, val = split_validation(takes, cfg.val_fraction, cfg.seed)
-    init_states = _base_states(args.init_weights) if args.init_weights else {}
-    prefix = "finetune_" if args.finetune else ""
-    infos = {}
-    for i, n in enumerate(nets):
-        deadline = None
-        if getattr(args, "deadline", None) is not None:   # share what is left by cost; early stops hand time on
-            left = args.deadline - time.time()
-            deadline = time.time() + left * NET_COST[n] / sum(NET_COST[m] for m in nets[i:])
-        res = train_net(n, train, val, cfg, stack_config, device=args.device, checkpoint_dir=args.checkpoint_dir,
-                        checkpoint_prefix=prefix, resume=args.resume, init_state=init_states.get(n),
-                        progress=not args.no_progress, position=position, deadline=deadline)
-        infos[n] = res.info
-    return infos
-
-
 def _base_states(path) -> Dict[str, Dict[str, Tensor]]:
     _, state, _ = load_weights(path)
     out: Dict[str, Dict[str, Tensor]] = {n: {} for n in NET_NAMES}
@@ -704,141 +665,123 @@ def _base_states(path) -> Dict[str, Dict[str, Tensor]]:
     return out
 
 
-def _configs(args) -> Tuple[TrainConfig, StackConfig]:
-    lr = args.lr if args.lr is not None else (1e-4 if args.finetune else 1e-3)
-    cfg = TrainConfig(epochs=args.epochs, clip_len=args.clip_len, batch_size=args.batch_size, lr=lr,
-                      max_clips=args.max_clips, val_fraction=args.val_fraction, patience=args.patience,
-                      leaf_noise=args.leaf_noise, joint_noise=args.joint_noise, seed=args.seed,
-                      grad_clip=args.grad_clip)
-    if args.init_weights:
-        stack_config, _, _ = load_weights(args.init_weights)
-    else:
-        stack_config = StackConfig(hidden=args.hidden, contact_hidden=args.contact_hidden)
-    return cfg, stack_config
+def train_group(cache: os.PathLike | str, nets: Sequence[str], cfg: TrainConfig, stack_config: StackConfig, *,
+                checkpoint_dir: os.PathLike | str, device: str = "cpu", threads: int = 1, finetune: bool = False,
+                resume: bool = False, init_weights: Optional[os.PathLike | str] = None, progress: bool = True,
+                position: int = 0, deadline: Optional[float] = None) -> Dict[str, dict]:
+    """Train ``nets`` one after the other in this process on the train split of ``cache``; returns each net's
+    :attr:`NetResult.info`.
+
+    ``threads``: torch threads of this process. ``finetune``: checkpoints are named ``finetune_<net>.ckpt``.
+    ``init_weights``: weights file the nets start from. ``deadline`` (``time.time()`` seconds): shared among the
+    nets by cost (:data:`NET_COST`; time a net leaves unused by stopping early goes to the next ones).
+    """
+    torch.set_num_threads(threads)
+    _keep_freed_memory()
+    from pip_kinematics.core.data.cache import load_cache
+
+    takes = prepare_takes(load_cache(cache, split="train"), stack_config.vel_scale,
+                          keep_imu=cfg.error_model() is not None)
+    train, val = split_validation(takes, cfg.val_fraction, cfg.seed)
+    init_states = _base_states(init_weights) if init_weights else {}
+    prefix = "finetune_" if finetune else ""
+    infos = {}
+    for i, n in enumerate(nets):
+        net_deadline = None
+        if deadline is not None:   # share what is left by cost; early stops hand time on
+            left = deadline - time.time()
+            net_deadline = time.time() + left * NET_COST[n] / sum(NET_COST[m] for m in nets[i:])
+        res = train_net(n, train, val, cfg, stack_config, device=device, checkpoint_dir=checkpoint_dir,
+                        checkpoint_prefix=prefix, resume=resume, init_state=init_states.get(n),
+                        progress=progress, position=position, deadline=net_deadline)
+        infos[n] = res.info
+    return infos
 
 
-def _worker(args_dict: dict, nets: List[str], position: int, queue) -> None:
+def _worker(kwargs: dict, nets: List[str], position: int, queue) -> None:
+    """Entry point of one :func:`train_nets` process."""
     try:
-        queue.put((position, _train_group(args_dict, nets, position), None))
-    except BaseException as exc:  # reported to the parent, which exits non-zero
+        queue.put((position, train_group(nets=nets, position=position, **kwargs), None))
+    except BaseException as exc:  # reported to the parent, which raises
         queue.put((position, {}, f"{type(exc).__name__}: {exc}"))
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    """``pip-train``: exit 0 on success, 1 on a training failure, 2 on a usage error."""
-    args = _parse(argv)
-    prog = "pip-train"
-    nets = [n.strip() for n in (args.nets or ",".join(FINETUNE_NETS if args.finetune else NET_NAMES)).split(",")
-            if n.strip()]
-    bad = [n for n in nets if n not in NET_NAMES]
-    if bad or not nets:
-        print(f"{prog}: error: unknown nets {bad}; choose from {','.join(NET_NAMES)}", file=sys.stderr)
-        return 2
-    if args.finetune:
-        if not args.init_weights:
-            print(f"{prog}: error: --finetune needs --init-weights (the pretrained weights)", file=sys.stderr)
-            return 2
-        if set(nets) - set(FINETUNE_NETS):
-            print(f"{prog}: error: --finetune trains only pl,pa,ra (V_A and C_F are not fine-tuned)",
-                  file=sys.stderr)
-            return 2
-    repo = _repo_root()
-    ck_dir = Path(args.checkpoint_dir).resolve()
-    if repo is not None and (ck_dir == repo or repo in ck_dir.parents):
-        print(f"{prog}: error: --checkpoint-dir {ck_dir} is inside the repository {repo}", file=sys.stderr)
-        return 2
-    if args.jobs < 1 or args.threads < 1:
-        print(f"{prog}: error: --jobs and --threads must be >= 1", file=sys.stderr)
-        return 2
-    try:
-        cfg, stack_config = _configs(args)
-    except (ValueError, OSError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
+def train_nets(cache: os.PathLike | str, nets: Sequence[str], cfg: TrainConfig, stack_config: StackConfig, *,
+               checkpoint_dir: os.PathLike | str, jobs: int = 1, threads: int = 1, device: str = "cpu",
+               finetune: bool = False, resume: bool = False, init_weights: Optional[os.PathLike | str] = None,
+               progress: bool = True, deadline: Optional[float] = None,
+               log: Callable[[str], None] = print) -> Dict[str, dict]:
+    """:func:`train_group` of all ``nets`` in this process (``jobs`` = 1 or one net), or of disjoint groups of
+    similar cost in ``jobs`` spawned processes with ``threads`` threads each; each net's info. Raises
+    RuntimeError with the processes' errors when one of them failed."""
+    kwargs = dict(cache=cache, cfg=cfg, stack_config=stack_config, checkpoint_dir=checkpoint_dir, device=device,
+                  threads=threads, finetune=finetune, resume=resume, init_weights=init_weights, progress=progress,
+                  deadline=deadline)
+    if jobs == 1 or len(nets) == 1:
+        return train_group(nets=list(nets), position=0, **kwargs)
+    import multiprocessing as mp
 
-    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if distributed:
-        import torch.distributed as dist
-
-        if args.jobs != 1:
-            print(f"{prog}: error: --jobs is for single-process runs, not under torchrun", file=sys.stderr)
-            return 2
-        backend = "nccl" if args.device.startswith("cuda") else "gloo"
-        if args.device.startswith("cuda"):
-            args.device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
-            torch.cuda.set_device(torch.device(args.device))
-        dist.init_process_group(backend=backend)
-    rank = _rank_world()[0]
-    t0 = time.perf_counter()
-    if args.time_budget is not None:
-        if not args.time_budget > 0:
-            print(f"{prog}: error: --time-budget must be positive", file=sys.stderr)
-            return 2
-        args.deadline = time.time() + 60.0 * args.time_budget - _ASSEMBLY_MARGIN_S
-    args_dict = vars(args).copy()
-    try:
-        if args.jobs == 1 or len(nets) == 1:
-            infos = _train_group(args_dict, nets, 0)
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")
-            queue = ctx.Queue()
-            groups = _partition(nets, args.jobs)
-            print(f"[{prog}] {len(groups)} processes x {args.threads} thread(s): "
-                  + "; ".join(",".join(g) for g in groups))
-            procs = [ctx.Process(target=_worker, args=(args_dict, g, i, queue)) for i, g in enumerate(groups)]
-            for p in procs:
-                p.start()
-            infos, errors = {}, []
-            for _ in procs:
-                _, inf, err = queue.get()
-                infos.update(inf)
-                if err:
-                    errors.append(err)
-            for p in procs:
-                p.join()
-            if errors:
-                raise RuntimeError("; ".join(errors))
-    except Exception as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 1
-    wall = time.perf_counter() - t0
-    code = 0
-    if rank == 0 and args.out:
-        code = _write_out(args, cfg, stack_config, infos, wall)
-    if distributed:
-        import torch.distributed as dist
-
-        dist.barrier()
-        dist.destroy_process_group()
-    return code
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    groups = _partition(nets, jobs)
+    log(f"[pip-train] {len(groups)} processes x {threads} thread(s): " + "; ".join(",".join(g) for g in groups))
+    procs = [ctx.Process(target=_worker, args=(kwargs, g, i, queue)) for i, g in enumerate(groups)]
+    for p in procs:
+        p.start()
+    infos: Dict[str, dict] = {}
+    errors = []
+    for _ in procs:
+        _, inf, err = queue.get()
+        infos.update(inf)
+        if err:
+            errors.append(err)
+    for p in procs:
+        p.join()
+    if errors:
+        raise RuntimeError("; ".join(errors))
+    return infos
 
 
-def _write_out(args, cfg: TrainConfig, stack_config: StackConfig, infos: Dict[str, dict], wall: float) -> int:
-    prefix = "finetune_" if args.finetune else ""
+def best_states_from_checkpoints(checkpoint_dir: os.PathLike | str, stack_config: StackConfig,
+                                 infos: Mapping[str, dict], *, finetune: bool = False,
+                                 log: Callable[[str], None] = print) -> Tuple[Dict[str, Dict[str, Tensor]],
+                                                                             Dict[str, dict]]:
+    """(best block state per net, training info per net) from the checkpoints in ``checkpoint_dir`` of
+    ``stack_config`` (others are skipped); an unfinished checkpoint gives its best epoch so far (logged). A net's
+    info is ``infos[net]`` when it was trained in this run, else read from its checkpoint."""
+    prefix = "finetune_" if finetune else ""
     states: Dict[str, Dict[str, Tensor]] = {}
     training: Dict[str, dict] = {}
     for n in NET_NAMES:
-        p = checkpoint_path(args.checkpoint_dir, n, prefix)
+        p = checkpoint_path(checkpoint_dir, n, prefix)
         if p.is_file():
             ck = load_checkpoint(p)
             if ck["stack_config"] != stack_config.to_dict():
                 continue
             if not ck["done"]:
-                print(f"[pip-train] {PAPER_NAMES[n]}: {p} is unfinished (epoch {ck['epoch']}); using its best "
-                      f"epoch so far ({ck['best_epoch']})")
+                log(f"[pip-train] {PAPER_NAMES[n]}: {p} is unfinished (epoch {ck['epoch']}); using its best "
+                    f"epoch so far ({ck['best_epoch']})")
             states[n] = ck["best_state"]
             training[n] = infos.get(n, {"net": PAPER_NAMES[n], "epochs": int(ck["epoch"]),
                                         "best_epoch": int(ck["best_epoch"]), "best_val_loss": float(ck["best_val"]),
                                         "wall_s": round(float(ck["wall_s"]), 1), "from_checkpoint": True})
+    return states, training
+
+
+def training_metadata(cache: os.PathLike | str, cfg: TrainConfig, stack_config: StackConfig,
+                      nets: Mapping[str, dict], wall_s: float, *, finetune: bool = False,
+                      init_weights: Optional[os.PathLike | str] = None, threads: int = 1, jobs: int = 1,
+                      device: str = "cpu", time_budget_min: Optional[float] = None) -> dict:
+    """The metadata dict of a trained weights file: hyper-parameters, the cache's train split, the run (``nets``:
+    per-net training info, :func:`best_states_from_checkpoints`) and, when fine-tuning, the base's training."""
     base_meta: dict = {}
-    if args.init_weights:
-        _, _, base_meta = load_weights(args.init_weights)
+    if init_weights:
+        _, _, base_meta = load_weights(init_weights)
     from pip_kinematics.core.data.cache import read_index
 
-    index = read_index(args.cache)
+    index = read_index(cache)
     train_entries = [t for t in index["takes"] if t["split"] == "train"]
+    originals = [t for t in train_entries if not (t.get("mirror_of") or t.get("augmented_from"))]
     meta = {
         "version": WEIGHTS_VERSION,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -846,27 +789,22 @@ def _write_out(args, cfg: TrainConfig, stack_config: StackConfig, infos: Dict[st
         "vel_scale": stack_config.vel_scale,
         "input": "network_io.network_input: root-relative accelerations (m/s^2, unscaled) and orientations",
         "training": {
-            "mode": "finetune" if args.finetune else "pretrain",
-            "cache": os.path.basename(os.path.abspath(args.cache)),
+            "mode": "finetune" if finetune else "pretrain",
+            "cache": os.path.basename(os.path.abspath(cache)),
             "skeleton_height_m": index.get("skeleton_height_m"),
-            "train_takes": sum(1 for t in train_entries if not t.get("mirror_of")),
-            "train_minutes": round(sum(int(t["frames"]) for t in train_entries if not t.get("mirror_of"))
-                                   / 60.0 / 60.0, 2),
+            "train_takes": len(originals),
+            "train_minutes": round(sum(int(t["frames"]) for t in originals) / 60.0 / 60.0, 2),
+            "train_minutes_per_class": {c: round(sum(int(t["frames"]) for t in originals if t["activity"] == c)
+                                                 / 3600.0, 2) for c in sorted({t["activity"] for t in originals})},
             "mirrored_takes": sum(1 for t in train_entries if t.get("mirror_of")),
-            "wall_s": round(wall, 1), "threads": args.threads, "jobs": args.jobs,
-            "device": args.device, "time_budget_min": args.time_budget, "nets": training,
+            "hold_takes": sum(1 for t in train_entries if t.get("augmentation") == "hold"),
+            "augmented_minutes": round(sum(int(t["frames"]) for t in train_entries if t.get("augmentation"))
+                                       / 3600.0, 2),
+            "data_root": index.get("data_root"),
+            "wall_s": round(wall_s, 1), "threads": threads, "jobs": jobs,
+            "device": device, "time_budget_min": time_budget_min, "nets": dict(nets),
         },
     }
-    if args.finetune and base_meta:
+    if finetune and base_meta:
         meta["pretraining"] = base_meta.get("training", {})
-    try:
-        assemble_weights(args.out, stack_config, states, meta, base=args.init_weights)
-    except ValueError as exc:
-        print(f"pip-train: {exc}; {args.out} not written", file=sys.stderr)
-        return 1
-    print(f"[pip-train] wrote {args.out} ({', '.join(PAPER_NAMES[n] for n in states)} trained) in {wall:.0f} s")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return meta

@@ -426,24 +426,3 @@ def bench_kinematics(weights_path: Optional[str] = None, frames: int = 2000, war
     return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
             "mean_ms": float(ms.mean()), "max_ms": float(ms.max()), "frames": int(frames),
             "threads": int(torch.get_num_threads()), "backend": backend, "device": device}
-
-
-def main(argv=None) -> int:
-    """``python -m pip_kinematics.core.nets.estimator [--weights W] [--backend B]``: print the per-frame latency."""
-    import argparse
-    import json
-
-    ap = argparse.ArgumentParser(description="Per-frame latency of the kinematics estimator (1 thread).")
-    ap.add_argument("--weights", default=None, help="weights file (default: random full-size stack)")
-    ap.add_argument("--frames", type=int, default=2000)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--backend", choices=BACKENDS + ("all",), default="script")
-    args = ap.parse_args(argv)
-    for b in (BACKENDS if args.backend == "all" else (args.backend,)):
-        r = bench_kinematics(args.weights, frames=args.frames, threads=args.threads, backend=b)
-        print(json.dumps(r))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

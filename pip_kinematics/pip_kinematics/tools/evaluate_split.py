@@ -1,0 +1,44 @@
+"""``pip-evaluate-split``: evaluate the kinematics networks on a dataset-cache split, per activity class, against
+the baseline (the protocol: :mod:`pip_kinematics.core.learning.evaluation`)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from pip_kinematics.core.learning.evaluation import evaluate_split, format_table, initialisation_study
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``pip-evaluate-split --cache DIR --weights W [--split test] [--json OUT] [--init-study]``."""
+    ap = argparse.ArgumentParser(prog="pip-evaluate-split", description="Evaluate the kinematics networks on a "
+                                 "dataset-cache split (synthetic IMUs), per activity class, against the baseline.")
+    ap.add_argument("--cache", required=True)
+    ap.add_argument("--weights", required=True)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--json", default=None, help="write all figures here")
+    ap.add_argument("--no-learned-init", action="store_true")
+    ap.add_argument("--init-study", action="store_true", help="also compare the first 60 frames with/without init")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    try:
+        res = evaluate_split(args.cache, args.weights, split=args.split, learned_init=not args.no_learned_init,
+                             threads=args.threads)
+        if args.init_study:
+            res["initialisation_study"] = initialisation_study(args.cache, args.weights, split=args.split,
+                                                               threads=args.threads)
+    except (ValueError, OSError) as exc:
+        print(f"pip-evaluate-split: error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(res))
+    if "initialisation_study" in res:
+        s = res["initialisation_study"]
+        print(f"first {s['frames']} frames: with learned init {s['with_mean']}, zero state {s['without_mean']}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
