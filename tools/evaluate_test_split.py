@@ -1,15 +1,17 @@
 #!/usr/bin/env python3
 """The accuracy figures of the README's table, through the path users run: every test take of the shared CMU data
-converted with ``pip-convert`` (with a calibration prefix: 3 s heading phase, 2 s T-pose, 1 s blend), processed
-with ``pip-process`` (its defaults: the nodes' stages, the live calibration procedure on the prefix, the live
-T-pose seed, the int8 kernel) and scored with ``pip-evaluate``; per take, per class and overall, for the networks'
-pose (``/pip/kinematics_pose``) and the physics' (``/pip/body_pose``).
+converted with ``pip-convert`` (``--prefix``: with a calibration prefix of 3 s heading phase, 2 s T-pose, 1 s
+blend), processed with ``pip-process`` (the nodes' stages and int8 kernel; ``--process-arg`` passes e.g. ``--init
+ground-truth``, the paper's protocol, or ``--calibration known``) and scored with ``pip-evaluate``; per take, per
+class and overall, for the networks' pose (``/pip/kinematics_pose``) and the physics' (``/pip/body_pose``).
 
     .venv/bin/python tools/evaluate_test_split.py --work /tmp/eval [--jobs 2] [--json OUT] [--process-arg ARG ...]
         [--imu-noise none|realistic|FILE] [--weights FILE]
 
-Besides the metrics, the median flexion of the hips and knees of the networks' estimate (geodesic angle of their
-local rotations, deg) during each bag's calibration T-pose (where the truth is 0).
+With ``--prefix``, besides the metrics, the median flexion of the hips and knees of the networks' estimate (geodesic angle of their
+local rotations, deg) during each bag's calibration T-pose (where the truth is 0). It measures the networks' T-pose
+only with ``--process-arg=--calibration --process-arg=known`` (calibrated from the first frame): with the live
+procedure (the default) the T-pose window precedes the solve and its frames carry raw orientations.
 
 The test takes and their classes are the split of ``../shared/data/mocap/README.md`` (and 13_31 of
 ``mocap_extra``). Bags and outputs stay in ``--work`` (reused when present).
@@ -56,6 +58,15 @@ def run(cmd: list[str]) -> None:
         raise SystemExit(f"failed ({proc.returncode}): {' '.join(cmd)}\n{proc.stderr[-2000:]}")
 
 
+def report_tpose(rows: list[dict], known: bool) -> None:
+    """Print the T-pose flexion over takes (with the live procedure the T-pose window is not calibrated yet)."""
+    hips = [r["tpose.hip_flexion_deg"] for r in rows]
+    knees = [r["tpose.knee_flexion_deg"] for r in rows]
+    print(f"calibration T-pose{'' if known else ' (uncalibrated input: the live procedure solves at its end)'}, "
+          f"networks' estimate: hip flexion median over takes {np.median(hips):.1f} deg (max {np.max(hips):.1f}), "
+          f"knee {np.median(knees):.1f} deg (max {np.max(knees):.1f}); truth 0")
+
+
 def tpose_flexion(bag: Path, estimate: Path) -> dict[str, float]:
     """Median hip / knee angle (deg) of the networks' estimate over the bag's calibration T-pose phase."""
     from pip_bringup_scripts import bag_io
@@ -78,18 +89,20 @@ def main() -> int:
     ap.add_argument("--process-arg", action="append", default=[], help="extra pip-process argument (repeatable)")
     ap.add_argument("--tag", default="default", help="output folder name for this pip-process variant")
     ap.add_argument("--imu-noise", default="none", help="pip-convert --imu-noise of the bags (none)")
+    ap.add_argument("--prefix", action="store_true", help="bags with a calibration prefix (T-pose check)")
     ap.add_argument("--weights", default=None, help="kinematics weights for pip-process (default: shipped)")
     args = ap.parse_args()
-    bags = args.work / ("bags" if args.imu_noise == "none" else f"bags_noise_{Path(args.imu_noise).stem}")
+    bags = args.work / (("bags_prefix" if args.prefix else "bags") +
+                        ("" if args.imu_noise == "none" else f"_noise_{Path(args.imu_noise).stem}"))
     out = args.work / f"out_{args.tag}"
     if args.weights:
         args.process_arg += ["--weights", args.weights]
     for name, (_, rel, asf) in TAKES.items():
         if not (bags / name / "metadata.yaml").is_file():
             fmt = ["amc", "--asf", str(args.shared / asf)] if asf else ["bvh"]
+            prefix = ["--calibration-prefix", "2", "--heading-seconds", "3", "--blend-seconds", "1"]
             run([str(BIN / "pip-convert"), *fmt, str(args.shared / rel), "--out", str(bags), "--quiet",
-                 "--calibration-prefix", "2", "--heading-seconds", "3", "--blend-seconds", "1", "--overwrite",
-                 "--imu-noise", args.imu_noise])
+                 *(prefix if args.prefix else []), "--overwrite", "--imu-noise", args.imu_noise])
     run([str(BIN / "pip-process"), *[str(bags / n) for n in TAKES], "--out", str(out), "--jobs", str(args.jobs),
          "--quiet", "--overwrite", "--json", str(out / "process.json"), *args.process_arg])
     rows = []
@@ -99,15 +112,14 @@ def main() -> int:
              "--json", str(ev), "--no-latency"])
         topics = json.loads(ev.read_text())["topics"]
         rows.append({"take": name, "class": cls, **{f"{TOPICS[t]}.{m}": topics[t][m] for t in TOPICS
-                                                     for m in METRICS}, **tpose_flexion(bags / name, out / name)})
+                                                     for m in METRICS},
+                     **(tpose_flexion(bags / name, out / name) if args.prefix else {})})
     classes = sorted({r["class"] for r in rows})
     table = {c: {k: float(np.mean([r[k] for r in rows if r["class"] == c])) for k in rows[0] if "." in k}
              for c in classes}
     table["all"] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if "." in k}
-    hips = [r["tpose.hip_flexion_deg"] for r in rows]
-    knees = [r["tpose.knee_flexion_deg"] for r in rows]
-    print(f"calibration T-pose, networks' estimate: hip flexion median over takes {np.median(hips):.1f} deg "
-          f"(max {np.max(hips):.1f}), knee {np.median(knees):.1f} deg (max {np.max(knees):.1f}); truth 0")
+    if args.prefix:
+        report_tpose(rows, "known" in args.process_arg)
     print(f"{'class':<11} {'takes':>5} | networks: SIP deg, ang deg, pos cm, jitter km/s3 | physics: SIP, ang, pos, "
           "jitter, skating mm/fr | end transl. m net / phys")
     for c in classes + ["all"]:

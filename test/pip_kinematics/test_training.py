@@ -177,6 +177,14 @@ def test_cli_train_resume_finetune(tiny_cache, tmp_path, capsys):
         same = torch.equal(base[k], tuned[k])
         assert same == (k.split(".")[1] in ("va", "cf")), k
 
+    # leave-one-source-out: excluded takes and their copies are not trained on, and the metadata says so
+    cfg = TrainConfig(exclude=("cmu_amc/*",))
+    assert cfg.excludes({"id": "cmu_amc/35_01"}) and cfg.excludes({"id": "x~mirror", "mirror_of": "cmu_amc/35_01"})
+    assert cfg.excludes({"id": "x~hold", "augmented_from": "cmu_amc/35_01"}) and not cfg.excludes({"id": "cmu_bvh/1"})
+    assert main(common + ["--epochs", "1", "--nets", "cf", "--exclude", "*", "--out", str(tmp_path / "x.pt"),
+                          "--checkpoint-dir", str(tmp_path / "ck_x")]) == 1
+    assert "no training takes left" in capsys.readouterr().err
+
     # usage errors
     assert main(common + ["--nets", "xx"]) == 2
     assert main(common + ["--finetune", "--nets", "va", "--init-weights", str(out)]) == 2

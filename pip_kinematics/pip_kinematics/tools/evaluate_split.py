@@ -10,20 +10,23 @@ from pip_kinematics.core.learning.evaluation import evaluate_split, format_table
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``pip-evaluate-split --cache DIR --weights W [--split test] [--json OUT] [--init-study]``."""
+    """``pip-evaluate-split --cache DIR --weights W [--split test] [--only GLOB] [--json OUT] [--init-study]``."""
     ap = argparse.ArgumentParser(prog="pip-evaluate-split", description="Evaluate the kinematics networks on a "
                                  "dataset-cache split (synthetic IMUs), per activity class, against the baseline.")
     ap.add_argument("--cache", required=True)
     ap.add_argument("--weights", required=True)
-    ap.add_argument("--split", default="test")
+    ap.add_argument("--split", default="test", help="split(s), comma-separated (default test)")
+    ap.add_argument("--only", default=None, metavar="GLOB",
+                    help="only the takes whose id matches GLOB, e.g. a source left out by pip-train --exclude")
     ap.add_argument("--json", default=None, help="write all figures here")
     ap.add_argument("--no-learned-init", action="store_true")
     ap.add_argument("--init-study", action="store_true", help="also compare the first 60 frames with/without init")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     try:
-        res = evaluate_split(args.cache, args.weights, split=args.split, learned_init=not args.no_learned_init,
-                             threads=args.threads)
+        split = tuple(x for x in args.split.split(",") if x)
+        res = evaluate_split(args.cache, args.weights, split=split if len(split) > 1 else split[0],
+                             learned_init=not args.no_learned_init, threads=args.threads, only=args.only)
         if args.init_study:
             res["initialisation_study"] = initialisation_study(args.cache, args.weights, split=args.split,
                                                                threads=args.threads)

@@ -62,6 +62,9 @@ def _parse(argv) -> argparse.Namespace:
     ap.add_argument("--grad-clip", type=float, default=0.0)
     ap.add_argument("--imu-noise", default="none", metavar="none|realistic|FILE",
                     help="IMU error model drawn afresh on a share of the training clips (docs/imu_errors.md)")
+    ap.add_argument("--exclude", action="append", default=[], metavar="GLOB",
+                    help="leave the train takes whose id matches GLOB (e.g. 'cmu_bvh_31joint/*') out, with their "
+                    "augmented copies: the leave-one-source-out check (repeatable)")
     ap.add_argument("--imu-noise-share", type=float, default=0.5,
                     help="share of the training clips that get IMU errors when --imu-noise is set (0.5)")
     ap.add_argument("--seed", type=int, default=0)
@@ -89,7 +92,8 @@ def _configs(args) -> Tuple[TrainConfig, StackConfig]:
                       max_clips=args.max_clips, val_fraction=args.val_fraction, patience=args.patience,
                       leaf_noise=args.leaf_noise, joint_noise=args.joint_noise, seed=args.seed,
                       grad_clip=args.grad_clip, imu_errors=errors.to_dict() if not errors.is_zero else None,
-                      imu_error_share=args.imu_noise_share if not errors.is_zero else 0.0)
+                      imu_error_share=args.imu_noise_share if not errors.is_zero else 0.0,
+                      exclude=tuple(args.exclude))
     if args.init_weights:
         stack_config, _, _ = load_weights(args.init_weights)
     else:

@@ -82,14 +82,20 @@ def _contact_ref(take: CachedTake, sk: Skeleton) -> np.ndarray:
     return np.asarray(take["contact"]) > 0.5
 
 
-def evaluate_split(cache_dir: str, weights: str, *, split: str = "test", learned_init: bool = True,
-                   baseline: bool = True, threads: int = 1) -> dict:
-    """Per-take and per-class metrics of the networks (and of the baseline) on ``split`` of the cache."""
+def evaluate_split(cache_dir: str, weights: str, *, split: str | tuple[str, ...] = "test", learned_init: bool = True,
+                   baseline: bool = True, threads: int = 1, only: str | None = None) -> dict:
+    """Per-take and per-class metrics of the networks (and of the baseline) on ``split`` of the cache (one split
+    or several); ``only``: a glob on take ids (e.g. a source left out of training, ``pip-train --exclude``).
+    Augmented copies (mirrors, holds) are never evaluated."""
+    import fnmatch
+
     from pip_kinematics.core.nets.estimator import KinematicsEstimator
 
-    test = load_cache(cache_dir, split=split)
+    test = [t for t in load_cache(cache_dir, split=split)
+            if not (t.entry.get("mirror_of") or t.entry.get("augmented_from"))
+            and (only is None or fnmatch.fnmatchcase(t.id, only))]
     if not test:
-        raise ValueError(f"{cache_dir}: no {split} takes in the cache")
+        raise ValueError(f"{cache_dir}: no {split} takes in the cache" + (f" matching {only}" if only else ""))
     sk = Skeleton(test[0].height_m)
     est = KinematicsEstimator(weights, threads=threads, skeleton=sk)
     mean_pose = mean_training_pose(load_cache(cache_dir, split="train")) if baseline else None
@@ -107,8 +113,8 @@ def evaluate_split(cache_dir: str, weights: str, *, split: str = "test", learned
     classes = {}
     for cls, results in rows.items():
         classes[cls] = {m: aggregate([r[m] for r in results]) for m in results[0]}
-    return {"split": split, "weights": str(weights), "learned_init": learned_init, "takes": per_take,
-            "classes": classes}
+    return {"split": split, "only": only, "weights": str(weights), "learned_init": learned_init,
+            "takes": per_take, "classes": classes}
 
 
 def initialisation_study(cache_dir: str, weights: str, *, split: str = "test", frames: int = 60,

@@ -110,6 +110,7 @@ class TrainConfig:
     grad_clip: float = 0.0                # max gradient norm, 0 = off (PIP: none)
     imu_errors: Optional[dict] = None     # ImuErrorModel fields drawn on a share of the clips (None: clean IMUs)
     imu_error_share: float = 0.0          # share of the training clips that get a fresh draw of imu_errors
+    exclude: Tuple[str, ...] = ()         # globs on take ids left out of training with their copies (hold-out)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.clip_len < 2 or self.batch_size < 1:
@@ -130,6 +131,13 @@ class TrainConfig:
             raise ValueError(f"imu_error_share must be in [0, 1], got {self.imu_error_share}")
         if self.imu_errors is not None:
             ImuErrorModel.from_dict(self.imu_errors)  # validates the fields
+
+    def excludes(self, entry: Mapping) -> bool:
+        """Whether the cache index entry ``entry`` (or the take it was augmented from) matches ``exclude``."""
+        import fnmatch
+
+        ids = [entry.get("id", ""), entry.get("mirror_of") or "", entry.get("augmented_from") or ""]
+        return any(fnmatch.fnmatchcase(i, g) for g in self.exclude for i in ids if i)
 
     def error_model(self) -> Optional[ImuErrorModel]:
         """The IMU error model of the training augmentation, or None when no clip gets errors."""
@@ -680,8 +688,10 @@ def train_group(cache: os.PathLike | str, nets: Sequence[str], cfg: TrainConfig,
     _keep_freed_memory()
     from pip_kinematics.core.data.cache import load_cache
 
-    takes = prepare_takes(load_cache(cache, split="train"), stack_config.vel_scale,
-                          keep_imu=cfg.error_model() is not None)
+    takes = prepare_takes([t for t in load_cache(cache, split="train") if not cfg.excludes(t.entry)],
+                          stack_config.vel_scale, keep_imu=cfg.error_model() is not None)
+    if not takes:
+        raise ValueError(f"no training takes left in {cache} after --exclude {' '.join(cfg.exclude)}")
     train, val = split_validation(takes, cfg.val_fraction, cfg.seed)
     init_states = _base_states(init_weights) if init_weights else {}
     prefix = "finetune_" if finetune else ""
@@ -780,7 +790,7 @@ def training_metadata(cache: os.PathLike | str, cfg: TrainConfig, stack_config: 
     from pip_kinematics.core.data.cache import read_index
 
     index = read_index(cache)
-    train_entries = [t for t in index["takes"] if t["split"] == "train"]
+    train_entries = [t for t in index["takes"] if t["split"] == "train" and not cfg.excludes(t)]
     originals = [t for t in train_entries if not (t.get("mirror_of") or t.get("augmented_from"))]
     meta = {
         "version": WEIGHTS_VERSION,
