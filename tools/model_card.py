@@ -22,12 +22,38 @@ from pip_kinematics.core.learning.evaluation import (REPORTED, evaluate_split, f
 from pip_kinematics.core.nets.networks import count_parameters, load_stack, save_weights
 
 
+UNIFIED = (("networks.sip_error_deg", "SIP deg"), ("networks.positional_error_cm", "pos cm"),
+           ("physics.sip_error_deg", "physics SIP"), ("physics.positional_error_cm", "physics pos"))
+
+
+def unified_table(specs: list[str]) -> list[str]:
+    """Markdown rows: per class, each LABEL=JSON's networks / physics figures side by side."""
+    runs = []
+    for spec in specs:
+        label, _, path = spec.partition("=")
+        runs.append((label, json.loads(Path(path).read_text())))
+    if not runs:
+        return []
+    head = "| class | takes | " + " | ".join(f"{label}: {name}" for label, _ in runs for _, name in UNIFIED) + " |"
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    classes = sorted(runs[0][1]["classes"], key=lambda c: (c == "all", c))
+    for c in classes:
+        n = sum(1 for r in runs[0][1]["takes"] if c in ("all", r["class"]))
+        vals = " | ".join(f"{res['classes'][c][k]:.2f}" for _, res in runs for k, _ in UNIFIED)
+        out.append(f"| {c} | {n} | {vals} |")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", required=True)
     ap.add_argument("--cache", required=True)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--train-log", default=None, help="pip-train log to quote (optional)")
+    ap.add_argument("--unified", nargs="+", default=[], metavar="LABEL=JSON",
+                    help="tools/evaluate_test_split.py results to tabulate, e.g. clean=a.json realistic=b.json")
+    ap.add_argument("--tpose", default=None, help="evaluate_test_split --prefix JSON (known calibration)")
+    ap.add_argument("--run-note", action="append", default=[], help="a line on the training run (repeatable)")
+    ap.add_argument("--loso", action="append", default=[], help="a line of the leave-one-source-out check")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -54,10 +80,19 @@ def main(argv=None) -> int:
 
     tr = meta.get("training", {})
     nets = tr.get("nets", {})
+    hyper = meta.get("hyperparameters", {}).get("train", {})
     idx = read_index(args.cache)
-    counts = {s: sum(1 for t in idx["takes"] if t["split"] == s and "mirror_of" not in t) for s in ("train", "test")}
-    wall = max((n.get("wall_s", 0.0) for n in nets.values()), default=0.0)
+    originals = [t for t in idx["takes"] if not (t.get("mirror_of") or t.get("augmented_from"))]
+    counts = {s: sum(1 for t in originals if t["split"] == s) for s in ("train", "test")}
+    minutes = {}
+    for t in originals:
+        if t["split"] == "train":
+            minutes[t["activity"]] = minutes.get(t["activity"], 0.0) + t["frames"] / 3600.0
+    holds = sum(1 for t in idx["takes"] if t.get("augmentation") == "hold")
+    mirrors = sum(1 for t in idx["takes"] if t.get("mirror_of"))
     s60, s10 = result["initialisation_study"], result["initialisation_study_10"]
+    roots = idx.get("data_root")
+    roots = ", ".join(f"`{Path(r).name}/`" for r in (roots if isinstance(roots, list) else [roots]))
     lines = [
         "# Model card: PIP kinematics networks (`pip_kinematics.pt`)",
         "",
@@ -66,25 +101,30 @@ def main(argv=None) -> int:
         "`torch.load(..., weights_only=True)` (`pip_kinematics.core.nets.networks.load_stack`).",
         "",
         "## Training data",
-        f"- The shared CMU motion capture (`../shared/data/mocap`, the README's split): {counts['train']} train takes, "
-        f"{tr.get('train_minutes', float('nan')):.1f} min, plus a left/right mirrored copy of each "
-        "(`pip-build-cache --mirror`); 10 % of the train takes (and their mirrors) held out for validation and early "
-        "stopping. The test split ({} takes) was never used for training or model selection.".format(counts["test"]),
-        "- Inputs are synthetic IMUs of our 1.75 m skeleton (orientations of the bones, n = 4 second-difference "
-        "accelerations of documented mount points), no sensor noise; inputs to P_A / R_A / V_A / C_F are the "
-        "ground-truth upstream quantities plus Gaussian noise (0.04 m / 0.025 m), as TransPose.",
-        "- **This is about 45 minutes of motion (87 minutes with mirroring) against ~20 hours of AMASS in the paper: "
-        "accuracy is limited by the data, especially for motions the train split barely covers (dance, jumps, "
-        "playground climbing).**",
+        f"- The shared CMU motion capture ({roots} of `../shared/data`, their READMEs' split): {counts['train']} "
+        f"train takes, {sum(minutes.values()):.1f} min; by class (min): "
+        + ", ".join(f"{c} {m:.1f}" for c, m in sorted(minutes.items(), key=lambda kv: -kv[1])) + ".",
+        f"- Augmented copies: {mirrors} left/right mirrors (`--mirror`) and {holds} still-hold copies (`--holds`: a "
+        "T-pose or straight stand held 1-3 s and blended into or out of 4 s of a take; docs/kinematics.md). No "
+        "synthesised motion. 10 % of the train takes (with their copies) held out for validation and early "
+        f"stopping; hold copies are validated on, mirrors are not. The test split ({counts['test']} takes) was "
+        "never used for training or model selection.",
+        "- Inputs are synthetic IMUs of our 1.75 m skeleton (bone orientations, n = 4 second-difference "
+        "accelerations of documented mount points); inputs to P_A / R_A / V_A / C_F are the ground-truth upstream "
+        "quantities plus Gaussian noise (0.04 m / 0.025 m), as TransPose.",
+    ]
+    if hyper.get("imu_errors"):
+        lines.append(f"- IMU errors (docs/imu_errors.md) drawn afresh on {hyper.get('imu_error_share', 0):.0%} of the "
+                     "training clips each epoch: " + ", ".join(f"{k} {v:g}" for k, v in hyper["imu_errors"].items()
+                                                               if v) + ".")
+    lines += [
+        f"- **About {sum(minutes.values()):.0f} minutes of motion against ~20 hours of AMASS in the paper: accuracy "
+        "is limited by the data, especially for motions the train split barely covers (dance, playground "
+        "climbing, floor work).**",
         "",
         "## Training run",
-        "- `pip-train --jobs 5 --threads 1 --batch-size 64 --epochs 30 --patience 6 --seed 0` (36 min wall), then "
-        "`--resume --nets pl,pa,ra,va --epochs 40 --time-budget 10` (8 min wall) on this project's 2-core CPU "
-        f"machine, shared with other work; {wall / 60:.0f} min of one core for the slowest network. Adam, lr 1e-3, "
-        "200-frame clips.",
-        "- Batch 64 instead of the paper's 256: with 45 minutes of data, 256 gives only ~7 optimiser steps per epoch; "
-        "at equal compute, batch 64 halved the P_L validation error (measured).",
     ]
+    lines += [f"- {line}" for line in args.run_note]
     for key in ("pl", "pa", "ra", "va", "cf"):
         n = nets.get(key)
         if n:
@@ -94,9 +134,26 @@ def main(argv=None) -> int:
                          f"{start}{n['best_val_loss']:.4g}, {n['wall_s'] / 60:.0f} min")
     lines += [
         "",
-        "## Test-split figures (synthetic IMUs, no noise, offline, learned init from the first ground-truth frame)",
-        "Mean over takes per activity class. Baseline: the mean training pose with the root orientation from the "
-        "pelvis IMU. `gain` = 1 - networks / baseline. Translation = integrated V_A root velocity (no physics).",
+        "## Test-split figures through the path users run",
+        "Every test take converted with `pip-convert`, run through `pip-process` (the nodes' stages, int8 kernel, "
+        "the known calibration, learned initialisation seeded from the first ground-truth frame) and scored by "
+        "`pip-evaluate` (`tools/evaluate_test_split.py`); mean over takes per activity class; physics = the physics "
+        "node's pose. `realistic` = the bags' IMUs carry the IMU error model (`pip-convert --imu-noise realistic`).",
+        "",
+    ]
+    lines += unified_table(args.unified)
+    lines.append("")
+    if args.tpose:
+        tp = json.loads(Path(args.tpose).read_text())["takes"]
+        hips = np.median([r["tpose.hip_flexion_deg"] for r in tp])
+        knees = np.median([r["tpose.knee_flexion_deg"] for r in tp])
+        lines += [f"Calibration T-pose (`--calibration-prefix` bags, known calibration, the T-pose window): median "
+                  f"hip flexion of the estimate {hips:.1f} deg, knee {knees:.1f} deg (truth 0).", ""]
+    lines += [
+        "## Offline figures (`pip-evaluate-split`, the dataset cache)",
+        "Synthetic IMUs, no noise, learned init from the first ground-truth frame. Baseline: the mean training pose "
+        "with the root orientation from the pelvis IMU. `gain` = 1 - networks / baseline. Translation = integrated "
+        "V_A root velocity (no physics).",
         "",
         format_table(result, REPORTED),
         "",
@@ -113,16 +170,21 @@ def main(argv=None) -> int:
         "Reproduce: `.venv/bin/pip-evaluate-split --cache cache --weights "
         "pip_kinematics/pip_kinematics/weights/pip_kinematics.pt --init-study` (all figures: `evaluation.json`).",
         "",
+    ]
+    if args.loso:
+        lines += ["## Leave-one-source-out", ""] + [f"- {line}" for line in args.loso] + [""]
+    lines += [
         "## Retraining (e.g. on AMASS)",
-        "1. Convert the data into a dataset cache: for CMU-like folders `pip-build-cache --data DIR --out cache "
-        "--mirror`; AMASS takes load with `pip_kinematics.core.data.amass.load_amass(npz, smpl_model)` "
+        "1. Convert the data into a dataset cache: for CMU-like folders `pip-build-cache --data DIR... --out cache "
+        "--mirror --holds`; AMASS takes load with `pip_kinematics.core.data.amass.load_amass(npz, smpl_model)` "
         "(your own licensed SMPL model) and `cache.build_cache(..., loader=...)`.",
         "2. `pip-train --cache cache --out weights.pt --checkpoint-dir /tmp/pip-train --jobs 2 --batch-size 64 "
-        "--epochs 150 --patience 10 [--time-budget MIN] [--device cuda]`; for AMASS-scale data run it data-parallel "
-        "under `torchrun` (DDP, gloo on CPU or nccl on GPU).",
+        "--epochs 150 --patience 10 --imu-noise realistic [--time-budget MIN] [--device cuda]`; for AMASS-scale "
+        "data run it data-parallel under `torchrun` (DDP, gloo on CPU or nccl on GPU).",
         "3. Fine-tune P_L (with I_PL), P_A and R_A on real IMU data (the DIP-IMU train split): "
         "`pip-train --finetune --init-weights weights.pt --cache dip_cache --out finetuned.pt`.",
-        "4. `python tools/model_card.py --weights weights.pt --cache cache --out pip_kinematics/pip_kinematics/weights`.",
+        "4. `python tools/model_card.py --weights weights.pt --cache cache --out pip_kinematics/pip_kinematics/weights "
+        "--unified clean.json realistic.json ...` (the JSONs of `tools/evaluate_test_split.py`).",
         "",
         "## Licence of the data",
         "The data used in this project was obtained from mocap.cs.cmu.edu. The database was created with funding "

@@ -163,12 +163,16 @@ def test_silent_sensor_stops_output_names_it_and_output_resumes(live):
     reseeds = kin_log.read_log().count("re-seeded from the last estimate")
     silent_from = len(live.feeder.sent)
     live.feeder.silent = {"right_shank"}
+    # the ingest says ERROR "no data from right_shank" as soon as its receive times show the silence, then
+    # "right_shank timed out" once the synchroniser gives up on it: wait for the second (under load the first can
+    # be the only one for a while)
+    values = lambda s: {kv.key: kv.value for kv in s.values}  # noqa: E731
     errored = lambda: [s for t, s in live.diag if s.level == DiagnosticStatus.ERROR  # noqa: E731
-                       and "right_shank" in s.message]
+                       and "right_shank" in s.message and values(s).get("timed_out_sensors") == "right_shank"]
     try:
-        assert live.spin_until(lambda: bool(errored()), 10.0), f"no ERROR naming right_shank\n{live.logs()}"
-        values = {kv.key: kv.value for kv in errored()[-1].values}
-        assert values["timed_out_sensors"] == "right_shank"
+        assert live.spin_until(lambda: bool(errored()), 10.0), \
+            f"no ERROR naming right_shank as timed out\n{live.logs()}"
+        assert "timed out" in errored()[-1].message
         # keep it silent a while longer: the stamp gap seen downstream is then > reseed_after_gap_s (0.5 s)
         live.spin_until(lambda: False, 0.6)
     finally:
