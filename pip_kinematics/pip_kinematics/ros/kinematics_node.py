@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
@@ -52,6 +51,7 @@ from pip_kinematics.ros.node_common import (
     NodeHealth,
     NodeReporter,
     NodeUsage,
+    StageCallback,
     create_endpoints,
     declare_parameters,
     spin_node,
@@ -74,6 +74,7 @@ class KinematicsNode(Node):
         # endpoints first: DDS discovery matches them in the background while torch imports and the weights load
         # (no callback runs before spin; frames sent meanwhile wait in the reader queue), so that output resumes
         # as soon as ready turns true, also after a restart mid-stream
+        self._on_frame = StageCallback(self, "in:imu_frame")
         self.pubs, self.subs = create_endpoints(self, SPEC, {"imu_frame": self._on_frame})
         t0 = time.perf_counter()
         try:
@@ -88,7 +89,6 @@ class KinematicsNode(Node):
         if p["device"] != "cpu" and est.device.type == "cpu":
             log.warning(f"device {p['device']!r} is not available: running on cpu")
         self.weights_path = str(resolve_weights_path(p["weights"] or None))
-        self._step_ms: list[float] = []
         self.health.set_value("weights", self.weights_path)
         self.health.set_value("device", str(est.device))
         self.health.set_value("backend", est.backend)
@@ -97,21 +97,6 @@ class KinematicsNode(Node):
                  f"import {t_import - t0:.2f} s; device {est.device}, backend {backend}, {p['threads']} thread(s))")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
-
-    def _on_frame(self, data: bytes) -> None:
-        self.health.count("in:imu_frame")
-        t0 = time.perf_counter()
-        messages, res = self.stage.handle(data, self.report)
-        if res is None:
-            return
-        self._step_ms.append((time.perf_counter() - t0) * 1e3)
-        for topic, m in messages.items():
-            self.pubs[topic].publish(m)
-        if len(self._step_ms) >= 120:
-            ms = np.array(self._step_ms)
-            self.health.set_value("step_ms_median", f"{np.median(ms):.3f}")
-            self.health.set_value("step_ms_max", f"{ms.max():.3f}")
-            self._step_ms.clear()
 
 
 USAGE = NodeUsage(SPEC.name, SPEC.package, __doc__.split("\n\n")[0].replace("``", ""), PARAMETERS,

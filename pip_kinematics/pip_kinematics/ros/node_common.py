@@ -32,6 +32,7 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -256,6 +257,36 @@ class NodeReporter:
         if last is None or now - last >= self._throttle_ns:
             self._last[key] = now
             self._log.warning(text)
+
+
+class StageCallback:
+    """The input callback of a node around its runtime stage (the node's ``stage``, ``pubs``, ``health`` and
+    ``report`` attributes, looked up per call): count the input, hand the bytes to ``stage.handle``, publish what
+    it returns (relative topic -> publisher), and every ``window`` handled messages put the step time (median,
+    max, ms) and ``extra()`` on the node's diagnostics."""
+
+    def __init__(self, node: Node, input_key: str, extra: Callable[[], dict[str, Any]] | None = None,
+                 window: int = 120) -> None:
+        self._node, self._key, self._extra, self._window = node, input_key, extra, window
+        self._step_ms: list[float] = []
+
+    def __call__(self, data: bytes) -> None:
+        node = self._node
+        node.health.count(self._key)
+        t0 = time.perf_counter()
+        messages, result = node.stage.handle(data, node.report)
+        if result is None:
+            return
+        self._step_ms.append((time.perf_counter() - t0) * 1e3)
+        for topic, m in messages.items():
+            node.pubs[topic].publish(m)
+        if len(self._step_ms) >= self._window:
+            ms = np.array(self._step_ms)
+            node.health.set_value("step_ms_median", f"{np.median(ms):.3f}")
+            node.health.set_value("step_ms_max", f"{ms.max():.3f}")
+            for k, v in (self._extra() if self._extra else {}).items():
+                node.health.set_value(k, v)
+            self._step_ms.clear()
 
 
 # ----------------------------------------------------------------------------------------------- parameters

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
@@ -46,6 +45,7 @@ from pip_kinematics.ros.node_common import (
     NodeHealth,
     NodeReporter,
     NodeUsage,
+    StageCallback,
     create_endpoints,
     declare_parameters,
     spin_node,
@@ -72,7 +72,8 @@ class PhysicsNode(Node):
             self.get_logger().error(str(exc))
             raise
         self.config = optimizer_config = self.stage.optimizer.config
-        self._step_ms: list[float] = []
+        self._on_kinematics = StageCallback(self, "in:body_kinematics",
+                                            extra=lambda: {"not_ok_frames": self.stage.not_ok})
         self.pubs, self.subs = create_endpoints(self, SPEC, {"body_kinematics": self._on_kinematics})
         optimizer = self.stage.optimizer
         h = optimizer.humanoid
@@ -88,22 +89,6 @@ class PhysicsNode(Node):
                                       "for comparison only (the root locks at a heading of +-90 deg)")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
-
-    def _on_kinematics(self, data: bytes) -> None:
-        self.health.count("in:body_kinematics")
-        t0 = time.perf_counter()
-        messages, out = self.stage.handle(data, self.report)
-        if out is None:
-            return
-        self._step_ms.append((time.perf_counter() - t0) * 1e3)
-        for topic, m in messages.items():
-            self.pubs[topic].publish(m)
-        if len(self._step_ms) >= 120:
-            ms = np.array(self._step_ms)
-            self.health.set_value("step_ms_median", f"{np.median(ms):.3f}")
-            self.health.set_value("step_ms_max", f"{ms.max():.3f}")
-            self.health.set_value("not_ok_frames", self.stage.not_ok)
-            self._step_ms.clear()
 
 
 USAGE = NodeUsage(SPEC.name, SPEC.package, __doc__.split("\n\n")[0].replace("``", ""), all_parameters,
