@@ -241,3 +241,16 @@ def test_torchrun_two_cpu_processes_cli(tiny_cache, tmp_path):
     _, base_state, _ = load_weights(base)
     assert torch.equal(state["nets.va.linear_out.bias"], base_state["nets.va.linear_out.bias"])
     assert not torch.equal(state["nets.pl.linear_out.bias"], base_state["nets.pl.linear_out.bias"])
+
+
+def test_evaluate_split_takes_several_splits_and_globs_never_copies(tmp_path, untrained_weights):
+    from pip_kinematics.core.learning.evaluation import evaluate_split
+
+    cache = build_tiny_cache(tmp_path / "c", n_walk=2, n_stand=1, mirror=True)
+    res = evaluate_split(str(cache), untrained_weights, split=("train", "test"), baseline=False)
+    ids = sorted(t["take"] for t in res["takes"])
+    assert len(ids) == 3 and not any("~" in i for i in ids)        # the mirrors are not evaluated
+    one = evaluate_split(str(cache), untrained_weights, split="train", baseline=False, only=[ids[0], "x/*"])
+    assert [t["take"] for t in one["takes"]] == [ids[0]]
+    with pytest.raises(ValueError, match="matching"):
+        evaluate_split(str(cache), untrained_weights, split="train", baseline=False, only="nothing/*")

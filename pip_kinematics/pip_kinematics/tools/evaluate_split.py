@@ -16,8 +16,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", required=True)
     ap.add_argument("--weights", required=True)
     ap.add_argument("--split", default="test", help="split(s), comma-separated (default test)")
-    ap.add_argument("--only", default=None, metavar="GLOB",
-                    help="only the takes whose id matches GLOB, e.g. a source left out by pip-train --exclude")
+    ap.add_argument("--only", action="append", default=None, metavar="GLOB",
+                    help="only the takes whose id matches GLOB (repeatable: any), e.g. what pip-train --exclude "
+                    "left out")
     ap.add_argument("--json", default=None, help="write all figures here")
     ap.add_argument("--no-learned-init", action="store_true")
     ap.add_argument("--init-study", action="store_true", help="also compare the first 60 frames with/without init")

@@ -83,17 +83,18 @@ def _contact_ref(take: CachedTake, sk: Skeleton) -> np.ndarray:
 
 
 def evaluate_split(cache_dir: str, weights: str, *, split: str | tuple[str, ...] = "test", learned_init: bool = True,
-                   baseline: bool = True, threads: int = 1, only: str | None = None) -> dict:
+                   baseline: bool = True, threads: int = 1, only: str | Sequence[str] | None = None) -> dict:
     """Per-take and per-class metrics of the networks (and of the baseline) on ``split`` of the cache (one split
-    or several); ``only``: a glob on take ids (e.g. a source left out of training, ``pip-train --exclude``).
+    or several); ``only``: glob(s) on take ids (e.g. a source left out of training, ``pip-train --exclude``).
     Augmented copies (mirrors, holds) are never evaluated."""
     import fnmatch
 
     from pip_kinematics.core.nets.estimator import KinematicsEstimator
 
+    globs = [only] if isinstance(only, str) else list(only or [])
     test = [t for t in load_cache(cache_dir, split=split)
             if not (t.entry.get("mirror_of") or t.entry.get("augmented_from"))
-            and (only is None or fnmatch.fnmatchcase(t.id, only))]
+            and (not globs or any(fnmatch.fnmatchcase(t.id, g) for g in globs))]
     if not test:
         raise ValueError(f"{cache_dir}: no {split} takes in the cache" + (f" matching {only}" if only else ""))
     sk = Skeleton(test[0].height_m)
