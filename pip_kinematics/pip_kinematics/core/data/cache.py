@@ -15,11 +15,14 @@ A directory::
 * ``synthesis``: ``acc_n`` (4), ``contact_threshold_m`` (0.008 per 60 Hz frame), ``imu_joints``,
   ``imu_mount_offsets`` (6 x 3, m, bone frames);
 * ``arrays``: for each array name its per-frame shape (the full shape is (frames, ...)), all ``float32``;
-* ``data_root``: absolute path of the source data when built; ``code_digest``: hash of the reader, skeleton and
+* ``data_root``: absolute path of the source data when built (a list for several folders, e.g. ``mocap`` and
+  ``mocap_extra``); ``code_digest``: hash of the reader, skeleton and
   synthesis code that made the arrays (an archive is reused only by the same code, same source size and mtime);
 * ``takes``: list of ``{id, name, source, file, asf, description, activity, split, frames, seconds, npz,
   source_bytes, source_mtime_ns}``: ``id`` = ``"<source>/<stem>"``; ``file``/``asf`` relative to ``data_root``;
   ``activity`` a class in ``ACTIVITY_CLASSES``; ``split`` "train" or "test"; ``npz`` relative to the cache;
+  augmented copies add ``augmentation`` ("mirror": ``mirror_of``; "hold": ``augmented_from`` and ``hold``, the
+  draw of :func:`synthesis.hold_variant`); ``mirror_train`` / ``holds_train`` say which copies the cache holds;
 * ``failed``: list of ``{file, error}`` for takes that could not be converted (reported, not fatal).
 
 Each ``.npz`` is written with :func:`numpy.savez` (uncompressed, no pickles; read with ``allow_pickle=False``) and
@@ -55,7 +58,7 @@ import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -66,8 +69,8 @@ from pip_kinematics.core.data.synthesis import (ACC_SMOOTHING_N, CONTACT_THRESHO
 
 __all__ = [
     "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
-    "TakeSource", "CachedTake", "BuildReport", "data_roots", "discover_takes", "activity_class", "take_arrays", "write_take",
-    "read_take", "read_index", "code_digest", "build_cache", "load_cache", "summarize", "format_summary",
+    "TakeSource", "CachedTake", "BuildReport", "data_roots", "discover_takes", "activity_class", "take_arrays",
+    "write_take", "read_take", "read_index", "code_digest", "build_cache", "load_cache", "summarize", "format_summary",
 ]
 
 CACHE_FORMAT = "pip_ros2.dataset_cache"
