@@ -44,8 +44,10 @@ epoch at 256); PIP's 256 suits AMASS (~25x more clips per epoch).
 
 The recommended shipped run: :mod:`pip_kinematics.tools.train`.
 
-Mirrored copies (``mirror_of`` in the cache index) are trained on but never validated on, and a held-out take's
-mirror is held out with it.
+Augmented copies (``mirror_of`` / ``augmented_from`` in the cache index) are trained on and held out with their
+take; mirrors are never validated on, still-hold copies are (:func:`split_validation`). ``--imu-noise`` draws the
+IMU error model afresh on a share of the training clips (:func:`make_batch`); validation stays clean.
+``--exclude`` leaves takes (and their copies) out of training: the leave-one-source-out check.
 
 ``--time-budget`` (the ``deadline`` of :func:`train_group`) splits each process's minutes among its nets by cost
 and never starts an epoch that would overrun; an unfinished net keeps its best epoch and ``--resume`` continues it
