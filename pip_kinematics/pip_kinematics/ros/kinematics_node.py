@@ -55,6 +55,7 @@ from pip_kinematics.ros.node_common import (
     create_endpoints,
     declare_parameters,
     spin_node,
+    wait_for_peers,
 )
 
 SPEC = GRAPH.node("kinematics")
@@ -95,6 +96,9 @@ class KinematicsNode(Node):
         backend = f"{est.backend} ({_kernels.int8_path()} product)" if est.backend == "int8" else est.backend
         log.info(f"weights {self.weights_path} loaded and warmed up in {time.perf_counter() - t0:.2f} s (torch "
                  f"import {t_import - t0:.2f} s; device {est.device}, backend {backend}, {p['threads']} thread(s))")
+        unmatched = wait_for_peers(self, SPEC, self.pubs, self.subs)
+        if unmatched:
+            self.get_logger().info(f"ready; no peer matched yet ({', '.join(unmatched)})")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
 

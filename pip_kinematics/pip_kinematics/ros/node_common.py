@@ -110,6 +110,31 @@ def create_endpoints(node: Node, spec: NodeSpec, callbacks: dict[str, Callable[[
     return pubs, subs
 
 
+#: How long a node waits, once loaded, for its links to the other graph nodes to be matched before it says ready.
+PEER_WAIT_S = 1.5
+
+
+def wait_for_peers(node: Node, spec: NodeSpec, pubs: dict[str, Any], subs: dict[str, Any],
+                   timeout_s: float = PEER_WAIT_S) -> list[str]:
+    """Wait (at most ``timeout_s``) until every link of ``spec`` to another node of the graph table is matched by
+    DDS discovery: a subscription to a topic another node publishes has a publisher, a publisher of a topic another
+    node takes has a subscriber. Returns the links still unmatched (a peer that is not running).
+
+    A node that loads faster than discovery completes (2 s on a fast CPU; discovery of a restarted node's
+    endpoints takes about as long) would otherwise say ready while its output still reaches nobody."""
+    others = [n for n in GRAPH.nodes if n.name != spec.name]
+    produced = {t.name for n in others for t in n.publishes}
+    consumed = {t.name for n in others for t in n.subscribes}
+    checks = [(f"from {name}", s.get_publisher_count) for name, s in subs.items() if name in produced]
+    checks += [(f"to {name}", p.get_subscription_count) for name, p in pubs.items() if name in consumed]
+    deadline = time.monotonic() + timeout_s
+    while True:
+        pending = [what for what, count in checks if count() == 0]
+        if not pending or time.monotonic() >= deadline:
+            return pending
+        time.sleep(0.01)
+
+
 # --------------------------------------------------------------------------------------------------- health
 
 

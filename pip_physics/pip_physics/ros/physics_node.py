@@ -49,6 +49,7 @@ from pip_kinematics.ros.node_common import (
     create_endpoints,
     declare_parameters,
     spin_node,
+    wait_for_peers,
 )
 from pip_physics.runtime.physics_stage import all_parameters, cross_check, stage_from_params
 
@@ -87,6 +88,9 @@ class PhysicsNode(Node):
         if joint_model != "spherical":
             self.get_logger().warning(f"humanoid.joint_model={joint_model}: the original's Euler-angle coordinates, "
                                       "for comparison only (the root locks at a heading of +-90 deg)")
+        unmatched = wait_for_peers(self, SPEC, self.pubs, self.subs)
+        if unmatched:
+            self.get_logger().info(f"ready; no peer matched yet ({', '.join(unmatched)})")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
 
