@@ -48,7 +48,10 @@ TAKES = {  # name: (class, path relative to the shared data folder, asf)
     "13_31": ("exercise", "mocap_extra/cmu_amc/13/13_31.amc.gz", "mocap_extra/cmu_amc/13/13.asf"),
 }
 METRICS = ("sip_error_deg", "angular_error_deg", "positional_error_cm", "absolute_jitter_km_s3",
-           "foot_skating_mm_per_frame", "translation_error_end_m")
+           "foot_skating_mm_per_frame", "penetration_max_mm", "translation_error_end_m")
+PHYSICS_METRICS = ("flight_in_stance_percent", "grf_peak_mg")
+#: the classes whose translation drift is summed (end errors over path lengths)
+LOCOMOTION = ("walk", "run", "turn", "stairs")
 TOPICS = {"/pip/kinematics_pose": "networks", "/pip/body_pose": "physics"}
 
 
@@ -78,6 +81,26 @@ def tpose_flexion(bag: Path, estimate: Path) -> dict[str, float]:
     ang = np.degrees(rot.geodesic_angle(est.local_rot[sel], np.eye(3)))   # (frames, 24)
     return {"tpose.hip_flexion_deg": float(np.median(ang[:, [1, 2]])),
             "tpose.knee_flexion_deg": float(np.median(ang[:, [4, 5]])), "tpose.frames": int(sel.sum())}
+
+
+def report_drift(rows: list[dict]) -> dict:
+    """Print and return the translation drift (sum of end errors / sum of GT path lengths, %) per locomotion class
+    and over all of them, networks and physics; and the physics' support figures on the walks."""
+    out: dict = {}
+    for name, sel in [(c, (c,)) for c in LOCOMOTION] + [("locomotion", LOCOMOTION)]:
+        rs = [r for r in rows if r["class"] in sel]
+        length = sum(r["path_length_m"] for r in rs)
+        out[name] = {k: 100.0 * sum(r[f"{k}.translation_error_end_m"] for r in rs) / length
+                     for k in ("networks", "physics")} | {"path_length_m": length, "takes": len(rs)}
+    print("translation drift, end error / path length (%), networks / physics: " + ", ".join(
+        f"{k} {v['networks']:.1f} / {v['physics']:.1f} ({v['path_length_m']:.1f} m)" for k, v in out.items()))
+    walks = [r for r in rows if r["class"] == "walk"]
+    if walks:
+        print(f"walks, physics: no contact during ground-truth stance "
+              f"{np.mean([r['physics.flight_in_stance_percent'] for r in walks]):.2f} % of the stance frames (mean), "
+              f"GRF peak {max(r['physics.grf_peak_mg'] for r in walks):.2f} m g (max); penetration max over all "
+              f"takes {max(r['physics.penetration_max_mm'] for r in rows):.2f} mm")
+    return out
 
 
 def main() -> int:
@@ -113,6 +136,8 @@ def main() -> int:
         topics = json.loads(ev.read_text())["topics"]
         rows.append({"take": name, "class": cls, **{f"{TOPICS[t]}.{m}": topics[t][m] for t in TOPICS
                                                      for m in METRICS},
+                     "path_length_m": topics["/pip/body_pose"]["translation_drift"]["path_length_m"],
+                     **{f"physics.{m}": topics["/pip/body_pose"].get(m) for m in PHYSICS_METRICS},
                      **(tpose_flexion(bags / name, out / name) if args.prefix else {})})
     classes = sorted({r["class"] for r in rows})
     table = {c: {k: float(np.mean([r[k] for r in rows if r["class"] == c])) for k in rows[0] if "." in k}
@@ -131,9 +156,10 @@ def main() -> int:
               f"{t['physics.positional_error_cm']:6.2f} {t['physics.absolute_jitter_km_s3']:6.2f} "
               f"{t['physics.foot_skating_mm_per_frame']:6.2f} | {t['networks.translation_error_end_m']:5.2f} / "
               f"{t['physics.translation_error_end_m']:5.2f}")
+    drift = report_drift(rows)
     if args.json:
-        args.json.write_text(json.dumps({"takes": rows, "classes": table, "process_args": args.process_arg,
-                                         "imu_noise": args.imu_noise}, indent=2))
+        args.json.write_text(json.dumps({"takes": rows, "classes": table, "drift_percent": drift,
+                                         "process_args": args.process_arg, "imu_noise": args.imu_noise}, indent=2))
     return 0
 
 

@@ -153,7 +153,8 @@ def main(argv=None) -> int:
         "## Offline figures (`pip-evaluate-split`, the dataset cache)",
         "Synthetic IMUs, no noise, learned init from the first ground-truth frame. Baseline: the mean training pose "
         "with the root orientation from the pelvis IMU. `gain` = 1 - networks / baseline. Translation = integrated "
-        "V_A root velocity (no physics).",
+        "V_A root velocity corrected by the supporting feet (the kinematics stage's rule, docs/kinematics.md#root-"
+        "translation; no physics).",
         "",
         format_table(result, REPORTED),
         "",

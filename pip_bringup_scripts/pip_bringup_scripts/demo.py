@@ -9,7 +9,8 @@
    ``--offline`` the same cores run in-process instead (``pip-process``: no DDS, as fast as possible).
 2. **Figures** (:mod:`pip_bringup_scripts.plots`) into ``--output-dir``: ``joint_angles.png`` (hip and knee
    flexion, estimate vs. truth), ``contacts.png`` (contact probabilities), ``grf.png`` (vertical ground reaction
-   force vs. body weight), ``root_path.png`` (top view) and ``animation.gif`` (stick figures, ~10 fps).
+   force vs. body weight), ``root_path.png`` (top view), ``translation_drift.png`` (error against distance) and
+   ``animation.gif`` (stick figures, ~10 fps).
 3. **Summary** on one screen (also ``summary.txt``): frames, dropped frames, end-to-end latency, the metrics of
    ``/pip/kinematics_pose`` (networks only) and ``/pip/body_pose`` (physics) against the truth, the files.
 
@@ -61,6 +62,9 @@ SUMMARY_METRICS = (  # (key in evaluate's per-topic result, label, format)
     ("foot_skating_mm_per_frame", "foot skating (mm/frame)", "{:.2f}"),
     ("penetration_mean_mm", "penetration mean (mm)", "{:.1f}"),
     ("translation_error_end_m", "translation error at end (m)", "{:.2f}"),
+    ("translation_drift_end_percent", "translation drift (end/path, %)", "{:.1f}"),
+    ("flight_in_stance_percent", "no contact in GT stance (%)", "{:.1f}"),
+    ("grf_peak_mg", "GRF peak (m g)", "{:.2f}"),
 )
 
 

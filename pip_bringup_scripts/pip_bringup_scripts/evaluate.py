@@ -31,7 +31,11 @@ What it compares (metric definitions: :mod:`pip_kinematics.core.learning.metrics
   ``zero_moment_point`` for ``/pip/body_pose`` when present (no pip_physics needed), else recomputed from the
   motion by ``pip_physics.core.zmp`` when importable (also for the other topics and the reference, so they
   compare); from ``/pip/contact_forces`` also the CoP distance (``center_of_pressure``), the ZMP-CoP gap, skating
-  with the physics' own ``in_contact`` flags and the count of frames whose solver status was not OK.
+  with the physics' own ``in_contact`` flags, the count of frames whose solver status was not OK, the frames where
+  the ground truth has a foot in contact and the physics none (``flight_in_stance_percent``) and the peak vertical
+  ground reaction force over m g (``grf_peak_mg``, m = ``--mass-kg``).
+* Translation: the end error over the ground-truth path length (``translation_drift_end_percent``) and the error
+  per travelled-distance window (``translation_drift``, the original's cumulative error against distance).
 
 Output: a table on stdout, the full result as JSON with ``--json OUT`` (NaN written as null). Exit status 0 on
 success, 2 with one ``pip-evaluate: error: ...`` line on a missing or malformed bag, a missing topic or no
@@ -118,7 +122,8 @@ def read_side_topics(bag: str | Path, topics: dict[str, tuple[str, int]], pose: 
                 if f is not None and c.in_contact:
                     feet[f] = True
             forces[_stamp(msg)] = {"zmp": _xyz(msg.zero_moment_point), "cop": _xyz(msg.center_of_pressure),
-                                   "in_contact": feet, "status": int(msg.solver_status)}
+                                   "in_contact": feet, "status": int(msg.solver_status),
+                                   "grf_z": float(msg.total_force.z)}
     rec = {t: (np.array([s for s, _ in v], dtype=np.int64), np.array([r for _, r in v], dtype=np.int64))
            for t, v in receive.items() if v}
     return {"contact": contact, "forces": forces, "receive": rec}
@@ -211,6 +216,22 @@ def recompute_zmp(local_rot: np.ndarray, root_translation: np.ndarray, skeleton:
     q[:, 0:3] = root_translation
     q[:, h.quat_q_index.ravel()] = matrix_to_quat(np.asarray(local_rot)).reshape(n, -1)
     return np.asarray(zmp.zmp_from_trajectory(h.model, h.data, q, 1.0 / fps), dtype=np.float64)
+
+
+def contact_figures(physics_contact: np.ndarray, reference_contact: np.ndarray, grf_z: np.ndarray,
+                    mass_kg: float) -> dict:
+    """Support and impact figures of the physics' contacts: ``flight_in_stance_percent`` = frames where the
+    reference has a foot in contact (``reference_contact`` (N, 2) bool, the ground-truth labels) but the physics
+    none (``physics_contact`` (N, 2) bool), % of the reference's contact frames (walking always has a supporting
+    foot); ``grf_peak_mg`` = the largest total vertical ground reaction force ``grf_z`` (N,) N over m g;
+    ``grf_mean_mg`` its mean."""
+    stance = np.asarray(reference_contact, bool).any(axis=1)
+    flight = stance & ~np.asarray(physics_contact, bool).any(axis=1)
+    mg = float(mass_kg) * 9.81
+    return {"flight_in_stance_percent": 100.0 * flight.sum() / stance.sum() if stance.any() else math.nan,
+            "flight_in_stance_frames": int(flight.sum()),
+            "grf_peak_mg": float(np.max(grf_z) / mg) if len(grf_z) else math.nan,
+            "grf_mean_mg": float(np.mean(grf_z) / mg) if len(grf_z) else math.nan}
 
 
 def physics_figures(positions: np.ndarray, zmp: np.ndarray | None, cop: np.ndarray | None,
@@ -364,6 +385,8 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
             phys_contact = np.array([forces[int(s)]["in_contact"] for s in est_stamps])
             res["zmp_source"] = CONTACT_FORCES_TOPIC
             res["solver_not_ok_frames"] = sum(forces[int(s)]["status"] != 0 for s in est_stamps)
+            res.update(contact_figures(phys_contact, contact_ref_full[ri],
+                                       np.array([forces[int(s)]["grf_z"] for s in est_stamps]), mass_kg))
             if not np.any(np.isfinite(zmp)):
                 zmp = None
         if zmp is None and physics_ok:
@@ -437,6 +460,9 @@ _ROWS = (
     ("ZMP distance (m)", "zmp_distance_m", None, 3),
     ("CoP distance (m)", "cop_distance_m", None, 3),
     ("ZMP-CoP distance (m)", "zmp_cop_distance_m", None, 3),
+    ("End error / path (%)", "translation_drift_end_percent", None, 1),
+    ("No contact in GT stance (%)", "flight_in_stance_percent", None, 2),
+    ("GRF peak (m g)", "grf_peak_mg", None, 2),
 )
 
 

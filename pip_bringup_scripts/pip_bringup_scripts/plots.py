@@ -15,6 +15,10 @@ or ``pip-process`` output, header stamps in the reference's clock), ``/pip/kinem
   the body weight m g;
 * ``root_path.png``: top view (x forward, y left) of the root path: truth, kinematics (integrated root velocity),
   physics;
+* ``translation_drift.png``: the root translation error against the distance travelled (the original's
+  cumulative-error curve: ``metrics.translation_drift`` per whole metre of ground-truth path, from the start of the
+  motion), kinematics and physics, with the end error over the path length in the legend (none for a take
+  shorter than 1 m);
 * ``animation.gif``: stick figures of the physics pose (blue; its root moved horizontally onto the truth's so
   that the poses compare: the translation is in ``root_path.png``) and the truth (grey) from the start of the
   motion, ~10 fps, at most 8 s (matplotlib.animation with the Pillow writer).
@@ -249,6 +253,42 @@ def plot_root_path(run: RunData, path: Path) -> Path:
     return path
 
 
+def plot_translation_drift(run: RunData, path: Path) -> Path | None:
+    from pip_kinematics.core.learning import metrics
+
+    start = int(np.searchsorted(run.t, run.motion_start_s - 1e-9))
+    truth = run.truth_pos[start:, 0]
+    curves = {}
+    for name, (_, pos) in run.poses.items():
+        root = pos[start:, 0]
+        ok = np.all(np.isfinite(root), axis=1)
+        if ok.sum() < 2:
+            continue
+        d = metrics.translation_drift(truth[ok], root[ok])
+        windows = sorted(d["per_window"].values(), key=lambda w: w["window_m"])
+        if windows:
+            end = np.linalg.norm((truth[ok][-1] - truth[ok][0]) - (root[ok][-1] - root[ok][0]))
+            curves[name] = ([w["window_m"] for w in windows], [w["error_m"] for w in windows],
+                            100.0 * end / d["path_length_m"])
+    if not curves:
+        return None
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    for name, (w, e, end_pct) in curves.items():
+        ax.plot(w, e, "o-", color=COLORS[name], label=f"{LABELS[name]} (end error {end_pct:.1f} % of the path)")
+    ax.set_xlabel("distance travelled (m of ground-truth path)")
+    ax.set_ylabel("root translation error (m)")
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("Translation error against distance")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_animation(run: RunData, path: Path, fps: float = 10.0, max_seconds: float = 8.0,
                     progress: Callable[[int, int], None] | None = None) -> Path | None:
     """Stick figures (physics pose, else kinematics pose, vs. truth) from the motion start, ``fps`` frames/s."""
@@ -317,7 +357,8 @@ def make_figures(reference: str | Path, estimate: str | Path, out_dir: str | Pat
     for key, fn in (("joint_angles", lambda: plot_joint_angles(run, out / "joint_angles.png")),
                     ("contacts", lambda: plot_contacts(run, out / "contacts.png")),
                     ("grf", lambda: plot_grf(run, out / "grf.png", mass_kg)),
-                    ("root_path", lambda: plot_root_path(run, out / "root_path.png"))):
+                    ("root_path", lambda: plot_root_path(run, out / "root_path.png")),
+                    ("translation_drift", lambda: plot_translation_drift(run, out / "translation_drift.png"))):
         p = fn()
         if p is not None:
             written[key] = str(p)

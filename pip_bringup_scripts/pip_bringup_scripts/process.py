@@ -2,7 +2,7 @@
 publish.
 
     pip-process IN_BAG... --out DIR [--stages ingest,kinematics,physics] [--jobs N] [--weights W]
-                [--backend int8|script|eager|module] [--init tpose|ground-truth] [--single-pd]
+                [--backend int8|script|eager|module] [--init tpose|ground-truth|ground-truth-moving] [--single-pd]
                 [--calibration auto|known|prefix] [--height-m H] [--mass-kg KG] [--solver daqp|osqp|quadprog]
                 [--joint-model spherical|pip_euler] [--storage mcap|sqlite3] [--overwrite] [--quiet]
 
@@ -32,7 +32,10 @@ the last stage of ``--stages`` (a prefix of ``ingest,kinematics,physics``; defau
 * **Initial state** (``--init``): ``tpose`` (default, the live protocol) seeds the networks with the T-pose and
   starts the translation at (0, 0, T-pose pelvis height) and the physics at x = y = 0, as the nodes do;
   ``ground-truth`` seeds them with the first ground-truth frame's pose and root position (the paper's offline
-  protocol).
+  protocol, whose sequences start at rest: the networks start with zero velocity); ``ground-truth-moving`` also
+  with the ground truth's joint velocities between its first two frames (:func:`initial_velocity`; for takes cut
+  in mid-motion, such as the CMU test takes: a run starts at 3-4 m/s, and from zero velocity the networks need
+  about 0.5 s to reach it), which the physics then starts with too (it starts with the reference's root velocity).
 * **Kinematics backend** (``--backend``): the node's default (``int8``) unless chosen.
 * **Physics**: ``--single-pd`` switches the position PD off (Table 2 ablation); ``--joint-model pip_euler`` runs
   it on the original's Euler-angle coordinates, to compare with the original only.
@@ -60,7 +63,7 @@ from . import bag_io, bag_raw
 PROG = "pip-process"
 STAGES = ("ingest", "kinematics", "physics")
 CALIBRATION_MODES = ("auto", "known", "prefix")
-INIT_MODES = ("tpose", "ground-truth")
+INIT_MODES = ("tpose", "ground-truth", "ground-truth-moving")
 #: the physics body coordinates (pip_physics.core.humanoid.JOINT_MODELS; repeated here so that parsing the
 #: command line does not import Pinocchio)
 JOINT_MODELS = ("spherical", "pip_euler")
@@ -172,6 +175,21 @@ def prefix_problem(stamps: np.ndarray, prefix: dict) -> str | None:
         if not np.any((stamps >= t0) & (stamps < t1)):
             return f"no IMU frame in the calibration prefix's {key} window [{t0}, {t1}) ns"
     return None
+
+
+def initial_velocity(gt, height_m: float) -> np.ndarray:
+    """Joint velocities (24, 3) m/s in the root frame between the first two ground-truth frames (``gt``:
+    :class:`bag_io.PoseArrays`; FK on the ``height_m`` skeleton): the networks' velocity seed of
+    ``--init ground-truth-moving``. Zero for a one-frame take."""
+    from pip_kinematics.core.body.skeleton import NUM_JOINTS, Skeleton, forward_kinematics
+
+    if len(gt.stamps) < 2:
+        return np.zeros((NUM_JOINTS, 3))
+    _, pos = forward_kinematics(gt.local_rot[:2], Skeleton(height_m).offsets, gt.root_translation[:2])
+    dt = (int(gt.stamps[1]) - int(gt.stamps[0])) * 1e-9
+    if not dt > 0:
+        return np.zeros((NUM_JOINTS, 3))
+    return (pos[1] - pos[0]) / dt @ gt.local_rot[0, 0]
 
 
 def calibration_mode(bag: Path, info: dict, mode: str) -> tuple[str, str | None]:
@@ -314,15 +332,17 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
     kin = phys = None
     if "kinematics" in opts.stages:
         kin = kinematics_stage(kinematics_values(opts, height))
-        if opts.init == "ground-truth" and gt is not None:
+        if opts.init.startswith("ground-truth") and gt is not None:
             kin.initial_pose = gt.local_rot[0]
             kin.initial_root_translation = gt.root_translation[0].copy()
+            if opts.init == "ground-truth-moving":
+                kin.initial_velocity = initial_velocity(gt, height)
             kin.reset()
     if "physics" in opts.stages:
         from pip_physics.runtime.physics_stage import stage_from_params as physics_stage
 
         phys = physics_stage(physics_values(opts, height))
-        if opts.init == "ground-truth" and gt is not None:
+        if opts.init.startswith("ground-truth") and gt is not None:
             phys.initial_root_xy = gt.root_translation[0, :2].copy()
             phys.restart()
     timings["setup_s"] = time.perf_counter() - t_start
@@ -513,8 +533,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--backend", default="int8", help="kinematics inference backend: int8 (the node's default), "
                     "script, eager, module")
     ap.add_argument("--init", choices=INIT_MODES, default="tpose",
-                    help="initial state: tpose (the nodes' live protocol, default) or ground-truth (the first "
-                         "ground-truth frame's pose and position, the paper's offline protocol)")
+                    help="initial state: tpose (the nodes' live protocol, default), ground-truth (the first "
+                         "ground-truth frame's pose and position, the paper's offline protocol) or "
+                         "ground-truth-moving (and its velocities, for takes cut in mid-motion)")
     ap.add_argument("--single-pd", action="store_true", help="rotation PD only (ablation; default: dual PD)")
     ap.add_argument("--calibration", choices=CALIBRATION_MODES, default="auto",
                     help="known (bag metadata), prefix (solved from the calibration prefix), auto (default)")

@@ -22,6 +22,16 @@
     # start of the integrated root translation (x, y, z), m, world; NaN: x = y = 0, z = T-pose pelvis height (read-
     # only)
     initial_root_translation: [.nan, .nan, .nan]
+    # correct the networks' root velocity towards the one that keeps the supporting foot still, where the contact
+    # probabilities say so (docs/kinematics.md#root-translation); it moves the root translation and every
+    # BodyKinematics joint velocity; false: the networks' velocity alone (read-only)
+    foot_fusion: true
+    # largest contact probability at which the feet start to count (0..1; read-only)
+    foot_fusion_low: 0.5
+    # largest contact probability from which the feet alone set the correction (0..1; read-only)
+    foot_fusion_high: 0.9
+    # time constant of the feet's velocity correction (low-pass), s (0..10; read-only)
+    foot_fusion_time_constant: 0.1
     # process ImuFrames with calibrated=false (warns) instead of dropping them; the first calibrated frame resets
     # the estimator (read-only)
     process_uncalibrated: true

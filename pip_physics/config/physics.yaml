@@ -42,7 +42,7 @@
     humanoid.joint_model: spherical
     # --- gains
     # rotation PD stiffness, 1/s^2 (read-only)
-    gains.kp_rot: 2400.0
+    gains.kp_rot: 3600.0
     # rotation PD damping, 1/s (read-only)
     gains.kd_rot: 60.0
     # position PD stiffness, 1/s^2 (read-only)
@@ -53,7 +53,7 @@
     gains.dual: true
     # --- weights
     # QP weight of the rotation tracking term (read-only)
-    weights.rotation: 1.0
+    weights.rotation: 3.0
     # QP weight of the joint-position tracking term (root, trunk, legs) (read-only)
     weights.position: 8.0
     # QP weight of the joint-position tracking term of the arm joints (read-only)
@@ -62,21 +62,23 @@
     weights.force: 100.0
     # smallest height used in the force penalty, m (read-only)
     weights.force_min_height: 0.001
-    # QP weight of the non-physical root residual force/torque (read-only)
+    # QP weight of the non-physical root residual force (read-only)
     weights.root_residual: 0.1
+    # QP weight of the non-physical root residual torque (read-only)
+    weights.root_residual_torque: 0.1
     # QP weight of the joint torques (read-only)
     weights.joint_torque: 0.0001
     # small weight on all joint accelerations (keeps the QP convex) (read-only)
     weights.acceleration_regulariser: 1.0e-08
     # --- contact
     # contact probability above which a low foot enters contact (read-only)
-    contact.foot_prob_on: 0.55
+    contact.foot_prob_on: 0.5
     # contact probability below which a foot leaves contact (read-only)
-    contact.foot_prob_off: 0.45
+    contact.foot_prob_off: 0.15
     # lowest sole point height below which a foot may enter contact, m (read-only)
-    contact.foot_height_on: 0.03
+    contact.foot_height_on: 0.05
     # lowest sole point height above which a foot leaves contact, m (read-only)
-    contact.foot_height_off: 0.04
+    contact.foot_height_off: 0.06
     # a sole point at or below this height is always in contact, m (read-only)
     contact.penetration_height: 0.002
     # non-foot joint height at or below which it touches the floor, m (read-only)
@@ -96,7 +98,7 @@
     friction.facet_offset: 0.0
     # --- velocity
     # contact probability at which a foot's velocity bound is smallest (read-only)
-    velocity.foot_probability_cap: 0.85
+    velocity.foot_probability_cap: 0.75
     # smallest contact probability used in the foot velocity bound (read-only)
     velocity.foot_probability_floor: 0.0001
     # foot velocity bound at full contact probability, m/s (read-only)

@@ -48,13 +48,17 @@ def _kinematics_msg(stamp, prob):
                                             contact_probability=np.asarray(prob, dtype=np.float32))
 
 
-def _forces_msg(stamp, zmp, cop, left_in, right_in):
+MASS_G = 70.0 * 9.81      # N: pip-evaluate's default body weight
+
+
+def _forces_msg(stamp, zmp, cop, left_in, right_in, force_z=0.0):
     t = _types()
     P, V = t["geometry_msgs/msg/Point"], t["geometry_msgs/msg/Vector3"]
     contacts = [t["pip_msgs/msg/ContactPoint"](name=f"{side}_{c}", position=P(x=0.0, y=0.0, z=0.0),
                                                force=V(x=0.0, y=0.0, z=0.0), in_contact=flag)
                 for side, flag in (("left", left_in), ("right", right_in)) for c in ("heel", "toe")]
-    return t["pip_msgs/msg/ContactForces"](header=_header(stamp), contacts=contacts, total_force=V(x=0.0, y=0.0, z=0.0),
+    return t["pip_msgs/msg/ContactForces"](header=_header(stamp), contacts=contacts,
+                                           total_force=V(x=0.0, y=0.0, z=float(force_z)),
                                            center_of_pressure=P(x=cop[0], y=cop[1], z=0.0),
                                            zero_moment_point=P(x=zmp[0], y=zmp[1], z=0.0), solver_status=0,
                                            solve_time=0.0, fallback_count=0)
@@ -92,8 +96,8 @@ def bags(tmp_path_factory):
             w.write("/pip/body_kinematics", "pip_msgs/msg/BodyKinematics", int(s),
                     _kinematics_msg(s, [0.9, 0.2] if k % 2 else [0.9, 0.9]))
             w.write("/pip/contact_forces", "pip_msgs/msg/ContactForces", int(s),
-                    _forces_msg(s, zmp=(trans[k, 0] + 0.5, 0.0), cop=(trans[k, 0], 0.0), left_in=True,
-                                right_in=False))
+                    _forces_msg(s, zmp=(trans[k, 0] + 0.5, 0.0), cop=(trans[k, 0], 0.0), left_in=k != 20,
+                                right_in=False, force_z=MASS_G * (2.0 if k == 30 else 1.0)))
             w.write("/pip/joint_states", "sensor_msgs/msg/JointState", int(s) + lat_ns, _joint_state_msg(s))
         _pose(w, "/pip/kinematics_pose", stamps, kin_rot, kin_trans)
         _pose(w, "/pip/body_pose", stamps[5:], rot[5:], trans[5:])  # physics output starts 5 frames late
@@ -139,6 +143,11 @@ def test_end_to_end_figures_and_json(bags, capsys):
     assert phys["cop_distance_m"] == pytest.approx(0.0, abs=1e-9)  # CoP under the pelvis: within 0.1 m of the feet
     assert phys["zmp_cop_distance_m"] == pytest.approx(0.5)
     assert phys["foot_skating_physics_contact_mm_per_frame"] == pytest.approx(SPEED / 60 * 1000, rel=1e-6)
+    # frame 20: no physics contact while the truth stands on its feet; frame 30: an impact of 2 m g
+    assert phys["flight_in_stance_frames"] == 1
+    assert phys["flight_in_stance_percent"] == pytest.approx(100.0 / (N - 5))
+    assert phys["grf_peak_mg"] == pytest.approx(2.0)
+    assert kin["translation_drift_end_percent"] == pytest.approx((DRIFT - 1) * 100.0)
 
     lat = res["latency"]["/pip/joint_states"]
     assert lat["median_ms"] == pytest.approx(LATENCY_MS) and lat["p99_ms"] == pytest.approx(LATENCY_MS)
@@ -169,6 +178,18 @@ def test_restamped_estimate_needs_an_offset(bags, capsys):
     res = evaluate.evaluate_bags(bags["ref"], bags["shifted"], stamp_offset=-123_000_000_000 + 2_000_000,
                                  tolerance_ms=3.0)
     assert res["topics"]["/pip/kinematics_pose"]["frames"] == N
+
+
+def test_contact_figures_count_stance_frames_without_physics_contact():
+    ref = np.array([[1, 0], [1, 1], [0, 1], [0, 0], [0, 1], [1, 0]], dtype=bool)
+    phys = np.array([[1, 0], [0, 0], [0, 1], [0, 0], [0, 0], [0, 0]], dtype=bool)
+    grf = np.array([686.7, 686.7, 1373.4, 0.0, 0.0, 0.0])
+    f = evaluate.contact_figures(phys, ref, grf, mass_kg=70.0)
+    assert f["flight_in_stance_frames"] == 3                     # frames 1, 4, 5 (frame 3: no GT contact either)
+    assert f["flight_in_stance_percent"] == pytest.approx(60.0)  # of the 5 GT stance frames
+    assert f["grf_peak_mg"] == pytest.approx(2.0, rel=1e-3) and f["grf_mean_mg"] == pytest.approx(2 / 3, rel=1e-3)
+    nothing = evaluate.contact_figures(phys, np.zeros((6, 2), bool), grf, 70.0)
+    assert np.isnan(nothing["flight_in_stance_percent"])
 
 
 def test_match_stamps():

@@ -187,7 +187,7 @@ def test_figures_and_demo_summary_from_a_processed_bag(bags, untrained_weights, 
 
     r = process_bag(bags["prefix"], tmp_path / "run", ProcessOptions(weights=str(untrained_weights)))
     files = make_figures(bags["prefix"], r["out"], tmp_path / "fig", log=lambda m: None)
-    assert set(files) == {"joint_angles", "contacts", "grf", "root_path", "animation"}
+    assert set(files) == {"joint_angles", "contacts", "grf", "root_path", "translation_drift", "animation"}
     assert all(Path(p).stat().st_size > 1000 for p in files.values())
     from PIL import Image
 
@@ -197,4 +197,5 @@ def test_figures_and_demo_summary_from_a_processed_bag(bags, untrained_weights, 
                                                                          want_latency=False)}
     text = format_summary(run, bags["prefix"], files, "offline", untrained_weights, 1.0)
     assert "SIP error" in text and "kinematics only" in text and "physics" in text and "animation.gif" in text
+    assert "translation drift (end/path, %)" in text and "GRF peak (m g)" in text
     assert len(text.splitlines()) <= 40

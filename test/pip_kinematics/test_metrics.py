@@ -238,6 +238,7 @@ def test_evaluate_motion_and_aggregate():
     assert res["translation_drift"]["per_window"]["1"]["error_percent"] == pytest.approx(10.0)
     assert res["translation_drift"]["longest_window_m"] == 3.0
     assert res["translation_error_end_m"] == pytest.approx(0.1 * 199 / 60)
+    assert res["translation_drift_end_percent"] == pytest.approx(10.0)      # 10 % too far, end error / path
     assert math.isnan(res["foot_skating_mm_per_frame"])
     assert res["reference"]["absolute_jitter_km_s3"] == pytest.approx(0.0, abs=1e-9)
     json.dumps(res)

@@ -7,20 +7,31 @@ from pip_physics.core.contact import NONFOOT_CANDIDATES, ContactConfig, ContactS
 
 def test_foot_schmitt_trigger():
     sel = ContactSelector()
+    c = sel.config
+    assert (c.foot_prob_on, c.foot_prob_off, c.foot_height_on, c.foot_height_off) == (0.5, 0.15, 0.05, 0.06)
     z = np.zeros(len(NONFOOT_CANDIDATES)) + 0.5
     feet, _ = sel.update([0.5, 0.9], [0.01, 0.01], z)
-    assert feet.tolist() == [False, True]                   # 0.5 is below the on threshold 0.55
-    feet, _ = sel.update([0.5, 0.5], [0.01, 0.01], z)
-    assert feet.tolist() == [False, True]                   # stays on above the off threshold 0.45
-    feet, _ = sel.update([0.5, 0.4], [0.01, 0.01], z)
+    assert feet.tolist() == [False, True]                   # on above 0.5 (strictly)
+    feet, _ = sel.update([0.5, 0.2], [0.01, 0.01], z)
+    assert feet.tolist() == [False, True]                   # stays on down to the off threshold 0.15
+    feet, _ = sel.update([0.5, 0.1], [0.01, 0.01], z)
     assert feet.tolist() == [False, False]
-    feet, _ = sel.update([0.9, 0.9], [0.035, 0.05], z)
-    assert feet.tolist() == [False, False]                  # too high to switch on (3 cm)
+    feet, _ = sel.update([0.9, 0.9], [0.055, 0.07], z)
+    assert feet.tolist() == [False, False]                  # too high to switch on (5 cm)
     feet, _ = sel.update([0.9, 0.9], [0.02, 0.02], z)
-    feet, _ = sel.update([0.9, 0.9], [0.035, 0.045], z)
-    assert feet.tolist() == [True, False]                   # off above 4 cm
+    feet, _ = sel.update([0.9, 0.9], [0.055, 0.065], z)
+    assert feet.tolist() == [True, False]                   # off above 6 cm
     feet, _ = sel.update([0.0, 0.0], [-0.001, 0.2], z)
     assert feet.tolist() == [True, False]                   # touching the floor is always contact
+
+
+def test_pip_thresholds_are_one_config_away():
+    sel = ContactSelector(ContactConfig(foot_prob_on=0.55, foot_prob_off=0.45, foot_height_on=0.03,
+                                        foot_height_off=0.04))
+    z = np.zeros(len(NONFOOT_CANDIDATES)) + 0.5
+    assert sel.update([0.5, 0.9], [0.01, 0.01], z)[0].tolist() == [False, True]
+    assert sel.update([0.5, 0.4], [0.01, 0.01], z)[0].tolist() == [False, False]
+    assert sel.update([0.9, 0.9], [0.035, 0.01], z)[0].tolist() == [False, True]
 
 
 def test_nonfoot_joints_by_height():

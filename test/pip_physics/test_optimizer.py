@@ -61,6 +61,32 @@ def test_standing_outputs_are_consistent(standing_run):
     assert 0 < o.solve_time <= o.core_time <= o.step_time
 
 
+def test_feet_on_the_floor_start_in_contact(standing_run):
+    opt, pose, S, _ = standing_run
+    assert S["foot_in_contact"][0].all() and S["in_contact"][0, :8].all()     # the reset frame itself
+    lifted = pose.copy()
+    lifted[4] = rotations.rot_x(np.radians(-60.0))                  # left knee bent: the left foot in the air
+    lifted[1] = rotations.rot_x(np.radians(-30.0))
+    out = opt.reset(lifted)
+    assert out.foot_in_contact.tolist() == [False, True]
+    assert opt.selector.feet.tolist() == [False, True]              # the hysteresis starts from it
+
+
+def test_the_stage_starts_with_the_reference_root_velocity():
+    from pip_physics.runtime.physics_stage import PhysicsStage
+
+    opt = PhysicsOptimizer()
+    stage = PhysicsStage(opt)
+    pose = opt.humanoid.standing_pose()
+    vel = np.zeros((24, 3))
+    vel[:, 0] = 1.5                                                  # moving forward at 1.5 m/s
+    out = stage.step(pose, vel, np.ones(2), 0)
+    np.testing.assert_allclose(out.root_linear_velocity, [1.5, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(out.v[6:], 0.0)                       # joints at rest
+    still = stage.step(pose, np.zeros((24, 3)), np.ones(2), 10 ** 9)  # a 1 s gap: reset, at rest this time
+    assert stage.resets == 2 and not still.v.any()
+
+
 def test_original_weights_leave_about_three_percent_on_the_residual():
     """PIP's effective weights (d_min 5 mm, w_res 0.01) with 8 sole points: r = m g / 33 (reported figure)."""
     opt = PhysicsOptimizer(PhysicsConfig(weights=QPWeights.pip_original()))

@@ -14,6 +14,7 @@ Per frame, in order of the stream (the node's behaviour, see ``pip_kinematics.ro
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass
@@ -21,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pip_kinematics.core.body import rotations as rot
-from pip_kinematics.core.body.root_translation import DT, RootIntegrator
-from pip_kinematics.core.body.skeleton import IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
+from pip_kinematics.core.body.root_translation import DT, FootFusion, RootIntegrator
+from pip_kinematics.core.body.skeleton import FOOT_JOINTS, IMU_SITES, JOINT_NAMES, Skeleton, forward_kinematics
 from pip_kinematics.runtime import cdr
 from pip_kinematics.runtime.messages import ImuFrameArrays
 from pip_kinematics.runtime.params import ConfigError, ParamSpec
@@ -56,6 +57,16 @@ PARAMETERS = (
     ParamSpec("initial_root_translation", [math.nan, math.nan, math.nan],
               "start of the integrated root translation (x, y, z), m, world; NaN: x = y = 0, z = T-pose pelvis "
               "height", read_only=True, check=_check_translation),
+    ParamSpec("foot_fusion", True, "correct the networks' root velocity towards the one that keeps the supporting "
+              "foot still, where the contact probabilities say so (docs/kinematics.md#root-translation); it moves "
+              "the root translation and every BodyKinematics joint velocity; false: the networks' velocity alone",
+              read_only=True),
+    ParamSpec("foot_fusion_low", 0.5, "largest contact probability at which the feet start to count", min=0.0,
+              max=1.0, read_only=True),
+    ParamSpec("foot_fusion_high", 0.9, "largest contact probability from which the feet alone set the correction",
+              min=0.0, max=1.0, read_only=True),
+    ParamSpec("foot_fusion_time_constant", 0.1, "time constant of the feet's velocity correction (low-pass), s",
+              min=0.0, max=10.0, read_only=True),
     ParamSpec("process_uncalibrated", True, "process ImuFrames with calibrated=false (warns) instead of dropping "
               "them; the first calibrated frame resets the estimator", read_only=True),
     ParamSpec("warmup_frames", 10, "dummy frames run through the kernel before ready", min=0, max=10000,
@@ -143,22 +154,29 @@ class KinematicsResult:
     joint_positions: np.ndarray
 
 
+_FEET = list(FOOT_JOINTS)
+
+
 class KinematicsStage:
     """Estimator step + root translation, per frame (:meth:`step` on arrays, :meth:`handle` on message bytes).
 
     ``initial_root_translation`` (3,) m: where the integrated pelvis starts (after :meth:`reset`).
     ``process_uncalibrated``: see the module docstring. ``initial_pose`` (24, 3, 3): the learned-initialisation
-    seed of every reset (default None: the T-pose, the live protocol).
+    seed of every reset (default None: the T-pose, the live protocol); ``initial_velocity`` (24, 3) m/s, root
+    frame: its velocity seed (default None: zero). ``fusion``: the feet's correction of the root velocity
+    (:mod:`pip_kinematics.core.body.root_translation`; None: the networks' velocity alone).
     """
 
     def __init__(self, estimator, initial_root_translation: np.ndarray | None = None, *,
-                 process_uncalibrated: bool = True, initial_pose: np.ndarray | None = None) -> None:
+                 process_uncalibrated: bool = True, initial_pose: np.ndarray | None = None,
+                 fusion: FootFusion | None = FootFusion()) -> None:
         self.estimator = estimator
         self.skeleton: Skeleton = estimator.skeleton
         self.initial_root_translation = default_root_translation(self.skeleton, initial_root_translation)
         self.initial_pose = initial_pose
+        self.initial_velocity: np.ndarray | None = None
         self.process_uncalibrated = bool(process_uncalibrated)
-        self.root = RootIntegrator(self.initial_root_translation, estimator.reseed_after_gap_s)
+        self.root = RootIntegrator(self.initial_root_translation, estimator.reseed_after_gap_s, fusion)
         self._was_calibrated: bool | None = None
         self.backwards = 0
         self.gaps = 0
@@ -174,9 +192,11 @@ class KinematicsStage:
 
     def reset(self, init_pose_local_rot: np.ndarray | None = None, root_translation: np.ndarray | None = None
               ) -> None:
-        """Next frame seeds from ``init_pose_local_rot`` (default: ``initial_pose``, else the T-pose) with zero
-        velocity; translation restarts at ``root_translation`` (default: the initial one)."""
-        self.estimator.reset(self.initial_pose if init_pose_local_rot is None else init_pose_local_rot)
+        """Next frame seeds from ``init_pose_local_rot`` (default: ``initial_pose``, else the T-pose) with the
+        velocity ``initial_velocity`` (24, 3) m/s root frame (default None: zero); translation restarts at
+        ``root_translation`` (default: the initial one)."""
+        self.estimator.reset(self.initial_pose if init_pose_local_rot is None else init_pose_local_rot,
+                             self.initial_velocity)
         self.root.reset(self.initial_root_translation if root_translation is None else root_translation)
 
     def warm_up(self, frames: int) -> None:
@@ -202,9 +222,13 @@ class KinematicsStage:
                 self.gaps += 1
                 est.reseed()
         out = est.step(orientation, free_acceleration)
-        root = self.root.step(out.joint_velocity[0], stamp_ns)
-        _, pos = forward_kinematics(out.local_rot, self.skeleton.offsets, root)
-        return KinematicsResult(out, root.copy(), pos)
+        _, rel = forward_kinematics(out.local_rot, self.skeleton.offsets)       # root-relative, world axes
+        root = self.root.step(out.joint_velocity[0], stamp_ns, rel[_FEET], out.contact_probability)
+        u = self.root.correction
+        if u.any():   # the feet's correction of the root velocity moves every joint (BodyKinematics velocities)
+            out = dataclasses.replace(out, joint_velocity=out.joint_velocity + u,
+                                      velocity_root=out.velocity_root + u @ out.root_rotation)
+        return KinematicsResult(out, root.copy(), rel + root)
 
     def handle(self, data: bytes, report: Reporter) -> tuple[dict[str, bytes], KinematicsResult | None]:
         """One ImuFrame as CDR bytes -> ({relative topic: CDR bytes} to publish, the result or None when the
@@ -262,7 +286,14 @@ def stage_from_params(values: dict) -> KinematicsStage:
     est = load_estimator(values["weights"] or None, device=values["device"], threads=values["threads"],
                          backend=values["backend"], height_m=values["height_m"],
                          reseed_after_gap_s=values["reseed_after_gap_s"])
+    fusion = None
+    if values["foot_fusion"]:
+        try:
+            fusion = FootFusion(values["foot_fusion_low"], values["foot_fusion_high"],
+                                values["foot_fusion_time_constant"])
+        except ValueError as exc:
+            raise ConfigError(f"foot_fusion_low/high: {exc}") from None
     stage = KinematicsStage(est, default_root_translation(est.skeleton, values["initial_root_translation"]),
-                            process_uncalibrated=values["process_uncalibrated"])
+                            process_uncalibrated=values["process_uncalibrated"], fusion=fusion)
     stage.warm_up(int(values["warmup_frames"]))
     return stage

@@ -7,10 +7,17 @@ reaction forces. A foot is IN contact when
     its lowest sole point is at or below ``penetration_height`` (default 2 mm: touching the floor -- the foot
     rows put a landing sole exactly on z = 0, so 0 m made touching a matter of round-off; a touching foot with a
     low probability may push but not lock: its velocity bound stays wide), or
-    its contact probability > ``foot_prob_on`` and its lowest sole point <= ``foot_height_on`` (3 cm, PIP),
+    its contact probability > ``foot_prob_on`` (0.5, the paper's threshold) and its lowest sole point <=
+    ``foot_height_on`` (5 cm; PIP 3 cm),
 
-and, once in contact, it stays in contact until its probability drops below ``foot_prob_off`` or its lowest point
-rises above ``foot_height_off`` (a Schmitt trigger; the paper has one threshold 0.5, i.e. on = off = 0.5).
+and, once in contact, it stays in contact until its probability drops below ``foot_prob_off`` (0.15) or its
+lowest point rises above ``foot_height_off`` (6 cm): a Schmitt trigger (the paper has one threshold 0.5, i.e.
+on = off = 0.5). The wide band follows the gait: C_F's probability rises a few frames after heel strike (its
+labels are the toe base standing still) and falls before toe-off, and a released foot with the other not yet down
+is a frame without support; a foot in contact with a low probability is not held (its velocity bound stays wide,
+optimizer.py) and the height-weighted force cost keeps its raised points force-free. Measured on the six test
+walks driven by the networks (docs/physics.md#measurements): frames of ground-truth stance without physics contact
+10.8 % with PIP's 0.55 / 0.45, 3 / 4 cm, 5.6 % with these (and 1.9 % with the other defaults of this version).
 A non-foot joint is in contact while its origin height <= ``joint_height_on`` (PIP code: 0 m; paper 0.5 cm) and
 leaves at > ``joint_height_off``. In-contact feet enable all 4 point forces; the QP's height-weighted force
 penalty (soft Signorini term) keeps points that are off the floor (a lifted heel) nearly force-free.
@@ -29,10 +36,10 @@ NONFOOT_CANDIDATES: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 9, 15, 16, 17, 18, 19, 
 
 @dataclass(frozen=True)
 class ContactConfig:
-    foot_prob_on: float = 0.55
-    foot_prob_off: float = 0.45
-    foot_height_on: float = 0.03     # m
-    foot_height_off: float = 0.04    # m
+    foot_prob_on: float = 0.5
+    foot_prob_off: float = 0.15
+    foot_height_on: float = 0.05     # m
+    foot_height_off: float = 0.06    # m
     penetration_height: float = 0.002  # m: a foot whose lowest sole point is at/below this is in contact
     joint_height_on: float = 0.0     # m
     joint_height_off: float = 0.01   # m

@@ -24,7 +24,8 @@ Per frame, at the current state (q, v) (docs/physics.md; our variant of PIP's):
             lambda_c = 0 for inactive slots (bounds)
 
    Foot velocity rows, 6 per foot (full rank by construction, unlike 12 point rows on one rigid foot), with
-   th(c) = -ln(min(c, 0.85)/0.85) + 1e-6 m/s (PIP's probability-dependent bound; c >= 0.85 locks the foot):
+   th(c) = -ln(min(c, cap)/cap) + 1e-6 m/s (PIP's probability-dependent bound, cap 0.75 (PIP 0.85); c >= cap
+   locks the foot):
      * horizontal velocity (x, y) of the foot's ANCHOR in [-th, th]. Default anchor: the toe base (SMPL 10/11
        origin, rigid on the ankle body) -- PIP's contact joint, the point the ground-truth contact labels and the
        foot-skating metric use; ``velocity.foot_anchor`` "sole_centre" (the original choice) or "edge" (the
@@ -243,7 +244,8 @@ class PhysicsOptimizer:
         qp = ContactQP(nv, ns, self.cone.A, rows)
         w = self.config.weights
         qp.w_tau[:] = w.joint_torque
-        qp.w_root[:] = w.root_residual
+        qp.w_root[:3] = w.root_residual
+        qp.w_root[3:] = w.root_residual_torque
         sm = self.humanoid.support_mask
         Ppat = np.eye(nv, dtype=bool)
         for m in sm[self.pd_joints]:
@@ -345,8 +347,11 @@ class PhysicsOptimizer:
             self.counters[k] = 0
         self.consecutive_not_ok = 0
         T = self._terms(self.q, self.v)
-        return self._output(T, np.zeros(self.qp.n), np.zeros(self.num_slots, bool), np.zeros(2, bool),
-                            SolverStatus.OK, "reset", "none", 0.0, t0, t0, self.q, self.v, self.q, self.v)
+        # the feet that start on the floor start in contact (the hysteresis holds them from the first step on)
+        feet = T["P"][self.foot_corner_points, 2].min(axis=1) <= self.config.contact.penetration_height
+        self.selector.feet = feet.copy()
+        return self._output(T, np.zeros(self.qp.n), np.concatenate((feet.repeat(4), np.zeros(len(self.nonfoot), bool))),
+                            feet, SolverStatus.OK, "reset", "none", 0.0, t0, t0, self.q, self.v, self.q, self.v)
 
     def _validate(self, local_rot, joint_velocity_world, contact_probability):
         fb = self.config.fallback

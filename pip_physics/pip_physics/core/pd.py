@@ -15,8 +15,9 @@ Position PD (joints 0..21 except the toe bases 10/11: 20 joints):
     r_ddot_des_j = kp_lin * (r_ref_j - r_j) - kd_lin * r_dot_j = kp_lin * dt * v_ref_j - kd_lin * r_dot_j   (m/s^2)
 
 with r_ref = r + v_ref dt (paper Eq. 4), v_ref the estimated WORLD joint velocity (m/s) and r_dot the model's
-joint-origin velocity (world). Gains: kp_rot 2400 (1/s^2), kd_rot 60 (1/s), kp_lin 3600, kd_lin 60 (supp. A:
-kp = 1/dt^2, kd = 1/dt at 60 Hz; kp_rot lowered for smoother angular accelerations).
+joint-origin velocity (world). Gains: kp_rot 3600 (1/s^2), kd_rot 60 (1/s), kp_lin 3600, kd_lin 60 (supp. A:
+kp = 1/dt^2, kd = 1/dt at 60 Hz: with the semi-implicit step the PD then closes the whole error in one frame;
+PIP's 2400 closes 2/3 of it and the state lags the reference, measured: docs/physics.md#measurements).
 """
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ ARM_JOINTS: tuple[int, ...] = (13, 14, 16, 17, 18, 19, 20, 21)
 class PDGains:
     """Dual PD gains (PIP defaults). ``dual=False`` switches the position PD off (the paper's single-PD ablation)."""
 
-    kp_rot: float = 2400.0   # 1/s^2
+    kp_rot: float = 3600.0   # 1/s^2
     kd_rot: float = 60.0     # 1/s
     kp_lin: float = 3600.0   # 1/s^2
     kd_lin: float = 60.0     # 1/s

@@ -55,7 +55,8 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
     "weights.position_arms": "QP weight of the joint-position tracking term of the arm joints",
     "weights.force": "QP weight of the height-weighted contact force penalty, 1/m^2",
     "weights.force_min_height": "smallest height used in the force penalty, m",
-    "weights.root_residual": "QP weight of the non-physical root residual force/torque",
+    "weights.root_residual": "QP weight of the non-physical root residual force",
+    "weights.root_residual_torque": "QP weight of the non-physical root residual torque",
     "weights.joint_torque": "QP weight of the joint torques",
     "weights.acceleration_regulariser": "small weight on all joint accelerations (keeps the QP convex)",
     "contact.foot_prob_on": "contact probability above which a low foot enters contact",
@@ -239,7 +240,7 @@ class PhysicsStage:
     frames (the ContactForces ``fallback_count``); :meth:`step` on arrays, :meth:`handle` on message bytes.
 
     ``reset_after_gap_s``: a stamp gap longer than this (s) restarts the simulation from the received pose at the
-    current x, y. ``initial_root_xy`` (2,) m: where the pelvis starts (z: feet on the floor).
+    current x, y, with the received root velocity (joints at rest). ``initial_root_xy`` (2,) m: where the pelvis starts (z: feet on the floor).
     """
 
     def __init__(self, optimizer: PhysicsOptimizer, reset_after_gap_s: float = 0.5,
@@ -258,11 +259,13 @@ class PhysicsStage:
         self._last_ns = None
         self._xy = self.initial_root_xy.copy()
 
-    def _reset(self, local_rot: np.ndarray, xy: np.ndarray) -> PhysicsOutput:
+    def _reset(self, local_rot: np.ndarray, joint_velocity: np.ndarray, xy: np.ndarray) -> PhysicsOutput:
         opt = self.optimizer
         out = opt.reset(local_rot)        # pelvis height: lowest sole point on the floor
-        if np.any(xy != 0.0):
-            out = opt.reset(local_rot, np.array([xy[0], xy[1], out.root_translation[2]]))
+        v0 = np.asarray(joint_velocity[0], dtype=np.float64)
+        velocity = opt.reference_velocity(local_rot, local_rot, v0) if np.all(np.isfinite(v0)) and v0.any() else None
+        if np.any(xy != 0.0) or velocity is not None:
+            out = opt.reset(local_rot, np.array([xy[0], xy[1], out.root_translation[2]]), velocity=velocity)
         self.resets += 1
         return out
 
@@ -274,7 +277,7 @@ class PhysicsStage:
         due = last is None or stamp_ns < last or stamp_ns - last > self.reset_after_gap_s * 1e9
         if due:
             xy = self._xy if last is not None else self.initial_root_xy
-            out = self._reset(local_rot, xy)
+            out = self._reset(local_rot, joint_velocity, xy)
         else:
             out = self.optimizer.step(local_rot, joint_velocity, contact_probability)
         if out.status != SolverStatus.OK:

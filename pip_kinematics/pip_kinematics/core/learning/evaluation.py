@@ -24,7 +24,7 @@ from pip_kinematics.core.body import root_translation
 from pip_kinematics.core.data.cache import CachedTake, load_cache
 from pip_kinematics.core.learning.metrics import aggregate, evaluate_motion, foot_contact_labels, positional_error
 from pip_kinematics.core.body.rotations import project_to_so3
-from pip_kinematics.core.body.skeleton import NUM_JOINTS, Skeleton, forward_kinematics
+from pip_kinematics.core.body.skeleton import FOOT_JOINTS, NUM_JOINTS, Skeleton, forward_kinematics
 
 __all__ = ["mean_training_pose", "baseline_motion", "integrate_root_velocity", "estimate_take",
            "evaluate_split", "initialisation_study", "format_table"]
@@ -51,11 +51,15 @@ def baseline_motion(take: CachedTake, mean_pose: np.ndarray) -> tuple[np.ndarray
     return local, trans
 
 
-def integrate_root_velocity(root_velocity_world: np.ndarray, start: np.ndarray, dt: float) -> np.ndarray:
-    """Pelvis positions (N, 3) from world pelvis velocities (N, 3) m/s on a regular ``dt`` (s) grid
-    (:mod:`.root_translation`'s rule)."""
+def integrate_root_velocity(root_velocity_world: np.ndarray, start: np.ndarray, dt: float,
+                            feet: np.ndarray | None = None, contact_probability: np.ndarray | None = None,
+                            fusion: root_translation.FootFusion | None = root_translation.FootFusion()) -> np.ndarray:
+    """Pelvis positions (N, 3) from world pelvis velocities (N, 3) m/s on a regular ``dt`` (s) grid, fused with the
+    root-relative foot positions ``feet`` (N, 2, 3) m and ``contact_probability`` (N, 2) when given
+    (:mod:`.root_translation`'s rule, as the kinematics stage)."""
     v = np.asarray(root_velocity_world, dtype=np.float64)
-    return root_translation.integrate(root_translation.grid_stamps(len(v), 1.0 / dt), v, start, max_gap_s=2.0 * dt)
+    return root_translation.integrate(root_translation.grid_stamps(len(v), 1.0 / dt), v, start, max_gap_s=2.0 * dt,
+                                      feet=feet, contact_probability=contact_probability, fusion=fusion)
 
 
 def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True):
@@ -74,7 +78,9 @@ def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True):
         with torch.inference_mode():
             raw, _ = estimator.stack.forward_sequence(x.unsqueeze(0), None, None)
         out = KinematicsOutput(*[raw[n][0].cpu().numpy().astype(np.float64) for n in _OUTPUT_FIELDS])
-    trans = integrate_root_velocity(out.joint_velocity[:, 0], take["root_translation"][0], 1.0 / take.fps)
+    _, rel = forward_kinematics(out.local_rot, estimator.skeleton.offsets)
+    trans = integrate_root_velocity(out.joint_velocity[:, 0], take["root_translation"][0], 1.0 / take.fps,
+                                    rel[:, list(FOOT_JOINTS)], out.contact_probability)
     return out.local_rot, trans, out.contact_probability
 
 

@@ -401,7 +401,9 @@ def evaluate_motion(reference, estimate, contact_ref, contact_est, skeleton: Ske
     ``sip_error_std_deg``, ``angular_error_deg``, ``angular_error_std_deg``, ``positional_error_cm``,
     ``positional_error_std_cm``, ``relative_jitter_km_s3``, ``absolute_jitter_km_s3``,
     ``foot_skating_mm_per_frame``, ``penetration_mean_mm``, ``penetration_max_mm``, ``translation_error_mean_m``,
-    ``translation_error_end_m``, ``translation_drift`` (:func:`translation_drift`'s dict), and ``reference``: the
+    ``translation_error_end_m``, ``translation_drift`` (:func:`translation_drift`'s dict),
+    ``translation_drift_end_percent`` (the end error over the ground truth's path length, %; a split's figure sums
+    the end errors and the path lengths over its takes), and ``reference``: the
     reference's own :func:`motion_quality` (absolute jitter, skating with ``contact_ref``, penetration).
     """
     rr, rt = _motion_arrays(reference)
@@ -416,6 +418,7 @@ def evaluate_motion(reference, estimate, contact_ref, contact_est, skeleton: Ske
     pos, pos_sd = positional_error(er, rr, skeleton)
     quality = motion_quality(er, et, contact_est, skeleton, fps)
     terr = translation_error(rt, et)
+    drift = translation_drift(rt, et)
     out = {
         "frames": int(rr.shape[0]),
         "sip_error_deg": sip, "sip_error_std_deg": sip_sd,
@@ -425,7 +428,9 @@ def evaluate_motion(reference, estimate, contact_ref, contact_est, skeleton: Ske
         **quality,
         "translation_error_mean_m": terr["mean_m"],
         "translation_error_end_m": terr["end_m"],
-        "translation_drift": translation_drift(rt, et),
+        "translation_drift": drift,
+        "translation_drift_end_percent": (100.0 * terr["end_m"] / drift["path_length_m"]
+                                          if drift["path_length_m"] > 0 else math.nan),
         "reference": motion_quality(rr, rt, contact_ref, skeleton, fps),
     }
     return out
