@@ -11,7 +11,8 @@ class and overall, for the networks' pose (``/pip/kinematics_pose``) and the phy
 With ``--prefix``, besides the metrics, the median flexion of the hips and knees of the networks' estimate (geodesic angle of their
 local rotations, deg) during each bag's calibration T-pose (where the truth is 0). It measures the networks' T-pose
 only with ``--process-arg=--calibration --process-arg=known`` (calibrated from the first frame): with the live
-procedure (the default) the T-pose window precedes the solve and its frames carry raw orientations.
+procedure (the default) the T-pose window precedes the solve, its frames are uncalibrated and the kinematics stage
+publishes nothing for them.
 
 The test takes and their classes are the split of ``../shared/data/mocap/README.md`` (and 13_31 of
 ``mocap_extra``). Bags and outputs stay in ``--work`` (reused when present).
@@ -63,11 +64,16 @@ def run(cmd: list[str]) -> None:
 
 def report_tpose(rows: list[dict], known: bool) -> None:
     """Print the T-pose flexion over takes (with the live procedure the T-pose window is not calibrated yet)."""
+    rows = [r for r in rows if r["tpose.frames"]]
+    if not rows:
+        print("calibration T-pose: no estimate in the T-pose window (the live procedure calibrates at its end and "
+              "the kinematics stage publishes nothing before; use --process-arg=--calibration --process-arg=known)")
+        return
     hips = [r["tpose.hip_flexion_deg"] for r in rows]
     knees = [r["tpose.knee_flexion_deg"] for r in rows]
     print(f"calibration T-pose{'' if known else ' (uncalibrated input: the live procedure solves at its end)'}, "
-          f"networks' estimate: hip flexion median over takes {np.median(hips):.1f} deg (max {np.max(hips):.1f}), "
-          f"knee {np.median(knees):.1f} deg (max {np.max(knees):.1f}); truth 0")
+          f"networks' estimate over {len(rows)} takes: hip flexion median {np.median(hips):.1f} deg (max "
+          f"{np.max(hips):.1f}), knee {np.median(knees):.1f} deg (max {np.max(knees):.1f}); truth 0")
 
 
 def tpose_flexion(bag: Path, estimate: Path) -> dict[str, float]:
@@ -78,6 +84,8 @@ def tpose_flexion(bag: Path, estimate: Path) -> dict[str, float]:
     lo, hi = bag_io.read_take_info(bag)["calibration_prefix"]["tpose"]
     est = bag_io.read_pose_topic(estimate, "/pip/kinematics_pose")
     sel = (est.stamps >= lo) & (est.stamps < hi)
+    if not sel.any():
+        return {"tpose.hip_flexion_deg": float("nan"), "tpose.knee_flexion_deg": float("nan"), "tpose.frames": 0}
     ang = np.degrees(rot.geodesic_angle(est.local_rot[sel], np.eye(3)))   # (frames, 24)
     return {"tpose.hip_flexion_deg": float(np.median(ang[:, [1, 2]])),
             "tpose.knee_flexion_deg": float(np.median(ang[:, [4, 5]])), "tpose.frames": int(sel.sum())}

@@ -14,9 +14,11 @@ step, in this order:
 2. Calibration for ``imu_ingest`` (:func:`plan_run`): ``known`` (default) writes the bag's known calibration
    (``pip.calibration`` metadata of ``pip-convert`` bags) to ``DIR/calibration.yaml`` and passes it as
    ``calibration_file`` (not overwritten by the node); ``none`` starts uncalibrated (frames carry raw
-   orientations); any other value is a calibration YAML to load; ``service`` (bags made with ``pip-convert
-   --calibration-prefix``) starts uncalibrated and calls the node's ``calibrate`` service, HEADING then TPOSE,
-   while the replay is in each phase of the prefix (:class:`CalibrationDriver`), as a user would live; the report
+   orientations, and the kinematics node is told to process them: ``process_uncalibrated:=true``); any other
+   value is a calibration YAML to load; ``service`` (bags made with ``pip-convert --calibration-prefix``) starts
+   uncalibrated (the kinematics node drops the frames until calibrated, its default) and calls the node's
+   ``calibrate`` service, HEADING then TPOSE, while the replay is in each phase of the prefix
+   (:class:`CalibrationDriver`), as a user would live; the report
    compares the calibration the node wrote with the bag's known one. ``sync.input_rate`` is set from the bag's
    rate so the ingest does not hold the first frames while estimating it.
 3. The ``--stages`` nodes start, each in its own process group (logs in ``DIR``); the runner waits until each
@@ -506,6 +508,8 @@ def node_arguments(args: argparse.Namespace, ingest_args: list[str]) -> dict[str
                  "physics": ["-p", f"humanoid.height_m:={height}"]}
     if args.weights:
         node_args["kinematics"] += ["-p", f"weights:={Path(args.weights).resolve()}"]
+    if args.calibration == "none":   # never calibrated: the raw-orientation poses are what this run is for
+        node_args["kinematics"] += ["-p", "process_uncalibrated:=true"]
     return {stage: [*common, *a] for stage, a in node_args.items()}
 
 

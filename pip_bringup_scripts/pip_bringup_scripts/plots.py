@@ -242,11 +242,17 @@ def plot_root_path(run: RunData, path: Path) -> Path:
             ax.plot(*p[good[0], :2], "o", color=COLORS[name], ms=5)
             ax.plot(*p[good[-1], :2], "s", color=COLORS[name], ms=5)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x forward (m)")
-    ax.set_ylabel("y left (m)")
+    return _finish_xy(plt, fig, ax, path, "x forward (m)", "y left (m)", "Root path, top view (o start, \u25a1 end)",
+                      "best")
+
+
+def _finish_xy(plt, fig, ax, path: Path, xlabel: str, ylabel: str, title: str, legend_loc: str) -> Path:
+    """Label, grid, legend and title one x-y figure, write it to ``path`` and close it."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title("Root path, top view (o start, \u25a1 end)")
+    ax.legend(loc=legend_loc, fontsize=8)
+    ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -276,17 +282,10 @@ def plot_translation_drift(run: RunData, path: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(6.5, 4.0))
     for name, (w, e, end_pct) in curves.items():
         ax.plot(w, e, "o-", color=COLORS[name], label=f"{LABELS[name]} (end error {end_pct:.1f} % of the path)")
-    ax.set_xlabel("distance travelled (m of ground-truth path)")
-    ax.set_ylabel("root translation error (m)")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("Translation error against distance")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish_xy(plt, fig, ax, path, "distance travelled (m of ground-truth path)", "root translation error (m)",
+                      "Translation error against distance", "upper left")
 
 
 def write_animation(run: RunData, path: Path, fps: float = 10.0, max_seconds: float = 8.0,

@@ -3,7 +3,8 @@
 Usage::
 
     pip-replay BAG [--rate R | --as-fast-as-possible] [--keep-stamps] [--topics T ...]
-               [--wait-for-subscribers N] [--wait-timeout S] [--settle S] [--stamp-map FILE] [--quiet]
+               [--wait-for-subscribers N] [--wait-on imu|all] [--wait-timeout S] [--settle S]
+               [--stamp-map FILE] [--quiet]
 
 * Messages are published as they are stored (serialized CDR bytes -> ``Publisher.publish(bytes)``: no
   deserialisation), at their log times scaled by ``--rate`` (default 1.0 = real time); ``--as-fast-as-possible``
@@ -20,10 +21,13 @@ Usage::
   "sent_stamp_ns", "publish_time_ns"], "stamps": [[...], ...], "offset_ns"}``: one row per distinct original
   stamp (the header stamp it was sent with, and the wall time of its first publish). ``pip-pipeline`` uses it to
   map outputs back to bag time and to measure latency (receive - actual publish time) at any rate and stamp mode.
-* Publishing starts once every publisher has ``--wait-for-subscribers`` subscribers (default 1; 0 = do not wait;
-  exit status 3 when ``--wait-timeout`` passes first), plus ``--settle`` seconds (default 0.5): DDS matches the two
-  ends of a connection independently, and a reliable or best-effort reader that has not yet matched the writer
-  drops what it is sent.
+* Publishing starts once every publisher waited on has ``--wait-for-subscribers`` subscribers (default 1; 0 = do
+  not wait; exit status 3 when ``--wait-timeout`` passes first), plus ``--settle`` seconds (default 0.5): DDS
+  matches the two ends of a connection independently, and a reliable or best-effort reader that has not yet
+  matched the writer drops what it is sent. ``--wait-on imu`` (default) waits on the ``sensor_msgs/Imu`` topics
+  (what the suite's nodes subscribe to; every topic of a bag without any), ``all`` on every topic replayed. The
+  topics that have no subscriber when publishing starts are named in one line (e.g. ``/pip/ground_truth``, which
+  no node reads: it is published anyway, for a recorder or a viewer).
 * Publishers: reliable, volatile, keep-last 100 (compatible with best-effort sensor-data subscribers).
 
 Prints progress every few seconds and the counts per topic at the end (stdout). SIGINT stops early without a
@@ -47,6 +51,13 @@ from .processes import exits_130_on_sigint
 PROG = "pip-replay"
 
 
+def wait_topics(topics: dict[str, tuple[str, int]], wait_on: str) -> list[str]:
+    """The topics whose publishers wait for subscribers (``topics``: name -> (type, count)): with ``wait_on``
+    "imu" the ``sensor_msgs/Imu`` ones, or all of them when there is none; with "all" every one."""
+    imu = [t for t, (ty, _) in topics.items() if ty == bag_io.IMU_TYPE]
+    return imu if wait_on == "imu" and imu else list(topics)
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog=PROG, description="Publish a bag's messages (restamped to wall time).")
     ap.add_argument("bag", type=Path, help="rosbag2 directory (mcap or sqlite3)")
@@ -57,6 +68,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics (default: all)")
     ap.add_argument("--wait-for-subscribers", type=int, default=1, metavar="N",
                     help="wait until every publisher has N subscribers (default 1; 0 = no wait)")
+    ap.add_argument("--wait-on", choices=("imu", "all"), default="imu",
+                    help="the publishers that wait: imu (default: the sensor_msgs/Imu topics, every topic of a bag "
+                         "without any) or all")
     ap.add_argument("--wait-timeout", type=float, default=30.0, metavar="S", help="bound of that wait, s (30)")
     ap.add_argument("--settle", type=float, default=0.5, metavar="S",
                     help="extra wait after the subscribers matched, s (0.5)")
@@ -146,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.wait_for_subscribers:
             deadline = time.monotonic() + args.wait_timeout
             need = args.wait_for_subscribers
-            short = lambda: [t for t, p in pubs.items() if p.get_subscription_count() < need]  # noqa: E731
+            waited = wait_topics(topics, args.wait_on)
+            short = lambda: [t for t in waited if pubs[t].get_subscription_count() < need]  # noqa: E731
             while short() and time.monotonic() < deadline and rclpy.ok():
                 time.sleep(0.02)
             if short():
@@ -154,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
                     f"{args.wait_timeout:g} s")
                 return 3
             time.sleep(args.settle)
+        unread = [t for t, p in pubs.items() if p.get_subscription_count() == 0]
+        if unread:
+            print(f"[{PROG}] publishing without a subscriber: {', '.join(unread)}", flush=True)
         clock = node.get_clock()
         log0 = summary["start_ns"]
         messages = read_raw(args.bag, list(topics))

@@ -32,9 +32,10 @@
     foot_fusion_high: 0.9
     # time constant of the feet's velocity correction (low-pass), s (0..10; read-only)
     foot_fusion_time_constant: 0.1
-    # process ImuFrames with calibrated=false (warns) instead of dropping them; the first calibrated frame resets
-    # the estimator (read-only)
-    process_uncalibrated: true
+    # process ImuFrames with calibrated=false (warns; their poses are computed from raw sensor orientations) instead
+    # of dropping them (the default: no pose reaches a robot before calibration, and the physics starts at the first
+    # calibrated frame); the first calibrated frame resets the estimator (read-only)
+    process_uncalibrated: false
     # dummy frames run through the kernel before ready (0..10000; read-only)
     warmup_frames: 10
     # period of /diagnostics messages, s (0.05..60; read-only)

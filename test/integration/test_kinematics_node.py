@@ -137,7 +137,7 @@ def test_stream_rules_uncalibrated_invalid_duplicate_gap(untrained_weights):
 
     from pip_kinematics.core.body.root_translation import integrate as integrate_root_translation
 
-    node, ctx, out = _in_process_node(untrained_weights)
+    node, ctx, out = _in_process_node(untrained_weights, process_uncalibrated=True)
     try:
         for k in range(3):
             _feed(node, _frame(k, calibrated=False))           # processed anyway (warned)
@@ -169,14 +169,21 @@ def test_stream_rules_uncalibrated_invalid_duplicate_gap(untrained_weights):
         rclpy.try_shutdown(context=ctx)
 
 
-def test_uncalibrated_frames_can_be_dropped(untrained_weights):
+def test_no_pose_before_calibration_by_default(untrained_weights):
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
 
-    node, ctx, out = _in_process_node(untrained_weights, process_uncalibrated=False)
+    node, ctx, out = _in_process_node(untrained_weights)
     try:
-        _feed(node, _frame(0, calibrated=False))
-        _feed(node, _frame(1))
-        assert node.health.counts["drop:uncalibrated"] == 1 and len(out) == 2
+        assert node.params["process_uncalibrated"] is False
+        for k in range(3):
+            _feed(node, _frame(k, calibrated=False))
+        assert node.health.counts["drop:uncalibrated"] == 3 and out == []          # nothing reaches a robot
+        assert node.health._level == DiagnosticStatus.WARN
+        assert node.health._message.startswith("waiting for calibration")         # the diagnostics say why
+        _feed(node, _frame(3))
+        assert len(out) == 2 and node.health._level == DiagnosticStatus.OK       # BodyKinematics + BodyPose
+        assert node.health._message == "running"
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)

@@ -89,7 +89,8 @@ def pipeline(tmp_path_factory, untrained_weights):
     log_dir = tmp / "logs"
     weights = untrained_weights
     env = dict(os.environ)  # conftest put LOCALHOST + this run's ROS_DOMAIN_ID here
-    ros_args = {"kinematics": ("-p", f"weights:={weights}")}
+    # the ingest runs uncalibrated here: the kinematics node is told to process such frames (its default drops them)
+    ros_args = {"kinematics": ("-p", f"weights:={weights}", "-p", "process_uncalibrated:=true")}
     procs = [start_node(pkg, exe, ros_args=ros_args.get(exe, ()), env=env, log_dir=log_dir) for pkg, exe in NODES]
     procs.append(start_process([sys.executable, str(ECHO_HELPER)], name="echo_helper", env=env, log_dir=log_dir))
     context = Context()

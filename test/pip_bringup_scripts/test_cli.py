@@ -277,3 +277,38 @@ def test_nodes_run_on_the_events_executor(ros_node, tmp_path):
         stop_process(proc)
     log = proc.read_log()
     assert code in (0, 130) and "Traceback" not in log, log
+
+
+def test_replay_waits_on_the_imu_topics_and_names_the_unread_ones():
+    from pip_bringup_scripts.replay import wait_topics
+
+    topics = {"/imu/pelvis": ("sensor_msgs/msg/Imu", 10), "/imu/head": ("sensor_msgs/msg/Imu", 10),
+              "/pip/ground_truth": ("pip_msgs/msg/BodyPose", 10)}
+    assert wait_topics(topics, "imu") == ["/imu/pelvis", "/imu/head"]
+    assert wait_topics(topics, "all") == list(topics)
+    poses = {"/pip/ground_truth": ("pip_msgs/msg/BodyPose", 10)}
+    assert wait_topics(poses, "imu") == ["/pip/ground_truth"]          # no IMU topic: every one waits
+
+
+@pytest.mark.integration
+def test_replay_without_subscribers_names_only_the_imu_topics(tmp_path):
+    env = dict(os.environ)
+    proc = start_process(_module("replay", SAMPLE_BAG, "--wait-timeout", "1"), name="replay", env=env,
+                         log_dir=tmp_path)
+    try:
+        code = proc.popen.wait(60.0)
+    finally:
+        stop_process(proc)
+    log = proc.read_log()
+    assert code == 3, log
+    error = next(line for line in log.splitlines() if "error:" in line)
+    assert "/pip/imu/pelvis" in error and "/pip/ground_truth" not in error, log  # the ground truth is not waited on
+    proc = start_process(_module("replay", SAMPLE_BAG, "--wait-for-subscribers", "0", "--settle", "0",
+                                 "--as-fast-as-possible", "--linger", "0"), name="replay0", env=env, log_dir=tmp_path)
+    try:
+        code = proc.popen.wait(120.0)
+    finally:
+        stop_process(proc)
+    log = proc.read_log()
+    assert code == 0, log
+    assert "publishing without a subscriber:" in log and "/pip/ground_truth" in log, log

@@ -162,7 +162,12 @@ def test_two_bags_over_two_jobs(bags, untrained_weights, tmp_path):
                            jobs=2, show_progress=False)
     assert [Path(r["out"]).name for r in results] == ["walk_a", "walk_p"], results
     for r in results:
-        assert bag_io.bag_topics(r["out"])["/pip/body_pose"][1] == r["frames"]
+        frames = bag_io.read_imu_frame_topic(r["out"])
+        # no pose before calibration (the kinematics stage's default): one per calibrated frame, from the first one
+        poses = bag_io.read_pose_topic(r["out"], "/pip/body_pose")
+        assert len(poses.stamps) == frames["calibrated"].sum() == r["frames"] - (~frames["calibrated"]).sum()
+        assert poses.stamps[0] == frames["stamps"][frames["calibrated"]][0]
+    assert not bag_io.read_imu_frame_topic(results[1]["out"])["calibrated"].all()   # the prefix bag starts raw
 
 
 def test_cli_errors(bags, untrained_weights, tmp_path, capsys):

@@ -24,12 +24,13 @@ runs too): one frame in, one frame out, LSTM state carried. Behaviour, in order 
   from a T-pose) and the translation is not integrated across the gap (one frame's step is used). A stamp going
   backwards (a replay restarted) is treated the same way (``reseed:gap``, ``reseed:stamp_backwards`` in the
   diagnostics); a frame with the previous frame's stamp is a duplicate and dropped (``drop:duplicate``).
-- **Uncalibrated frames** (``ImuFrame.calibrated`` false: raw sensor orientations): with
-  ``process_uncalibrated`` true (default) they are processed anyway, so that every input frame has an output
-  (stamps line up, downstream stays alive, the runner's drop count stays meaningful), with a throttled warning;
-  their estimates are meaningless. On the FIRST calibrated frame after uncalibrated ones the estimator and the
-  translation are reset as at start-up (the subject has just held the calibration T-pose, which is exactly the
-  seed). With ``process_uncalibrated`` false such frames are dropped and counted (``drop:uncalibrated``).
+- **Uncalibrated frames** (``ImuFrame.calibrated`` false: raw sensor orientations): by default they are dropped
+  and counted (``drop:uncalibrated``) and the diagnostics say "waiting for calibration": no pose computed from raw
+  orientations reaches a robot, and the physics node starts at the first calibrated frame. With
+  ``process_uncalibrated`` true they are processed anyway (every input frame then has an output), with a
+  throttled warning; their estimates are meaningless, and on the FIRST calibrated frame after them the estimator
+  and the translation are reset as at start-up (the subject has just held the calibration T-pose, which is
+  exactly the seed).
 - **Invalid frames** (wrong sensor set, non-finite values, missing free accelerations) are dropped, counted
   (``drop:invalid``) and warned about (throttled); the sensor order of a valid frame may differ from
   ``IMU_SITES``: it is reordered by name. Bytes that are no ImuFrame at all (the subscription is raw, decoded by

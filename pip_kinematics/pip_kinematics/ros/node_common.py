@@ -288,18 +288,26 @@ class StageCallback:
     """The input callback of a node around its runtime stage (the node's ``stage``, ``pubs``, ``health`` and
     ``report`` attributes, looked up per call): count the input, hand the bytes to ``stage.handle``, publish what
     it returns (relative topic -> publisher), and every ``window`` handled messages put the step time (median,
-    max, ms) and ``extra()`` on the node's diagnostics."""
+    max, ms) and ``extra()`` on the node's diagnostics. A stage whose ``withheld`` attribute names why it
+    publishes nothing yet (e.g. waiting for calibration) gets that as the node's WARN status, and "running" back
+    once it is None."""
 
     def __init__(self, node: Node, input_key: str, extra: Callable[[], dict[str, Any]] | None = None,
                  window: int = 120) -> None:
         self._node, self._key, self._extra, self._window = node, input_key, extra, window
         self._step_ms: list[float] = []
+        self._withheld: str | None = None
 
     def __call__(self, data: bytes) -> None:
         node = self._node
         node.health.count(self._key)
         t0 = time.perf_counter()
         messages, result = node.stage.handle(data, node.report)
+        withheld = getattr(node.stage, "withheld", None)
+        if withheld != self._withheld:
+            self._withheld = withheld
+            node.health.set_status(DiagnosticStatus.WARN, withheld) if withheld else \
+                node.health.set_status(DiagnosticStatus.OK, "running")
         if result is None:
             return
         self._step_ms.append((time.perf_counter() - t0) * 1e3)

@@ -6,9 +6,9 @@ Per frame, in order of the stream (the node's behaviour, see ``pip_kinematics.ro
 
 - bytes that are no ImuFrame: ``drop:malformed``; a frame with the wrong sensors, non-finite or non-unit values:
   ``drop:invalid``;
-- ``calibrated`` false: processed anyway with ``process_uncalibrated`` (counted ``uncalibrated``), else
-  ``drop:uncalibrated``; the first calibrated frame after uncalibrated ones resets the estimator to the
-  T-pose seed (``reset:calibrated``);
+- ``calibrated`` false: ``drop:uncalibrated`` by default (no pose before calibration; the node's diagnostics say
+  "waiting for calibration"), processed anyway with ``process_uncalibrated`` (counted ``uncalibrated``); the
+  first calibrated frame after uncalibrated ones resets the estimator to the T-pose seed (``reset:calibrated``);
 - a frame with the previous frame's stamp: ``drop:duplicate``; a gap longer than ``reseed_after_gap_s`` or a stamp
   going backwards re-seeds the networks from their last estimate (``reseed:gap``, ``reseed:stamp_backwards``).
 """
@@ -67,8 +67,10 @@ PARAMETERS = (
               min=0.0, max=1.0, read_only=True),
     ParamSpec("foot_fusion_time_constant", 0.1, "time constant of the feet's velocity correction (low-pass), s",
               min=0.0, max=10.0, read_only=True),
-    ParamSpec("process_uncalibrated", True, "process ImuFrames with calibrated=false (warns) instead of dropping "
-              "them; the first calibrated frame resets the estimator", read_only=True),
+    ParamSpec("process_uncalibrated", False, "process ImuFrames with calibrated=false (warns; their poses are "
+              "computed from raw sensor orientations) instead of dropping them (the default: no pose reaches a "
+              "robot before calibration, and the physics starts at the first calibrated frame); the first "
+              "calibrated frame resets the estimator", read_only=True),
     ParamSpec("warmup_frames", 10, "dummy frames run through the kernel before ready", min=0, max=10000,
               read_only=True),
     ParamSpec("diagnostics_period", 1.0, "period of /diagnostics messages, s", min=0.05, max=60.0,
@@ -168,7 +170,7 @@ class KinematicsStage:
     """
 
     def __init__(self, estimator, initial_root_translation: np.ndarray | None = None, *,
-                 process_uncalibrated: bool = True, initial_pose: np.ndarray | None = None,
+                 process_uncalibrated: bool = False, initial_pose: np.ndarray | None = None,
                  fusion: FootFusion | None = FootFusion()) -> None:
         self.estimator = estimator
         self.skeleton: Skeleton = estimator.skeleton
@@ -178,6 +180,8 @@ class KinematicsStage:
         self.process_uncalibrated = bool(process_uncalibrated)
         self.root = RootIntegrator(self.initial_root_translation, estimator.reseed_after_gap_s, fusion)
         self._was_calibrated: bool | None = None
+        #: why the stage publishes nothing at the moment (None: it does); the node's diagnostics show it
+        self.withheld: str | None = None
         self.backwards = 0
         self.gaps = 0
 
@@ -242,13 +246,17 @@ class KinematicsStage:
         if not frame.calibrated:
             if not self.process_uncalibrated:
                 report.count("drop:uncalibrated")
-                report.warning("dropping ImuFrames with calibrated=false (process_uncalibrated is false)",
+                self.withheld = ("waiting for calibration: ImuFrames with calibrated=false are not processed "
+                                 "(process_uncalibrated is false)")
+                report.warning(f"{self.withheld}; no pose is published until the ingest is calibrated",
                                key="uncalibrated")
                 return {}, None
             report.warning("ImuFrame not calibrated yet: processing raw orientations (estimates are meaningless "
                            "until calibration)", key="uncalibrated")
             report.count("uncalibrated")
-        elif self._was_calibrated is False:
+        else:
+            self.withheld = None
+        if frame.calibrated and self._was_calibrated is False:
             report.info("first calibrated frame: estimator reset to the calibration T-pose")
             self.reset()
             report.count("reset:calibrated")
