@@ -17,7 +17,8 @@ labels are the toe base standing still) and falls before toe-off, and a released
 is a frame without support; a foot in contact with a low probability is not held (its velocity bound stays wide,
 optimizer.py) and the height-weighted force cost keeps its raised points force-free. Measured on the six test
 walks driven by the networks (docs/physics.md#measurements): frames of ground-truth stance without physics contact
-10.8 % with PIP's 0.55 / 0.45, 3 / 4 cm, 5.6 % with these (and 1.9 % with the other defaults of this version).
+10.8 % with PIP's 0.55 / 0.45, 3 / 4 cm, 5.6 % with these, 2.6 % with all the defaults of this version (0.5 %
+on bags that start with the calibration T-pose, where the networks do not start in mid-stride).
 A non-foot joint is in contact while its origin height <= ``joint_height_on`` (PIP code: 0 m; paper 0.5 cm) and
 leaves at > ``joint_height_off``. In-contact feet enable all 4 point forces; the QP's height-weighted force
 penalty (soft Signorini term) keeps points that are off the floor (a lifted heel) nearly force-free.
