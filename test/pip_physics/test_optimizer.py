@@ -85,6 +85,8 @@ def test_the_stage_starts_with_the_reference_root_velocity():
     np.testing.assert_allclose(out.v[6:], 0.0)                       # joints at rest
     still = stage.step(pose, np.zeros((24, 3)), np.ones(2), 10 ** 9)  # a 1 s gap: reset, at rest this time
     assert stage.resets == 2 and not still.v.any()
+    wild = stage.step(pose, np.full((24, 3), 1e6), np.ones(2), 3 * 10 ** 9)   # an absurd velocity is not taken
+    assert stage.resets == 3 and not wild.v.any()
 
 
 def test_original_weights_leave_about_three_percent_on_the_residual():

@@ -240,7 +240,9 @@ class PhysicsStage:
     frames (the ContactForces ``fallback_count``); :meth:`step` on arrays, :meth:`handle` on message bytes.
 
     ``reset_after_gap_s``: a stamp gap longer than this (s) restarts the simulation from the received pose at the
-    current x, y, with the received root velocity (joints at rest). ``initial_root_xy`` (2,) m: where the pelvis starts (z: feet on the floor).
+    current x, y, with the received root velocity (joints at rest; a velocity that is not finite or faster than
+    ``fallback.max_reference_speed`` is not used). ``initial_root_xy`` (2,) m: where the pelvis starts (z: feet on
+    the floor).
     """
 
     def __init__(self, optimizer: PhysicsOptimizer, reset_after_gap_s: float = 0.5,
@@ -263,7 +265,8 @@ class PhysicsStage:
         opt = self.optimizer
         out = opt.reset(local_rot)        # pelvis height: lowest sole point on the floor
         v0 = np.asarray(joint_velocity[0], dtype=np.float64)
-        velocity = opt.reference_velocity(local_rot, local_rot, v0) if np.all(np.isfinite(v0)) and v0.any() else None
+        usable = np.all(np.isfinite(v0)) and 0.0 < np.linalg.norm(v0) <= opt.config.fallback.max_reference_speed
+        velocity = opt.reference_velocity(local_rot, local_rot, v0) if usable else None
         if np.any(xy != 0.0) or velocity is not None:
             out = opt.reset(local_rot, np.array([xy[0], xy[1], out.root_translation[2]]), velocity=velocity)
         self.resets += 1
