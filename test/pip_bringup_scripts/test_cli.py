@@ -290,25 +290,23 @@ def test_replay_waits_on_the_imu_topics_and_names_the_unread_ones():
     assert wait_topics(poses, "imu") == ["/pip/ground_truth"]          # no IMU topic: every one waits
 
 
-@pytest.mark.integration
-def test_replay_without_subscribers_names_only_the_imu_topics(tmp_path):
-    env = dict(os.environ)
-    proc = start_process(_module("replay", SAMPLE_BAG, "--wait-timeout", "1"), name="replay", env=env,
-                         log_dir=tmp_path)
+def _replay(tmp_path, name: str, *args, timeout: float = 120.0) -> tuple[int, str]:
+    """Run pip-replay on the sample bag to its end: (exit status, log)."""
+    proc = start_process(_module("replay", SAMPLE_BAG, *args), name=name, env=dict(os.environ), log_dir=tmp_path)
     try:
-        code = proc.popen.wait(60.0)
+        code = proc.popen.wait(timeout)
     finally:
         stop_process(proc)
-    log = proc.read_log()
+    return code, proc.read_log()
+
+
+@pytest.mark.integration
+def test_replay_without_subscribers_names_only_the_imu_topics(tmp_path):
+    code, log = _replay(tmp_path, "replay", "--wait-timeout", "1")
     assert code == 3, log
     error = next(line for line in log.splitlines() if "error:" in line)
     assert "/pip/imu/pelvis" in error and "/pip/ground_truth" not in error, log  # the ground truth is not waited on
-    proc = start_process(_module("replay", SAMPLE_BAG, "--wait-for-subscribers", "0", "--settle", "0",
-                                 "--as-fast-as-possible", "--linger", "0"), name="replay0", env=env, log_dir=tmp_path)
-    try:
-        code = proc.popen.wait(120.0)
-    finally:
-        stop_process(proc)
-    log = proc.read_log()
+    code, log = _replay(tmp_path, "replay0", "--wait-for-subscribers", "0", "--settle", "0", "--as-fast-as-possible",
+                        "--linger", "0")
     assert code == 0, log
     assert "publishing without a subscriber:" in log and "/pip/ground_truth" in log, log
