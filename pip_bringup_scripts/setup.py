@@ -36,6 +36,8 @@ setup(
             "pip-evaluate = pip_bringup_scripts.entry:evaluate",
             "pip-bench = pip_bringup_scripts.entry:bench",
             "pip-demo = pip_bringup_scripts.entry:demo",
+            "pip-plot = pip_bringup_scripts.entry:plot",
+            "pip_suite = pip_bringup_scripts.entry:suite",
         ],
     },
 )

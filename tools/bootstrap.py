@@ -9,7 +9,10 @@ Run with any Python 3.11 (standard library only). Steps, each skipped when its i
                 ros-jazzy wheels' exported CMake files hard-code ``/opt/python/cp311-cp311/...`` include
                 paths (Python and numpy headers of the machine they were built on); they are rewritten to
                 ``sysconfig.get_paths()['include']`` and ``numpy.get_include()`` of the venv.
-3. ``pip_msgs`` plain cmake build of the interface package, installed into the venv prefix (no colcon).
+3. ``pip_msgs``, ``tf2_msgs``  plain cmake builds of the interface packages (``pip_msgs/``, and
+                ``third_party/tf2_msgs/`` = Jazzy's tf2 interfaces, which no wheel provides), installed into the
+                venv prefix (no colcon); tf2_msgs is skipped when a ROS installation on ``AMENT_PREFIX_PATH``
+                already has it (then that one is used).
 4. ``python``   editable installs of the three ament_python packages, then the ament layout that ``ros2 run``
                 and ``ament_index_python`` expect in the venv prefix: the resource-index marker,
                 ``share/<pkg>/package.xml`` (+ ``config/``, ``launch/``) and ``lib/<pkg>/<executable>`` wrappers.
@@ -32,7 +35,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 PYTHON_PACKAGES = ("pip_kinematics", "pip_physics", "pip_bringup_scripts")
-MSG_PACKAGE = "pip_msgs"
+#: Interface packages built with cmake: (name, source folder, import check, a ROS installation's copy is used).
+INTERFACE_PACKAGES = (
+    ("pip_msgs", REPO / "pip_msgs",
+     "import pip_msgs.msg, pip_msgs.srv; pip_msgs.msg.ImuFrame(); pip_msgs.srv.Calibrate.Request()", False),
+    ("tf2_msgs", REPO / "third_party" / "tf2_msgs", "import tf2_msgs.msg; tf2_msgs.msg.TFMessage()", True),
+)
 WHEEL_BUILD_PREFIX = "/opt/python/cp311-cp311"
 NUMPY_INCLUDE_RE = re.compile(
     re.escape(WHEEL_BUILD_PREFIX) + r"/lib/python3\.11/site-packages/numpy/(?:_core/|core/)?include")
@@ -129,7 +137,8 @@ def step_wheels(venv: Path, stamps: Stamps, logs: Path) -> bool:
     digest = hash_paths([req])
     if stamps.fresh("wheels", digest):
         return False
-    stamps.clear("pip_msgs")  # a new ROS toolchain means a rebuild of the interfaces
+    for name, *_ in INTERFACE_PACKAGES:  # a new ROS toolchain means a rebuild of the interfaces
+        stamps.clear(name)
     vpy = str(venv / "bin" / "python")
     tooling = [line.split("#")[0].strip() for line in req.read_text().splitlines()]
     tooling = [t for t in tooling if t.split("==")[0] in ("pip", "setuptools")]
@@ -179,32 +188,43 @@ def fix_cmake_paths(venv: Path) -> int:
     return changed
 
 
-def step_pip_msgs(venv: Path, stamps: Stamps, logs: Path) -> bool:
-    src = REPO / MSG_PACKAGE
+def provided_elsewhere(name: str, venv: Path) -> Path | None:
+    """The prefix of a ROS installation on ``AMENT_PREFIX_PATH`` (other than ``venv``) that has package ``name``."""
+    for entry in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        prefix = Path(entry) if entry else None
+        if prefix and prefix.resolve() != venv.resolve() and (prefix / "share" / name / "package.xml").is_file():
+            return prefix
+    return None
+
+
+def step_interfaces(venv: Path, stamps: Stamps, logs: Path, name: str, src: Path, import_check: str,
+                    system_ok: bool) -> bool:
     digest = hash_paths([src, REPO / "requirements.txt"])
-    if stamps.fresh("pip_msgs", digest) and (venv / "share" / MSG_PACKAGE / "package.xml").is_file():
+    if stamps.fresh(name, digest) and (venv / "share" / name / "package.xml").is_file():
+        return False
+    if system_ok and (system := provided_elsewhere(name, venv)) is not None:
+        log(f"{name}: using the one of {system} (not built)")
         return False
     if shutil.which("cmake") is None:
         raise SystemExit("[setup] cmake not found: install cmake and a C/C++ compiler (e.g. apt-get install cmake g++)")
-    build = REPO / "build" / MSG_PACKAGE
+    build = REPO / "build" / name
     env = venv_env(venv)
     env["AMENT_PREFIX_PATH"] = str(venv)
     env.pop("CMAKE_PREFIX_PATH", None)
     t0 = time.monotonic()
-    log(f"building {MSG_PACKAGE} with cmake (~10-30 s)...")
+    log(f"building {name} with cmake (~10-30 s)...")
     vpy = str(venv / "bin" / "python")
     run(["cmake", "-S", str(src), "-B", str(build),
          f"-DCMAKE_INSTALL_PREFIX={venv}", f"-DCMAKE_PREFIX_PATH={venv}",
          f"-DPython3_EXECUTABLE={vpy}", "-DPython3_FIND_VIRTUALENV=ONLY",
          "-DBUILD_TESTING=OFF", "-DCMAKE_BUILD_TYPE=Release"],
-        env=env, quiet_log=logs / "pip_msgs_configure.log")
+        env=env, quiet_log=logs / f"{name}_configure.log")
     jobs = str(max(1, min(4, os.cpu_count() or 1)))
-    run(["cmake", "--build", str(build), "--parallel", jobs], env=env, quiet_log=logs / "pip_msgs_build.log")
-    run(["cmake", "--install", str(build)], env=env, quiet_log=logs / "pip_msgs_install.log")
-    run([vpy, "-c", "import pip_msgs.msg, pip_msgs.srv; pip_msgs.msg.ImuFrame(); pip_msgs.srv.Calibrate.Request()"],
-        env=env, quiet_log=logs / "pip_msgs_import.log")
-    log(f"{MSG_PACKAGE} built and installed in {time.monotonic() - t0:.0f} s")
-    stamps.write("pip_msgs", digest)
+    run(["cmake", "--build", str(build), "--parallel", jobs], env=env, quiet_log=logs / f"{name}_build.log")
+    run(["cmake", "--install", str(build)], env=env, quiet_log=logs / f"{name}_install.log")
+    run([vpy, "-c", import_check], env=env, quiet_log=logs / f"{name}_import.log")
+    log(f"{name} built and installed in {time.monotonic() - t0:.0f} s")
+    stamps.write(name, digest)
     return True
 
 
@@ -317,7 +337,7 @@ def step_activate(venv: Path) -> bool:
         return False
     block = (
         f"\n{ACTIVATE_MARK}\n"
-        "# ROS 2 lookups (ament_index_python, ros2 run) find this venv's packages, pip_msgs included.\n"
+        "# ROS 2 lookups (ament_index_python, ros2 run) find this venv's packages, pip_msgs and tf2_msgs included.\n"
         'case ":${AMENT_PREFIX_PATH:-}:" in\n'
         '  *":$VIRTUAL_ENV:"*) ;;\n'
         '  *) export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" ;;\n'
@@ -336,8 +356,10 @@ def check(venv: Path) -> int:
         stale.append("venv")
     if not stamps.fresh("wheels", hash_paths([REPO / "requirements.txt"])):
         stale.append("wheels")
-    if not stamps.fresh("pip_msgs", hash_paths([REPO / MSG_PACKAGE, REPO / "requirements.txt"])):
-        stale.append("pip_msgs")
+    for name, src, _, system_ok in INTERFACE_PACKAGES:
+        if not stamps.fresh(name, hash_paths([src, REPO / "requirements.txt"])) and not (
+                system_ok and provided_elsewhere(name, venv)):
+            stale.append(name)
     if not stamps.fresh("python", hash_paths(python_inputs(), extra=str(venv) + PYTHON_STEP_VERSION)):
         stale.append("python")
     if not (venv / "bin" / "activate").is_file() or ACTIVATE_MARK not in (venv / "bin" / "activate").read_text():
@@ -361,12 +383,12 @@ def main(argv: list[str] | None = None) -> int:
     stamps = Stamps(venv)
     created = step_venv(venv, args.python)
     if args.force or created:
-        for step in ("wheels", "pip_msgs", "python"):
+        for step in ("wheels", "python", *(name for name, *_ in INTERFACE_PACKAGES)):
             stamps.clear(step)
     logs = REPO / "build" / "setup_logs"
     did = [
         step_wheels(venv, stamps, logs),
-        step_pip_msgs(venv, stamps, logs),
+        *(step_interfaces(venv, stamps, logs, *package) for package in INTERFACE_PACKAGES),
         step_python(venv, stamps, logs),
         step_activate(venv),
     ]

@@ -1,20 +1,17 @@
 """Launch the PIP node suite in one namespace (for a FULL ROS 2 Jazzy install with launch_ros).
 
     ros2 launch pip_bringup_scripts pipeline.launch.py [namespace:=pip] [calibration_file:=~/.pip/imu.yaml]
-        [weights:=/path/kinematics.pt] [height_m:=1.75] [mass_kg:=70.0]
-        [robot_state_publisher:=true] [rviz:=false]
+        [weights:=/path/kinematics.pt] [height_m:=1.75] [mass_kg:=70.0] [frame_prefix:=] [rviz:=false]
 
 * ``imu_ingest``, ``kinematics`` and ``physics``, each loading ``share/<package>/config/<node>.yaml`` (the
   commented defaults), then the overrides given as launch arguments (``calibration_file`` for imu_ingest,
   ``weights`` and ``height_m`` for kinematics, ``humanoid.height_m`` / ``humanoid.mass_kg`` for physics). Empty
   ``calibration_file`` / ``weights`` are the nodes' defaults (uncalibrated start / the shipped weights).
-* ``robot_state_publisher`` (default on) with ``robot_description`` = the URDF generated from the body model for
-  ``height_m`` / ``mass_kg`` (:func:`pip_physics.core.urdf.humanoid_urdf`, same joint names as
-  ``/pip/joint_states``): it turns ``joint_states`` into TF below ``pelvis`` (incl. ``l_sole`` / ``r_sole``).
-* ``rviz2`` (``rviz:=true``) with ``share/pip_bringup_scripts/rviz/pip.rviz``: RobotModel, TF and the two ground
-  reaction wrenches, fixed frame ``pelvis``. The root pose comes as ``nav_msgs/Odometry`` on ``odom`` (no TF
-  broadcaster ships here: tf2 is not available as a wheel); broadcast ``odom`` -> ``pelvis`` from it to see the
-  body move in the world and set the fixed frame to ``odom``.
+* No robot_state_publisher: the physics node itself publishes ``robot_description`` (the URDF of the simulated
+  body, latched), ``/tf`` (``odom`` -> ``pelvis`` and every URDF joint) and ``/tf_static`` (the soles), every
+  frame with ``frame_prefix`` (several bodies in one graph: one namespace and one prefix each).
+* ``rviz2`` (``rviz:=true``) with ``share/pip_bringup_scripts/rviz/pip.rviz``: RobotModel, TF, the root path and
+  the two ground reaction wrenches, fixed frame ``odom``.
 
 Every ``launch`` import is inside :func:`generate_launch_description`, so this file can be imported (and checked)
 where launch is not installed; in the project's venv use ``pip-pipeline`` / ``pip-demo`` instead.
@@ -23,25 +20,10 @@ where launch is not installed; in the project's venv use ``pip-pipeline`` / ``pi
 import os
 
 
-def _robot_description(context, namespace):
-    from launch.substitutions import LaunchConfiguration
-    from launch_ros.actions import Node
-
-    from pip_physics.core.humanoid import Humanoid, HumanoidConfig
-    from pip_physics.core.urdf import humanoid_urdf
-
-    height = float(LaunchConfiguration("height_m").perform(context))
-    mass = float(LaunchConfiguration("mass_kg").perform(context))
-    urdf = humanoid_urdf(Humanoid(HumanoidConfig(height_m=height, mass_kg=mass)))
-    return [Node(package="robot_state_publisher", executable="robot_state_publisher",
-                 name="robot_state_publisher", namespace=namespace, output="screen",
-                 parameters=[{"robot_description": urdf}])]
-
-
 def generate_launch_description():
     from ament_index_python.packages import get_package_share_directory
     from launch import LaunchDescription
-    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+    from launch.actions import DeclareLaunchArgument
     from launch.conditions import IfCondition
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
@@ -60,8 +42,8 @@ def generate_launch_description():
         DeclareLaunchArgument("weights", default_value="", description="kinematics weights (.pt); '' = shipped"),
         DeclareLaunchArgument("height_m", default_value="1.75", description="subject height, m"),
         DeclareLaunchArgument("mass_kg", default_value="70.0", description="subject mass, kg"),
-        DeclareLaunchArgument("robot_state_publisher", default_value="true",
-                              description="run robot_state_publisher with the generated URDF"),
+        DeclareLaunchArgument("frame_prefix", default_value="",
+                              description="prefix of every frame the physics node publishes (TF included)"),
         DeclareLaunchArgument("rviz", default_value="false", description="start rviz2 with rviz/pip.rviz"),
     ]
     height = ParameterValue(arg("height_m"), value_type=float)
@@ -75,9 +57,9 @@ def generate_launch_description():
         Node(package="pip_kinematics", executable="kinematics", name="kinematics", namespace=namespace,
              output="screen", parameters=kinematics + [{"weights": arg("weights")}]),
         Node(package="pip_physics", executable="physics", name="physics", namespace=namespace, output="screen",
-             parameters=[config("pip_physics", "physics"), {"humanoid.height_m": height, "humanoid.mass_kg": mass}]),
-        OpaqueFunction(function=lambda context: _robot_description(context, namespace),
-                       condition=IfCondition(arg("robot_state_publisher"))),
+             parameters=[config("pip_physics", "physics"), {"humanoid.height_m": height, "humanoid.mass_kg": mass,
+                                                            "frame_prefix": ParameterValue(arg("frame_prefix"),
+                                                                                           value_type=str)}]),
         Node(package="rviz2", executable="rviz2", name="rviz2", output="screen",
              arguments=["-d", os.path.join(get_package_share_directory("pip_bringup_scripts"), "rviz", "pip.rviz")],
              condition=IfCondition(arg("rviz"))),

@@ -35,12 +35,14 @@ FINAL = "/pip/joint_states"
 FIRST = "/pip/imu_frame"
 
 
-def write_fast_bag(src: Path, dst: Path, *, cycles: int = 1, upsample: int = 1) -> dict[str, Any]:
-    """Write ``dst``: the IMU topics of ``src`` repeated ``cycles`` times and upsampled ``upsample``-fold (see the
-    module docstring) with its calibration; returns {"frames", "fps", "duration_s"}."""
+def write_fast_bag(src: Path, dst: Path, *, cycles: int = 1, upsample: int = 1,
+                   frames: int | None = None) -> dict[str, Any]:
+    """Write ``dst``: the IMU topics of ``src`` (its first ``frames`` frames when given) repeated ``cycles`` times
+    and upsampled ``upsample``-fold (see the module docstring) with its calibration; returns {"frames", "fps",
+    "duration_s"}."""
     from scipy.spatial.transform import Rotation, Slerp
 
-    stamps, r_is, f_s = bag_io.read_imu_arrays(src)
+    stamps, r_is, f_s = (a[:frames] for a in bag_io.read_imu_arrays(src))
     fps = float(bag_io.read_take_info(src).get("fps", 60.0))
     period = int(round(1e9 / fps))
     n = len(stamps)

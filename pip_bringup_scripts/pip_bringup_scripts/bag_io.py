@@ -17,11 +17,16 @@ Bag layout written by ``pip-convert`` (one bag directory per take, named after t
   central finite differences of R_IS (``log(R(t-1)^T R(t+1)) / 2dt``; one-sided at the ends). All covariance
   arrays are zero = "covariance unknown" (sensor_msgs convention; the data are noise-free or dataset-given).
   Every field is float64 on the wire, so encode -> bag -> ingest is exact to ~1e-15.
-* ``/pip/ground_truth``, ``pip_msgs/msg/BodyPose``, ``header.frame_id = "odom"``: ``joint_names`` (24,
+  Bags of real recordings (``pip-convert imu``): ``--sensor`` logs keep each sensor's own stamps (no common
+  grid) and, without a gyro, may carry ``angular_velocity_covariance[0] = -1`` (rates not provided).
+* ``/pip/ground_truth``, ``pip_msgs/msg/BodyPose``, ``header.frame_id = "odom"`` (absent from bags of real
+  recordings, ``pip-convert imu``: they have no ground truth): ``joint_names`` (24,
   ``skeleton.JOINT_NAMES``), ``local_rotation`` (24 quaternions xyzw), ``root_translation`` (m) and
   ``joint_position`` (24 GLOBAL positions, world, m; entry 0 = root_translation).
 
-Metadata: the "known calibration" and take facts are stored TWICE with the same content, so any tool finds them:
+Metadata: the "known calibration" (absent from ``pip-convert imu --sensor`` bags unless ``--calibration`` gave
+one: the mounting of real sensors is unknown) and take facts are stored TWICE with the same content, so any tool
+finds them:
 (1) in rosbag2's own ``custom_data`` (``metadata.yaml``; rosbags also copies it into the mcap file's ``rosbag2``
 metadata record), as JSON strings under the keys ``pip.calibration`` (``ingest.Calibration.to_dict()``: heading
 R_MI and per-site device-to-bone R_SB as quaternions xyzw) and ``pip.take`` (a dict: ``name``, ``source``,
@@ -166,16 +171,20 @@ def body_rates(r_is: np.ndarray, fps: float = FPS) -> np.ndarray:
 
 
 def imu_message(stamp_ns: int, site: str, r_is: np.ndarray, specific_force: np.ndarray,
-                angular_velocity: np.ndarray | None = None):
+                angular_velocity: np.ndarray | None = None, *, rates_known: bool = True):
     """``sensor_msgs/msg/Imu`` (REP 145) for one sample: R_IS (3, 3), specific force in S (3,) m/s^2, body rates
-    in S (3,) rad/s (zeros if None). Covariances are zero ("unknown")."""
+    in S (3,) rad/s (zeros if None). Covariances are zero ("unknown"); with ``rates_known=False`` the angular
+    velocity is marked as not provided (REP 145: ``angular_velocity_covariance[0] = -1``)."""
     t = typestore().types
     zeros = np.zeros(9)
     q = rot.matrix_to_quat(r_is)
     w = np.zeros(3) if angular_velocity is None else angular_velocity
+    w_cov = zeros.copy()
+    if not rates_known:
+        w_cov[0] = -1.0
     return t[IMU_TYPE](header=_header(stamp_ns, imu_frame_id(site)), orientation=_quat(q),
                        orientation_covariance=zeros.copy(), angular_velocity=_vec3(w),
-                       angular_velocity_covariance=zeros.copy(), linear_acceleration=_vec3(specific_force),
+                       angular_velocity_covariance=w_cov, linear_acceleration=_vec3(specific_force),
                        linear_acceleration_covariance=zeros.copy())
 
 

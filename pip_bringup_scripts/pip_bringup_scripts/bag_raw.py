@@ -8,7 +8,8 @@ Header stamps in CDR: every message whose FIRST field is ``std_msgs/Header`` (Im
 BodyPose, JointState, Odometry, WrenchStamped, ContactForces, DiagnosticArray, ...) starts with the 4-byte
 encapsulation header (``00 01`` = little endian, ``00 00`` = big endian, then 2 option bytes) followed by
 ``header.stamp.sec`` (int32) and ``header.stamp.nanosec`` (uint32) at bytes 4..11, so the stamp is read and
-replaced without touching the rest of the message.
+replaced without touching the rest of the message. ``tf2_msgs/TFMessage`` (``/tf``) has no header but one per
+transform: its stamps are every transform's (:func:`stamp_offsets`), the first one being the message's.
 """
 from __future__ import annotations
 
@@ -22,17 +23,21 @@ import numpy as np
 
 from . import bag_io
 
-__all__ = ["has_header", "cdr_stamp", "with_cdr_stamp", "read_raw", "bag_summary", "bag_rate_hz", "RawBagWriter",
+__all__ = ["TF_TYPE", "has_header", "stamp_offsets", "cdr_stamp", "with_cdr_stamp", "read_raw", "bag_summary", "bag_rate_hz", "RawBagWriter",
            "message_class"]
 
 _NS = 1_000_000_000
 _LE = struct.Struct("<iI")
 _BE = struct.Struct(">iI")
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 
 
 @lru_cache(maxsize=None)
 def has_header(msgtype: str) -> bool:
-    """True when ``msgtype`` (e.g. ``sensor_msgs/msg/Imu``) starts with a ``std_msgs/msg/Header`` field."""
+    """True when ``msgtype`` (e.g. ``sensor_msgs/msg/Imu``) starts with a ``std_msgs/msg/Header`` field, or is a
+    ``TFMessage`` with at least one transform (stamped per transform)."""
+    if msgtype == TF_TYPE:
+        return True
     try:
         fields = bag_io.typestore().fielddefs[msgtype][1]
     except KeyError:
@@ -52,18 +57,49 @@ def _codec(raw: bytes | memoryview) -> struct.Struct:
     return _LE if kind == 1 else _BE
 
 
-def cdr_stamp(raw: bytes | memoryview) -> int:
-    """``header.stamp`` (int ns) of a serialized message whose first field is a Header."""
-    sec, nsec = _codec(raw).unpack_from(raw, 4)
+def _tf_stamp_offsets(raw: bytes | memoryview, codec: struct.Struct) -> list[int]:
+    u32 = "<I" if codec is _LE else ">I"
+    count = struct.unpack_from(u32, raw, 4)[0]
+    if count == 0 or count > (len(raw) - 8) // 72:     # a transform takes at least 72 bytes
+        raise ValueError(f"TFMessage with {count} transforms in {len(raw)} bytes")
+    offsets, pos = [], 8
+    for _ in range(count):
+        pos += -(pos - 4) % 4
+        offsets.append(pos)
+        pos += 8
+        for _ in range(2):                              # frame_id, child_frame_id
+            pos += -(pos - 4) % 4
+            if pos + 4 > len(raw):
+                raise ValueError("TFMessage truncated")
+            pos += 4 + struct.unpack_from(u32, raw, pos)[0]
+        pos += -(pos - 4) % 8 + 56                      # translation + rotation, 7 float64
+        if pos > len(raw):
+            raise ValueError("TFMessage truncated")
+    return offsets
+
+
+def stamp_offsets(raw: bytes | memoryview, msgtype: str | None = None) -> list[int]:
+    """Byte offsets of the stamps (int32 sec, uint32 nanosec) of a serialized message: ``[4]`` (its header) for
+    a message that starts with a Header, one per transform for ``TF_TYPE``. ValueError when malformed."""
+    codec = _codec(raw)
+    return _tf_stamp_offsets(raw, codec) if msgtype == TF_TYPE else [4]
+
+
+def cdr_stamp(raw: bytes | memoryview, msgtype: str | None = None) -> int:
+    """``header.stamp`` (int ns) of a serialized message whose first field is a Header (a TFMessage: its first
+    transform's)."""
+    sec, nsec = _codec(raw).unpack_from(raw, stamp_offsets(raw, msgtype)[0])
     return sec * _NS + nsec
 
 
-def with_cdr_stamp(raw: bytes | memoryview, stamp_ns: int) -> bytes:
-    """A copy of the serialized message with ``header.stamp`` replaced by ``stamp_ns``."""
+def with_cdr_stamp(raw: bytes | memoryview, stamp_ns: int, msgtype: str | None = None) -> bytes:
+    """A copy of the serialized message with ``header.stamp`` (every transform's in a TFMessage) replaced by
+    ``stamp_ns``."""
     codec = _codec(raw)
     out = bytearray(raw)
     sec, nsec = divmod(int(stamp_ns), _NS)
-    codec.pack_into(out, 4, sec, nsec)
+    for offset in stamp_offsets(raw, msgtype):
+        codec.pack_into(out, offset, sec, nsec)
     return bytes(out)
 
 

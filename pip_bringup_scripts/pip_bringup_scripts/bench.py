@@ -4,6 +4,7 @@
               [--int8-path avx512f|avx2|generic] [--json OUT] [--work-dir DIR]
     pip-bench soak [--minutes M] [--json OUT]       (pip_bringup_scripts.soak: the three node processes, 60 Hz)
     pip-bench still [--frames N] [--json OUT]       (pip_bringup_scripts.long_run: a still body, supp. Fig. 9)
+    pip-bench e2e [--bag B] [--frames N] [--json OUT] (pip_bringup_scripts.e2e_bench: 3 node processes vs 1)
 
 Every run records the machine (:mod:`cpu_info`: CPU model, SIMD flags, the int8 product in use, each loaded
 OpenBLAS's core type and threads, torch's version, threads and capability) in its header and its JSON
@@ -354,6 +355,8 @@ DELEGATED: dict[str, tuple[str, str]] = {
              "latency per minute, RSS per node (pip-bench soak --help)"),
     "still": ("pip_bringup_scripts.long_run", "a still T-pose for N frames through kinematics + physics: root and "
               "joint drift, NaN, memory (pip-bench still --help)"),
+    "e2e": ("pip_bringup_scripts.e2e_bench", "end-to-end latency (IMU publish -> /pip/joint_states) of the live "
+            "pipeline as three node processes and as one (pip_suite), with dropped frames (pip-bench e2e --help)"),
 }
 
 

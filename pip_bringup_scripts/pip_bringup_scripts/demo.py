@@ -10,7 +10,8 @@
 2. **Figures** (:mod:`pip_bringup_scripts.plots`) into ``--output-dir``: ``joint_angles.png`` (hip and knee
    flexion, estimate vs. truth), ``contacts.png`` (contact probabilities), ``grf.png`` (vertical ground reaction
    force vs. body weight), ``root_path.png`` (top view), ``translation_drift.png`` (error against distance) and
-   ``animation.gif`` (stick figures, ~10 fps).
+   ``animation.gif`` (truth and estimate side by side on a floor, root trail, feet in contact, ground reaction
+   force arrows, a camera following the root; 10 fps; ``pip-plot`` draws the same for any run).
 3. **Summary** on one screen (also ``summary.txt``): frames, dropped frames, end-to-end latency, the metrics of
    ``/pip/kinematics_pose`` (networks only) and ``/pip/body_pose`` (physics) against the truth, the files.
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pip_kinematics.process_start import run_main
 
 TOOLS = {"pip-convert": "convert", "pip-replay": "replay", "pip-record": "record", "pip-pipeline": "pipeline",
-         "pip-process": "process", "pip-evaluate": "evaluate", "pip-bench": "bench", "pip-demo": "demo"}
+         "pip-process": "process", "pip-evaluate": "evaluate", "pip-bench": "bench", "pip-demo": "demo",
+         "pip_suite": "suite", "pip-plot": "plots"}
 
 
 def _tool(module: str):
@@ -15,4 +16,5 @@ def _tool(module: str):
     return main
 
 
-convert, replay, record, pipeline, process, evaluate, bench, demo = (_tool(m) for m in TOOLS.values())
+convert, replay, record, pipeline, process, evaluate, bench, demo, suite, plot = (
+    _tool(m) for m in TOOLS.values())

@@ -300,7 +300,9 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
     notes: list[str] = []
     ref_topics = bag_io.bag_topics(reference)
     if reference_topic not in ref_topics:
-        raise EvaluationError(f"{reference}: no {reference_topic} topic (topics: {', '.join(sorted(ref_topics))})")
+        raise EvaluationError(f"{reference}: no ground truth to evaluate against: no {reference_topic} topic (bags "
+                              f"of real IMU recordings, pip-convert imu, have none; topics: "
+                              f"{', '.join(sorted(ref_topics))})")
     ref = bag_io.read_pose_topic(reference, reference_topic)
     info = bag_io.read_take_info(reference)
     ref = _reference_frames(ref, info, include_calibration, notes)

@@ -35,8 +35,8 @@ def long_take(src: Path, dst: Path, minutes: float) -> Path:
         for k in range(copies):
             shift = k * period
             for topic, msgtype, log_ns, raw in bag_raw.read_raw(src):
-                data = bag_raw.with_cdr_stamp(raw, bag_raw.cdr_stamp(raw) + shift) if bag_raw.has_header(msgtype) \
-                    else raw
+                data = bag_raw.with_cdr_stamp(raw, bag_raw.cdr_stamp(raw, msgtype) + shift, msgtype) \
+                    if bag_raw.has_header(msgtype) else raw
                 w.write_raw(topic, msgtype, log_ns + shift, data)
     return dst
 

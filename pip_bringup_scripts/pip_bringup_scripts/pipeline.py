@@ -3,8 +3,9 @@
 Usage::
 
     pip-pipeline --bag IN --out OUT [--rate R | --as-fast-as-possible] [--weights W]
-                 [--stages imu_ingest,kinematics,physics] [--calibration known|none|FILE]
+                 [--stages imu_ingest,kinematics,physics] [--composed] [--calibration known|none|FILE]
                  [--params-file YAML ...] [--log-dir DIR] [--json FILE] [--keep-live] [--overwrite]
+                 [--plots] [--plots-dir DIR]
 
 Steps (every wait is bounded; progress lines every ``--progress-period`` s); :func:`main` calls one function per
 step, in this order:
@@ -21,7 +22,9 @@ step, in this order:
    (:class:`CalibrationDriver`), as a user would live; the report
    compares the calibration the node wrote with the bag's known one. ``sync.input_rate`` is set from the bag's
    rate so the ingest does not hold the first frames while estimating it.
-3. The ``--stages`` nodes start, each in its own process group (logs in ``DIR``); the runner waits until each
+3. The ``--stages`` nodes start, each in its own process group (logs in ``DIR``), or with ``--composed`` all in
+   ONE ``pip_suite`` process (:mod:`suite`: the same nodes, one executor; log ``DIR/pip_suite.log``; each node's
+   ``-p`` arguments targeted at it, :func:`suite.suite_ros_args`); the runner waits until each
    one's latched ``/pip/<node>/ready`` is true and the links between them are visible in the graph
    (:meth:`LiveRun.start_nodes`).
 4. ``pip-record`` starts on every output topic that the stages publish (``/pip/imu_frame``,
@@ -54,8 +57,11 @@ step, in this order:
 reliable keep-last-60 links between the later stages drop frames that a stage cannot keep up with (reported as
 dropped). For exact processing of a whole bag faster than real time use ``pip-process`` (offline, no ROS).
 
-Exit status: 0 when the run completed (whatever the figures), 1 when a process failed or nothing came out,
-2 for bad arguments or an unreadable input bag, 130 when interrupted.
+With ``--plots`` (or ``--plots-dir DIR``) the figures and the animation of OUT (:mod:`plots`, as ``pip-plot``) go
+into ``OUT/plots/`` (or DIR), against IN's ground truth when IN has one, else of the estimate alone.
+
+Exit status: 0 when the run completed (whatever the figures), 1 when a process failed, nothing came out or the
+``--plots`` failed, 2 for bad arguments or an unreadable input bag, 130 when interrupted.
 """
 from __future__ import annotations
 
@@ -82,6 +88,8 @@ from .processes import ManagedProcess, apply_ros_env, start_node, start_process,
 PROG = "pip-pipeline"
 
 STAGE_ORDER = GRAPH.names
+SUITE = "pip_suite"
+"""The process name (and log name) of the one-process run (``--composed``)."""
 #: Stage name -> (package, executable, output topics, the stage's main output), from the graph table.
 STAGES = {n.name: (n.package, n.executable, tuple(t.absolute(GRAPH.namespace) for t in n.publishes),
                    n.topic(n.main_output).absolute(GRAPH.namespace)) for n in GRAPH.nodes}
@@ -90,6 +98,9 @@ MAIN_OUTPUT_COUNTER = {n.name: f"out:{n.main_output}" for n in GRAPH.nodes}
 #: Topics linking consecutive stages (both ends must be in the graph before replaying).
 LINKS = {(a, b): GRAPH.link(a, b) for a, b in zip(STAGE_ORDER, STAGE_ORDER[1:])}
 FINAL_TYPES = GRAPH.outputs()
+#: States published once (transient local: calibrated, robot_description, /tf_static): no per-frame stamps.
+LATCHED_TOPICS = frozenset(t.absolute(GRAPH.namespace) for n in GRAPH.nodes for t in n.publishes
+                           if t.qos == "latched")
 DIAGNOSTICS_TOPIC = "/diagnostics"
 SUMMARY_NAME = "pip_pipeline.json"
 _INT_RE = re.compile(r"-?\d+")
@@ -116,6 +127,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--weights", help="kinematics network weights (passed as the kinematics node's 'weights')")
     ap.add_argument("--stages", default=",".join(STAGE_ORDER),
                     help="comma-separated nodes to run, a prefix of imu_ingest,kinematics,physics")
+    ap.add_argument("--composed", action="store_true",
+                    help="run the stages in one pip_suite process (one executor) instead of one process each")
     ap.add_argument("--calibration", default="known",
                     help="known (the bag's calibration, default) | service (HEADING + TPOSE through the node on the "
                          "bag's calibration prefix) | none | PATH of a calibration YAML")
@@ -126,6 +139,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--keep-live", action="store_true", help="keep the raw live recording in LOG_DIR/live")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     ap.add_argument("--no-evaluate", action="store_true", help="skip the evaluation")
+    ap.add_argument("--plots", action="store_true", help="also write the figures and animation (pip-plot) into "
+                    "OUT/plots/, against IN's ground truth when it has one")
+    ap.add_argument("--plots-dir", type=Path, help="--plots into this folder instead of OUT/plots")
     ap.add_argument("--timeout", type=float, default=60.0, help="bound of each startup wait, s (60)")
     ap.add_argument("--tail-timeout", type=float, default=15.0, help="bound of the wait for the tail, s (15)")
     ap.add_argument("--tail-quiet", type=float, default=2.0,
@@ -136,6 +152,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if not stages or tuple(stages) != STAGE_ORDER[:len(stages)]:
         ap.error(f"--stages must be a prefix of {','.join(STAGE_ORDER)}, got {args.stages!r}")
     args.stage_list = stages
+    args.plots = args.plots or args.plots_dir is not None
+    if args.plots and "kinematics" not in stages:
+        ap.error("--plots needs a pose: --stages with kinematics")
     if not (math.isfinite(args.rate) and args.rate > 0.0):
         ap.error("--rate must be > 0")
     if args.timeout <= 0 or args.tail_timeout <= 0 or args.tail_quiet <= 0:
@@ -172,10 +191,10 @@ def analyse_live(live: Path, stamp_map: dict, topics: list[str]) -> dict:
     unmatched = {t: 0 for t in topics}
     if live.exists():
         for topic, msgtype, log_ns, raw in read_raw(live, topics):
-            if not has_header(msgtype) or topic == "/pip/calibrated":
+            if not has_header(msgtype) or topic in LATCHED_TOPICS:
                 continue
             counts[topic] += 1
-            s = cdr_stamp(raw)
+            s = cdr_stamp(raw, msgtype)
             if s in publish:
                 stamps[topic].append(publish[s])
                 receive[topic].append(log_ns)
@@ -200,10 +219,10 @@ def write_mapped_bag(live: Path, out: Path, stamp_map: dict, *, overwrite: bool,
             writer.set_metadata(key, value)
         if live.exists():
             for topic, msgtype, log_ns, raw in read_raw(live):
-                if has_header(msgtype):
-                    s = cdr_stamp(raw)
+                if has_header(msgtype) and topic not in LATCHED_TOPICS:
+                    s = cdr_stamp(raw, msgtype)
                     if s in back and back[s] != s:
-                        raw = with_cdr_stamp(raw, back[s])
+                        raw = with_cdr_stamp(raw, back[s], msgtype)
                 writer.write_raw(topic, msgtype, log_ns, raw)
                 n += 1
     return n
@@ -578,8 +597,10 @@ class LiveRun:
         return [name for name, p in self.procs.items() if p.poll() is not None and name != "replay"]
 
     def logs_tail(self, names) -> str:
+        """The end of each named process's log (a stage of a --composed run: the pip_suite process's)."""
+        names = dict.fromkeys(n if n in self.procs else SUITE for n in names)
         return "\n".join(f"--- {n} (exit {self.procs[n].poll()}) ---\n{self.procs[n].read_log()[-2500:]}"
-                         for n in names)
+                         for n in names if n in self.procs)
 
     def _spin_until(self, predicate, timeout_s: float) -> bool:
         from .ros_wait import spin_until
@@ -600,11 +621,19 @@ class LiveRun:
         from .ros_wait import ReadyWatcher
 
         args, plan, node = self.args, self.plan, self.node
-        for stage in plan.stages:
-            pkg, exe, _, _ = STAGES[stage]
-            self.procs[stage] = start_node(pkg, exe, ros_args=plan.node_args[stage], env=self.env,
-                                           log_dir=plan.log_dir)
-            say(f"started {pkg}/{exe} (pid {self.procs[stage].pid})")
+        if args.composed:
+            from .suite import suite_ros_args
+
+            ros_args = suite_ros_args({s: plan.node_args[s] for s in plan.stages})
+            self.procs[SUITE] = start_node("pip_bringup_scripts", SUITE, args=["--nodes", ",".join(plan.stages)],
+                                           ros_args=ros_args, env=self.env, log_dir=plan.log_dir)
+            say(f"started pip_bringup_scripts/{SUITE} with {', '.join(plan.stages)} (pid {self.procs[SUITE].pid})")
+        else:
+            for stage in plan.stages:
+                pkg, exe, _, _ = STAGES[stage]
+                self.procs[stage] = start_node(pkg, exe, ros_args=plan.node_args[stage], env=self.env,
+                                               log_dir=plan.log_dir)
+                say(f"started {pkg}/{exe} (pid {self.procs[stage].pid})")
         ready = ReadyWatcher(node, plan.stages)
         t0 = time.monotonic()
         ok = self._spin_until(lambda: ready.all_ready or bool(self.failed()), args.timeout)
@@ -703,8 +732,8 @@ class LiveRun:
         the exit code of every process started, in start order."""
         import rclpy
 
-        nodes = [p for name, p in self.procs.items() if name in STAGES]
-        others = [p for name, p in self.procs.items() if name not in STAGES]
+        nodes = [p for name, p in self.procs.items() if name in STAGES or name == SUITE]
+        others = [p for p in self.procs.values() if p not in nodes]
         codes = stop_all(nodes, timeout=10.0, kill_timeout=5.0)   # the recorder still records while they stop
         codes.update(stop_all(others, timeout=10.0, kill_timeout=5.0))
         self.executor.shutdown()
@@ -774,8 +803,8 @@ def collect_figures(args: argparse.Namespace, plan: Plan, stamp_map: dict, diagn
 def write_out(args: argparse.Namespace, plan: Plan, stamp_map: dict, result: dict) -> int:
     """Step 7: OUT from the live recording, stamps mapped back (:func:`write_mapped_bag`); drops the live
     recording unless --keep-live. Returns the number of messages written."""
-    meta = {"pipeline": {k: result[k] for k in ("input", "stages", "rate", "frames_replayed", "dropped_frames",
-                                                  "final_topic", "stamp_offset_ns")}}
+    meta = {"pipeline": {k: result[k] for k in ("input", "stages", "composed", "rate", "frames_replayed",
+                                                  "dropped_frames", "final_topic", "stamp_offset_ns")}}
     n_written = write_mapped_bag(plan.live, args.out, stamp_map, overwrite=args.overwrite, metadata=json_ready(meta))
     if not args.keep_live:
         shutil.rmtree(plan.live, ignore_errors=True)
@@ -807,7 +836,7 @@ def print_report(plan: Plan, result: dict, evaluation_text: str | None, diagnost
     for t, v in per_topic.items():
         say(f"  {t:24s} {v['messages']:6d} msgs, {v['matched_frames']:6d} frames, "
             f"{v['unmatched_stamps']} unmatched stamps; latency {_fmt_ms(v['latency'])}")
-    missing_topics = [t for t in plan.out_topics if t not in per_topic and t != "/pip/calibrated"]
+    missing_topics = [t for t in plan.out_topics if t not in per_topic and t not in LATCHED_TOPICS]
     if missing_topics:
         say(f"  not published (yet): {', '.join(missing_topics)}")
     say(f"output stamps matching no input stamp: {result['unmatched_output_stamps']}")
@@ -835,6 +864,19 @@ def write_summary(args: argparse.Namespace, result: dict) -> None:
         args.json.write_text(text)
 
 
+def write_plots(args: argparse.Namespace) -> bool:
+    """``--plots``: the figures of OUT (:func:`plots.plots_for_run`, IN as the reference when it has ground truth)
+    into ``--plots-dir`` or OUT/plots; False (said) when they failed."""
+    from .plots import plots_for_run
+
+    try:
+        plots_for_run(args.bag, args.out, args.plots_dir or args.out / "plots", log=lambda m: say(f"plots: {m}"))
+    except (bag_io.BagError, OSError) as exc:
+        err(f"plots: {exc}")
+        return False
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
@@ -844,10 +886,12 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code
     env = apply_ros_env()                                                           # step 1
     say(f"{args.bag}: {plan.frames_in_bag} IMU frames, {plan.summary['duration_s']:.1f} s; stages "
-        f"{', '.join(plan.stages)}; ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (LOCALHOST); logs in {plan.log_dir}/")
+        f"{', '.join(plan.stages)}{' in one process' if args.composed else ''}; "
+        f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (LOCALHOST); logs in {plan.log_dir}/")
     say(f"calibration: {plan.calibration_note}")
     result: dict = {"input": str(args.bag), "output": str(args.out), "stages": plan.stages, "rate":
-                    None if args.as_fast_as_possible else args.rate, "log_dir": str(plan.log_dir)}
+                    None if args.as_fast_as_possible else args.rate, "log_dir": str(plan.log_dir),
+                    "composed": args.composed}
     status = run_live(args, plan, env, result)                                      # steps 3 to 6
     if status or not plan.stamp_map_path.is_file():
         return status or 1
@@ -859,6 +903,8 @@ def main(argv: list[str] | None = None) -> int:
     print_report(plan, result, evaluation_text, diagnostics)                        # step 8
     write_summary(args, result)
     say(f"wrote {args.out} ({n_written} messages, header stamps in bag time) and {args.out / SUMMARY_NAME}")
+    if args.plots and result["frames_answered"] and not write_plots(args):
+        return 1
     if result["frames_answered"] == 0:
         err(f"no frame came out on {plan.final_topic}")
         return 1

@@ -5,6 +5,7 @@ publish.
                 [--backend int8|script|eager|module] [--init tpose|ground-truth|ground-truth-moving] [--single-pd]
                 [--calibration auto|known|prefix] [--height-m H] [--mass-kg KG] [--solver daqp|osqp|quadprog]
                 [--joint-model spherical|pip_euler] [--storage mcap|sqlite3] [--overwrite] [--quiet]
+                [--plots] [--plots-dir DIR]
 
 Offline is the graph run in one process; live is the same graph run as processes (docs/runtime.md). The stages
 are the nodes' own objects (:mod:`pip_kinematics.runtime`: :class:`IngestStage`, :class:`KinematicsStage`,
@@ -19,7 +20,8 @@ Per input bag, one output bag ``DIR/<name of IN_BAG>`` (:mod:`bag_io` layout; me
 ``pip.calibration`` = the calibration the ingest used, ``pip.process`` = the options, counts and timings) with the
 topics the graph's nodes publish (``/pip/imu_frame``, ``/pip/calibrated`` excepted: a state, not a stream), up to
 the last stage of ``--stages`` (a prefix of ``ingest,kinematics,physics``; default all three), and
-``/pip/ground_truth`` copied when present.
+``/pip/ground_truth`` copied when present. The physics node's latched messages (``/pip/robot_description``,
+``/tf_static``) are written once, at the stamp of the first physics output; ``/tf`` per frame like the node.
 
 * **Calibration** (``--calibration``): ``known`` = the bag's stored calibration (``pip.calibration``), as
   ``pip-pipeline``'s default gives it to the node in a calibration file; ``prefix`` = the live procedure on the
@@ -40,8 +42,13 @@ the last stage of ``--stages`` (a prefix of ``ingest,kinematics,physics``; defau
 * **Physics**: ``--single-pd`` switches the position PD off (Table 2 ablation); ``--joint-model pip_euler`` runs
   it on the original's Euler-angle coordinates, to compare with the original only.
 
+With ``--plots`` each output bag's figures and animation (:mod:`plots`, as ``pip-plot``) go into
+``DIR/plots/<name of IN_BAG>/`` (``--plots-dir D``: ``D/<name of IN_BAG>/``), against the input's ground truth when
+it has one, else of the estimate alone.
+
 Several bags run over ``--jobs N`` processes (spawned, one thread each). A progress bar counts frames. Exit status
-0 when every bag was processed, 2 on a bad argument or when any bag failed (one line per failure).
+0 when every bag was processed, 2 on a bad argument or when any bag (or its ``--plots``) failed (one line per
+failure).
 """
 from __future__ import annotations
 
@@ -367,6 +374,7 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
         w.write_raw(topic, type_of[topic], stamp, data)
         written[topic] = written.get(topic, 0) + 1
 
+    latched = phys.latched_cdr() if phys is not None else {}
     with bag_raw.RawBagWriter(out_path, storage=opts.storage, overwrite=opts.overwrite) as w:
         if info:
             w.set_metadata("take", info)
@@ -398,6 +406,9 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
                     for rel, data in kmsgs.items():
                         write(w, "kinematics", rel, data, stamp)
                     if phys is not None and res is not None:
+                        for rel, data in latched.items():   # once, before the first physics output
+                            write(w, "physics", rel, data, stamp)
+                        latched = {}
                         t0 = pc()
                         pmsgs, _ = phys.handle(kmsgs["body_kinematics"], reports["physics"])
                         timings["physics_s"] += pc() - t0
@@ -548,9 +559,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--overwrite", action="store_true", help="replace existing output bags")
     ap.add_argument("--json", type=Path, default=None, help="write the per-bag summaries to this JSON file")
     ap.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    ap.add_argument("--plots", action="store_true", help="also write each bag's figures and animation (pip-plot) "
+                    "into OUT/plots/<bag>/, against the input's ground truth when it has one")
+    ap.add_argument("--plots-dir", type=Path, default=None, help="--plots into this folder instead of OUT/plots")
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error("--jobs must be >= 1")
+    args.plots = args.plots or args.plots_dir is not None
+    if args.plots and "kinematics" not in [s.strip() for s in args.stages.split(",")]:
+        ap.error("--plots needs a pose: --stages with kinematics")
     return args
 
 
@@ -624,7 +641,27 @@ def main(argv: list[str] | None = None) -> int:
         frames = sum(r.get("frames", 0) for r in results if "error" not in r)
         print(f"{PROG}: {len(results) - len(failed)}/{len(results)} bag(s), {frames} frames in {wall:.1f} s "
               f"({frames / wall if wall > 0 else float('nan'):.1f} frames/s overall) -> {args.out}")
-    return 2 if failed else 0
+    plots_failed = write_plots(args, results, err) if args.plots else 0
+    return 2 if failed or plots_failed else 0
+
+
+def write_plots(args: argparse.Namespace, results: list[dict[str, Any]], err: Callable[[str], None]) -> int:
+    """``--plots``: :func:`plots.plots_for_run` of every processed bag into ``PLOTS_DIR/<bag>/`` (``--plots-dir``,
+    default ``OUT/plots``); returns the number of bags whose figures failed (each said by ``err``)."""
+    from .plots import plots_for_run
+
+    folder = args.plots_dir or args.out / "plots"
+    log = (lambda m: None) if args.quiet else (lambda m: print(f"[{PROG} plots] {m}", flush=True))  # noqa: E731
+    failed = 0
+    for r in results:
+        if "error" in r:
+            continue
+        try:
+            plots_for_run(r["bag"], r["out"], folder / Path(r["out"]).name, log=log)
+        except (bag_io.BagError, OSError) as exc:
+            err(f"{r['bag']}: plots: {exc}")
+            failed += 1
+    return failed
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Usage::
 
-    pip-replay BAG [--rate R | --as-fast-as-possible] [--keep-stamps] [--topics T ...]
+    pip-replay BAG [--rate R | --as-fast-as-possible] [--keep-stamps] [--topics T ...] [--namespace NS]
                [--wait-for-subscribers N] [--wait-on imu|all] [--wait-timeout S] [--settle S]
                [--stamp-map FILE] [--quiet]
 
@@ -28,6 +28,9 @@ Usage::
   (what the suite's nodes subscribe to; every topic of a bag without any), ``all`` on every topic replayed. The
   topics that have no subscriber when publishing starts are named in one line (e.g. ``/pip/ground_truth``, which
   no node reads: it is published anyway, for a recorder or a viewer).
+* ``--namespace NS`` publishes the bag's ``/pip/...`` topics as ``/NS/...`` (e.g. ``/alice/imu/pelvis``): the
+  input of a suite started in namespace ``/NS`` (one suite per person, README "Several people"); ``--topics``
+  names the bag's topics.
 * Publishers: reliable, volatile, keep-last 100 (compatible with best-effort sensor-data subscribers).
 
 Prints progress every few seconds and the counts per topic at the end (stdout). SIGINT stops early without a
@@ -66,6 +69,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     speed.add_argument("--as-fast-as-possible", action="store_true", help="publish without waiting")
     ap.add_argument("--keep-stamps", action="store_true", help="keep the bag's header stamps")
     ap.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics (default: all)")
+    ap.add_argument("--namespace", metavar="NS", help="publish the bag's /pip/... topics as /NS/...")
     ap.add_argument("--wait-for-subscribers", type=int, default=1, metavar="N",
                     help="wait until every publisher has N subscribers (default 1; 0 = no wait)")
     ap.add_argument("--wait-on", choices=("imu", "all"), default="imu",
@@ -85,7 +89,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         ap.error("--rate must be > 0")
     if args.wait_for_subscribers < 0 or args.wait_timeout <= 0 or args.settle < 0 or args.linger < 0:
         ap.error("--wait-for-subscribers must be >= 0, --wait-timeout > 0, --settle and --linger >= 0")
+    if args.namespace is not None:
+        ns = args.namespace.strip("/")
+        if not ns or not all(part.isidentifier() for part in ns.split("/")):
+            ap.error(f"--namespace {args.namespace!r} is not a ROS namespace (names of letters, digits, _)")
+        args.namespace = ns
     return args
+
+
+def published_name(topic: str, namespace: str | None) -> str:
+    """The name ``topic`` of the bag is published on: ``/pip/x`` -> ``/NS/x`` with ``namespace``."""
+    if namespace and topic.startswith("/pip/"):
+        return f"/{namespace}/{topic[len('/pip/'):]}"
+    return topic
 
 
 class StampMap:
@@ -153,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     wall0 = t_end = None
     try:
         try:
-            pubs = {t: node.create_publisher(message_class(ty), t, qos) for t, (ty, _) in topics.items()}
+            pubs = {t: node.create_publisher(message_class(ty), published_name(t, args.namespace), qos)
+                    for t, (ty, _) in topics.items()}
         except ValueError as exc:
             err(exc)
             return 2
@@ -165,11 +182,11 @@ def main(argv: list[str] | None = None) -> int:
             while short() and time.monotonic() < deadline and rclpy.ok():
                 time.sleep(0.02)
             if short():
-                err(f"no {args.wait_for_subscribers} subscriber(s) on {', '.join(short())} within "
-                    f"{args.wait_timeout:g} s")
+                err(f"no {args.wait_for_subscribers} subscriber(s) on "
+                    f"{', '.join(published_name(t, args.namespace) for t in short())} within {args.wait_timeout:g} s")
                 return 3
             time.sleep(args.settle)
-        unread = [t for t, p in pubs.items() if p.get_subscription_count() == 0]
+        unread = [published_name(t, args.namespace) for t, p in pubs.items() if p.get_subscription_count() == 0]
         if unread:
             print(f"[{PROG}] publishing without a subscriber: {', '.join(unread)}", flush=True)
         clock = node.get_clock()
@@ -193,10 +210,10 @@ def main(argv: list[str] | None = None) -> int:
                 if delay > 0:
                     time.sleep(delay)
             if has_header(msgtype):
-                original = cdr_stamp(raw)
+                original = cdr_stamp(raw, msgtype)
                 new = stamps.sent_for(original, clock.now().nanoseconds)
                 if new != original:
-                    raw = with_cdr_stamp(raw, new)
+                    raw = with_cdr_stamp(raw, new, msgtype)
             pubs[topic].publish(raw)
             counts[topic] += 1
             sent += 1
@@ -219,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.stamp_map is not None:
             args.stamp_map.parent.mkdir(parents=True, exist_ok=True)
             args.stamp_map.write_text(json.dumps(stamps.to_json(args.bag, rate)))
-        line = ", ".join(f"{t}={n}" for t, n in counts.items())
+        line = ", ".join(f"{published_name(t, args.namespace)}={n}" for t, n in counts.items())
         print(f"[{PROG}] {'interrupted: ' if interrupted else ''}published {sum(counts.values())} messages "
               f"({len(stamps.rows)} distinct stamps) in {elapsed:.2f} s: {line}", flush=True)
         node.destroy_node()

@@ -15,6 +15,11 @@
     left_sole_frame: l_sole
     # frame_id of grf/right (read-only)
     right_sole_frame: r_sole
+    # prefix of every frame_id published, TF included (e.g. 'alice/' for one of several bodies in one TF tree; the
+    # URDF keeps the plain link names) (read-only)
+    frame_prefix: ""
+    # publish the body on /tf (odom -> pelvis and every URDF joint) and the sole frames on /tf_static (read-only)
+    publish_tf: true
     # a stamp gap longer than this restarts the simulation from the received pose, s (0.001..3600; read-only)
     reset_after_gap_s: 0.5
     # quiet-standing frames simulated before ready (0..10000; read-only)

@@ -135,19 +135,88 @@ def test_raw_input_and_output_in_process():
 
     ctx = Context()
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    from tf2_msgs.msg import TFMessage
+
     node = PhysicsNode(context=ctx, parameter_overrides=[Parameter("warmup_frames", value=1)])
     out = []
+    types = {**TOPICS, "/tf": TFMessage}
     for topic, pub in node.pubs.items():
-        pub.publish = lambda m, topic=topic: out.append((topic, deserialize_message(m, TOPICS[topic])))
+        pub.publish = lambda m, topic=topic: out.append((topic, deserialize_message(m, types[topic])))
     try:
         node._on_kinematics(b"\x00\x01\x00\x00\x05\x00")
         assert node.health.counts["drop:malformed"] == 1 and not out
         node._on_kinematics(serialize_message(_standing_kinematics(0)))
-        assert sorted(t for t, _ in out) == sorted(TOPICS)
+        assert sorted(t for t, _ in out) == sorted(types)
         stamp = _ns(_standing_kinematics(0).header)
-        assert all(_ns(m.header) == stamp for _, m in out)
+        assert all(_ns(m.transforms[0].header if t == "/tf" else m.header) == stamp for t, m in out)
         cf = dict(out)["contact_forces"]
         assert cf.solver_status == ContactForces.SOLVER_OK and len(cf.contacts) > 0
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def _moving_kinematics(k: int) -> BodyKinematics:
+    """Standing with knees, hips and elbows bending and the trunk turning (a pose the TF must follow)."""
+    msg = _standing_kinematics(k)
+    local = np.tile(np.eye(3), (24, 1, 1))
+    local[16], local[17] = rot.rot_x(-np.deg2rad(80.0)), rot.rot_x(np.deg2rad(80.0))
+    a = 0.4 * np.sin(2 * np.pi * k / 30.0)
+    local[0] = rot.rot_z(np.array(a))
+    local[1], local[2] = rot.rot_y(np.array(-a)), rot.rot_y(np.array(a / 2))
+    local[4], local[5] = rot.rot_y(np.array(abs(a))), rot.rot_y(np.array(abs(a) / 2))
+    local[18], local[19] = rot.rot_z(np.array(a)), rot.rot_z(np.array(-a))
+    msg.local_rotation = [Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+                          for q in rot.matrix_to_quat(local)]
+    return msg
+
+
+def test_tf_and_robot_description_follow_the_physics_pose(start_ros_node, ros_node):
+    """/tf composed from odom down the URDF gives, frame by frame, the joint positions /pip/body_pose publishes;
+    /tf_static has the soles; robot_description (latched) reaches a subscriber that joins after the node started
+    and is the URDF whose links the tree covers (what RViz's RobotModel needs, no robot_state_publisher)."""
+    import xml.etree.ElementTree as ET
+
+    from std_msgs.msg import String
+    from tf2_msgs.msg import TFMessage
+
+    from pip_kinematics.ros import msg_conversions as mc
+    from pip_kinematics.ros.node_common import LATCHED_QOS
+
+    node, executor = ros_node
+    proc = start_ros_node("pip_physics", "physics", ros_args=["-p", "warmup_frames:=3"], name="physics_tf")
+    ready = ReadyWatcher(node, ["physics"])
+    assert spin_until(executor, lambda: ready.all_ready or proc.poll() is not None, READY_TIMEOUT), proc.read_log()
+    tf, tf_static, description, poses = [], [], [], []
+    subs = [node.create_subscription(TFMessage, "/tf", tf.append, STREAM_QOS),
+            node.create_subscription(TFMessage, "/tf_static", tf_static.append, LATCHED_QOS),
+            node.create_subscription(String, "/pip/robot_description", description.append, LATCHED_QOS),
+            node.create_subscription(BodyPose, "/pip/body_pose", poses.append, STREAM_QOS)]
+    pub = node.create_publisher(BodyKinematics, "/pip/body_kinematics", STREAM_QOS)
+    assert wait_for_matches(executor, [pub] + subs, FLOW_TIMEOUT), proc.read_log()
+    assert spin_until(executor, lambda: tf_static and description, FLOW_TIMEOUT), proc.read_log()
+    n = 30
+    for k in range(n):
+        pub.publish(_moving_kinematics(k))
+        spin_until(executor, lambda: False, 1.0 / 60.0)
+    assert spin_until(executor, lambda: len(tf) >= n and len(poses) >= n, FLOW_TIMEOUT), (len(tf), len(poses))
+
+    static = {t.child_frame_id for t in tf_static[-1].transforms}
+    by_stamp = {_ns(p.header): p for p in poses}
+    worst, moved, first = 0.0, 0.0, None
+    for msg in tf:
+        stamps = mc.tf_message_to_arrays(msg)[0]
+        assert len(set(stamps.tolist())) == 1 and len(msg.transforms) == 70
+        world = mc.tf_tree_poses([msg, tf_static[-1]])
+        assert "odom" in world and np.array_equal(world["odom"][1], np.zeros(3))
+        expected = mc.vectors_to_array(by_stamp[int(stamps[0])].joint_position)
+        got = np.array([world[name][1] for name in JOINT_NAMES])
+        worst = max(worst, float(np.abs(got - expected).max()))
+        first = got if first is None else first
+        moved = max(moved, float(np.abs(got - first).max()))    # the body does move: the TF follows it
+    assert worst < 1e-6 and moved > 0.05, (worst, moved)
+    assert {"l_sole", "r_sole"} <= set(static)
+    urdf = description[-1].data
+    links = {link.get("name") for link in ET.fromstring(urdf.split("\n", 1)[1]).findall("link")}
+    assert links == set(world) - {"odom"}
+    assert stop_process(proc, timeout=10.0, kill_timeout=5.0) == 0, proc.read_log()

@@ -172,13 +172,19 @@ def assert_same_as_offline(bag: Path, live_out: Path, offline_dir: Path) -> None
 
     offline = Path(process_bag(bag, offline_dir, ProcessOptions())["out"])
     worst = {}
+    latched = {t.absolute(GRAPH.namespace) for n in GRAPH.nodes for t in n.publishes if t.qos == "latched"}
     for topic in GRAPH.outputs():
-        if topic == "/pip/calibrated":   # a latched state, not a per-frame stream: pip-process writes none
-            continue
         live = [m for _, _, _, m in bag_io.read_bag(live_out, [topic])]
         off = [m for _, _, _, m in bag_io.read_bag(offline, [topic])]
+        if topic in latched:   # states published once (robot_description, /tf_static): the last one is the same;
+            # pip-process writes no /pip/calibrated (a state of the live ingest, not a product of the stream)
+            if topic != "/pip/calibrated":
+                assert live and off and _numbers(live[-1]) == _numbers(off[-1]) and \
+                    getattr(live[-1], "data", None) == getattr(off[-1], "data", None), topic
+            continue
         assert len(live) == len(off), (topic, len(live), len(off))
-        stamp = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
+        head = lambda m: m.transforms[0].header if topic == "/tf" else m.header  # noqa: E731
+        stamp = lambda m: head(m).stamp.sec * 1_000_000_000 + head(m).stamp.nanosec  # noqa: E731
         assert [stamp(m) for m in live] == [stamp(m) for m in off], topic
         a = np.array([_numbers(m) for m in live])
         b = np.array([_numbers(m) for m in off])

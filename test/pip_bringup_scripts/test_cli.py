@@ -30,7 +30,7 @@ SAMPLE_BAG = REPO / "pip_bringup_scripts" / "data" / "16_17"
 #: The executables issue #14 names; setup.py may add more, all of them are checked.
 EXPECTED = {"imu_ingest", "kinematics", "physics", "pip-train", "pip-build-cache", "pip-evaluate-split",
             "pip-convert", "pip-replay", "pip-record", "pip-pipeline", "pip-process", "pip-evaluate", "pip-bench",
-            "pip-demo"}
+            "pip-demo", "pip_suite"}
 NODES_WITHOUT_TORCH = {"imu_ingest", "kinematics"}
 HELP_TIMEOUT = 90.0   # one import of the tool's modules on 2 busy cores (torch alone takes 3-7 s there)
 
@@ -233,7 +233,7 @@ def test_a_ctrl_c_while_the_node_module_imports_exits_130_quietly(tmp_path, monk
 
 @pytest.mark.integration
 @pytest.mark.parametrize("package, executable", [("pip_kinematics", "imu_ingest"), ("pip_kinematics", "kinematics"),
-                                                 ("pip_physics", "physics")])
+                                                 ("pip_physics", "physics"), ("pip_bringup_scripts", "pip_suite")])
 def test_node_stops_on_sigint_in_its_first_second_without_a_traceback(tmp_path, package, executable):
     """0.5 s after the start the executable is importing its node module (rclpy, numpy, scipy: ~1 s and more);
     a Ctrl-C then, or at any later moment, ends it with 0 or 130 and no traceback."""
@@ -288,6 +288,18 @@ def test_replay_waits_on_the_imu_topics_and_names_the_unread_ones():
     assert wait_topics(topics, "all") == list(topics)
     poses = {"/pip/ground_truth": ("pip_msgs/msg/BodyPose", 10)}
     assert wait_topics(poses, "imu") == ["/pip/ground_truth"]          # no IMU topic: every one waits
+
+
+def test_replay_namespace_moves_the_pip_topics():
+    from pip_bringup_scripts.replay import parse_args, published_name
+
+    assert published_name("/pip/imu/pelvis", "alice") == "/alice/imu/pelvis"
+    assert published_name("/pip/imu/pelvis", "people/bob") == "/people/bob/imu/pelvis"
+    assert published_name("/other/imu", "alice") == "/other/imu" and published_name("/pip/x", None) == "/pip/x"
+    assert parse_args(["bag", "--namespace", "/alice/"]).namespace == "alice"
+    for bad in ("", "/", "al ice", "1x"):
+        with pytest.raises(SystemExit):
+            parse_args(["bag", "--namespace", bad])
 
 
 def _replay(tmp_path, name: str, *args, timeout: float = 120.0) -> tuple[int, str]:

@@ -39,7 +39,9 @@ def test_rviz_config_shows_the_model_tf_and_both_wrenches():
     assert "rviz_default_plugins/TF" in by_class
     assert sorted(d["Topic"]["Value"] for d in by_class["rviz_default_plugins/Wrench"]) == ["/pip/grf/left",
                                                                                            "/pip/grf/right"]
-    assert doc["Visualization Manager"]["Global Options"]["Fixed Frame"] == "pelvis"
+    # the physics node publishes odom -> pelvis on /tf: the body moves in the world frame, nothing else needed
+    assert doc["Visualization Manager"]["Global Options"]["Fixed Frame"] == "odom"
+    assert [d["Topic"]["Value"] for d in by_class["rviz_default_plugins/Odometry"] if d["Enabled"]] == ["/pip/odom"]
 
 
 def test_the_ingest_yaml_configures_the_synchroniser():

@@ -24,7 +24,6 @@ from pip_bringup_scripts.convert import ConvertOptions, convert_take, random_cal
 from pip_bringup_scripts.process import (  # noqa: E402
     ProcessOptions, drops_line, ingest_sync_config, main, prefix_problem, process_bag,
 )
-from pip_kinematics.core.nets.networks import KinematicsStack, StackConfig, save_weights  # noqa: E402
 from pip_kinematics.core.body.skeleton import IMU_SITES  # noqa: E402
 
 torch.set_num_threads(1)
@@ -208,12 +207,3 @@ def test_the_sample_bag_processes_with_default_options(tmp_path):
     with pytest.raises(ValueError, match="--calibration prefix: the calibration prefix's heading window"):
         process_bag(SAMPLE_BAG, tmp_path / "p", ProcessOptions(stages=("ingest",), calibration="prefix"))
 
-
-@pytest.fixture(scope="module")
-def untrained_weights(tmp_path_factory) -> Path:
-    """UNTRAINED test fixture: a tiny random kinematics stack (tmp dir only)."""
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("weights") / "untrained_tiny_fixture.pt"
-    save_weights(KinematicsStack(StackConfig(hidden=16, contact_hidden=8, init_widths=(8, 16))), path,
-                 {"note": "UNTRAINED random test fixture, not for use"})
-    return path

@@ -154,3 +154,54 @@ def test_imu_frame_type_check_against_rclpy():
                              resampled=False, frame_id="odom")
     msg = deserialize_message(mine, ImuFrame)
     assert list(msg.sensor_names) == list(IMU_SITES) and not msg.calibrated and len(msg.free_acceleration) == 6
+
+
+@pytest.mark.parametrize("names", [(("odom", "pelvis"), ("pelvis", "left_hip_a_link"), ("a", "bc")),
+                                   (("wörld/odom", "x"),), ()])
+def test_tf_message(names):
+    """The TF encoder (layout written once, poses put at offsets) against rclpy's serialisation, for frame
+    names of every length modulo the alignments, and an empty message; the stamp patch of bag_raw reads and
+    rewrites every transform's stamp."""
+    from std_msgs.msg import String
+    from tf2_msgs.msg import TFMessage
+
+    from pip_bringup_scripts import bag_raw
+
+    parents, children = [p for p, _ in names], [c for _, c in names]
+    enc = cdr.TfMessageEncoder(parents, children)
+    for _ in range(2):   # the template is not modified by an encode
+        t, q = RNG.normal(size=(len(names), 3)), _quats(len(names))
+        mine = enc.encode(STAMP, t, q)
+        ref = mc.tf_message_from_arrays(STAMP, parents, children, t, q)
+        _same_wire(mine, ref)
+        stamps, p2, c2, t2, q2 = mc.tf_message_to_arrays(deserialize_message(mine, TFMessage))
+        assert (p2, c2) == (tuple(parents), tuple(children))
+        np.testing.assert_array_equal(t2, t.reshape(-1, 3))
+        np.testing.assert_array_equal(q2, q.reshape(-1, 4))
+        assert np.all(stamps == STAMP)
+    if names:
+        assert bag_raw.cdr_stamp(mine, bag_raw.TF_TYPE) == STAMP
+        moved = bag_raw.with_cdr_stamp(mine, 42_000_000_007, bag_raw.TF_TYPE)
+        assert np.all(mc.tf_message_to_arrays(deserialize_message(moved, TFMessage))[0] == 42_000_000_007)
+        with pytest.raises(ValueError):
+            bag_raw.stamp_offsets(mine[:-9], bag_raw.TF_TYPE)
+    else:
+        with pytest.raises(ValueError):
+            bag_raw.cdr_stamp(mine, bag_raw.TF_TYPE)
+    with pytest.raises(ValueError):
+        enc.encode(STAMP, np.zeros((len(names) + 1, 3)), np.zeros((len(names) + 1, 4)))
+    _same_wire(cdr.string_cdr("<robot name='ö'/>"), String(data="<robot name='ö'/>"))
+
+
+def test_tf_message_type_hash_is_upstream_jazzy():
+    """The tf2_msgs built from third_party/ has the RIHS01 type hash of ROS 2 Jazzy's own tf2_msgs (the value a
+    Jazzy robot_state_publisher announces on /tf), so a full ROS install interoperates with our /tf."""
+    import json
+    from pathlib import Path
+
+    from ament_index_python.packages import get_package_share_directory
+
+    desc = json.loads((Path(get_package_share_directory("tf2_msgs")) / "msg" / "TFMessage.json").read_text())
+    hashes = {h["type_name"]: h["hash_string"] for h in desc["type_hashes"]}
+    assert hashes["tf2_msgs/msg/TFMessage"] == (
+        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087")

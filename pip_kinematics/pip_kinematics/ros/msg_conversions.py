@@ -20,11 +20,12 @@ from typing import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Quaternion, Vector3, WrenchStamped
+from geometry_msgs.msg import Point, Quaternion, TransformStamped, Vector3, WrenchStamped
 from nav_msgs.msg import Odometry
 from pip_msgs.msg import BodyKinematics, BodyPose, ContactForces, ContactPoint, ImuFrame
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Header
+from tf2_msgs.msg import TFMessage
 
 from pip_kinematics.core.body import rotations as rot
 from pip_kinematics.runtime.messages import (BodyKinematicsArrays, BodyPoseArrays, ContactForcesArrays, ImuFrameArrays,
@@ -42,7 +43,7 @@ __all__ = [
     "ContactForcesArrays", "contact_forces_to_arrays", "contact_forces_from_arrays", "contact_arrays",
     "JointStateArrays", "joint_state_to_arrays", "joint_state_from_arrays",
     "OdometryArrays", "odometry_to_arrays", "odometry_from_arrays",
-    "wrench_to_arrays", "wrench_from_arrays",
+    "wrench_to_arrays", "wrench_from_arrays", "tf_message_to_arrays", "tf_message_from_arrays", "tf_tree_poses",
 ]
 
 _NS = 1_000_000_000
@@ -286,3 +287,62 @@ def wrench_from_arrays(stamp: int, force, torque=None, *, frame_id: str) -> Wren
     msg.wrench.force = _vector3(force)
     msg.wrench.torque = _vector3(np.zeros(3) if torque is None else torque)
     return msg
+
+
+def tf_message_from_arrays(stamp: int, parents: Sequence[str], children: Sequence[str], translations,
+                           rotations) -> TFMessage:
+    """``tf2_msgs/TFMessage``: transform k maps ``children[k]`` into ``parents[k]``; ``translations`` (n, 3) m,
+    ``rotations`` (n, 4) quaternions (x, y, z, w) or (n, 3, 3); every transform stamped ``stamp``."""
+    t = np.asarray(translations, dtype=np.float64).reshape(len(parents), 3)
+    q = as_quaternions(rotations).reshape(len(parents), 4)
+    msg = TFMessage()
+    for k, (parent, child) in enumerate(zip(parents, children, strict=True)):
+        ts = TransformStamped(header=make_header(stamp, parent), child_frame_id=child)
+        ts.transform.translation = _vector3(t[k])
+        ts.transform.rotation = Quaternion(x=float(q[k, 0]), y=float(q[k, 1]), z=float(q[k, 2]), w=float(q[k, 3]))
+        msg.transforms.append(ts)
+    return msg
+
+
+def tf_message_to_arrays(msg: TFMessage) -> tuple[np.ndarray, tuple[str, ...], tuple[str, ...], np.ndarray,
+                                                   np.ndarray]:
+    """(stamps (n,) int64 ns, parents, children, translations (n, 3) m, rotations (n, 4) x, y, z, w)."""
+    tfs = msg.transforms
+    return (np.array([stamp_ns(t) for t in tfs], dtype=np.int64), tuple(t.header.frame_id for t in tfs),
+            tuple(t.child_frame_id for t in tfs),
+            np.array([_vec(t.transform.translation) for t in tfs]).reshape(-1, 3),
+            np.array([(t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w)
+                      for t in tfs]).reshape(-1, 4))
+
+
+def tf_tree_poses(messages: Sequence[TFMessage]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{frame: (R (3, 3), p (3,) m)}: every frame of the transforms in ``messages`` (e.g. one ``/tf`` message and
+    ``/tf_static``) expressed in the tree's root frame (which maps to identity), composing down each chain as a
+    tf2 lookup of the latest transforms would. ValueError when a frame has two parents or there is not exactly
+    one root."""
+    edges: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+    for msg in messages:
+        _, parents, children, t, q = tf_message_to_arrays(msg)
+        for parent, child, tk, qk in zip(parents, children, t, q):
+            if child in edges:
+                raise ValueError(f"TF frame {child!r} has two parents ({edges[child][0]!r}, {parent!r})")
+            edges[child] = (parent, rot.quat_to_matrix(qk[None])[0], tk)
+    roots = {parent for parent, _, _ in edges.values()} - set(edges)
+    if len(roots) != 1:
+        raise ValueError(f"TF tree with roots {sorted(roots)} (expected one)")
+    poses = {roots.pop(): (np.eye(3), np.zeros(3))}
+
+    def pose(frame: str) -> tuple[np.ndarray, np.ndarray]:
+        chain = []
+        while frame not in poses:
+            chain.append(frame)
+            frame = edges[frame][0]
+        for child in reversed(chain):
+            parent, R, t = edges[child]
+            Rp, pp = poses[parent]
+            poses[child] = (Rp @ R, pp + Rp @ t)
+        return poses[chain[0]] if chain else poses[frame]
+
+    for child in edges:
+        pose(child)
+    return poses

@@ -10,7 +10,10 @@ One module for all three nodes (``pip_physics`` imports it from here):
 - :class:`ParamSpec` / :func:`declare_parameters` declare ROS parameters with a ``ParameterDescriptor``
   (description, range, read-only) and install ONE on-set validation callback per node.
 - :func:`spin_node` is the Jazzy ``main()`` idiom: init, construct, spin, catch KeyboardInterrupt and
-  ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT (its own SIGINT handler). Given a :class:`NodeUsage`
+  ExternalShutdownException, destroy the node, ``try_shutdown``; returns 0 on SIGINT or SIGTERM (its own handler).
+  :func:`spin_nodes` is the same for several nodes in one process and one executor (``pip_suite``,
+  :mod:`pip_bringup_scripts.suite`); peers hosted in the process are not waited for (:func:`wait_for_peers`).
+  Given a :class:`NodeUsage`
   it first parses the node's own arguments (those before ``--ros-args``): ``-h``/``--help`` prints the usage, the
   ROS arguments and the parameters and exits 0 before ``rclpy.init``; anything else there is an error (exit 2).
   ``PIP_EXECUTOR`` picks its executor: ``single`` (default, rclpy's SingleThreadedExecutor) or ``events``
@@ -113,6 +116,11 @@ def create_endpoints(node: Node, spec: NodeSpec, callbacks: dict[str, Callable[[
 #: How long a node waits, once loaded, for its links to the other graph nodes to be matched before it says ready.
 PEER_WAIT_S = 1.5
 
+#: The graph nodes this process runs itself (:func:`spin_nodes` sets them before it constructs any): an endpoint of
+#: a node in the same process is matched as it is created, and a peer constructed later does not exist yet, so
+#: :func:`wait_for_peers` waits only for the peers in other processes.
+HOSTED_NODES: set[str] = set()
+
 
 def wait_for_peers(node: Node, spec: NodeSpec, pubs: dict[str, Any], subs: dict[str, Any],
                    timeout_s: float = PEER_WAIT_S) -> list[str]:
@@ -122,7 +130,7 @@ def wait_for_peers(node: Node, spec: NodeSpec, pubs: dict[str, Any], subs: dict[
 
     A node that loads faster than discovery completes (2 s on a fast CPU; discovery of a restarted node's
     endpoints takes about as long) would otherwise say ready while its output still reaches nobody."""
-    others = [n for n in GRAPH.nodes if n.name != spec.name]
+    others = [n for n in GRAPH.nodes if n.name != spec.name and n.name not in HOSTED_NODES]
     produced = {t.name for n in others for t in n.publishes}
     consumed = {t.name for n in others for t in n.subscribes}
     checks = [(f"from {name}", s.get_publisher_count) for name, s in subs.items() if name in produced]
@@ -433,17 +441,17 @@ class NodeUsage:
 EXECUTORS = ("single", "events")
 
 
-def executor_choice() -> str:
-    """``$PIP_EXECUTOR`` (default ``single``), checked: an unknown value is a ValueError naming the choices."""
-    name = os.environ.get("PIP_EXECUTOR", "").strip() or "single"
+def executor_choice(default: str = "single") -> str:
+    """``$PIP_EXECUTOR`` (else ``default``), checked: an unknown value is a ValueError naming the choices."""
+    name = os.environ.get("PIP_EXECUTOR", "").strip() or default
     if name not in EXECUTORS:
         raise ValueError(f"PIP_EXECUTOR={name!r} is not one of {', '.join(EXECUTORS)}")
     return name
 
 
-def make_executor():
+def make_executor(default: str = "single"):
     """The executor :func:`executor_choice` names (module docstring)."""
-    if executor_choice() == "events":
+    if executor_choice(default) == "events":
         from rclpy.experimental import EventsExecutor
 
         return EventsExecutor()
@@ -452,16 +460,29 @@ def make_executor():
 
 def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
               usage: NodeUsage | None = None) -> int:
-    """The Jazzy ``main()`` idiom. Returns the process exit code (0 on SIGINT / external shutdown).
+    """The Jazzy ``main()`` idiom for one node: :func:`spin_nodes` with one factory."""
+    return spin_nodes([node_factory], args, usage)
 
-    ``args``: the full command line, program first (default ``sys.argv``). With ``usage``, the node's own
-    arguments are parsed first (:meth:`NodeUsage.parse`): ``--help`` returns 0 and a bad argument 2, both before
-    ``rclpy.init`` (nothing started).
 
-    SIGINT (Ctrl-C) is this function's, not rclpy's: ``rclpy.init`` runs without its signal handlers and a Python
-    handler records the signal and raises KeyboardInterrupt. The spin loop checks the record every 0.1 s, so a
-    KeyboardInterrupt that start-up code swallows (one landing in an import's lock callback is only printed as
-    ignored) still stops the node once it is up, instead of leaving it running until SIGKILL. Exit 0 either way.
+#: The signals that stop :func:`spin_nodes` cleanly: Ctrl-C, and what supervisors (systemd, docker stop) send.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
+               usage: NodeUsage | None = None, hosted: Iterable[str] = (), executor: str = "single") -> int:
+    """The Jazzy ``main()`` idiom. Returns the process exit code (0 on SIGINT, SIGTERM or external shutdown).
+
+    ``node_factories`` are called in order (each builds one node) and every node is spun by ONE executor
+    (:func:`make_executor`; ``executor`` where ``PIP_EXECUTOR`` is unset). ``hosted``: the graph node names they
+    build (:data:`HOSTED_NODES`). ``args``: the full command line, program first (default ``sys.argv``), the
+    global ROS arguments of every node. With ``usage``, the own arguments are parsed first
+    (:meth:`NodeUsage.parse`): ``--help`` returns 0 and a bad argument 2, both before ``rclpy.init``.
+
+    SIGINT (Ctrl-C) and SIGTERM are this function's, not rclpy's: ``rclpy.init`` runs without its signal handlers
+    and a Python handler records the signal and raises KeyboardInterrupt. The spin loop checks the record every
+    0.1 s, so a KeyboardInterrupt that start-up code swallows (one landing in an import's lock callback is only
+    printed as ignored) still stops the nodes once they are up, instead of leaving them running until SIGKILL.
+    Exit 0 either way; every node built logs its final counts and is destroyed (in reverse order).
     """
     if usage is not None:
         try:
@@ -469,36 +490,41 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None,
         except SystemExit as exc:
             return int(exc.code or 0)
     try:
-        executor_choice()
+        executor_choice(executor)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
     stop: list[bool] = []
 
-    def on_sigint(_signum, _frame) -> None:
+    def on_signal(_signum, _frame) -> None:
         first = not stop
         stop.append(True)
         if first:
             raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, on_sigint)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, on_signal)
+    HOSTED_NODES.update(hosted)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    nodes: list[Node] = []
     try:
         try:
-            node = node_factory()
+            for factory in node_factories:
+                nodes.append(factory())
         except ConfigError as exc:  # the user's configuration: one line, exit 2 (a bug keeps its traceback)
             print(f"error: {exc}", file=sys.stderr, flush=True)
             return 2
-        executor = make_executor()
-        executor.add_node(node)
+        spinner = make_executor(executor)
+        for node in nodes:
+            spinner.add_node(node)
         while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            spinner.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)   # the shutdown below is short: a second Ctrl-C waits for it
-        if node is not None:
+        for sig in STOP_SIGNALS:     # the shutdown below is short: a second signal waits for it
+            signal.signal(sig, signal.SIG_IGN)
+        for node in reversed(nodes):
             health = getattr(node, "health", None)
             if isinstance(health, NodeHealth):
                 health.log_final()

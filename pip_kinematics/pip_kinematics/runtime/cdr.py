@@ -27,7 +27,8 @@ from .messages import (BodyKinematicsArrays, ImuFrameArrays, ImuSample, as_quate
                               contact_arrays)
 
 __all__ = ["CdrError", "CdrWriter", "CdrReader", "imu_frame_cdr", "body_kinematics_cdr", "body_pose_cdr",
-           "joint_state_cdr", "odometry_cdr", "wrench_cdr", "contact_forces_cdr", "read_imu", "read_imu_frame",
+           "joint_state_cdr", "odometry_cdr", "wrench_cdr", "contact_forces_cdr", "string_cdr", "TfMessageEncoder",
+           "read_imu", "read_imu_frame",
            "read_body_kinematics"]
 
 _HEADER = b"\x00\x01\x00\x00"   # CDR_LE encapsulation, options 0
@@ -297,6 +298,51 @@ def wrench_cdr(stamp: int, force, torque=None, *, frame_id: str) -> bytes:
     w.f64(np.concatenate([_rows(force, 3, "force", 1).ravel(),
                           np.zeros(3) if torque is None else _rows(torque, 3, "torque", 1).ravel()]))
     return w.bytes()
+
+
+def string_cdr(text: str) -> bytes:
+    """``std_msgs/String``."""
+    w = CdrWriter()
+    w.string(text)
+    return w.bytes()
+
+
+class TfMessageEncoder:
+    """``tf2_msgs/TFMessage`` bytes for a FIXED list of (parent, child) frame pairs, all with one stamp.
+
+    The layout (count, strings, padding) depends only on the frame names, so it is written once; :meth:`encode`
+    copies it and puts the stamp and the poses at their offsets (a TF tree of 70 transforms per frame costs a
+    few microseconds instead of a Python pass per transform)."""
+
+    def __init__(self, parents: Sequence[str], children: Sequence[str]) -> None:
+        if len(parents) != len(children):
+            raise ValueError(f"{len(parents)} parent frames for {len(children)} child frames")
+        w = CdrWriter()
+        w.u32(len(parents))
+        stamps, poses = [], []
+        for parent, child in zip(parents, children):
+            w._align(4)
+            stamps.append(len(w.buf))
+            w.header(0, parent)
+            w.string(child)
+            w._align(8)
+            poses.append(len(w.buf))
+            w.buf += bytes(56)
+        self.size = len(parents)
+        self._template = bytes(w.buf)
+        self._stamp_at = np.array(stamps, dtype=np.int64)[:, None] + np.arange(8)
+        self._pose_at = np.array(poses, dtype=np.int64)[:, None] + np.arange(56)
+
+    def encode(self, stamp_ns: int, translations, rotations) -> bytes:
+        """``translations`` (n, 3) m, ``rotations`` (n, 4) quaternions (x, y, z, w), in the frame-pair order."""
+        sec, nsec = divmod(int(stamp_ns), _NS)
+        pose = np.concatenate([_rows(translations, 3, "translation", self.size),
+                               _rows(rotations, 4, "rotation", self.size)], axis=1)
+        buf = bytearray(self._template)
+        a = np.frombuffer(buf, dtype=np.uint8)
+        a[self._stamp_at] = np.frombuffer(struct.pack("<iI", sec, nsec), dtype=np.uint8)
+        a[self._pose_at] = np.ascontiguousarray(pose, dtype="<f8").view(np.uint8)
+        return bytes(buf)
 
 
 def contact_forces_cdr(stamp: int, names: Sequence[str], positions, forces, in_contact, *, total_force=None,

@@ -3,7 +3,9 @@ message types and QoS. The nodes create their endpoints from it, ``pip-process``
 names its output topics from it, ``pip-pipeline`` and the launch file start its nodes, and the tests check it
 against the running nodes (docs/runtime.md).
 
-Names are relative to the namespace (default ``/pip``). QoS profiles by name: ``stream`` (reliable, keep last 60,
+Names are relative to the namespace (default ``/pip``), except those starting with ``/`` (``/tf``,
+``/tf_static``: one TF tree for the whole ROS graph, as tf2 expects; the physics node's ``frame_prefix`` keeps
+several bodies apart in it). QoS profiles by name: ``stream`` (reliable, keep last 60,
 volatile: the per-frame topics), ``latched`` (reliable, keep last 1, transient local: states late joiners must
 see), ``sensor`` (best effort, keep last ``imu_qos_depth``, volatile: REP 145 sensor data). Every node also
 publishes ``<node>/ready`` (latched ``std_msgs/Bool``) and ``/diagnostics``.
@@ -29,6 +31,8 @@ class TopicSpec:
             raise ValueError(f"{self.name}: unknown QoS profile {self.qos!r}")
 
     def absolute(self, namespace: str = NAMESPACE) -> str:
+        if self.name.startswith("/"):
+            return self.name
         return f"/{namespace.strip('/')}/{self.name}" if namespace.strip("/") else f"/{self.name}"
 
 
@@ -101,7 +105,10 @@ GRAPH = Graph((
                         TopicSpec("grf/left", "geometry_msgs/msg/WrenchStamped"),
                         TopicSpec("grf/right", "geometry_msgs/msg/WrenchStamped"),
                         TopicSpec("contact_forces", "pip_msgs/msg/ContactForces"),
-                        TopicSpec("body_pose", "pip_msgs/msg/BodyPose")),
+                        TopicSpec("body_pose", "pip_msgs/msg/BodyPose"),
+                        TopicSpec("/tf", "tf2_msgs/msg/TFMessage"),
+                        TopicSpec("/tf_static", "tf2_msgs/msg/TFMessage", "latched"),
+                        TopicSpec("robot_description", "std_msgs/msg/String", "latched")),
              main_output="joint_states"),
 ))
 """The three nodes of the suite, in stream order."""

@@ -26,7 +26,13 @@ the singularity-free model.)
 
 The root link is ``pelvis`` (the odometry child frame, REP 105/120); ``l_sole``/``r_sole`` hang from the ankle
 links at the centre of the four sole contact points (z at the sole). Each body link carries the humanoid's body
-inertia; the intermediate ``<joint>_a_link`` / ``<joint>_b_link`` are massless (no inertial element).
+inertia and a visual (a sphere at the joint, a cylinder along each bone to a child joint, a box under each foot
+spanning its sole points) so that RViz's RobotModel shows the body; the intermediate ``<joint>_a_link`` /
+``<joint>_b_link`` are massless (no inertial element, no visual).
+
+TF (:class:`TransformTree`): the transforms parent link -> child link of every URDF joint, what
+robot_state_publisher computes from a JointState: a revolute joint's translation is its origin and its rotation
+the elementary rotation about its axis by its position; the two fixed sole joints are constant (``/tf_static``).
 
 JointState: 69 names in URDF order = ``DEPTH_FIRST_ORDER`` without the root, each as (a, b, c). Positions are the
 Euler angles (rad), velocities the Euler rates from the joint's angular velocity (child frame, relative to the
@@ -48,7 +54,7 @@ from . import kernels
 from .humanoid import FOOT_ANKLES, SOLE_FRAMES, Humanoid
 
 __all__ = ["JOINT_AXIS_ORDER", "PIP_AXIS_ORDER", "URDF_JOINT_NAMES", "urdf_joint_names", "humanoid_urdf",
-           "JointStateArrays", "to_joint_state", "from_joint_state_positions"]
+           "TransformTree", "JointStateArrays", "to_joint_state", "from_joint_state_positions"]
 
 #: Per SMPL joint (1..23) the chain order of its three revolute axes (joint-frame axes). ONE table.
 JOINT_AXIS_ORDER: dict[int, str] = {
@@ -89,13 +95,74 @@ def _inertial(parent: ET.Element, inertia) -> None:
                   iyy=f"{I[1, 1]:.9g}", iyz=f"{I[1, 2]:.9g}", izz=f"{I[2, 2]:.9g}")
 
 
-def humanoid_urdf(humanoid: Humanoid | None = None, pip_faithful: bool = False, name: str = "pip_humanoid",
-                  joint_limit: float = 2 * np.pi) -> str:
-    """URDF (XML string) of ``humanoid`` (default: a default-config Humanoid)."""
-    h = humanoid or Humanoid()
+@dataclass(frozen=True)
+class UrdfJoint:
+    """One URDF joint: ``name``, ``parent`` and ``child`` links, ``origin`` (3,) m in the parent link frame,
+    ``axis`` 0/1/2 = x/y/z of a revolute joint (-1: fixed)."""
+
+    name: str
+    parent: str
+    child: str
+    origin: np.ndarray
+    axis: int
+
+
+def urdf_joints(h: Humanoid, pip_faithful: bool = False, root_link: str = "pelvis",
+                sole_links: tuple[str, str] = SOLE_FRAMES) -> list[UrdfJoint]:
+    """The body's URDF joints below ``root_link`` (the pelvis): the 69 revolutes in URDF (= JointState) order,
+    then the two fixed sole joints to ``sole_links``. The one table behind :func:`humanoid_urdf` and
+    :class:`TransformTree`."""
     orders = _axis_orders(pip_faithful)
+    joints = []
+    for j in _URDF_ORDER:
+        name_j = JOINT_NAMES[j]
+        prev = root_link if PARENTS[j] == 0 else JOINT_NAMES[PARENTS[j]]
+        for k, s in enumerate("abc"):
+            child = name_j if s == "c" else f"{name_j}_{s}_link"
+            origin = np.array(h.skeleton.offsets[j] if k == 0 else np.zeros(3), dtype=np.float64)
+            joints.append(UrdfJoint(f"{name_j}_{s}", prev, child, origin, "xyz".index(orders[j][k])))
+            prev = child
+    for sole, a in zip(sole_links, FOOT_ANKLES):
+        joints.append(UrdfJoint(f"{sole}_fixed", JOINT_NAMES[a], sole, h.foot_points[a].mean(axis=0), -1))
+    return joints
+
+
+#: Visual sizes, m: joint sphere radius, bone cylinder radius, head sphere radius, sole box thickness.
+_JOINT_RADIUS, _BONE_RADIUS, _HEAD_RADIUS, _SOLE_THICKNESS = 0.035, 0.022, 0.1, 0.02
+
+
+def _visual(link: ET.Element, geometry: str, xyz, rpy=(0.0, 0.0, 0.0), material: str = "body", **size) -> None:
+    el = ET.SubElement(link, "visual")
+    ET.SubElement(el, "origin", xyz=_fmt(xyz), rpy=_fmt(rpy))
+    ET.SubElement(ET.SubElement(el, "geometry"), geometry, **{k: _fmt(v) for k, v in size.items()})
+    ET.SubElement(el, "material", name=material)
+
+
+def _body_visuals(link: ET.Element, h: Humanoid, j: int) -> None:
+    """Sphere at joint ``j``, a cylinder to each child joint, a sole box under an ankle."""
+    _visual(link, "sphere", np.zeros(3), radius=_HEAD_RADIUS if JOINT_NAMES[j] == "head" else _JOINT_RADIUS)
+    for c in np.flatnonzero(np.asarray(PARENTS) == j):
+        d = np.asarray(h.skeleton.offsets[c], dtype=np.float64)
+        length = float(np.linalg.norm(d))
+        if length < 1e-6:
+            continue
+        pitch, yaw = np.arctan2(np.hypot(d[0], d[1]), d[2]), np.arctan2(d[1], d[0])  # local z along the bone
+        _visual(link, "cylinder", d / 2, (0.0, pitch, yaw), radius=_BONE_RADIUS, length=length)
+    if j in h.foot_points:
+        pts = h.foot_points[j]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, pts[:, 2].mean() + _SOLE_THICKNESS / 2])
+        size = np.array([max(hi[0] - lo[0], 0.05), max(hi[1] - lo[1], 0.04), _SOLE_THICKNESS])
+        _visual(link, "box", centre, material="sole", size=size)
+
+
+def humanoid_urdf(humanoid: Humanoid | None = None, pip_faithful: bool = False, name: str = "pip_humanoid",
+                  joint_limit: float = 2 * np.pi, root_link: str = "pelvis",
+                  sole_links: tuple[str, str] = SOLE_FRAMES) -> str:
+    """URDF (XML string) of ``humanoid`` (default: a default-config Humanoid); ``root_link`` and ``sole_links``
+    name the pelvis and sole links (the physics node's ``base_frame`` and sole frames)."""
+    h = humanoid or Humanoid()
     robot = ET.Element("robot", name=name)
-    root_link = "pelvis"
     if pip_faithful:
         # Euler root as in PIP: translation x, y, z then intrinsic y, z, x (SMPL XYZ) rotations, from "world"
         ET.SubElement(robot, "link", name="world")
@@ -116,31 +183,25 @@ def humanoid_urdf(humanoid: Humanoid | None = None, pip_faithful: bool = False, 
         ET.SubElement(fj, "parent", link=prev)
         ET.SubElement(fj, "child", link=root_link)
         ET.SubElement(fj, "origin", xyz="0 0 0", rpy="0 0 0")
+    for material, rgba in (("body", "0.85 0.6 0.35 1"), ("sole", "0.2 0.2 0.25 1")):
+        ET.SubElement(ET.SubElement(robot, "material", name=material), "color", rgba=rgba)
     pel = ET.SubElement(robot, "link", name=root_link)
     _inertial(pel, h.body_inertia[0])
-    offsets = h.skeleton.offsets
-    for j in _URDF_ORDER:
-        name_j = JOINT_NAMES[j]
-        prev = JOINT_NAMES[PARENTS[j]]
-        for k, s in enumerate("abc"):
-            child = name_j if s == "c" else f"{name_j}_{s}_link"
-            link = ET.SubElement(robot, "link", name=child)
-            if s == "c":
-                _inertial(link, h.body_inertia[j])
-            jt = ET.SubElement(robot, "joint", name=f"{name_j}_{s}", type="revolute")
-            ET.SubElement(jt, "parent", link=prev)
-            ET.SubElement(jt, "child", link=child)
-            ET.SubElement(jt, "origin", xyz=_fmt(offsets[j] if k == 0 else np.zeros(3)), rpy="0 0 0")
-            ET.SubElement(jt, "axis", xyz=_fmt(_AXIS[orders[j][k]]))
+    _body_visuals(pel, h, 0)
+    body_of = {JOINT_NAMES[j]: j for j in range(NUM_JOINTS)}
+    for uj in urdf_joints(h, pip_faithful, root_link, sole_links):
+        link = ET.SubElement(robot, "link", name=uj.child)
+        if uj.child in body_of:
+            _inertial(link, h.body_inertia[body_of[uj.child]])
+            _body_visuals(link, h, body_of[uj.child])
+        jt = ET.SubElement(robot, "joint", name=uj.name, type="fixed" if uj.axis < 0 else "revolute")
+        ET.SubElement(jt, "parent", link=uj.parent)
+        ET.SubElement(jt, "child", link=uj.child)
+        ET.SubElement(jt, "origin", xyz=_fmt(uj.origin), rpy="0 0 0")
+        if uj.axis >= 0:
+            ET.SubElement(jt, "axis", xyz=_fmt(_AXIS["xyz"[uj.axis]]))
             ET.SubElement(jt, "limit", lower=f"{-joint_limit:.9g}", upper=f"{joint_limit:.9g}", effort="1000",
                           velocity="100")
-            prev = child
-    for sole, a in zip(SOLE_FRAMES, FOOT_ANKLES):
-        ET.SubElement(robot, "link", name=sole)
-        jt = ET.SubElement(robot, "joint", name=f"{sole}_fixed", type="fixed")
-        ET.SubElement(jt, "parent", link=JOINT_NAMES[a])
-        ET.SubElement(jt, "child", link=sole)
-        ET.SubElement(jt, "origin", xyz=_fmt(h.foot_points[a].mean(axis=0)), rpy="0 0 0")
     ET.indent(robot)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
 
@@ -223,3 +284,38 @@ def from_joint_state_positions(position: np.ndarray, root_rotation: np.ndarray |
     for k, j in enumerate(_URDF_ORDER):
         out[j] = rotations.euler_to_matrix(ang[k], orders[j].upper())
     return out
+
+
+# --- TF -------------------------------------------------------------------------------------------------
+
+
+class TransformTree:
+    """The transforms parent link -> child link of the URDF's joints (REP 103 axes, m), as robot_state_publisher
+    computes them from a JointState, plus the root (``odom`` -> ``pelvis``, the odometry pose).
+
+    ``revolute_parents`` / ``revolute_children`` (69, URDF order), ``fixed_parents`` / ``fixed_children`` /
+    ``fixed_translations`` (the soles: constant, for ``/tf_static``). A revolute transform's translation is its
+    joint origin (constant, ``revolute_translations`` (69, 3)), its rotation the rotation about the joint axis by
+    its JointState position.
+    """
+
+    def __init__(self, humanoid: Humanoid | None = None, root_link: str = "pelvis",
+                 sole_links: tuple[str, str] = SOLE_FRAMES) -> None:
+        joints = urdf_joints(humanoid or Humanoid(), root_link=root_link, sole_links=sole_links)
+        revolute = [j for j in joints if j.axis >= 0]
+        fixed = [j for j in joints if j.axis < 0]
+        self.revolute_parents = tuple(j.parent for j in revolute)
+        self.revolute_children = tuple(j.child for j in revolute)
+        self.revolute_translations = np.array([j.origin for j in revolute])
+        self._axes = np.array([j.axis for j in revolute], dtype=np.int64)
+        self.fixed_parents = tuple(j.parent for j in fixed)
+        self.fixed_children = tuple(j.child for j in fixed)
+        self.fixed_translations = np.array([j.origin for j in fixed])
+
+    def revolute_rotations(self, position: np.ndarray) -> np.ndarray:
+        """(69, 4) quaternions (x, y, z, w) of the revolute joints at JointState ``position`` (69,) rad."""
+        half = 0.5 * np.asarray(position, dtype=np.float64).reshape(len(self._axes))
+        q = np.zeros((len(half), 4))
+        q[np.arange(len(half)), self._axes] = np.sin(half)
+        q[:, 3] = np.cos(half)
+        return q

@@ -16,6 +16,11 @@ Topics (relative names, default namespace ``/pip``):
     centre of pressure, ZMP (centroidal momentum), solver status (OK / FALLBACK / FAILED), solve time, cumulative
     count of non-OK frames;
   * ``body_pose`` (``pip_msgs/BodyPose``): the simulated pose, root translation and global joint positions;
+  * ``/tf`` (``tf2_msgs/TFMessage``, with ``publish_tf``): ``odom`` -> ``pelvis`` (the odometry pose) and the
+    transform of every joint of the URDF (what robot_state_publisher would broadcast from ``joint_states``);
+- once, latched (transient local): ``robot_description`` (``std_msgs/String``: the URDF of the simulated body,
+  link names as in ``joint_states``, with visuals) and ``/tf_static`` (the sole frames below the ankles);
+  every frame_id (TF included) carries ``frame_prefix`` (docs/frames.md#tf);
 - ``physics/ready`` (``std_msgs/Bool``, transient local) once the model is built and warmed up; ``/diagnostics``.
 
 Per frame it runs :class:`pip_physics.runtime.physics_stage.PhysicsStage` (the stage ``pip-process`` runs too). The first frame (and the first after a
@@ -76,6 +81,8 @@ class PhysicsNode(Node):
         self._on_kinematics = StageCallback(self, "in:body_kinematics",
                                             extra=lambda: {"not_ok_frames": self.stage.not_ok})
         self.pubs, self.subs = create_endpoints(self, SPEC, {"body_kinematics": self._on_kinematics})
+        for topic, message in self.stage.latched_cdr().items():
+            self.pubs[topic].publish(message)
         optimizer = self.stage.optimizer
         h = optimizer.humanoid
         self.health.set_value("mass_kg", f"{h.total_mass:.2f}")

@@ -200,35 +200,74 @@ def body_kinematics_arrays(k: BodyKinematicsArrays):
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsFrames:
-    """frame_ids of the physics outputs."""
+    """frame_ids of the physics outputs: the world (``odom``), the root link (``base``, the URDF's pelvis), the
+    sole links; ``prefix`` goes before every frame_id published, TF included (several bodies in one TF tree:
+    "alice/" gives alice/odom -> alice/pelvis -> ...; the URDF keeps the plain names, as robot_state_publisher's
+    frame_prefix does)."""
 
     odom: str = "odom"
     base: str = "pelvis"
     soles: tuple[str, str] = SOLE_FRAMES
+    prefix: str = ""
+
+    def tf(self, name: str) -> str:
+        return self.prefix + name
 
 
-def physics_cdr(stamp: int, out: PhysicsOutput, fallback_count: int, frames: PhysicsFrames = PhysicsFrames()
-                ) -> dict[str, bytes]:
-    """The node's output messages of one PhysicsOutput as the CDR bytes it publishes (types
-    the physics node's topics in pip_kinematics.runtime.graph), keyed by relative topic name, every header stamped ``stamp`` (ns; frame_ids per
-    :class:`PhysicsFrames`, JointState's empty)."""
+class BodyTf:
+    """The simulated body's TF (docs/frames.md#tf): per frame ``odom`` -> ``base`` (the odometry pose) and the
+    transform of every revolute joint of the URDF (robot_state_publisher's), constant sole frames on
+    ``/tf_static``; every frame_id with the prefix."""
+
+    def __init__(self, humanoid, frames: PhysicsFrames) -> None:
+        self.tree = tree = urdf.TransformTree(humanoid, frames.base, frames.soles)
+        self._moving = cdr.TfMessageEncoder([frames.tf(frames.odom)] + [frames.tf(n) for n in tree.revolute_parents],
+                                            [frames.tf(frames.base)] + [frames.tf(n) for n in tree.revolute_children])
+        self._static = cdr.TfMessageEncoder([frames.tf(n) for n in tree.fixed_parents],
+                                            [frames.tf(n) for n in tree.fixed_children])
+        self._translations = np.vstack([np.zeros((1, 3)), tree.revolute_translations])
+        self._rotations = np.zeros((len(self._translations), 4))
+
+    def moving(self, stamp: int, root_translation: np.ndarray, root_quaternion: np.ndarray,
+               joint_position: np.ndarray) -> bytes:
+        """``/tf`` of one frame: root pose (m, quaternion x, y, z, w in ``odom``), JointState positions (rad)."""
+        self._translations[0] = root_translation
+        self._rotations[0] = root_quaternion
+        self._rotations[1:] = self.tree.revolute_rotations(joint_position)
+        return self._moving.encode(stamp, self._translations, self._rotations)
+
+    def static(self) -> bytes:
+        """``/tf_static``: the sole frames below the ankles (stamp 0: valid at all times)."""
+        n = len(self.tree.fixed_children)
+        return self._static.encode(0, self.tree.fixed_translations, np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)))
+
+
+def physics_cdr(stamp: int, out: PhysicsOutput, fallback_count: int, frames: PhysicsFrames = PhysicsFrames(),
+                tf: BodyTf | None = None) -> dict[str, bytes]:
+    """The node's output messages of one PhysicsOutput as the CDR bytes it publishes (types: the physics node's
+    topics in pip_kinematics.runtime.graph), keyed by topic name (relative, ``/tf`` absolute), every header
+    stamped ``stamp`` (ns; frame_ids per :class:`PhysicsFrames`, JointState's empty); ``/tf`` when ``tf`` is
+    given."""
     local_q = rot.matrix_to_quat(out.local_rotation)
     js = urdf.to_joint_state(out.local_rotation, out.angular_velocity, out.joint_torque)
+    odom, f = frames.tf(frames.odom), frames.tf
     msgs: dict[str, bytes] = {
         "joint_states": cdr.joint_state_cdr(stamp, js.name, js.position, js.velocity, js.effort),
         # free-flyer velocity v[0:6] = (linear, angular) of the pelvis in the PELVIS frame: the odometry twist
         "odom": cdr.odometry_cdr(stamp, out.root_translation, local_q[0], out.v[0:3], out.v[3:6],
-                                 frame_id=frames.odom, child_frame_id=frames.base),
+                                 frame_id=odom, child_frame_id=f(frames.base)),
     }
     for side, frame_id, w in zip(("left", "right"), frames.soles, out.foot_wrench_sole):
-        msgs[f"grf/{side}"] = cdr.wrench_cdr(stamp, w[:3], w[3:], frame_id=frame_id)
+        msgs[f"grf/{side}"] = cdr.wrench_cdr(stamp, w[:3], w[3:], frame_id=f(frame_id))
     msgs["contact_forces"] = cdr.contact_forces_cdr(
         stamp, out.contact_names, out.contact_points, out.contact_forces, out.in_contact,
         total_force=out.ground_reaction_force, center_of_pressure=out.centre_of_pressure,
         zero_moment_point=out.zmp, solver_status=int(out.status), solve_time=float(out.solve_time),
-        fallback_count=int(fallback_count), frame_id=frames.odom)
+        fallback_count=int(fallback_count), frame_id=odom)
     msgs["body_pose"] = cdr.body_pose_cdr(stamp, JOINT_NAMES, local_q, out.root_translation, out.joint_positions,
-                                          frame_id=frames.odom)
+                                          frame_id=odom)
+    if tf is not None:
+        msgs["/tf"] = tf.moving(stamp, out.root_translation, local_q[0], js.position)
     return msgs
 
 
@@ -242,13 +281,15 @@ class PhysicsStage:
     ``reset_after_gap_s``: a stamp gap longer than this (s) restarts the simulation from the received pose at the
     current x, y, with the received root velocity (joints at rest; a velocity that is not finite or faster than
     ``fallback.max_reference_speed`` is not used). ``initial_root_xy`` (2,) m: where the pelvis starts (z: feet on
-    the floor).
+    the floor). ``publish_tf``: every frame also gives ``/tf`` (:class:`BodyTf`).
     """
 
     def __init__(self, optimizer: PhysicsOptimizer, reset_after_gap_s: float = 0.5,
-                 initial_root_xy=(0.0, 0.0), frames: PhysicsFrames = PhysicsFrames()) -> None:
+                 initial_root_xy=(0.0, 0.0), frames: PhysicsFrames = PhysicsFrames(),
+                 publish_tf: bool = True) -> None:
         self.optimizer = optimizer
         self.frames = frames
+        self.tf = BodyTf(optimizer.humanoid, frames) if publish_tf else None
         self.reset_after_gap_s = float(reset_after_gap_s)
         self.initial_root_xy = np.asarray(initial_root_xy, dtype=np.float64).reshape(2)
         self.not_ok = 0
@@ -289,6 +330,17 @@ class PhysicsStage:
         self._last_ns = stamp_ns
         return out
 
+    def latched_cdr(self) -> dict[str, bytes]:
+        """The messages published once, latched (transient local): ``robot_description`` (the URDF of the
+        simulated body, :func:`pip_physics.core.urdf.humanoid_urdf`, as ``std_msgs/String``) and, with TF,
+        ``/tf_static``."""
+        f = self.frames
+        msgs = {"robot_description": cdr.string_cdr(urdf.humanoid_urdf(self.optimizer.humanoid, root_link=f.base,
+                                                                        sole_links=f.soles))}
+        if self.tf is not None:
+            msgs["/tf_static"] = self.tf.static()
+        return msgs
+
     def warm_up(self, frames: int) -> None:
         """Quiet standing for ``frames`` frames (solver set-up, caches), then forget the stream."""
         if frames <= 0:
@@ -326,7 +378,7 @@ class PhysicsStage:
         if out.status != SolverStatus.OK:
             report.count(f"status:{out.status.name}")
             report.warning(f"solver status {out.status.name}: {out.status_detail}", key="status")
-        messages = physics_cdr(msg.stamp_ns, out, self.not_ok, self.frames)
+        messages = physics_cdr(msg.stamp_ns, out, self.not_ok, self.frames, self.tf)
         for topic in messages:
             report.count(f"out:{topic}")
         return messages, out
@@ -339,6 +391,12 @@ def _non_empty(name: str):
     return lambda v: None if v else f"{name} must not be empty"
 
 
+def _frame_prefix(v: str) -> str | None:
+    if v.startswith("/") or any(c.isspace() for c in v):
+        return "frame_prefix must not start with '/' nor contain spaces (tf2 frame names)"
+    return None
+
+
 NODE_PARAMETERS = (
     ParamSpec("odom_frame", "odom", "world frame: header.frame_id of odom, contact_forces and body_pose",
               read_only=True, check=_non_empty("odom_frame")),
@@ -348,6 +406,10 @@ NODE_PARAMETERS = (
               check=_non_empty("left_sole_frame")),
     ParamSpec("right_sole_frame", SOLE_FRAMES[1], "frame_id of grf/right", read_only=True,
               check=_non_empty("right_sole_frame")),
+    ParamSpec("frame_prefix", "", "prefix of every frame_id published, TF included (e.g. 'alice/' for one of "
+              "several bodies in one TF tree; the URDF keeps the plain link names)", read_only=True, check=_frame_prefix),
+    ParamSpec("publish_tf", True, "publish the body on /tf (odom -> pelvis and every URDF joint) and the sole "
+              "frames on /tf_static", read_only=True),
     ParamSpec("reset_after_gap_s", 0.5, "a stamp gap longer than this restarts the simulation from the received "
               "pose, s", min=0.001, max=3600.0, read_only=True),
     ParamSpec("warmup_frames", 10, "quiet-standing frames simulated before ready", min=0, max=10000,
@@ -363,12 +425,22 @@ def all_parameters() -> list[ParamSpec]:
     return list(NODE_PARAMETERS) + config_param_specs()
 
 
+def _frame_clash(values: dict[str, Any]) -> str | None:
+    """Why the frame names would break the TF tree (a frame with two parents), or None."""
+    names = [values[k] for k in ("odom_frame", "base_frame", "left_sole_frame", "right_sole_frame")]
+    if len(set(names)) < len(names):
+        return f"odom_frame, base_frame and the sole frames must differ: {names}"
+    links = set(JOINT_NAMES[1:]) | {n for j in JOINT_NAMES[1:] for n in (f"{j}_a_link", f"{j}_b_link")}
+    used = sorted(set(names) & links)
+    return f"frame names {used} are links of the body's URDF" if used else None
+
+
 def cross_check(values: dict[str, Any]) -> str | None:
     try:
         config_from_params(values)
     except ValueError as exc:
         return str(exc)
-    return None
+    return _frame_clash(values)
 
 
 
@@ -376,12 +448,15 @@ def stage_from_params(values: dict[str, Any]) -> PhysicsStage:
     """The stage the node builds from its parameter ``values``: model built, warmed up; :class:`ConfigError` when
     the model cannot be built (e.g. the anthropometry table is missing)."""
     config = config_from_params(values)
+    if (clash := _frame_clash(values)) is not None:
+        raise ConfigError(clash)
     try:
         optimizer = PhysicsOptimizer(config)
     except (ValueError, FileNotFoundError, OSError) as exc:
         raise ConfigError(f"cannot build the physics model: {exc}") from None
     frames = PhysicsFrames(values["odom_frame"], values["base_frame"],
-                           (values["left_sole_frame"], values["right_sole_frame"]))
-    stage = PhysicsStage(optimizer, reset_after_gap_s=values["reset_after_gap_s"], frames=frames)
+                           (values["left_sole_frame"], values["right_sole_frame"]), values["frame_prefix"])
+    stage = PhysicsStage(optimizer, reset_after_gap_s=values["reset_after_gap_s"], frames=frames,
+                         publish_tf=bool(values["publish_tf"]))
     stage.warm_up(int(values["warmup_frames"]))
     return stage
