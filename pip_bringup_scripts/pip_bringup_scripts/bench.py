@@ -1,6 +1,7 @@
 """``pip-bench``: per-frame latency of the cores on one thread pinned to one core (``make bench``).
 
     pip-bench [kinematics|physics|pipeline|all|backlog|offline] [--frames N] [--minutes M] [--weights W] [--cpu K | --no-pin]
+              [--pace-hz HZ]
               [--int8-path avx512f|avx2|generic] [--json OUT] [--work-dir DIR]
     pip-bench soak [--minutes M] [--json OUT]       (pip_bringup_scripts.soak: the three node processes, 60 Hz)
     pip-bench still [--frames N] [--json OUT]       (pip_bringup_scripts.long_run: a still body, supp. Fig. 9)
@@ -29,7 +30,9 @@ OpenBLAS's core type and threads, torch's version, threads and capability) in it
   receive) is measured by ``pip-pipeline``. The pipeline rows split into its stages (ingest, kinematics, physics,
   messages), each also timed ALONE on the same inputs: the pipeline median minus the stages' medians alone is what
   running them one after the other costs (cache, allocator and predictor state), printed with the process's
-  threads and the CPU each used during the loop.
+  threads and the CPU each used during the loop. ``--pace-hz 60`` starts each frame on the 60 Hz grid (the core
+  idles in between, as live): what a frame costs live, where caches and the core's power state are cold
+  (README "Accuracy and speed": about twice the back-to-back figure on the EPYC VM).
 * ``backlog`` (not in ``all``): :mod:`backlog` -- the three node processes at 4x real time and on a 240 Hz
   stream, frames dropped and latency over time.
 * ``offline`` (not in ``all``): :mod:`offline_bench` -- ``pip-process`` throughput on one long take with
@@ -149,7 +152,8 @@ def _pipeline_input(frames: int):
     return stamps, r_is, f_s, cal, init, source
 
 
-def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[str, Any]:
+def bench_pipeline_part(frames: int, weights: str | None, backend: str, pace_hz: float | None = None
+                        ) -> dict[str, Any]:
     import torch
 
     from pip_kinematics.core.imu.ingest import ingest
@@ -183,7 +187,12 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
     cpu = np.empty(frames)                    # thread CPU ms of the compute part (less sensitive to other jobs)
     threads0 = thread_cpu_times()
     pc, tt = time.perf_counter, time.thread_time
+    start = pc()
     for k in range(frames):
+        if pace_hz:   # the live duty cycle: each frame starts on its 1/pace_hz grid, the core idles in between
+            rest = start + k / pace_hz - pc()
+            if rest > 0:
+                time.sleep(rest)
         st = int(stamps[k])
         c0, t0 = tt(), pc()
         r_mb, a_m = ingest(r_is[k], f_s[k], cal)
@@ -193,7 +202,7 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
         out = phys.step(res.output.local_rot, res.output.joint_velocity, res.output.contact_probability, st)
         t3, c3 = pc(), tt()
         kinematics_cdr(st, "odom", res.output, res.root_translation, res.joint_positions)
-        physics_cdr(st, out, phys.not_ok)
+        physics_cdr(st, out, phys.not_ok, phys.frames, phys.tf)
         t4 = pc()
         stage[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
         cpu[k] = c3 - c0
@@ -213,7 +222,7 @@ def bench_pipeline_part(frames: int, weights: str | None, backend: str) -> dict[
                    "stages": stages, "isolated": isolated,
                    # what running the stages one after the other costs beyond each stage run alone
                    "interleaving_ms": result["median_ms"] - iso_sum, "threads": threads,
-                   "input": source, "weights": path or "random full-size stack",
+                   "input": source, "weights": path or "random full-size stack", "pace_hz": pace_hz,
                    "physics_not_ok_frames": int(np.count_nonzero(statuses))})
     return result
 
@@ -323,8 +332,9 @@ def format_table(results: dict[str, dict]) -> str:
             "as above plus input validation and the derived outputs (wrenches, CoP, ZMP)")
     if "pipeline" in results:
         r = results["pipeline"]
+        paced = f"; paced at {r['pace_hz']:g} Hz" if r.get("pace_hz") else "; frames back to back"
         row("pipeline", r, r["median_ms"], r["p99_ms"], TARGETS_MS["pipeline"],
-            f"{r['input']}; physics not OK on {r['physics_not_ok_frames']} frames")
+            f"{r['input']}; physics not OK on {r['physics_not_ok_frames']} frames{paced}")
         row("pipeline + messages", r, r["with_messages_median_ms"], r["with_messages_p99_ms"], None,
             "as above plus writing the nodes' output messages (CDR bytes)")
         for name in STAGES:
@@ -342,7 +352,8 @@ def format_table(results: dict[str, dict]) -> str:
 PARTS: dict[str, tuple[Callable[[argparse.Namespace, str], dict], str]] = {
     "kinematics": (lambda a, b: bench_kinematics_part(a.frames, a.weights, b), "the estimator step alone"),
     "physics": (lambda a, b: bench_physics_part(a.frames), "the physics step alone (every QP solver)"),
-    "pipeline": (lambda a, b: bench_pipeline_part(a.frames, a.weights, b), "ingest + kinematics + physics"),
+    "pipeline": (lambda a, b: bench_pipeline_part(a.frames, a.weights, b, a.pace_hz),
+                 "ingest + kinematics + physics"),
     "backlog": (lambda a, b: bench_backlog_part(a), "the three node processes at 4x real time and on a 240 Hz "
                 "stream (pip-pipeline; --frames unused)"),
     "offline": (lambda a, b: bench_offline_part(a), "pip-process on one long take (--minutes) with --jobs 1 and "
@@ -372,6 +383,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--no-pin", action="store_true", help="do not pin the process to one core")
     ap.add_argument("--int8-path", choices=("avx512f", "avx2", "generic"), default=None,
                     help="force the int8 product (a lower one than the CPU's, e.g. to emulate an AVX2-only CPU)")
+    ap.add_argument("--pace-hz", type=float, default=None, metavar="HZ",
+                    help="pipeline: start each frame on a 1/HZ grid (e.g. 60: the live duty cycle, the core idle "
+                         "between frames) instead of back to back")
     ap.add_argument("--json", type=Path, default=None, help="write all figures to this JSON file")
     ap.add_argument("--work-dir", type=Path, default=None,
                     help="backlog, offline: keep their bags, logs and recordings here (default: a temporary folder)")
@@ -379,6 +393,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if args.frames < 10:
         ap.error("--frames must be >= 10")
+    if args.pace_hz is not None and not (0.1 <= args.pace_hz <= 10000.0):
+        ap.error("--pace-hz must be in [0.1, 10000]")
     return args
 
 

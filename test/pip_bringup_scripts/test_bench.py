@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from pip_bringup_scripts import bench, cpu_info
 
 AMD_CPUINFO = """processor\t: 0
@@ -72,6 +74,21 @@ def test_pipeline_json_and_header_record_the_machine(tmp_path):
     # the compute row is the sum of the three compute stages, frame by frame
     assert p["median_ms"] >= max(p["stages"][s]["median_ms"] for s in bench.STAGES[:3])
     assert p["threads"][0]["main"] and p["threads"][0]["cpu_s_during"] > 0.0
+
+
+def test_paced_pipeline_starts_each_frame_on_the_grid():
+    """--pace-hz: the frames start 1/HZ apart (the loop idles between them), so 12 frames at 40 Hz take at least
+    11/40 s; back to back they take a small fraction of that. The result says how it was paced."""
+    import time
+
+    t0 = time.perf_counter()
+    paced = bench.bench_pipeline_part(12, None, "int8", pace_hz=40.0)
+    paced_s = time.perf_counter() - t0
+    assert paced["pace_hz"] == 40.0 and paced_s >= 11 / 40.0
+    assert "paced at 40 Hz" in bench.format_table({"pipeline": paced})
+    assert "frames back to back" in bench.format_table({"pipeline": bench.bench_pipeline_part(12, None, "int8")})
+    with pytest.raises(SystemExit):
+        bench.parse_args(["pipeline", "--pace-hz", "0"])
 
 
 def test_forced_int8_product_is_recorded(tmp_path):
