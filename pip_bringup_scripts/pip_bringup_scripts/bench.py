@@ -4,7 +4,7 @@
               [--pace-hz HZ]
               [--int8-path avx512f|avx2|generic] [--json OUT] [--work-dir DIR]
     pip-bench soak [--minutes M] [--json OUT]       (pip_bringup_scripts.soak: the three node processes, 60 Hz)
-    pip-bench still [--frames N] [--json OUT]       (pip_bringup_scripts.long_run: a still body, supp. Fig. 9)
+    pip-bench still [--frames N] [--pose tpose|sit] [--json OUT]  (long_run: a still body, supp. Fig. 9)
     pip-bench e2e [--bag B] [--frames N] [--json OUT] (pip_bringup_scripts.e2e_bench: 3 node processes vs 1)
 
 Every run records the machine (:mod:`cpu_info`: CPU model, SIMD flags, the int8 product in use, each loaded

@@ -1,9 +1,16 @@
 """Long still run (the original's supplementary Fig. 9): constant IMU input through kinematics + physics.
 
-``run_still(frames)`` feeds ``frames`` frames of constant calibrated orientations (the T-pose: every bone R_MB = I)
-and zero free acceleration at 60 Hz through the stages the live pipeline and ``pip-process`` run in-process (the
-node's :class:`KinematicsStage` frame by frame, then :class:`PhysicsStage` with pip-process's physics
-configuration), and measures how far the body moves:
+``run_still(frames)`` feeds ``frames`` frames of constant calibrated orientations and zero free acceleration at
+60 Hz through the stages the live pipeline and ``pip-process`` run in-process (the node's
+:class:`KinematicsStage` frame by frame, then :class:`PhysicsStage` with pip-process's physics configuration), and
+measures how far the body moves. ``pose``: ``tpose`` (every bone R_MB = I, the networks seeded with the T-pose)
+or ``sit`` (:func:`sitting_pose`: the bone orientations of a body seated on a chair, hips and knees at 90 deg,
+arms down; the networks seeded with that pose, as after the original's sit-down). Seated and standing give the
+same orientations at these six sensors (shanks vertical, pelvis upright) and zero acceleration says nothing
+more, so within the settle the networks stand the body up (measured: knees under the hips after 1,300 frames,
+31 deg from the seed) and the physics, which has no chair anyway (README "Known limit"), stands too: this run
+measures drift after a seated start, not a held seated pose; a real sit-down motion before the still part would
+be needed for that:
 
 * the SETTLE: from the first frame to frame ``settle_frames`` (default 1200 = 20 s). The networks leave the
   T-pose seed within a few frames for their own estimate of a still T-pose input (right hip 35 deg and knee
@@ -45,17 +52,47 @@ def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
 
 
+POSES = ("tpose", "sit")
+
+
+def sitting_pose() -> np.ndarray:
+    """Local joint rotations (24, 3, 3) of a seated body: hips flexed and knees bent 90 deg (thighs level, shanks
+    vertical), arms hanging (80 deg down from the T-pose), everything else as in the T-pose (docs/frames.md)."""
+    from pip_kinematics.core.body import rotations as rot
+    from pip_kinematics.core.body.skeleton import tpose
+
+    local = tpose()
+    local[1] = local[2] = rot.rot_y(np.array(-np.pi / 2))      # thigh forward
+    local[4] = local[5] = rot.rot_y(np.array(np.pi / 2))       # shank down again
+    local[16], local[17] = rot.rot_x(np.array(-np.deg2rad(80.0))), rot.rot_x(np.array(np.deg2rad(80.0)))
+    return local
+
+
+def still_input(pose: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """(calibrated bone orientations R_MB (6, 3, 3) of the IMU sites, the networks' seed pose or None = T-pose)."""
+    if pose == "tpose":
+        return np.tile(np.eye(3), (6, 1, 1)), None
+    if pose != "sit":
+        raise ValueError(f"pose must be one of {', '.join(POSES)}, got {pose!r}")
+    from pip_kinematics.core.body.skeleton import IMU_JOINTS, Skeleton, forward_kinematics
+
+    local = sitting_pose()
+    glob, _ = forward_kinematics(local, Skeleton().offsets)
+    return glob[list(IMU_JOINTS)], local
+
+
 def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = None, backend: str = "int8",
-              height_m: float = 1.75, physics: bool = True,
+              height_m: float = 1.75, physics: bool = True, pose: str = "tpose",
               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run ``frames`` still frames (module docstring); returns a JSON-ready dict of figures (m, deg, MiB, ms)."""
     from pip_kinematics.runtime.kinematics_stage import KinematicsStage, load_estimator
 
     if frames < 2 or not 0 < settle_frames < frames:
         raise ValueError(f"need frames >= 2 and 0 < settle_frames < frames, got {frames}, {settle_frames}")
+    ori, seed = still_input(pose)
     est = load_estimator(weights, backend=backend, height_m=height_m)
     kin = KinematicsStage(est)
-    kin.reset(None)
+    kin.reset(seed)
     stage = None
     if physics:
         from pip_physics.core.optimizer import PhysicsOptimizer
@@ -64,7 +101,6 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
         from .process import ProcessOptions, physics_config
 
         stage = PhysicsStage(PhysicsOptimizer(physics_config(ProcessOptions(), height_m)))
-    ori = np.tile(np.eye(3), (6, 1, 1))
     acc = np.zeros((6, 3))
     rss0 = _rss_mib()
     finite = True
@@ -97,7 +133,7 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
     wall = time.perf_counter() - t0
     drift = _angles_deg(kin_rot["settle"], out.local_rot)
     res: dict[str, Any] = {
-        "frames": int(frames), "settle_frames": int(settle_frames), "pose": "tpose", "backend": backend,
+        "frames": int(frames), "settle_frames": int(settle_frames), "pose": pose, "backend": backend,
         "ms_per_frame": round(wall / frames * 1e3, 4), "finite": finite,
         "kinematics_joint_drift_max_deg": float(drift.max()),
         "kinematics_joint_drift_sum_deg": float(drift.sum()),
@@ -127,6 +163,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
     parser.add_argument("--backend", default="int8", choices=("int8", "script", "eager"),
                         help="kinematics kernel (default int8, the kinematics node's)")
+    parser.add_argument("--pose", choices=POSES, default="tpose",
+                        help="still input: the T-pose, or seated after a sit-down (default tpose)")
     parser.add_argument("--no-physics", action="store_true", help="kinematics only")
     parser.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
     return parser
@@ -144,7 +182,7 @@ def main(argv: list[str] | None = None, prog: str = "pip-bench still") -> int:
 def run(args: argparse.Namespace) -> int:
     """``pip-bench still``: run, print one line per figure, optionally write JSON; 0, or 1 on NaN."""
     res = run_still(args.frames, settle_frames=args.settle_frames, weights=args.weights, backend=args.backend,
-                    physics=not args.no_physics)
+                    physics=not args.no_physics, pose=args.pose)
     for k, v in res.items():
         print(f"{k:<34} {v}")
     if args.json:

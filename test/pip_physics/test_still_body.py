@@ -39,3 +39,29 @@ def test_no_drift_after_the_settle(still):
 def test_the_settle_is_bounded_and_memory_flat(still):
     assert still["settle_slide_m"] < 0.3 and still["settle_sink_m"] < 0.1, still
     assert still["rss_end_mib"] - still["rss_start_mib"] < 64.0, still
+
+
+def test_seated_input_is_a_seated_body_and_stays_still():
+    """``pose="sit"`` (the original's test holds still AFTER a sit-down): the input is the bone orientations of a
+    seated body (thighs level and forward, shanks vertical), the networks start from that pose, and after the
+    settle nothing drifts (3,000 frames; the 1,000,000-frame figure is ``pip-bench still --pose sit``). The
+    networks stand the body up during the settle (long_run's docstring: the six sensors cannot tell seated from
+    standing without the sit-down's motion); that is measured, not asserted."""
+    import numpy as np
+
+    from pip_bringup_scripts.long_run import sitting_pose, still_input
+    from pip_kinematics.core.body.skeleton import IMU_JOINTS, Skeleton, forward_kinematics
+
+    ori, seed = still_input("sit")
+    assert seed is not None and np.allclose(seed, sitting_pose())
+    _, pos = forward_kinematics(seed, Skeleton().offsets)
+    hip, knee, ankle = pos[1], pos[4], pos[7]
+    assert knee[0] - hip[0] > 0.3 and abs(knee[2] - hip[2]) < 0.05        # thigh level, forward
+    assert hip[2] - ankle[2] > 0.3 and abs(knee[0] - ankle[0]) < 0.05      # shank vertical
+    assert ori.shape == (6, 3, 3) and list(IMU_JOINTS).index(0) == 5 and np.allclose(ori[5], np.eye(3))
+    with pytest.raises(ValueError, match="pose"):
+        still_input("lying")
+    torch.set_num_threads(1)
+    seated = run_still(3000, settle_frames=1200, pose="sit")
+    assert seated["pose"] == "sit" and seated["finite"] and seated["physics_not_ok_frames"] == 0
+    assert seated["kinematics_joint_drift_max_deg"] < 1.0 and seated["root_slide_max_m"] < 0.01, seated
