@@ -2,15 +2,14 @@
 acceleration through the shipped kinematics networks and the physics (pip_bringup_scripts.long_run.run_still, the
 stages pip-process and the nodes run), the bounded version of the original's 1,000,000-frame test (supp. Fig. 9).
 
-What moves and what must not (measured on 3,000 frames: see long_run's docstring for why):
-* the SETTLE (first 20 s): the networks' estimate of a still T-pose is not a T-pose (bent right leg, heels up,
-  pelvis 15 cm behind the soles); the physics settles onto it and leans on the root residual: root 23.2 cm
-  horizontally, 7.1 cm down, then stops. Bounded loosely (0.3 m, 0.1 m) to catch a change of that behaviour.
+What moves and what must not (see long_run's docstring for why):
+* the SETTLE (first 20 s): the networks leave the T-pose seed for their own estimate of a still T-pose and the
+  physics settles onto it: measured in stop 18 (20,000 frames) 3.8 mm horizontally, 3.7 mm down (stop 15's
+  physics: 23 cm and 7 cm); bounded loosely (0.3 m, 0.1 m) to catch a change of that behaviour.
 * the DRIFT after the settle must be nil for a still body: bounds root slide < 1 cm, sink < 1 cm, joint orientation
-  drift < 1 deg (kinematics and physics) over the remaining 18,800 frames (measured: 3.7 mm, 0.45 mm, 0.04 deg,
-  0.18 deg -- a slow creep of ~0.2 um/frame remains, which the 1 cm bound would catch at 2.7x; a stance foot
-  sliding at 1e-5 m/frame would exceed it 19x); no NaN, no non-OK physics frame, RSS growth < 64 MiB
-  (+14.6 MiB measured, the allocator's warm-up). Runs ~6 min on 2 loaded cores (~25 ms a frame there).
+  drift < 1 deg (kinematics and physics) over the remaining 18,800 frames (stop 18: 1.0 mm, 0, 1.6e-5 deg,
+  0.085 deg; a stance foot sliding at 1e-5 m/frame would exceed the slide bound 19x); no NaN, no non-OK physics
+  frame, RSS growth < 64 MiB (+4.1 MiB measured). About 30 s on a quiet core, ~6 min on 2 loaded cores.
 """
 from __future__ import annotations
 
