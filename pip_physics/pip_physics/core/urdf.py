@@ -107,6 +107,15 @@ class UrdfJoint:
     axis: int
 
 
+def _link_name(j: int, s: str) -> str:
+    """The child link of revolute ``<joint>_<s>`` (s = a, b, c): the body link itself after the last one."""
+    return JOINT_NAMES[j] if s == "c" else f"{JOINT_NAMES[j]}_{s}_link"
+
+
+#: Every link of the URDF below the root (the 23 body links and their intermediate a/b links), soles excepted.
+URDF_BODY_LINKS: frozenset[str] = frozenset(_link_name(j, s) for j in _URDF_ORDER for s in "abc")
+
+
 def urdf_joints(h: Humanoid, pip_faithful: bool = False, root_link: str = "pelvis",
                 sole_links: tuple[str, str] = SOLE_FRAMES) -> list[UrdfJoint]:
     """The body's URDF joints below ``root_link`` (the pelvis): the 69 revolutes in URDF (= JointState) order,
@@ -118,7 +127,7 @@ def urdf_joints(h: Humanoid, pip_faithful: bool = False, root_link: str = "pelvi
         name_j = JOINT_NAMES[j]
         prev = root_link if PARENTS[j] == 0 else JOINT_NAMES[PARENTS[j]]
         for k, s in enumerate("abc"):
-            child = name_j if s == "c" else f"{name_j}_{s}_link"
+            child = _link_name(j, s)
             origin = np.array(h.skeleton.offsets[j] if k == 0 else np.zeros(3), dtype=np.float64)
             joints.append(UrdfJoint(f"{name_j}_{s}", prev, child, origin, "xyz".index(orders[j][k])))
             prev = child

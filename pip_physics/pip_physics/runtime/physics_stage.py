@@ -430,8 +430,7 @@ def _frame_clash(values: dict[str, Any]) -> str | None:
     names = [values[k] for k in ("odom_frame", "base_frame", "left_sole_frame", "right_sole_frame")]
     if len(set(names)) < len(names):
         return f"odom_frame, base_frame and the sole frames must differ: {names}"
-    links = set(JOINT_NAMES[1:]) | {n for j in JOINT_NAMES[1:] for n in (f"{j}_a_link", f"{j}_b_link")}
-    used = sorted(set(names) & links)
+    used = sorted(set(names) & urdf.URDF_BODY_LINKS)
     return f"frame names {used} are links of the body's URDF" if used else None
 
 
