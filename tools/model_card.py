@@ -26,6 +26,25 @@ UNIFIED = (("networks.sip_error_deg", "SIP deg"), ("networks.positional_error_cm
            ("physics.sip_error_deg", "physics SIP"), ("physics.positional_error_cm", "physics pos"))
 
 
+_COPY_WORDS = {
+    "mirror": "left/right mirrors (`--mirror`)",
+    "hold": "still-hold copies (`--holds`: a T-pose or straight stand held 1-3 s and blended into or out of 4 s of "
+            "a take)",
+    "warp": "time-warped copies (`--time-warp`: played 0.8-1.25x as fast)",
+    "body": "copies on other bodies (`--bodies`: IMUs synthesised on a stature of 1.5-1.95 m with de Leva "
+            "proportions, labels on ours)",
+}
+
+
+def _copies_line(idx: dict, hyper: dict) -> str:
+    """The augmented copies of the cache that the run trained on (``augment``: None = every kind), counted."""
+    kinds = hyper.get("augment")
+    counts = {k: sum(1 for t in idx["takes"] if (t.get("augmentation") or ("mirror" if t.get("mirror_of") else ""))
+                     == k) for k in _COPY_WORDS}
+    used = [f"{counts[k]} {w}" for k, w in _COPY_WORDS.items() if counts[k] and (kinds is None or k in kinds)]
+    return ("; ".join(used) if used else "none") + "."
+
+
 def unified_table(specs: list[str]) -> list[str]:
     """Markdown rows: per class, each LABEL=JSON's networks / physics figures side by side."""
     runs = []
@@ -88,8 +107,6 @@ def main(argv=None) -> int:
     for t in originals:
         if t["split"] == "train":
             minutes[t["activity"]] = minutes.get(t["activity"], 0.0) + t["frames"] / 3600.0
-    holds = sum(1 for t in idx["takes"] if t.get("augmentation") == "hold")
-    mirrors = sum(1 for t in idx["takes"] if t.get("mirror_of"))
     s60, s10 = result["initialisation_study"], result["initialisation_study_10"]
     roots = idx.get("data_root")
     roots = ", ".join(f"`{Path(r).name}/`" for r in (roots if isinstance(roots, list) else [roots]))
@@ -104,11 +121,10 @@ def main(argv=None) -> int:
         f"- The shared CMU motion capture ({roots} of `../shared/data`, their READMEs' split): {counts['train']} "
         f"train takes, {sum(minutes.values()):.1f} min; by class (min): "
         + ", ".join(f"{c} {m:.1f}" for c, m in sorted(minutes.items(), key=lambda kv: -kv[1])) + ".",
-        f"- Augmented copies: {mirrors} left/right mirrors (`--mirror`) and {holds} still-hold copies (`--holds`: a "
-        "T-pose or straight stand held 1-3 s and blended into or out of 4 s of a take; docs/kinematics.md). No "
+        "- Augmented copies trained on (docs/kinematics.md, Augmentation): " + _copies_line(idx, hyper) + " No "
         "synthesised motion. 10 % of the train takes (with their copies) held out for validation and early "
-        f"stopping; hold copies are validated on, mirrors are not. The test split ({counts['test']} takes) was "
-        "never used for training or model selection.",
+        f"stopping; hold copies are validated on, the other copies are not. The test split ({counts['test']} takes) "
+        "was never used for training or model selection.",
         "- Inputs are synthetic IMUs of our 1.75 m skeleton (bone orientations, n = 4 second-difference "
         "accelerations of documented mount points); inputs to P_A / R_A / V_A / C_F are the ground-truth upstream "
         "quantities plus Gaussian noise (0.04 m / 0.025 m), as TransPose.",
@@ -116,7 +132,11 @@ def main(argv=None) -> int:
     if hyper.get("imu_errors"):
         lines.append(f"- IMU errors (docs/imu_errors.md) drawn afresh on {hyper.get('imu_error_share', 0):.0%} of the "
                      "training clips each epoch: " + ", ".join(f"{k} {v:g}" for k, v in hyper["imu_errors"].items()
-                                                               if v) + ".")
+                                                               if v) + "."
+                     + (" Validation with the same share of errors (one fixed draw, `--validate-with-errors`)."
+                        if hyper.get("val_with_errors") else " Validation on clean readings."))
+    if hyper.get("random_heading"):
+        lines.append("- Every training clip turned by a random heading (`--random-heading`).")
     lines += [
         f"- **About {sum(minutes.values()):.0f} minutes of motion against ~20 hours of AMASS in the paper: accuracy "
         "is limited by the data, especially for motions the train split barely covers (dance, playground "

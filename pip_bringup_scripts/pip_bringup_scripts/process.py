@@ -4,7 +4,8 @@ publish.
     pip-process IN_BAG... --out DIR [--stages ingest,kinematics,physics] [--jobs N] [--weights W]
                 [--backend int8|script|eager|module] [--init tpose|ground-truth|ground-truth-moving] [--single-pd]
                 [--calibration auto|known|prefix] [--height-m H] [--mass-kg KG] [--solver daqp|osqp|quadprog]
-                [--joint-model spherical|pip_euler] [--storage mcap|sqlite3] [--overwrite] [--quiet]
+                [--joint-model spherical|pip_euler] [-p NODE:NAME:=VALUE ...] [--storage mcap|sqlite3]
+                [--overwrite] [--quiet]
                 [--plots] [--plots-dir DIR]
 
 Offline is the graph run in one process; live is the same graph run as processes (docs/runtime.md). The stages
@@ -95,6 +96,7 @@ class ProcessOptions:
     overwrite: bool = False
     reseed_after_gap_s: float = 0.5
     threads: int = 1
+    params: tuple[tuple[str, str, Any], ...] = ()   # (node, parameter, value): --param NODE:NAME:=VALUE
 
     def __post_init__(self) -> None:
         st = tuple(self.stages)
@@ -119,6 +121,44 @@ class ProcessOptions:
             raise ValueError(f"--joint-model must be one of {JOINT_MODELS}, got {self.joint_model!r}")
         if self.threads < 1:
             raise ValueError("--threads must be >= 1")
+        for node, name, _ in self.params:
+            if node not in PARAM_NODES:
+                raise ValueError(f"--param {node}:{name}: NODE must be one of {', '.join(PARAM_NODES)}")
+
+    def overrides(self, node: str) -> dict[str, Any]:
+        """The ``--param`` values given for ``node`` (the last one of a name wins)."""
+        return {name: value for n, name, value in self.params if n == node}
+
+
+#: The nodes whose parameters ``--param`` sets (the stages built from parameter values).
+PARAM_NODES = ("kinematics", "physics")
+
+
+def parse_param(text: str) -> tuple[str, str, Any]:
+    """``NODE:NAME:=VALUE`` -> (node, name, value); VALUE is read as a YAML scalar, as ``ros2 run ... -p`` reads
+    it (``12`` an int, ``0.5`` a float, ``true`` a bool, other text a string). ValueError when malformed."""
+    import yaml
+
+    head, sep, raw = text.partition(":=")
+    node, _, name = head.partition(":")
+    if not sep or not node or not name:
+        raise ValueError(f"--param {text!r}: expected NODE:NAME:=VALUE, e.g. physics:contact.start_hold_frames:=0")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    if isinstance(value, (dict, list)) and not (isinstance(value, list)
+                                                 and all(isinstance(v, (int, float)) for v in value)):
+        raise ValueError(f"--param {text!r}: VALUE must be a scalar or a list of numbers")
+    return node, name, value
+
+
+def _with_overrides(values: dict[str, Any], overrides: dict[str, Any], node: str) -> dict[str, Any]:
+    unknown = sorted(set(overrides) - set(values))
+    if unknown:
+        raise ValueError(f"--param: the {node} node has no parameter(s) {', '.join(unknown)}")
+    values.update(overrides)
+    return values
 
 
 # ------------------------------------------------------------------------------------------- the report
@@ -263,7 +303,7 @@ def physics_values(opts: ProcessOptions, height_m: float) -> dict[str, Any]:
         values["solver.name"] = opts.solver
     if opts.joint_model:
         values["humanoid.joint_model"] = opts.joint_model
-    return values
+    return _with_overrides(values, opts.overrides("physics"), "physics")
 
 
 def kinematics_values(opts: ProcessOptions, height_m: float) -> dict[str, Any]:
@@ -275,7 +315,7 @@ def kinematics_values(opts: ProcessOptions, height_m: float) -> dict[str, Any]:
     values = defaults(PARAMETERS)
     values.update({"weights": opts.weights or "", "backend": opts.backend, "height_m": float(height_m),
                    "threads": opts.threads, "reseed_after_gap_s": opts.reseed_after_gap_s})
-    return values
+    return _with_overrides(values, opts.overrides("kinematics"), "kinematics")
 
 
 def output_path(bag: str | Path, out_dir: str | Path) -> Path:
@@ -449,6 +489,7 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
             "weights": str(resolve_weights_path(opts.weights)) if kin is not None else None,
             "backend": kin.estimator.backend if kin is not None else None,
             "notes": notes, "ingest": sync, "written": written,
+            "params": {node: opts.overrides(node) for node in PARAM_NODES if opts.overrides(node)},
             "stages_report": {name: report_summary(reports[name]) for name in GRAPH.names},
         }
         if phys is not None:
@@ -555,6 +596,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--solver", choices=("daqp", "osqp", "quadprog"), default=None, help="QP solver")
     ap.add_argument("--joint-model", choices=JOINT_MODELS, default=None,
                     help="physics body coordinates: spherical (default) or pip_euler (the original's, to compare)")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
+                    help="set one parameter of the kinematics or physics stage as the node's -p would (repeatable; "
+                    "e.g. physics:contact.start_hold_frames:=0)")
     ap.add_argument("--storage", choices=bag_io.STORAGES, default="mcap", help="output storage (mcap)")
     ap.add_argument("--overwrite", action="store_true", help="replace existing output bags")
     ap.add_argument("--json", type=Path, default=None, help="write the per-bag summaries to this JSON file")
@@ -598,8 +642,8 @@ def main(argv: list[str] | None = None) -> int:
                               weights=args.weights, backend=args.backend, init=args.init,
                               single_pd=args.single_pd, calibration=args.calibration, height_m=args.height_m,
                               mass_kg=args.mass_kg, solver=args.solver, joint_model=args.joint_model,
-                              storage=args.storage,
-                              overwrite=args.overwrite)
+                              storage=args.storage, overwrite=args.overwrite,
+                              params=tuple(parse_param(p) for p in args.param))
     except ValueError as exc:
         err(exc)
         return 2

@@ -90,6 +90,8 @@
     contact.joint_height_on: 0.0
     # non-foot joint height above which it leaves the floor, m (read-only)
     contact.joint_height_off: 0.01
+    # frames after a (re)start in which a foot in contact leaves only by height (read-only)
+    contact.start_hold_frames: 12
     # --- friction
     # Coulomb friction coefficient (read-only)
     friction.mu: 0.6

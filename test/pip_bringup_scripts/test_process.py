@@ -149,6 +149,33 @@ def test_joint_model_option_runs_the_physics_on_the_euler_coordinates(bags, untr
     assert len(js) > 0 and all(len(m.position) == 69 and np.isfinite(m.position).all() for m in js)
 
 
+def test_node_parameters_from_the_command_line(bags, untrained_weights, tmp_path, capsys):
+    from pip_bringup_scripts.process import kinematics_values, parse_param, physics_config
+
+    assert parse_param("physics:contact.start_hold_frames:=0") == ("physics", "contact.start_hold_frames", 0)
+    assert parse_param("physics:weights.rotation:=2.5")[2] == 2.5
+    assert parse_param("kinematics:foot_fusion:=false")[2] is False
+    opts = ProcessOptions(params=(("physics", "contact.start_hold_frames", 0), ("physics", "weights.rotation", 2.5),
+                                  ("kinematics", "foot_fusion", False)))
+    cfg = physics_config(opts, 1.75)
+    assert cfg.contact.start_hold_frames == 0 and cfg.weights.rotation == 2.5
+    assert physics_config(ProcessOptions(), 1.75).contact.start_hold_frames == 12
+    assert kinematics_values(opts, 1.75)["foot_fusion"] is False
+    with pytest.raises(ValueError, match="no parameter"):
+        physics_config(ProcessOptions(params=(("physics", "contact.nope", 1),)), 1.75)
+    with pytest.raises(ValueError, match="NODE must be"):
+        ProcessOptions(params=(("imu", "x", 1),))
+    for bad in ("physics", "physics:x", ":x:=1", "physics:x:={a: 1}"):
+        with pytest.raises(ValueError, match="--param"):
+            parse_param(bad)
+    base = [str(bags["plain"]), "--weights", str(untrained_weights), "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "a"), "-p", "physics:contact.start_hold_frames:=0"]) == 0
+    s = bag_io.read_custom_data(tmp_path / "a" / "walk_a")["pip.process"]
+    assert '"params": {"physics": {"contact.start_hold_frames": 0}}' in s
+    assert main(base + ["--out", str(tmp_path / "b"), "-p", "physics:contact.start_hold_frames:=-1"]) == 2
+    assert "start_hold_frames" in capsys.readouterr().err
+
+
 def test_calibration_from_the_prefix(bags, untrained_weights, tmp_path):
     s = process_bag(bags["prefix"], tmp_path, ProcessOptions(weights=str(untrained_weights), stages=("ingest",)))
     assert s["calibration"] == "prefix"

@@ -6,9 +6,10 @@ from pip_physics.core.contact import NONFOOT_CANDIDATES, ContactConfig, ContactS
 
 
 def test_foot_schmitt_trigger():
-    sel = ContactSelector()
-    c = sel.config
+    c = ContactSelector().config
     assert (c.foot_prob_on, c.foot_prob_off, c.foot_height_on, c.foot_height_off) == (0.5, 0.15, 0.05, 0.06)
+    assert c.start_hold_frames == 12
+    sel = ContactSelector(ContactConfig(start_hold_frames=0))
     z = np.zeros(len(NONFOOT_CANDIDATES)) + 0.5
     feet, _ = sel.update([0.5, 0.9], [0.01, 0.01], z)
     assert feet.tolist() == [False, True]                   # on above 0.5 (strictly)
@@ -27,11 +28,28 @@ def test_foot_schmitt_trigger():
 
 def test_pip_thresholds_are_one_config_away():
     sel = ContactSelector(ContactConfig(foot_prob_on=0.55, foot_prob_off=0.45, foot_height_on=0.03,
-                                        foot_height_off=0.04))
+                                        foot_height_off=0.04, start_hold_frames=0))
     z = np.zeros(len(NONFOOT_CANDIDATES)) + 0.5
     assert sel.update([0.5, 0.9], [0.01, 0.01], z)[0].tolist() == [False, True]
     assert sel.update([0.5, 0.4], [0.01, 0.01], z)[0].tolist() == [False, False]
     assert sel.update([0.9, 0.9], [0.035, 0.01], z)[0].tolist() == [False, True]
+
+
+def test_a_foot_on_the_floor_at_the_start_leaves_only_by_height_while_the_probabilities_settle():
+    sel = ContactSelector(ContactConfig(start_hold_frames=3))
+    z = np.zeros(len(NONFOOT_CANDIDATES)) + 0.5
+    sel.feet = np.array([True, True])                       # the reset's seed: both feet on the floor
+    assert sel.update([0.05, 0.0], [0.01, 0.01], z)[0].tolist() == [True, True]   # low probability: held
+    assert sel.update([0.05, 0.0], [0.01, 0.07], z)[0].tolist() == [True, False]  # above 6 cm: released
+    assert sel.update([0.05, 0.0], [0.01, 0.01], z)[0].tolist() == [True, False]  # no new contact by the hold
+    assert sel.update([0.05, 0.0], [0.01, 0.01], z)[0].tolist() == [False, False]  # settled: the Schmitt trigger
+    sel.reset()
+    sel.feet = np.array([True, False])
+    assert sel.update([0.0, 0.0], [0.01, 0.01], z)[0].tolist() == [True, False]    # a reset starts the hold again
+    with pytest.raises(ValueError, match="start_hold_frames"):
+        ContactConfig(start_hold_frames=-1)
+    with pytest.raises(ValueError, match="start_hold_frames"):
+        ContactConfig(start_hold_frames=2.5)
 
 
 def test_nonfoot_joints_by_height():

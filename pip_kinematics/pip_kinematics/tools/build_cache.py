@@ -28,6 +28,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--holds", action="store_true",
                     help="also store, for a share of the train takes, a copy with a still T-pose or stand held "
                     "into or out of it (augmentation)")
+    ap.add_argument("--time-warp", action="store_true",
+                    help="also store, for half of the train takes, a copy played 0.8-1.25x as fast (augmentation)")
+    ap.add_argument("--bodies", action="store_true",
+                    help="also store, for half of the train takes, a copy whose IMUs are synthesised on another "
+                    "body (stature 1.5-1.95 m, de Leva proportions; labels on ours; augmentation)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     data = args.data or [str(p) for p in mocap_dirs()]
@@ -35,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         report = build_cache(data, args.out, split=tuple(s for s in args.split.split(",") if s),
                              jobs=args.jobs, height_m=args.height, force=args.force, only=args.only,
                              progress=not args.quiet, mirror_train=args.mirror,
-                             holds_train=args.holds)
+                             holds_train=args.holds, warp_train=args.time_warp, bodies_train=args.bodies)
     except (CacheError, ValueError) as exc:
         print(f"pip-build-cache: error: {exc}", file=sys.stderr)
         return 2

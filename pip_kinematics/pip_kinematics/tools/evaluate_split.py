@@ -6,11 +6,13 @@ import argparse
 import json
 import sys
 
+from pip_kinematics.core.data.imu_errors import error_model
 from pip_kinematics.core.learning.evaluation import evaluate_split, format_table, initialisation_study
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``pip-evaluate-split --cache DIR --weights W [--split test] [--only GLOB] [--json OUT] [--init-study]``."""
+    """``pip-evaluate-split --cache DIR --weights W [--split test] [--only GLOB] [--imu-noise M] [--json OUT]
+    [--init-study]``."""
     ap = argparse.ArgumentParser(prog="pip-evaluate-split", description="Evaluate the kinematics networks on a "
                                  "dataset-cache split (synthetic IMUs), per activity class, against the baseline.")
     ap.add_argument("--cache", required=True)
@@ -23,11 +25,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-learned-init", action="store_true")
     ap.add_argument("--init-study", action="store_true", help="also compare the first 60 frames with/without init")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--imu-noise", default="none", metavar="none|realistic|FILE",
+                    help="the networks read one seeded draw of this IMU error model per take (docs/imu_errors.md)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the --imu-noise draws (as pip-convert's)")
     args = ap.parse_args(argv)
     try:
         split = tuple(x for x in args.split.split(",") if x)
         res = evaluate_split(args.cache, args.weights, split=split if len(split) > 1 else split[0],
-                             learned_init=not args.no_learned_init, threads=args.threads, only=args.only)
+                             learned_init=not args.no_learned_init, threads=args.threads, only=args.only,
+                             imu_errors=error_model(args.imu_noise), seed=args.seed)
         if args.init_study:
             res["initialisation_study"] = initialisation_study(args.cache, args.weights, split=args.split,
                                                                threads=args.threads)

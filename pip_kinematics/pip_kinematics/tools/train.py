@@ -67,6 +67,15 @@ def _parse(argv) -> argparse.Namespace:
                     "augmented copies: the leave-one-source-out check (repeatable)")
     ap.add_argument("--imu-noise-share", type=float, default=0.5,
                     help="share of the training clips that get IMU errors when --imu-noise is set (0.5)")
+    ap.add_argument("--augment", default="all", metavar="all|none|KIND,...",
+                    help="which augmented copies of the cache to train on: mirror, hold, warp, body (default all "
+                    "the cache holds; 'none': the original takes only)")
+    ap.add_argument("--random-heading", action="store_true",
+                    help="turn every training clip's IMU readings by a random heading about the vertical (the "
+                    "labels, in the root frame, do not change)")
+    ap.add_argument("--validate-with-errors", action="store_true",
+                    help="validate on --imu-noise errors too (the same share of the validation clips, one fixed "
+                    "draw), so that early stopping chooses for the readings of real sensors")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="train groups of nets in this many processes")
@@ -85,6 +94,12 @@ def _parse(argv) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _augment_kinds(text: str) -> Optional[Tuple[str, ...]]:
+    if text == "all":
+        return None
+    return () if text == "none" else tuple(k.strip() for k in text.split(",") if k.strip())
+
+
 def _configs(args) -> Tuple[TrainConfig, StackConfig]:
     lr = args.lr if args.lr is not None else (1e-4 if args.finetune else 1e-3)
     errors = error_model(args.imu_noise)
@@ -93,7 +108,8 @@ def _configs(args) -> Tuple[TrainConfig, StackConfig]:
                       leaf_noise=args.leaf_noise, joint_noise=args.joint_noise, seed=args.seed,
                       grad_clip=args.grad_clip, imu_errors=errors.to_dict() if not errors.is_zero else None,
                       imu_error_share=args.imu_noise_share if not errors.is_zero else 0.0,
-                      exclude=tuple(args.exclude))
+                      exclude=tuple(args.exclude), augment=_augment_kinds(args.augment),
+                      random_heading=args.random_heading, val_with_errors=args.validate_with_errors)
     if args.init_weights:
         stack_config, _, _ = load_weights(args.init_weights)
     else:

@@ -5,7 +5,8 @@ Pinocchio model (a body = the SMPL joint it rotates with), with its centre of ma
 centre of mass, both in the T-pose world frame (REP 103, metres; ``Skeleton.rest_positions``). In the T-pose every
 body frame is aligned with the world frame, so ``humanoid.py`` only subtracts the body origin.
 
-de Leva (1996, Table 4; file ``de_leva_1996.csv`` in the shared anthropometry folder) gives, per segment, the mass
+de Leva (1996, Table 4; file ``de_leva_1996.csv`` in the shared anthropometry folder, read by
+:mod:`pip_kinematics.core.body.anthropometry`) gives, per segment, the mass
 as % of body mass, the CoM as % of the segment length from its first-named endpoint, and radii of gyration about
 the CoM as % of the segment length about the sagittal (antero-posterior, x), transverse (left-right, y) and
 longitudinal (segment) axes. Segment LENGTHS come from our skeleton (scaled with ``height_m``); only percentages
@@ -50,36 +51,17 @@ inertia lumped at the joint origin (a spherical joint cannot reproduce the three
 """
 from __future__ import annotations
 
-import csv
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from pip_kinematics.core.body.anthropometry import (ANTHROPOMETRY_ENV, SegmentRow, default_table_path,
+                                                    load_de_leva)
 from pip_kinematics.core.body.skeleton import HEAD_TOP_ABOVE_HEAD, Skeleton
 
 __all__ = ["SegmentRow", "Segment", "load_de_leva", "default_table_path", "de_leva_segments", "pip_segments",
            "ANTHROPOMETRY_ENV"]
-
-#: Environment variable that points at ``de_leva_1996.csv`` (overrides the default location).
-ANTHROPOMETRY_ENV = "PIP_ANTHROPOMETRY_CSV"
-_TABLE_NAME = "de_leva_1996.csv"
-
-
-@dataclass(frozen=True)
-class SegmentRow:
-    """One row of de Leva's Table 4 (all percentages converted to fractions)."""
-
-    sex: str
-    segment: str
-    endpoints: str
-    length_m: float       # reference subject's segment length (m); used only for ratios between segments
-    mass_fraction: float  # of body mass
-    com_fraction: float   # of segment length, from the first-named endpoint
-    r_sag: float          # radius of gyration about the sagittal (antero-posterior) axis, fraction of length
-    r_trans: float        # about the transverse (left-right) axis
-    r_long: float         # about the longitudinal (segment) axis
 
 
 @dataclass(frozen=True)
@@ -91,42 +73,6 @@ class Segment:
     mass: float           # kg
     com: np.ndarray       # (3,) T-pose world position of the CoM (m)
     inertia: np.ndarray   # (3, 3) about the CoM, world (= body, T-pose) axes (kg*m^2)
-
-
-def default_table_path() -> Path:
-    """``$PIP_ANTHROPOMETRY_CSV`` if set, else the shared data folder's table
-    (:func:`pip_kinematics.core.paths.anthropometry_csv`: ``$PIP_SHARED_DIR`` or ``<checkout>/../shared``)."""
-    from pip_kinematics.core.paths import anthropometry_csv
-
-    env = os.environ.get(ANTHROPOMETRY_ENV)
-    return Path(env) if env else anthropometry_csv()
-
-
-def load_de_leva(sex: str = "male", path: str | os.PathLike | None = None) -> dict[str, SegmentRow]:
-    """Rows of de Leva's table for ``sex`` keyed by segment name. Raises FileNotFoundError / ValueError."""
-    if sex not in ("male", "female"):
-        raise ValueError(f"sex must be 'male' or 'female', got {sex!r}")
-    p = Path(path) if path is not None else default_table_path()
-    if not p.is_file():
-        raise FileNotFoundError(
-            f"anthropometry table not found at {p}; set {ANTHROPOMETRY_ENV} to the path of {_TABLE_NAME}")
-    rows: dict[str, SegmentRow] = {}
-    with open(p, newline="") as fh:
-        lines = [ln for ln in fh if ln.strip() and not ln.lstrip().startswith("#")]
-    for r in csv.DictReader(lines):
-        if r["sex"] != sex:
-            continue
-        rows[r["segment"]] = SegmentRow(
-            sex=r["sex"], segment=r["segment"], endpoints=r["endpoints"], length_m=float(r["length_mm"]) / 1e3,
-            mass_fraction=float(r["mass_pct"]) / 100, com_fraction=float(r["com_pct"]) / 100,
-            r_sag=float(r["r_sag_pct"]) / 100, r_trans=float(r["r_trans_pct"]) / 100,
-            r_long=float(r["r_long_pct"]) / 100)
-    needed = ("head_alt", "trunk", "trunk_alt", "upper_trunk", "mid_trunk", "lower_trunk", "upper_arm", "forearm",
-              "hand", "thigh", "shank_alt", "foot")
-    missing = [n for n in needed if n not in rows]
-    if missing:
-        raise ValueError(f"anthropometry table {p} lacks {sex} rows {missing}")
-    return rows
 
 
 def _principal_inertia(mass: float, length: float, e_long: np.ndarray, sag_axis: np.ndarray,

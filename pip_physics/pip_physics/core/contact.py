@@ -19,6 +19,10 @@ optimizer.py) and the height-weighted force cost keeps its raised points force-f
 walks driven by the networks (docs/physics.md#measurements): frames of ground-truth stance without physics contact
 10.8 % with PIP's 0.55 / 0.45, 3 / 4 cm, 5.6 % with these, 2.6 % with all the defaults of this version (0.5 %
 on bags that start with the calibration T-pose, where the networks do not start in mid-stride).
+For the first ``start_hold_frames`` (12, 0.2 s) after a reset a foot in contact leaves only by height: C_F starts
+from a zero state and its first probabilities are a transient (on the test walks both feet fell below 0.15 within
+2-4 frames of the start while the truth had a foot on the floor), so the feet that start on the floor keep
+supporting the body until the probabilities have settled.
 A non-foot joint is in contact while its origin height <= ``joint_height_on`` (PIP code: 0 m; paper 0.5 cm) and
 leaves at > ``joint_height_off``. In-contact feet enable all 4 point forces; the QP's height-weighted force
 penalty (soft Signorini term) keeps points that are off the floor (a lifted heel) nearly force-free.
@@ -44,6 +48,7 @@ class ContactConfig:
     penetration_height: float = 0.002  # m: a foot whose lowest sole point is at/below this is in contact
     joint_height_on: float = 0.0     # m
     joint_height_off: float = 0.01   # m
+    start_hold_frames: int = 12      # frames after a reset in which a foot in contact leaves only by height
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.foot_prob_off <= self.foot_prob_on <= 1.0:
@@ -53,6 +58,8 @@ class ContactConfig:
             raise ValueError("need penetration_height <= foot_height_on <= foot_height_off (m)")
         if not self.joint_height_on <= self.joint_height_off:
             raise ValueError("need joint_height_on <= joint_height_off (m)")
+        if int(self.start_hold_frames) != self.start_hold_frames or self.start_hold_frames < 0:
+            raise ValueError(f"start_hold_frames must be an integer >= 0, got {self.start_hold_frames}")
 
 
 class ContactSelector:
@@ -62,10 +69,12 @@ class ContactSelector:
         self.config = config or ContactConfig()
         self.feet = np.zeros(2, dtype=bool)
         self.joints = np.zeros(num_nonfoot, dtype=bool)
+        self.frames = 0   # updates since the last reset
 
     def reset(self) -> None:
         self.feet = np.zeros(2, dtype=bool)
         self.joints = np.zeros_like(self.joints)
+        self.frames = 0
 
     def update(self, contact_probability: np.ndarray, foot_min_height: np.ndarray,
                joint_height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,12 +82,15 @@ class ContactSelector:
         non-foot candidate heights (k,) m. Returns (feet (2,) bool, joints (k,) bool): new arrays every call, never
         modified afterwards."""
         c = self.config
+        settling = self.frames < c.start_hold_frames
+        self.frames += 1
         # two feet: plain floats (numpy's per-call cost dominates on 2-element arrays)
         feet = []
         for was, p, h in zip(self.feet.tolist(), np.asarray(contact_probability, dtype=float).tolist(),
                              np.asarray(foot_min_height, dtype=float).tolist()):
             feet.append((p > c.foot_prob_on and h <= c.foot_height_on)
-                        or (was and p >= c.foot_prob_off and h <= c.foot_height_off) or h <= c.penetration_height)
+                        or (was and (p >= c.foot_prob_off or settling) and h <= c.foot_height_off)
+                        or h <= c.penetration_height)
         self.feet = np.array(feet)
         hj = np.asarray(joint_height, dtype=float)
         self.joints = (hj <= c.joint_height_on) | (self.joints & (hj <= c.joint_height_off))

@@ -66,6 +66,7 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
     "contact.penetration_height": "a sole point at or below this height is always in contact, m",
     "contact.joint_height_on": "non-foot joint height at or below which it touches the floor, m",
     "contact.joint_height_off": "non-foot joint height above which it leaves the floor, m",
+    "contact.start_hold_frames": "frames after a (re)start in which a foot in contact leaves only by height",
     "friction.mu": "Coulomb friction coefficient",
     "friction.num_facets": "facets of the linearised friction cone (>= 3)",
     "friction.inner": "inscribed (true) or circumscribed (false) friction pyramid",

@@ -128,9 +128,22 @@ _REF_REST = _rest_positions(_REF_OFFSETS)
 REFERENCE_HEIGHT = float(-_REF_REST[7, 2] + ANKLE_HEIGHT + _REF_REST[15, 2] + HEAD_TOP_ABOVE_HEAD)
 
 
+#: The bone groups whose lengths a :attr:`Skeleton.segment_scale` can change, as the offset rows (the bone ending at
+#: that joint) each group scales. ``trunk``: the spine and the neck; ``head``: neck joint -> head joint;
+#: ``hip_width`` / ``shoulder_width``: pelvis -> hips and spine3 -> collars -> shoulders.
+SEGMENT_GROUPS: dict[str, tuple[int, ...]] = {
+    "thigh": (4, 5), "shank": (7, 8), "trunk": (3, 6, 9, 12), "head": (15,),
+    "upper_arm": (18, 19), "forearm": (20, 21), "hand": (22, 23), "hip_width": (1, 2),
+    "shoulder_width": (13, 14, 16, 17),
+}
+
+
 @dataclass(frozen=True)
 class Skeleton:
-    """Parametric adult skeleton of standing height ``height_m`` (m), uniformly scaled reference proportions.
+    """Parametric adult skeleton of standing height ``height_m`` (m), reference proportions scaled uniformly, or,
+    with ``segment_scale`` (pairs ``(group, factor)`` of :data:`SEGMENT_GROUPS`), each listed bone group's length
+    multiplied by its factor on top (another person's proportions; the training's body augmentation). The
+    vertical height is then no longer ``height_m``; ``scale`` stays ``height_m / REFERENCE_HEIGHT``.
 
     Attributes derived from it (all in metres, world = REP 103 T-pose frame):
     ``offsets`` (24, 3) rest offset of each joint from its parent (root row = 0);
@@ -139,10 +152,16 @@ class Skeleton:
     """
 
     height_m: float = 1.75
+    segment_scale: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.height_m) or not 1.0 <= self.height_m <= 2.5:
             raise ValueError(f"height_m must be in [1.0, 2.5] m, got {self.height_m}")
+        names = [g for g, _ in self.segment_scale]
+        if len(set(names)) != len(names) or not set(names) <= set(SEGMENT_GROUPS):
+            raise ValueError(f"segment_scale: groups must be distinct names of {sorted(SEGMENT_GROUPS)}, got {names}")
+        if not all(np.isfinite(f) and 0.5 <= f <= 2.0 for _, f in self.segment_scale):
+            raise ValueError(f"segment_scale: factors must be in [0.5, 2.0], got {self.segment_scale}")
 
     @property
     def scale(self) -> float:
@@ -150,7 +169,10 @@ class Skeleton:
 
     @cached_property
     def offsets(self) -> np.ndarray:
-        return _REF_OFFSETS * self.scale
+        off = _REF_OFFSETS * self.scale
+        for group, factor in self.segment_scale:
+            off[list(SEGMENT_GROUPS[group])] *= factor
+        return off
 
     @cached_property
     def rest_positions(self) -> np.ndarray:
@@ -162,6 +184,8 @@ class Skeleton:
     @property
     def pelvis_height(self) -> float:
         """Pelvis joint height above the floor in the T-pose (m)."""
+        if self.segment_scale:
+            return float(-_rest_positions(self.offsets)[7, 2] + self.ankle_height)
         return float(-_REF_REST[7, 2] * self.scale + ANKLE_HEIGHT * self.scale)
 
     @property

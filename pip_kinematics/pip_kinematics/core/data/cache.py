@@ -22,7 +22,9 @@ A directory::
   source_bytes, source_mtime_ns}``: ``id`` = ``"<source>/<stem>"``; ``file``/``asf`` relative to ``data_root``;
   ``activity`` a class in ``ACTIVITY_CLASSES``; ``split`` "train" or "test"; ``npz`` relative to the cache;
   augmented copies add ``augmentation`` ("mirror": ``mirror_of``; "hold": ``augmented_from`` and ``hold``, the
-  draw of :func:`synthesis.hold_variant`); ``mirror_train`` / ``holds_train`` say which copies the cache holds;
+  draw of :func:`synthesis.hold_variant`; "warp": ``augmented_from`` and ``speed``; "body": ``augmented_from``
+  and ``body``, the draw of :func:`body_variants.draw_body`); ``mirror_train`` / ``holds_train`` /
+  ``warp_train`` / ``bodies_train`` say which copies the cache holds;
 * ``failed``: list of ``{file, error}`` for takes that could not be converted (reported, not fatal).
 
 Each ``.npz`` is written with :func:`numpy.savez` (uncompressed, no pickles; read with ``allow_pickle=False``) and
@@ -64,8 +66,9 @@ import numpy as np
 
 from pip_kinematics.core.data.motion import FPS, MotionSequence
 from pip_kinematics.core.body.skeleton import IMU_JOINTS, Skeleton
-from pip_kinematics.core.data.synthesis import (ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, hold_variant, make_labels, mirror,
-                                                synthesize_imu)
+from pip_kinematics.core.data.body_variants import draw_body, sex_proportions
+from pip_kinematics.core.data.synthesis import (ACC_SMOOTHING_N, CONTACT_THRESHOLD_M, draw_time_warp, hold_variant,
+                                                make_labels, mirror, synthesize_imu, time_warp, with_body)
 
 __all__ = [
     "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
@@ -78,10 +81,16 @@ CACHE_VERSION = 1
 INDEX_NAME = "index.json"
 MIRROR_SUFFIX = "~mirror"  # id/name suffix of a mirrored train take (build_cache(mirror_train=True))
 HOLD_SUFFIX = "~hold"  # id/name suffix of a train take with a still hold (build_cache(holds_train=True))
+WARP_SUFFIX = "~warp"  # id/name suffix of a time-warped train take (build_cache(warp_train=True))
+BODY_SUFFIX = "~body"  # id/name suffix of a train take on another body (build_cache(bodies_train=True))
 MANIFEST_NAME = "MANIFEST_extra.tsv"
 MIN_FRAMES = 13  # PIP discards sequences of <= 12 frames
 #: Share of the train takes that get a still-hold copy (``holds_train``), chosen per take id.
 HOLD_FRACTION = 0.35
+#: Shares of the train takes that get a time-warped copy (``warp_train``) / a copy on another body
+#: (``bodies_train``), chosen per take id.
+WARP_FRACTION = 0.5
+BODY_FRACTION = 0.5
 
 #: Per-frame shape of each array of a take archive (all float32).
 ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
@@ -254,9 +263,10 @@ def _discover_one(root: Path) -> list[TakeSource]:
 
 # --- one take ---------------------------------------------------------------------------------------
 
-def take_arrays(seq: MotionSequence) -> dict[str, np.ndarray]:
-    """The float32 arrays of one take archive (ARRAY_SHAPES) from a motion sequence."""
-    imu = synthesize_imu(seq)
+def take_arrays(seq: MotionSequence, imu_from: MotionSequence | None = None) -> dict[str, np.ndarray]:
+    """The float32 arrays of one take archive (ARRAY_SHAPES) from a motion sequence; ``imu_from``: the virtual
+    IMUs from that sequence instead (the same motion on another body, :func:`synthesis.with_body`)."""
+    imu = synthesize_imu(seq if imu_from is None else imu_from)
     lab = make_labels(seq)
     arrays = {
         "orientation": imu.orientation, "free_acceleration": imu.free_acceleration,
@@ -465,8 +475,39 @@ def trim_boundary_glitches(seq: MotionSequence, max_passes: int = 4) -> MotionSe
     return seq
 
 
-def _build_one(job: tuple[TakeSource, str, float, Callable | None, bool, bool]) -> tuple[list[dict], str | None]:
-    take, out_dir, height_m, loader, mirror_train, holds_train = job
+def _augmented_copies(take: TakeSource, seq: MotionSequence, augment: frozenset[str]
+                      ) -> list[tuple[str, dict, dict[str, np.ndarray]]]:
+    """The augmented TRAIN copies of one take: (suffix, index fields, arrays) per kind of ``augment`` that draws
+    this take (each kind from its own generator seeded by the take id, so adding a kind changes no other copy)."""
+    def rng(kind: str) -> np.random.Generator:
+        return np.random.default_rng(list(take.id.encode()) + ([] if kind == "hold" else list(kind.encode())))
+
+    out = []
+    if "hold" in augment:
+        r = rng("hold")
+        if r.random() < HOLD_FRACTION:  # a still T-pose / stand held into or out of the take
+            held, how = hold_variant(seq, r)
+            out.append((HOLD_SUFFIX, {"augmentation": "hold", "hold": how}, take_arrays(held)))
+    if "warp" in augment:
+        r = rng("warp")
+        if r.random() < WARP_FRACTION:
+            speed = draw_time_warp(r)
+            warped = time_warp(seq, speed)
+            if warped.num_frames >= MIN_FRAMES:
+                out.append((WARP_SUFFIX, {"augmentation": "warp", "speed": speed}, take_arrays(warped)))
+    if "body" in augment:
+        r = rng("body")
+        if r.random() < BODY_FRACTION:
+            skeleton, how = draw_body(r, sex_proportions())
+            out.append((BODY_SUFFIX, {"augmentation": "body", "body": how},
+                        take_arrays(seq, imu_from=with_body(seq, skeleton))))
+    if "mirror" in augment:  # left/right mirrored copy of every train take
+        out.append((MIRROR_SUFFIX, {"augmentation": "mirror"}, take_arrays(mirror(seq))))
+    return out
+
+
+def _build_one(job: tuple[TakeSource, str, float, Callable | None, frozenset]) -> tuple[list[dict], str | None]:
+    take, out_dir, height_m, loader, augment = job
     try:
         if take.rel.lower().endswith((".amc", ".amc.gz")) and take.asf is None:
             raise CacheError("no ASF skeleton file next to it")
@@ -487,20 +528,13 @@ def _build_one(job: tuple[TakeSource, str, float, Callable | None, bool, bool]) 
             "source_bytes": st.st_size, "source_mtime_ns": st.st_mtime_ns,
         }
         entries = [entry]
-        if holds_train and take.split == "train":
-            rng = np.random.default_rng(list(take.id.encode()))
-            if rng.random() < HOLD_FRACTION:  # a still T-pose / stand held into or out of the take: extra TRAIN
-                held, how = hold_variant(seq, rng)
-                npz_h = f"{take.source}/{take.stem}{HOLD_SUFFIX}.npz"
-                write_take(Path(out_dir) / npz_h, take_arrays(held))
-                entries.append(dict(entry, id=take.id + HOLD_SUFFIX, name=take.stem + HOLD_SUFFIX, npz=npz_h,
-                                    frames=held.num_frames, seconds=round(held.num_frames / FPS, 4),
-                                    augmentation="hold", hold=how, augmented_from=take.id))
-        if mirror_train and take.split == "train":  # left/right mirrored copy: an extra TRAIN take
-            npz_m = f"{take.source}/{take.stem}{MIRROR_SUFFIX}.npz"
-            write_take(Path(out_dir) / npz_m, take_arrays(mirror(seq)))
-            entries.append(dict(entry, id=take.id + MIRROR_SUFFIX, name=take.stem + MIRROR_SUFFIX, npz=npz_m,
-                                augmentation="mirror", mirror_of=take.id))
+        for suffix, fields, arrays in (_augmented_copies(take, seq, augment) if take.split == "train" else []):
+            npz_c = f"{take.source}/{take.stem}{suffix}.npz"
+            write_take(Path(out_dir) / npz_c, arrays)
+            frames = int(arrays["orientation"].shape[0])
+            link = {"mirror_of": take.id} if fields["augmentation"] == "mirror" else {"augmented_from": take.id}
+            entries.append(dict(entry, id=take.id + suffix, name=take.stem + suffix, npz=npz_c, frames=frames,
+                                seconds=round(frames / FPS, 4), **fields, **link))
         return entries, None
     except Exception as exc:  # per-take failure: reported and counted, never fatal
         return [], f"{type(exc).__name__}: {exc}".splitlines()[0]
@@ -519,7 +553,8 @@ class BuildReport:
 def build_cache(data_root, out_dir: str | os.PathLike, *,
                 split: str | Iterable[str] = ("train", "test"), jobs: int = 1, height_m: float = 1.75,
                 force: bool = False, only: str | None = None, loader: Callable | None = None,
-                progress: bool = True, mirror_train: bool = False, holds_train: bool = False) -> BuildReport:
+                progress: bool = True, mirror_train: bool = False, holds_train: bool = False,
+                warp_train: bool = False, bodies_train: bool = False) -> BuildReport:
     """Convert every take of ``data_root`` in ``split`` into ``out_dir`` (format in the module docstring).
 
     Up-to-date archives of an existing compatible cache are reused unless ``force`` (same parameters and
@@ -531,6 +566,9 @@ def build_cache(data_root, out_dir: str | os.PathLike, *,
     index entry): augmentation that doubles the training data; test takes are never mirrored. ``holds_train``
     adds, for a seeded ``HOLD_FRACTION`` of the train takes, a copy with a still T-pose or straight stand held into
     or out of the take (id ``<id>~hold``, :func:`synthesis.hold_variant`, ``hold`` in its index entry says how).
+    ``warp_train``: for a seeded ``WARP_FRACTION``, a copy played faster or slower (``<id>~warp``,
+    :func:`synthesis.time_warp`, ``speed`` in its entry); ``bodies_train``: for a seeded ``BODY_FRACTION``, a copy
+    whose IMUs come from another body (``<id>~body``, :mod:`body_variants`, ``body`` in its entry).
     ``data_root`` is one folder or several (:func:`data_roots`).
     """
     from tqdm import tqdm
@@ -547,7 +585,10 @@ def build_cache(data_root, out_dir: str | os.PathLike, *,
              if t.split in splits and (only is None or fnmatch.fnmatch(t.rel, only))]
     params = {"version": CACHE_VERSION, "skeleton_height_m": float(height_m), "fps": FPS,
               "synthesis": _synthesis_params(height_m), "code_digest": code_digest(),
-              "mirror_train": bool(mirror_train), "holds_train": bool(holds_train)}
+              "mirror_train": bool(mirror_train), "holds_train": bool(holds_train),
+              "warp_train": bool(warp_train), "bodies_train": bool(bodies_train)}
+    augment = frozenset(k for k, on in (("mirror", mirror_train), ("hold", holds_train), ("warp", warp_train),
+                                        ("body", bodies_train)) if on)
 
     old: dict[str, dict] = {}
     if (out / INDEX_NAME).is_file():
@@ -569,7 +610,8 @@ def build_cache(data_root, out_dir: str | os.PathLike, *,
             fresh = False
         if fresh and not force and e.get("split") == t.split:
             entries[t.id] = dict(e, activity=t.activity, description=t.description)
-            for extra in (old.get(t.id + HOLD_SUFFIX), mirrored if mirror_train else None):
+            for extra in (old.get(t.id + HOLD_SUFFIX), old.get(t.id + WARP_SUFFIX), old.get(t.id + BODY_SUFFIX),
+                          mirrored if mirror_train else None):
                 if extra is not None and t.split == "train":
                     entries[extra["id"]] = dict(extra, activity=t.activity, description=t.description)
             reused.append(t.id)
@@ -581,7 +623,7 @@ def build_cache(data_root, out_dir: str | os.PathLike, *,
             entries[tid] = e
 
     built, failed = [], []
-    jobs_args = [(t, str(out), float(height_m), loader, bool(mirror_train), bool(holds_train)) for t in todo]
+    jobs_args = [(t, str(out), float(height_m), loader, augment) for t in todo]
     bar = tqdm(total=len(todo), desc="pip-build-cache", unit="take", disable=not progress or not todo)
     if jobs == 1 or len(todo) <= 1:
         results: Iterable = ((t, _build_one(a)) for t, a in zip(todo, jobs_args))

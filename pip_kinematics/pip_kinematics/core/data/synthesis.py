@@ -37,6 +37,9 @@ Augmentation
 :func:`mirror` reflects a take about the sagittal x-z plane (M = diag(1, -1, 1)): joints are swapped with
 ``MIRROR_JOINTS``, every local rotation becomes ``M R M``, the root translation's y flips; applying it twice is
 the identity. :func:`rotate_heading` turns a whole take about the world z axis through the origin.
+:func:`time_warp` replays a take faster or slower (IMUs and labels are then synthesised from the warped take);
+:func:`with_body` puts it on another body (:mod:`pip_kinematics.core.data.body_variants`), whose IMUs are paired
+with the labels of our skeleton.
 """
 from __future__ import annotations
 
@@ -47,12 +50,15 @@ import numpy as np
 from pip_kinematics.core.body import rotations as rot
 from pip_kinematics.core.data.imu_errors import ImuErrorModel, apply_imu_errors
 from pip_kinematics.core.data.motion import MotionSequence
+from pip_kinematics.core.data.resample import resample_linear, resample_rotations
 from pip_kinematics.core.nets.network_io import network_input  # re-exported; the one definition lives in network_io
-from pip_kinematics.core.body.skeleton import FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS, REDUCED_JOINTS
+from pip_kinematics.core.body.skeleton import (FOOT_JOINTS, FULL_JOINTS, IMU_JOINTS, LEAF_JOINTS, MIRROR_JOINTS,
+                                               REDUCED_JOINTS, Skeleton)
 
 __all__ = [
     "ACC_SMOOTHING_N", "CONTACT_THRESHOLD_M", "VirtualImu", "Labels",
-    "second_difference", "synthesize_imu", "make_labels", "mirror", "rotate_heading",
+    "second_difference", "synthesize_imu", "make_labels", "mirror", "rotate_heading", "TIME_WARP_RANGE",
+    "time_warp", "draw_time_warp", "with_body",
     "network_input", "TPOSE_LOCAL", "STAND_LOCAL", "smootherstep", "with_hold", "hold_variant",
 ]
 
@@ -202,6 +208,36 @@ def rotate_heading(seq: MotionSequence, yaw: float) -> MotionSequence:
     trans = seq.root_translation @ rz.T
     return replace(seq, local_rot=local, root_translation=trans)
 
+
+#: Playback speed range of the time-warp augmentation (the issue's 0.8-1.25x; log-symmetric about 1).
+TIME_WARP_RANGE = (0.8, 1.25)
+
+
+def time_warp(seq: MotionSequence, speed: float) -> MotionSequence:
+    """``seq`` played ``speed`` times as fast, on the same frame rate (rotations by slerp, the root linearly):
+    output frame k is the input at time ``k * speed / fps``; the take lasts 1 / ``speed`` as long."""
+    if not (np.isfinite(speed) and 0.25 <= speed <= 4.0):
+        raise ValueError(f"speed must be in [0.25, 4], got {speed}")
+    local = resample_rotations(seq.local_rot, seq.fps * speed, seq.fps)
+    trans = resample_linear(seq.root_translation, seq.fps * speed, seq.fps)
+    return replace(seq, local_rot=local, root_translation=trans)
+
+
+def with_body(seq: MotionSequence, skeleton: Skeleton) -> MotionSequence:
+    """The motion of ``seq`` (same local rotations) performed by ``skeleton``: the root translation scaled by the
+    ratio of the pelvis heights, so that the soles meet the floor as they did and strides scale with the legs.
+    Its :func:`synthesize_imu` is what sensors on that body would read (the body augmentation)."""
+    ratio = skeleton.pelvis_height / seq.skeleton.pelvis_height
+    return replace(seq, skeleton=skeleton, root_translation=seq.root_translation * ratio)
+
+
+def draw_time_warp(rng: np.random.Generator) -> float:
+    """A playback speed log-uniform in :data:`TIME_WARP_RANGE`, at least 5 % away from 1 (a copy that differs)."""
+    lo, hi = np.log(TIME_WARP_RANGE[0]), np.log(TIME_WARP_RANGE[1])
+    while True:
+        s = float(np.exp(rng.uniform(lo, hi)))
+        if abs(np.log(s)) >= np.log(1.05):
+            return round(s, 6)
 
 
 # --- still holds (the calibration T-pose, quiet standing) ---------------------------------------------------

@@ -22,6 +22,7 @@ import numpy as np
 
 from pip_kinematics.core.body import root_translation
 from pip_kinematics.core.data.cache import CachedTake, load_cache
+from pip_kinematics.core.data.imu_errors import apply_imu_errors
 from pip_kinematics.core.learning.metrics import aggregate, evaluate_motion, foot_contact_labels, positional_error
 from pip_kinematics.core.body.rotations import project_to_so3
 from pip_kinematics.core.body.skeleton import FOOT_JOINTS, NUM_JOINTS, Skeleton, forward_kinematics
@@ -62,8 +63,10 @@ def integrate_root_velocity(root_velocity_world: np.ndarray, start: np.ndarray, 
                                       feet=feet, contact_probability=contact_probability, fusion=fusion)
 
 
-def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True):
-    """Offline kinematics of one take: (local_rot (N, 24, 3, 3), root_translation (N, 3), contact prob (N, 2))."""
+def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True, imu_errors=None, seed: int = 0):
+    """Offline kinematics of one take: (local_rot (N, 24, 3, 3), root_translation (N, 3), contact prob (N, 2)).
+    ``imu_errors`` (an :class:`~pip_kinematics.core.data.imu_errors.ImuErrorModel`): its readings get one draw of
+    that model, seeded by ``seed`` and the take's name as ``pip-convert --imu-noise`` seeds it."""
     import torch
 
     from pip_kinematics.core.nets.estimator import _OUTPUT_FIELDS, KinematicsOutput
@@ -71,6 +74,9 @@ def estimate_take(estimator, take: CachedTake, *, learned_init: bool = True):
 
     ori = np.asarray(take["orientation"], np.float64)
     acc = np.asarray(take["free_acceleration"], np.float64)
+    if imu_errors is not None and not imu_errors.is_zero:
+        ori, acc = apply_imu_errors(ori, acc, imu_errors, fps=take.fps,
+                                    rng=np.random.default_rng([int(seed) % 2**32, *take.name.encode()]))
     if learned_init:
         out = estimator.run_sequence(ori, acc, init_local_rot=np.asarray(take["local_rot"][0], np.float64))
     else:  # zero LSTM states everywhere: the "w/o learning-init" ablation
@@ -89,10 +95,12 @@ def _contact_ref(take: CachedTake, sk: Skeleton) -> np.ndarray:
 
 
 def evaluate_split(cache_dir: str, weights: str, *, split: str | tuple[str, ...] = "test", learned_init: bool = True,
-                   baseline: bool = True, threads: int = 1, only: str | Sequence[str] | None = None) -> dict:
+                   baseline: bool = True, threads: int = 1, only: str | Sequence[str] | None = None,
+                   imu_errors=None, seed: int = 0) -> dict:
     """Per-take and per-class metrics of the networks (and of the baseline) on ``split`` of the cache (one split
-    or several); ``only``: glob(s) on take ids (e.g. a source left out of training, ``pip-train --exclude``).
-    Augmented copies (mirrors, holds) are never evaluated."""
+    or several); ``only``: glob(s) on take ids (e.g. a source left out of training, ``pip-train --exclude``);
+    ``imu_errors``: the networks read one seeded draw of that error model per take (:func:`estimate_take`).
+    Augmented copies (mirrors, holds, warps, bodies) are never evaluated."""
     import fnmatch
 
     from pip_kinematics.core.nets.estimator import KinematicsEstimator
@@ -110,7 +118,7 @@ def evaluate_split(cache_dir: str, weights: str, *, split: str | tuple[str, ...]
     per_take = []
     for take in test:
         gt = (np.asarray(take["local_rot"], np.float64), np.asarray(take["root_translation"], np.float64))
-        rot, trans, prob = estimate_take(est, take, learned_init=learned_init)
+        rot, trans, prob = estimate_take(est, take, learned_init=learned_init, imu_errors=imu_errors, seed=seed)
         res = {"networks": evaluate_motion(gt, (rot, trans), _contact_ref(take, sk), prob > 0.5, sk)}
         if mean_pose is not None:
             res["baseline"] = evaluate_motion(gt, baseline_motion(take, mean_pose), _contact_ref(take, sk), None, sk)
@@ -121,6 +129,8 @@ def evaluate_split(cache_dir: str, weights: str, *, split: str | tuple[str, ...]
     for cls, results in rows.items():
         classes[cls] = {m: aggregate([r[m] for r in results]) for m in results[0]}
     return {"split": split, "only": only, "weights": str(weights), "learned_init": learned_init,
+            "imu_errors": None if imu_errors is None or imu_errors.is_zero else {"model": imu_errors.to_dict(),
+                                                                                 "seed": int(seed)},
             "takes": per_take, "classes": classes}
 
 

@@ -46,8 +46,12 @@ The recommended shipped run: :mod:`pip_kinematics.tools.train`.
 
 Augmented copies (``mirror_of`` / ``augmented_from`` in the cache index) are trained on and held out with their
 take; mirrors are never validated on, still-hold copies are (:func:`split_validation`). ``--imu-noise`` draws the
-IMU error model afresh on a share of the training clips (:func:`make_batch`); validation stays clean.
-``--exclude`` leaves takes (and their copies) out of training: the leave-one-source-out check.
+IMU error model afresh on a share of the training clips (:func:`make_batch`); validation stays clean unless
+``--validate-with-errors`` (the same share of the validation clips, one fixed draw: the model is then chosen for
+the readings it will get).
+``--exclude`` leaves takes (and their copies) out of training: the leave-one-source-out check. ``--augment`` picks
+the kinds of copy trained on (mirror, hold, warp, body; default every kind the cache holds); ``--random-heading``
+turns each training clip's readings by a random yaw (:func:`make_batch`).
 
 ``--time-budget`` (the ``deadline`` of :func:`train_group`) splits each process's minutes among its nets by cost
 and never starts an epoch that would overrun; an unfinished net keeps its best epoch and ``--resume`` continues it
@@ -82,6 +86,8 @@ __all__ = ["TrainConfig", "TrainTake", "prepare_takes", "split_validation", "sam
            "best_states_from_checkpoints", "training_metadata"]
 
 CHECKPOINT_FORMAT = "pip_ros2.kinematics_checkpoint"
+#: The kinds of augmented copy a cache can hold (``pip-build-cache --mirror --holds --time-warp --bodies``).
+AUGMENTATIONS = ("mirror", "hold", "warp", "body")
 CHECKPOINT_VERSION = 1
 FINETUNE_NETS = ("pl", "pa", "ra")
 #: Relative training cost per net (full size), for balancing ``--jobs`` groups.
@@ -113,6 +119,9 @@ class TrainConfig:
     imu_errors: Optional[dict] = None     # ImuErrorModel fields drawn on a share of the clips (None: clean IMUs)
     imu_error_share: float = 0.0          # share of the training clips that get a fresh draw of imu_errors
     exclude: Tuple[str, ...] = ()         # globs on take ids left out of training with their copies (hold-out)
+    augment: Optional[Tuple[str, ...]] = None  # augmented copies of the cache trained on (None: all it holds)
+    random_heading: bool = False          # each training clip's IMU readings turned by a random yaw
+    val_with_errors: bool = False         # validation clips get the IMU errors too (same share, fixed draw)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.clip_len < 2 or self.batch_size < 1:
@@ -133,6 +142,9 @@ class TrainConfig:
             raise ValueError(f"imu_error_share must be in [0, 1], got {self.imu_error_share}")
         if self.imu_errors is not None:
             ImuErrorModel.from_dict(self.imu_errors)  # validates the fields
+        if self.augment is not None and not set(self.augment) <= set(AUGMENTATIONS):
+            raise ValueError(f"augment: unknown kinds {sorted(set(self.augment) - set(AUGMENTATIONS))}; "
+                             f"expected some of {AUGMENTATIONS}")
 
     def excludes(self, entry: Mapping) -> bool:
         """Whether the cache index entry ``entry`` (or the take it was augmented from) matches ``exclude``."""
@@ -140,6 +152,12 @@ class TrainConfig:
 
         ids = [entry.get("id", ""), entry.get("mirror_of") or "", entry.get("augmented_from") or ""]
         return any(fnmatch.fnmatchcase(i, g) for g in self.exclude for i in ids if i)
+
+    def uses(self, entry: Mapping) -> bool:
+        """Whether training reads the cache index entry ``entry``: not excluded, and an original take or a copy
+        of a kind in ``augment``."""
+        kind = entry.get("augmentation") or ("mirror" if entry.get("mirror_of") else "")
+        return not self.excludes(entry) and (not kind or self.augment is None or kind in self.augment)
 
     def error_model(self) -> Optional[ImuErrorModel]:
         """The IMU error model of the training augmentation, or None when no clip gets errors."""
@@ -259,11 +277,14 @@ def tile_clips(lengths: Sequence[int], clip_len: int, min_frames: int = 13) -> L
 
 
 def make_batch(takes: Sequence[TrainTake], clips: Sequence[Clip], net: str, clip_len: int,
-               errors: Optional[Tuple[ImuErrorModel, float, np.random.Generator]] = None) -> Dict[str, np.ndarray]:
+               errors: Optional[Tuple[ImuErrorModel, float, np.random.Generator]] = None,
+               heading: Optional[np.random.Generator] = None) -> Dict[str, np.ndarray]:
     """Padded arrays of one batch for ``net``: ``upstream`` (B, T, 15|69) ground truth fed upstream (absent for
     P_L), ``x`` (B, T, 72), ``target`` (B, T, out), ``init`` (B, d) first-frame label (P_L, V_A), ``mask`` (B, T).
     ``errors`` = (model, share, rng): each clip, with probability ``share``, gets ``x`` from a fresh draw of the
-    IMU error model on its readings (the takes must keep them, :func:`prepare_takes`)."""
+    IMU error model on its readings; ``heading`` (an rng): each clip's readings (after the errors) are turned
+    about the world z axis by a yaw uniform in [-pi, pi) (the targets are root-frame, so they stay). Both need
+    the takes' IMU readings (:func:`prepare_takes` ``keep_imu=True``)."""
     b, tlen = len(clips), max(c[2] for c in clips) if clips else clip_len
     up_key, tgt_key, init_key = _NET_UPSTREAM[net], _NET_TARGET[net], _NET_INIT.get(net)
     t0 = takes[clips[0][0]]
@@ -275,14 +296,21 @@ def make_batch(takes: Sequence[TrainTake], clips: Sequence[Clip], net: str, clip
         out["init"] = np.zeros((b, getattr(t0, init_key).shape[1]), np.float32)
     for j, (i, s, m) in enumerate(clips):
         t = takes[i]
-        if errors is not None and errors[2].random() < errors[1]:
-            if t.orientation is None or t.free_acceleration is None:
-                raise ValueError(f"{t.name}: IMU-error augmentation needs prepare_takes(..., keep_imu=True)")
+        with_errors = errors is not None and errors[2].random() < errors[1]
+        if (with_errors or heading is not None) and (t.orientation is None or t.free_acceleration is None):
+            raise ValueError(f"{t.name}: IMU augmentation needs prepare_takes(..., keep_imu=True)")
+        ori = acc = None
+        if with_errors:
             ori, acc = apply_imu_errors(t.orientation[s:s + m], t.free_acceleration[s:s + m], errors[0],
                                         fps=_FPS, rng=errors[2])
-            out["x"][j, :m] = network_input(ori, acc)
-        else:
-            out["x"][j, :m] = t.x[s:s + m]
+        if heading is not None:
+            if ori is None:
+                ori, acc = t.orientation[s:s + m], t.free_acceleration[s:s + m]
+            yaw = heading.uniform(-math.pi, math.pi)
+            c, sn = math.cos(yaw), math.sin(yaw)
+            rz = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]], np.float32)
+            ori, acc = rz @ ori, acc @ rz.T
+        out["x"][j, :m] = t.x[s:s + m] if ori is None else network_input(ori, acc)
         out["mask"][j, :m] = 1.0
         out["target"][j, :m] = getattr(t, tgt_key)[s:s + m]
         if up_key:
@@ -442,13 +470,18 @@ def _seed_for(*parts: int) -> int:
 
 def _evaluate(model: nn.Module, net: str, takes: Sequence[TrainTake], clips: Sequence[Clip], cfg: TrainConfig,
               device: torch.device, rank: int, world: int) -> float:
-    """Mean validation loss (no noise, eval mode), split over ranks and all-reduced."""
+    """Mean validation loss (no label noise, eval mode), split over ranks and all-reduced. With
+    ``cfg.val_with_errors`` the training's IMU errors on the same share of the validation clips, one fixed draw
+    (the same every epoch)."""
     model.eval()
     mine = list(clips[rank::world])
     total = torch.zeros(2, dtype=torch.float64)
+    err_model = cfg.error_model() if cfg.val_with_errors else None
     with torch.no_grad():
         for k in range(0, len(mine), cfg.batch_size):
-            batch = make_batch(takes, mine[k:k + cfg.batch_size], net, cfg.clip_len)
+            errors = None if err_model is None else (
+                err_model, cfg.imu_error_share, np.random.default_rng([cfg.seed, NET_NAMES.index(net), 4, rank, k]))
+            batch = make_batch(takes, mine[k:k + cfg.batch_size], net, cfg.clip_len, errors)
             inp, init, target, mask = _batch_tensors(batch, net, cfg, device, noise=False, gen=None)
             loss = net_loss(net, model(inp, init), target, mask)
             frames = float(mask.sum())
@@ -546,13 +579,14 @@ def train_net(net: str, train_takes: Sequence[TrainTake], val_takes: Sequence[Tr
         err_model = cfg.error_model()
         errors = None if err_model is None else (err_model, cfg.imu_error_share,
                                                   np.random.default_rng([cfg.seed, net_idx, epoch, rank, 2]))
+        heading = np.random.default_rng([cfg.seed, net_idx, epoch, rank, 3]) if cfg.random_heading else None
         model.train()
         run_loss, run_frames = 0.0, 0.0
         steps = range(0, len(mine), per_rank_batch)
         bar = tqdm(steps, desc=f"{PAPER_NAMES[net]} epoch {epoch}/{cfg.epochs}", unit="batch", leave=False,
                    disable=not progress or rank != 0, position=position, dynamic_ncols=True)
         for k in bar:
-            batch = make_batch(train_takes, mine[k:k + per_rank_batch], net, cfg.clip_len, errors)
+            batch = make_batch(train_takes, mine[k:k + per_rank_batch], net, cfg.clip_len, errors, heading)
             inp, init, target, mask = _batch_tensors(batch, net, cfg, dev, noise=True, gen=gen)
             loss = net_loss(net, ddp_model(inp, init), target, mask)
             opt.zero_grad(set_to_none=True)
@@ -690,8 +724,8 @@ def train_group(cache: os.PathLike | str, nets: Sequence[str], cfg: TrainConfig,
     _keep_freed_memory()
     from pip_kinematics.core.data.cache import load_cache
 
-    takes = prepare_takes([t for t in load_cache(cache, split="train") if not cfg.excludes(t.entry)],
-                          stack_config.vel_scale, keep_imu=cfg.error_model() is not None)
+    takes = prepare_takes([t for t in load_cache(cache, split="train") if cfg.uses(t.entry)],
+                          stack_config.vel_scale, keep_imu=cfg.error_model() is not None or cfg.random_heading)
     if not takes:
         raise ValueError(f"no training takes left in {cache} after --exclude {' '.join(cfg.exclude)}")
     train, val = split_validation(takes, cfg.val_fraction, cfg.seed)
@@ -792,7 +826,7 @@ def training_metadata(cache: os.PathLike | str, cfg: TrainConfig, stack_config: 
     from pip_kinematics.core.data.cache import read_index
 
     index = read_index(cache)
-    train_entries = [t for t in index["takes"] if t["split"] == "train" and not cfg.excludes(t)]
+    train_entries = [t for t in index["takes"] if t["split"] == "train" and cfg.uses(t)]
     originals = [t for t in train_entries if not (t.get("mirror_of") or t.get("augmented_from"))]
     meta = {
         "version": WEIGHTS_VERSION,
