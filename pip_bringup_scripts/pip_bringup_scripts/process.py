@@ -147,8 +147,7 @@ def parse_param(text: str) -> tuple[str, str, Any]:
         value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
-    if isinstance(value, (dict, list)) and not (isinstance(value, list)
-                                                 and all(isinstance(v, (int, float)) for v in value)):
+    if isinstance(value, dict) or (isinstance(value, list) and not all(isinstance(v, (int, float)) for v in value)):
         raise ValueError(f"--param {text!r}: VALUE must be a scalar or a list of numbers")
     return node, name, value
 

@@ -184,7 +184,7 @@ class Skeleton:
     @property
     def pelvis_height(self) -> float:
         """Pelvis joint height above the floor in the T-pose (m)."""
-        if self.segment_scale:
+        if self.segment_scale:  # the uniform skeleton keeps its closed form (same bits as every stored figure)
             return float(-_rest_positions(self.offsets)[7, 2] + self.ankle_height)
         return float(-_REF_REST[7, 2] * self.scale + ANKLE_HEIGHT * self.scale)
 
