@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pip_kinematics.core.data.cache import load_cache, read_index
+from pip_kinematics.core.data.cache import augmentation_kind, load_cache, read_index
 from pip_kinematics.core.learning.evaluation import (REPORTED, evaluate_split, format_table, initialisation_study,
                                             mean_training_pose)
 from pip_kinematics.core.nets.networks import count_parameters, load_stack, save_weights
@@ -39,8 +39,7 @@ _COPY_WORDS = {
 def _copies_line(idx: dict, hyper: dict) -> str:
     """The augmented copies of the cache that the run trained on (``augment``: None = every kind), counted."""
     kinds = hyper.get("augment")
-    counts = {k: sum(1 for t in idx["takes"] if (t.get("augmentation") or ("mirror" if t.get("mirror_of") else ""))
-                     == k) for k in _COPY_WORDS}
+    counts = {k: sum(1 for t in idx["takes"] if augmentation_kind(t) == k) for k in _COPY_WORDS}
     used = [f"{counts[k]} {w}" for k, w in _COPY_WORDS.items() if counts[k] and (kinds is None or k in kinds)]
     return ("; ".join(used) if used else "none") + "."
 

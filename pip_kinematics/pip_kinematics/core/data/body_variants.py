@@ -23,6 +23,7 @@ suprasternale; scales the spine and the neck), head_alt (vertex -> C7), upper_ar
 from __future__ import annotations
 
 import os
+from functools import lru_cache
 
 import numpy as np
 
@@ -39,8 +40,10 @@ INDIVIDUAL_SD = 0.03
 WIDTH_SD = 0.05
 
 
+@lru_cache(maxsize=4)
 def sex_proportions(path: str | os.PathLike | None = None) -> dict[str, float]:
-    """Female / male proportion (segment length / stature) per bone group of :data:`GROUP_ROWS`."""
+    """Female / male proportion (segment length / stature) per bone group of :data:`GROUP_ROWS` (the table is read
+    once per path and process; do not modify the returned dict)."""
     male, female = load_de_leva("male", path), load_de_leva("female", path)
     return {g: (female[r].length_m / REFERENCE_STATURE_M["female"]) / (male[r].length_m / REFERENCE_STATURE_M["male"])
             for g, r in GROUP_ROWS.items()}

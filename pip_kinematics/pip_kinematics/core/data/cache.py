@@ -73,7 +73,7 @@ from pip_kinematics.core.data.synthesis import (ACC_SMOOTHING_N, CONTACT_THRESHO
 __all__ = [
     "CACHE_FORMAT", "CACHE_VERSION", "ARRAY_SHAPES", "ACTIVITY_CLASSES", "README_TEST_TAKES", "CacheError",
     "TakeSource", "CachedTake", "BuildReport", "data_roots", "discover_takes", "activity_class", "take_arrays",
-    "write_take", "read_take", "read_index", "code_digest", "build_cache", "load_cache", "summarize", "format_summary",
+    "write_take", "read_take", "augmentation_kind", "read_index", "code_digest", "build_cache", "load_cache", "summarize", "format_summary",
 ]
 
 CACHE_FORMAT = "pip_ros2.dataset_cache"
@@ -262,6 +262,12 @@ def _discover_one(root: Path) -> list[TakeSource]:
 
 
 # --- one take ---------------------------------------------------------------------------------------
+
+def augmentation_kind(entry: dict) -> str:
+    """The kind of copy an index entry is ("mirror", "hold", "warp", "body"), "" for an original take (entries of
+    caches older than the ``augmentation`` field mark mirrors by ``mirror_of`` only)."""
+    return entry.get("augmentation") or ("mirror" if entry.get("mirror_of") else "")
+
 
 def take_arrays(seq: MotionSequence, imu_from: MotionSequence | None = None) -> dict[str, np.ndarray]:
     """The float32 arrays of one take archive (ARRAY_SHAPES) from a motion sequence; ``imu_from``: the virtual

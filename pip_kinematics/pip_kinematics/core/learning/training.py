@@ -74,6 +74,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pip_kinematics.core.body.rotations import rot_z
+from pip_kinematics.core.data.cache import augmentation_kind
 from pip_kinematics.core.data.imu_errors import ImuErrorModel, apply_imu_errors
 from pip_kinematics.core.data.motion import FPS as _FPS
 from pip_kinematics.core.nets.network_io import network_input
@@ -156,7 +158,7 @@ class TrainConfig:
     def uses(self, entry: Mapping) -> bool:
         """Whether training reads the cache index entry ``entry``: not excluded, and an original take or a copy
         of a kind in ``augment``."""
-        kind = entry.get("augmentation") or ("mirror" if entry.get("mirror_of") else "")
+        kind = augmentation_kind(entry)
         return not self.excludes(entry) and (not kind or self.augment is None or kind in self.augment)
 
     def error_model(self) -> Optional[ImuErrorModel]:
@@ -224,7 +226,7 @@ def prepare_takes(takes: Iterable, vel_scale: float = 3.0, keep_imu: bool = Fals
             contact=f32(get("contact").reshape(n, 2)), group=str(group),
             orientation=f32(get("orientation")) if keep_imu else None,
             free_acceleration=f32(get("free_acceleration")) if keep_imu else None,
-            augmentation=str(entry.get("augmentation") or ("mirror" if entry.get("mirror_of") else ""))))
+            augmentation=augmentation_kind(entry)))
     return out
 
 
@@ -306,9 +308,7 @@ def make_batch(takes: Sequence[TrainTake], clips: Sequence[Clip], net: str, clip
         if heading is not None:
             if ori is None:
                 ori, acc = t.orientation[s:s + m], t.free_acceleration[s:s + m]
-            yaw = heading.uniform(-math.pi, math.pi)
-            c, sn = math.cos(yaw), math.sin(yaw)
-            rz = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]], np.float32)
+            rz = rot_z(heading.uniform(-math.pi, math.pi)).astype(np.float32)
             ori, acc = rz @ ori, acc @ rz.T
         out["x"][j, :m] = t.x[s:s + m] if ori is None else network_input(ori, acc)
         out["mask"][j, :m] = 1.0
