@@ -97,6 +97,8 @@ def report_drift(rows: list[dict]) -> dict:
     out: dict = {}
     for name, sel in [(c, (c,)) for c in LOCOMOTION] + [("locomotion", LOCOMOTION)]:
         rs = [r for r in rows if r["class"] in sel]
+        if not rs:
+            continue
         length = sum(r["path_length_m"] for r in rs)
         out[name] = {k: 100.0 * sum(r[f"{k}.translation_error_end_m"] for r in rs) / length
                      for k in ("networks", "physics")} | {"path_length_m": length, "takes": len(rs)}
@@ -122,22 +124,32 @@ def main() -> int:
     ap.add_argument("--imu-noise", default="none", help="pip-convert --imu-noise of the bags (none)")
     ap.add_argument("--prefix", action="store_true", help="bags with a calibration prefix (T-pose check)")
     ap.add_argument("--weights", default=None, help="kinematics weights for pip-process (default: shipped)")
+    ap.add_argument("--classes", default=None,
+                    help="comma-separated activity classes to run (default: every test take; for quick ablations, "
+                         "the README's figures are over all of them)")
     args = ap.parse_args()
+    takes = TAKES
+    if args.classes:
+        wanted = set(args.classes.split(","))
+        unknown = wanted - {c for c, _, _ in TAKES.values()}
+        if unknown:
+            ap.error(f"--classes: unknown {', '.join(sorted(unknown))}")
+        takes = {n: t for n, t in TAKES.items() if t[0] in wanted}
     bags = args.work / (("bags_prefix" if args.prefix else "bags") +
                         ("" if args.imu_noise == "none" else f"_noise_{Path(args.imu_noise).stem}"))
     out = args.work / f"out_{args.tag}"
     if args.weights:
         args.process_arg += ["--weights", args.weights]
-    for name, (_, rel, asf) in TAKES.items():
+    for name, (_, rel, asf) in takes.items():
         if not (bags / name / "metadata.yaml").is_file():
             fmt = ["amc", "--asf", str(args.shared / asf)] if asf else ["bvh"]
             prefix = ["--calibration-prefix", "2", "--heading-seconds", "3", "--blend-seconds", "1"]
             run([str(BIN / "pip-convert"), *fmt, str(args.shared / rel), "--out", str(bags), "--quiet",
                  *(prefix if args.prefix else []), "--overwrite", "--imu-noise", args.imu_noise])
-    run([str(BIN / "pip-process"), *[str(bags / n) for n in TAKES], "--out", str(out), "--jobs", str(args.jobs),
+    run([str(BIN / "pip-process"), *[str(bags / n) for n in takes], "--out", str(out), "--jobs", str(args.jobs),
          "--quiet", "--overwrite", "--json", str(out / "process.json"), *args.process_arg])
     rows = []
-    for name, (cls, _, _) in TAKES.items():
+    for name, (cls, _, _) in takes.items():
         ev = out / f"{name}.json"
         run([str(BIN / "pip-evaluate"), "--reference", str(bags / name), "--estimate", str(out / name),
              "--json", str(ev), "--no-latency"])

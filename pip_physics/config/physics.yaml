@@ -92,6 +92,9 @@
     contact.joint_height_off: 0.01
     # frames after a (re)start in which a foot in contact leaves only by height (read-only)
     contact.start_hold_frames: 12
+    # a foot whose probability fell keeps supporting the body until the other foot, whose probability is above
+    # foot_prob_on, is down (read-only)
+    contact.hand_over: true
     # --- friction
     # Coulomb friction coefficient (read-only)
     friction.mu: 0.6
@@ -129,6 +132,9 @@
     velocity.foot_pivot_angle: 0.05
     # upward speed allowed to the sole edge leaving the floor at full roll, m/s (read-only)
     velocity.foot_roll_speed: 5.0
+    # bound the velocity of a foot in the air by its contact probability too (the original); false: a swing foot is
+    # only kept above the floor (read-only)
+    velocity.bound_swing_feet: false
     # --- solver
     # QP solver: daqp, osqp or quadprog (one of daqp, osqp, quadprog; read-only)
     solver.name: daqp

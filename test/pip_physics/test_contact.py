@@ -52,6 +52,25 @@ def test_a_foot_on_the_floor_at_the_start_leaves_only_by_height_while_the_probab
         ContactConfig(start_hold_frames=2.5)
 
 
+def test_the_last_supporting_foot_hands_over_to_the_next_one():
+    """Heel strike seen by C_F before the physics' swing foot is down: the stance foot, whose probability fell,
+    keeps the body supported until the other foot is in contact; never while it is lifted above 6 cm, and not
+    when both probabilities are at or below 0.5 (a run's flight phase, a jump)."""
+    z = np.zeros(len(NONFOOT_CANDIDATES)) + 0.5
+    assert ContactConfig().hand_over
+    sel = ContactSelector(ContactConfig(start_hold_frames=0))
+    sel.feet = np.array([False, True])                                  # right foot in stance
+    assert sel.update([0.9, 0.05], [0.08, 0.01], z)[0].tolist() == [False, True]    # left still 8 cm up: held
+    assert sel.update([0.9, 0.05], [0.04, 0.01], z)[0].tolist() == [True, False]    # left down: handed over
+    sel.feet = np.array([False, True])
+    assert sel.update([0.9, 0.05], [0.08, 0.065], z)[0].tolist() == [False, False]  # right lifted: released
+    sel.feet = np.array([False, True])
+    assert sel.update([0.5, 0.05], [0.08, 0.01], z)[0].tolist() == [False, False]   # nobody expected: released
+    off = ContactSelector(ContactConfig(start_hold_frames=0, hand_over=False))
+    off.feet = np.array([False, True])
+    assert off.update([0.9, 0.05], [0.08, 0.01], z)[0].tolist() == [False, False]   # the plain Schmitt trigger
+
+
 def test_nonfoot_joints_by_height():
     sel = ContactSelector()
     z = np.full(len(NONFOOT_CANDIDATES), 0.3)

@@ -72,6 +72,41 @@ def test_feet_on_the_floor_start_in_contact(standing_run):
     assert opt.selector.feet.tolist() == [False, True]              # the hysteresis starts from it
 
 
+def _swing_toe_speeds(bound_swing_feet: bool, p_left: float) -> np.ndarray:
+    """Left foot in the air (knee bent), right foot on the floor; the reference swings the left shank and foot
+    forward at 6 m/s. Position tracking made dominant so that the foot rows are what limits the foot. Returns the
+    left toe base's horizontal speed (m/s) over 3 steps."""
+    from pip_physics.core.config import VelocityBounds
+
+    cfg = PhysicsConfig(velocity=VelocityBounds(bound_swing_feet=bound_swing_feet),
+                        weights=QPWeights(rotation=0.01, position=100.0))
+    opt = PhysicsOptimizer(cfg)
+    pose = opt.humanoid.standing_pose(arm_down_deg=80.0)
+    pose[4] = rotations.rot_x(np.radians(-60.0))
+    pose[1] = rotations.rot_x(np.radians(-30.0))
+    opt.reset(pose)
+    vel = np.zeros((24, 3))
+    vel[[4, 7, 10], 0] = 6.0
+    toe = []
+    for _ in range(4):
+        out = opt.step(pose, vel, np.array([p_left, 1.0]))
+        assert out.status == SolverStatus.OK and out.foot_in_contact.tolist() == [False, True]
+        toe.append(out.joint_positions[10, :2].copy())
+    return np.linalg.norm(np.diff(toe, axis=0), axis=1) / opt.dt
+
+
+def test_a_swing_foot_is_not_held_back_by_its_contact_probability():
+    """PIP bounds every foot by th(c) = -ln(c / cap): a swing foot at c = 0.01 to 4.3 m/s, below a running swing
+    foot's 6-7 m/s (it slowed the physics' runs by a quarter: docs/physics.md#measurements). By default a foot not
+    in contact whose probability is at most foot_prob_on is only kept above the floor; one that C_F calls
+    supporting before it is down keeps PIP's bound, as does every foot with ``bound_swing_feet``."""
+    free = _swing_toe_speeds(False, 0.01)
+    held = _swing_toe_speeds(True, 0.01)
+    th = -np.log(0.01 / 0.75)                                        # 4.32 m/s
+    assert free[0] > 5.5 and held[0] < th + 0.1, (free, held)
+    np.testing.assert_array_equal(_swing_toe_speeds(False, 0.9), _swing_toe_speeds(True, 0.9))
+
+
 def test_the_stage_starts_with_the_reference_root_velocity():
     from pip_physics.runtime.physics_stage import PhysicsStage
 

@@ -107,6 +107,12 @@ class VelocityBounds:
     foot_pivot_angle (linear below; 0 disables pivoting: the original yaw lock). PIP itself bounds only the foot
     joint's linear velocity, so its feet pivot freely. Pivoting lowers the root orientation error on the
     ground-truth turns and leaves the walks unchanged (docs/physics.md#measurements).
+    ``bound_swing_feet``: PIP bounds both feet's velocities by th(c) whether they touch the floor or not, so a
+    swing foot with c = 0.01 may not move faster than 4.3 m/s horizontally nor rise faster than that; a running
+    swing foot moves at 6-7 m/s, and the networks' probabilities of a swing foot are 0.005-0.05, not 0. False
+    (default): a SWING foot -- not in contact and its probability at most ``contact.foot_prob_on`` -- keeps only
+    its floor rows (no sole corner below z = 0) and moves freely otherwise; a foot in contact, or one C_F calls
+    supporting before it is down, is bounded as in PIP. Measured on the test takes: docs/physics.md#measurements.
     """
 
     foot_probability_cap: float = 0.75   # th(c) = -ln(min(c, cap-) / cap) m/s (PIP: 0.85)
@@ -121,6 +127,7 @@ class VelocityBounds:
     foot_pivot_rate: float = 5.0         # rad/s: yaw rate allowed to a held foot towards the reference heading
     foot_pivot_angle: float = 0.05       # rad: foot heading error (reference - current) for the full allowance
     foot_roll_speed: float = 5.0         # m/s: upward speed allowed to the edge leaving the floor at full roll
+    bound_swing_feet: bool = False       # PIP: th(c) bounds every foot; False: not a swing foot (see below)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.foot_probability_cap <= 1.0:

@@ -19,6 +19,11 @@ optimizer.py) and the height-weighted force cost keeps its raised points force-f
 walks driven by the networks (docs/physics.md#measurements): frames of ground-truth stance without physics contact
 10.8 % with PIP's 0.55 / 0.45, 3 / 4 cm, 5.6 % with these, 2.6 % with all the defaults of this version (0.5 %
 on bags that start with the calibration T-pose, where the networks do not start in mid-stride).
+With ``hand_over`` (default), a foot that would leave by probability stays while it is the only foot on the floor
+and the other foot's probability is above ``foot_prob_on`` but that foot is not down yet (the physics' swing foot
+lands later than C_F says, or higher): on the six test walks 2 of the 6 frames of ground-truth stance without
+physics contact left over by the start hold were such frames (docs/physics.md#measurements); it does not release
+later by height. So a walk has a frame without support only where both probabilities are at most ``foot_prob_on``.
 For the first ``start_hold_frames`` (12, 0.2 s) after a reset a foot in contact leaves only by height: C_F starts
 from a zero state and its first probabilities are a transient (on the test walks both feet fell below 0.15 within
 2-4 frames of the start while the truth had a foot on the floor), so the feet that start on the floor keep
@@ -49,6 +54,7 @@ class ContactConfig:
     joint_height_on: float = 0.0     # m
     joint_height_off: float = 0.01   # m
     start_hold_frames: int = 12      # frames after a reset in which a foot in contact leaves only by height
+    hand_over: bool = True           # the last supporting foot waits for the expected next one (see update)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.foot_prob_off <= self.foot_prob_on <= 1.0:
@@ -85,12 +91,20 @@ class ContactSelector:
         settling = self.frames < c.start_hold_frames
         self.frames += 1
         # two feet: plain floats (numpy's per-call cost dominates on 2-element arrays)
-        feet = []
-        for was, p, h in zip(self.feet.tolist(), np.asarray(contact_probability, dtype=float).tolist(),
-                             np.asarray(foot_min_height, dtype=float).tolist()):
+        feet, low = [], []
+        prob = np.asarray(contact_probability, dtype=float).tolist()
+        for was, p, h in zip(self.feet.tolist(), prob, np.asarray(foot_min_height, dtype=float).tolist()):
+            low.append(was and h <= c.foot_height_off)
             feet.append((p > c.foot_prob_on and h <= c.foot_height_on)
-                        or (was and (p >= c.foot_prob_off or settling) and h <= c.foot_height_off)
+                        or (low[-1] and (p >= c.foot_prob_off or settling))
                         or h <= c.penetration_height)
+        if c.hand_over:
+            # A foot still on the floor whose probability fell keeps supporting the body while the other foot,
+            # which C_F already calls the supporting one, has not come down yet: the support is handed over,
+            # never dropped, unless both probabilities are at or below foot_prob_on.
+            for i in (0, 1):
+                if low[i] and not feet[i] and not feet[1 - i] and prob[1 - i] > c.foot_prob_on:
+                    feet[i] = True
         self.feet = np.array(feet)
         hj = np.asarray(joint_height, dtype=float)
         self.joints = (hj <= c.joint_height_on) | (self.joints & (hj <= c.joint_height_off))

@@ -475,7 +475,7 @@ class PhysicsOptimizer:
         qp.M = T["M"]
         qp.h = T["h"]
         qp.Jc = Jp[self.slot_point]
-        self._fill_foot_rows(T, R_ref, prob, corner_z)
+        self._fill_foot_rows(T, R_ref, prob, corner_z, feet)
         G, lo, hi = qp.G, qp.l, qp.u
         # non-foot contact velocity boxes (in-contact joints only; the rows of the others are unbounded and their
         # G rows are not refreshed -- solvers drop rows without a finite bound)
@@ -495,7 +495,7 @@ class PhysicsOptimizer:
             hi[12:] = np.inf
         return feet
 
-    def _fill_foot_rows(self, T, R_ref, prob, corner_z) -> None:
+    def _fill_foot_rows(self, T, R_ref, prob, corner_z, feet) -> None:
         """Foot velocity boxes (always, both feet; module docstring, step 4): next-step velocity v+ = v + dt J ddq
         within [lo, hi], rows 0..11 of ``qp.G``, ``qp.l``, ``qp.u``; per foot [x, y, yaw, z, z, z]
         (``horizontal_rows``, ``yaw_rows``, ``vertical_rows``): the compiled ``kernels.foot_rows`` (a few dozen
@@ -519,6 +519,11 @@ class PhysicsOptimizer:
             cur[self.horizontal_rows] = ((1.0 - a) * Vp[sc, :2] + a * Vp[piv, :2]).ravel()
         qp.l[:12] = lo12 - cur
         qp.u[:12] = hi12 - cur
+        if not vb.bound_swing_feet:
+            # a swing foot keeps only "no corner below the floor" (config.VelocityBounds.bound_swing_feet)
+            for f in np.flatnonzero(~feet & (prob <= self.config.contact.foot_prob_on)):
+                qp.l[6 * f:6 * f + 3] = -np.inf
+                qp.u[6 * f:6 * f + 6] = np.inf
 
     def _check(self, x, status: str, solver: QPSolver) -> tuple[bool, str]:
         fb = self.config.fallback

@@ -67,6 +67,8 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
     "contact.joint_height_on": "non-foot joint height at or below which it touches the floor, m",
     "contact.joint_height_off": "non-foot joint height above which it leaves the floor, m",
     "contact.start_hold_frames": "frames after a (re)start in which a foot in contact leaves only by height",
+    "contact.hand_over": "a foot whose probability fell keeps supporting the body until the other foot, whose "
+                         "probability is above foot_prob_on, is down",
     "friction.mu": "Coulomb friction coefficient",
     "friction.num_facets": "facets of the linearised friction cone (>= 3)",
     "friction.inner": "inscribed (true) or circumscribed (false) friction pyramid",
@@ -78,6 +80,8 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
     "velocity.nonfoot_sliding_speed": "horizontal speed bound of non-foot contacts, m/s",
     "velocity.max_vertical_speed": "upper vertical speed bound of non-foot contacts, m/s",
     "velocity.slack": "slack added to the upper foot velocity bounds, m/s",
+    "velocity.bound_swing_feet": "bound the velocity of a foot in the air by its contact probability too (the "
+                                 "original); false: a swing foot is only kept above the floor",
     "velocity.foot_anchor": "point whose horizontal velocity a foot's bound applies to: ball (toe base), sole_centre "
                             "or edge",
     "velocity.foot_edge_height": "heel-toe height difference at which the edge anchor sits fully on an edge, m",
