@@ -1,6 +1,7 @@
-"""``pip-bench backlog``: does the three-process pipeline keep up with a fast input? (issue 14, item 5)
+"""``pip-bench backlog``: does the pipeline keep up with a fast input? (issue 14, item 5)
 
-Three short runs of ``pip-pipeline`` (three node processes, replay, recorder; LOCALHOST discovery, one private
+Three short runs of ``pip-pipeline`` (three node processes, or ``--composed``: the one-process ``pip_suite``; replay,
+recorder; LOCALHOST discovery, one private
 ``ROS_DOMAIN_ID``), each on a bag written here from the sample bag's IMU stream:
 
 * ``1x``: the 60 Hz stream once, in real time: the reference the two fast runs compare with;
@@ -107,8 +108,10 @@ def latency_over_time(live: Path, stamp_map: dict) -> dict[str, Any]:
                                "slope_ms_per_s": slope, "span_s": float(t[-1])}}
 
 
-def run_case(bag: Path, rate: float, work: Path, domain_id: int, expected_frames: int) -> dict[str, Any]:
-    """One ``pip-pipeline`` run of ``bag`` at ``rate``; the figures of the module docstring."""
+def run_case(bag: Path, rate: float, work: Path, domain_id: int, expected_frames: int,
+             composed: bool = False) -> dict[str, Any]:
+    """One ``pip-pipeline`` run of ``bag`` at ``rate`` (``composed``: the one-process ``pip_suite``); the figures
+    of the module docstring."""
     from .pipeline import load_stamp_map
     from .processes import ros_env
 
@@ -116,7 +119,7 @@ def run_case(bag: Path, rate: float, work: Path, domain_id: int, expected_frames
     summary = work / f"{bag.name}.json"
     cmd = [sys.executable, "-m", "pip_bringup_scripts.pipeline", "--bag", str(bag), "--out", str(out),
            "--rate", f"{rate:g}", "--log-dir", str(logs), "--json", str(summary), "--keep-live", "--no-evaluate",
-           "--overwrite", "--progress-period", "1e9"]
+           "--overwrite", "--progress-period", "1e9", *(["--composed"] if composed else [])]
     proc = subprocess.run(cmd, env=ros_env(domain_id), capture_output=True, text=True, timeout=240)
     if proc.returncode != 0 or not summary.is_file():
         raise RuntimeError(f"pip-pipeline exited {proc.returncode}: {proc.stderr.strip()[-600:]}")
@@ -131,8 +134,10 @@ def run_case(bag: Path, rate: float, work: Path, domain_id: int, expected_frames
     return res
 
 
-def bench_backlog(work: Path, *, cycles: int = 3, domain_id: int | None = None) -> dict[str, Any]:
-    """Both runs (module docstring) in ``work``; returns {"1x", "4x", "240hz": figures}."""
+def bench_backlog(work: Path, *, cycles: int = 3, domain_id: int | None = None,
+                  composed: bool = False) -> dict[str, Any]:
+    """The three runs (module docstring) in ``work``, three node processes or (``composed``) the one-process
+    ``pip_suite``; returns {"1x", "4x", "240hz": figures, "mode"}."""
     from .demo import SAMPLE_BAG
 
     domain = int(domain_id if domain_id is not None else os.environ.get("ROS_DOMAIN_ID", 173))
@@ -141,16 +146,21 @@ def bench_backlog(work: Path, *, cycles: int = 3, domain_id: int | None = None) 
     dense = write_fast_bag(SAMPLE_BAG, work / "hz240", cycles=1, upsample=4)
     # the 240 Hz take yields its 60 Hz source frames (the ingest's grid lands on them), less its start-up hold
     real = write_fast_bag(SAMPLE_BAG, work / "x1", cycles=1)
-    return {"1x": {**run_case(work / "x1", 1.0, work, domain, real["frames"]), "input": real},
-            "4x": {**run_case(work / "x4", 4.0, work, domain, fast["frames"]), "input": fast},
-            "240hz": {**run_case(work / "hz240", 1.0, work, domain, dense["source_frames"]), "input": dense}}
+    return {"1x": {**run_case(work / "x1", 1.0, work, domain, real["frames"], composed), "input": real},
+            "4x": {**run_case(work / "x4", 4.0, work, domain, fast["frames"], composed), "input": fast},
+            "240hz": {**run_case(work / "hz240", 1.0, work, domain, dense["source_frames"], composed),
+                      "input": dense},
+            "mode": "one process (pip_suite)" if composed else "three node processes"}
 
 
 def format_backlog(result: dict[str, Any]) -> str:
     """The table ``pip-bench backlog`` prints."""
-    lines = [f"{'run':<7} {'IMU msg/s':>9} {'expected':>8} {'ingested':>8} {'answered':>8} {'dropped':>7} "
+    lines = [f"mode: {result.get('mode', 'three node processes')}",
+             f"{'run':<7} {'IMU msg/s':>9} {'expected':>8} {'ingested':>8} {'answered':>8} {'dropped':>7} "
              f"{'lat med':>7} {'p99':>7} {'1st q':>7} {'last q':>7} {'slope ms/s':>10}  ingest drops"]
     for name, r in result.items():
+        if name == "mode":
+            continue
         lat = r["latency"] or {}
         g = lambda k: lat.get(k, float("nan"))  # noqa: E731
         per_s = r["imu_messages_replayed"] / max(r["replay_span_s"], 1e-9)

@@ -4,7 +4,7 @@
               [--pace-hz HZ]
               [--int8-path avx512f|avx2|generic] [--json OUT] [--work-dir DIR]
     pip-bench soak [--minutes M] [--json OUT]       (pip_bringup_scripts.soak: the three node processes, 60 Hz)
-    pip-bench still [--frames N] [--pose tpose|sit] [--json OUT]  (long_run: a still body, supp. Fig. 9)
+    pip-bench still [--frames N] [--after SIT_DOWN] [--json OUT]  (long_run: a still body, supp. Fig. 9)
     pip-bench e2e [--bag B] [--frames N] [--json OUT] (pip_bringup_scripts.e2e_bench: 3 node processes vs 1)
 
 Every run records the machine (:mod:`cpu_info`: CPU model, SIMD flags, the int8 product in use, each loaded
@@ -33,8 +33,8 @@ OpenBLAS's core type and threads, torch's version, threads and capability) in it
   threads and the CPU each used during the loop. ``--pace-hz 60`` starts each frame on the 60 Hz grid (the core
   idles in between, as live): what a frame costs live, where caches and the core's power state are cold
   (README "Accuracy and speed": about twice the back-to-back figure on the EPYC VM).
-* ``backlog`` (not in ``all``): :mod:`backlog` -- the three node processes at 4x real time and on a 240 Hz
-  stream, frames dropped and latency over time.
+* ``backlog`` (not in ``all``): :mod:`backlog` -- the three node processes (``--composed``: the one-process
+  ``pip_suite``) at 4x real time and on a 240 Hz stream, frames dropped and latency over time.
 * ``offline`` (not in ``all``): :mod:`offline_bench` -- ``pip-process`` throughput on one long take with
   ``--jobs 1`` and ``--jobs 2``; target >= 20x real time per core with physics.
 
@@ -296,10 +296,10 @@ def bench_backlog_part(args: argparse.Namespace) -> dict[str, Any]:
     from .backlog import bench_backlog, format_backlog
 
     if args.work_dir is not None:
-        r = bench_backlog(args.work_dir)
+        r = bench_backlog(args.work_dir, composed=args.composed)
     else:
         with tempfile.TemporaryDirectory(prefix="pip-bench-backlog-") as tmp:
-            r = bench_backlog(Path(tmp))
+            r = bench_backlog(Path(tmp), composed=args.composed)
     return {"runs": r, "table": format_backlog(r)}
 
 
@@ -390,6 +390,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--work-dir", type=Path, default=None,
                     help="backlog, offline: keep their bags, logs and recordings here (default: a temporary folder)")
     ap.add_argument("--minutes", type=float, default=2.1, help="offline: length of the long take (default 2.1)")
+    ap.add_argument("--composed", action="store_true",
+                    help="backlog: the one-process pip_suite instead of the three node processes")
     args = ap.parse_args(argv)
     if args.frames < 10:
         ap.error("--frames must be >= 10")

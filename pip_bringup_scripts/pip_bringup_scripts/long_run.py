@@ -3,14 +3,14 @@
 ``run_still(frames)`` feeds ``frames`` frames of constant calibrated orientations and zero free acceleration at
 60 Hz through the stages the live pipeline and ``pip-process`` run in-process (the node's
 :class:`KinematicsStage` frame by frame, then :class:`PhysicsStage` with pip-process's physics configuration), and
-measures how far the body moves. ``pose``: ``tpose`` (every bone R_MB = I, the networks seeded with the T-pose)
-or ``sit`` (:func:`sitting_pose`: the bone orientations of a body seated on a chair, hips and knees at 90 deg,
-arms down; the networks seeded with that pose, as after the original's sit-down). Seated and standing give the
-same orientations at these six sensors (shanks vertical, pelvis upright) and zero acceleration says nothing
-more, so within the settle the networks stand the body up (measured: knees under the hips after 1,300 frames,
-31 deg from the seed) and the physics, which has no chair anyway (README "Known limit"), stands too: this run
-measures drift after a seated start, not a held seated pose; a real sit-down motion before the still part would
-be needed for that:
+measures how far the body moves. The still input is either the T-pose (every bone R_MB = I, the networks seeded
+with the T-pose) or, as in the original's test, the last frame of a recorded sit-down (``after``,
+:func:`load_sit_down`: e.g. CMU 14_27, a test take that ends seated on a stool; its virtual IMUs are played first,
+the networks seeded with its first frame). Seated and standing give the same orientations at these six sensors
+(shanks vertical, pelvis upright) and zero acceleration says nothing more, so only the networks' memory of the
+sit-down keeps the body seated: the run reports the hips' and knees' angle to the sit-down's last frame at the
+start of the still part and at its end (a seeded seated pose without the motion was stood up within 1,300
+frames). The physics has no chair (README "Known limit"): its seated body rests on the root residual.
 
 * the SETTLE: from the first frame to frame ``settle_frames`` (default 1200 = 20 s). The networks leave the
   T-pose seed within a few frames for their own estimate of a still T-pose input (right hip 35 deg and knee
@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -52,44 +54,69 @@ def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
 
 
-POSES = ("tpose", "sit")
+#: Joints whose held angle tells seated from standing (SMPL indices: hips, knees).
+SEATED_JOINTS: dict[str, int] = {"left_hip": 1, "right_hip": 2, "left_knee": 4, "right_knee": 5}
 
 
-def sitting_pose() -> np.ndarray:
-    """Local joint rotations (24, 3, 3) of a seated body: hips flexed and knees bent 90 deg (thighs level, shanks
-    vertical), arms hanging (80 deg down from the T-pose), everything else as in the T-pose (docs/frames.md)."""
-    from pip_kinematics.core.body import rotations as rot
-    from pip_kinematics.core.body.skeleton import tpose
+@dataclass(frozen=True)
+class SitDown:
+    """A recorded motion that ends seated, as the still run's prefix: its virtual IMUs (``orientation`` (N, 6, 3, 3)
+    calibrated bone orientations, ``free_acceleration`` (N, 6, 3) m/s^2 world, IMU_SITES order, 60 Hz), the
+    ground-truth local rotations of its first and last frames (24, 3, 3) and its name."""
 
-    local = tpose()
-    local[1] = local[2] = rot.rot_y(np.array(-np.pi / 2))      # thigh forward
-    local[4] = local[5] = rot.rot_y(np.array(np.pi / 2))       # shank down again
-    local[16], local[17] = rot.rot_x(np.array(-np.deg2rad(80.0))), rot.rot_x(np.array(np.deg2rad(80.0)))
-    return local
+    name: str
+    orientation: np.ndarray
+    free_acceleration: np.ndarray
+    first_pose: np.ndarray
+    last_pose: np.ndarray
 
 
-def still_input(pose: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """(calibrated bone orientations R_MB (6, 3, 3) of the IMU sites, the networks' seed pose or None = T-pose)."""
-    if pose == "tpose":
-        return np.tile(np.eye(3), (6, 1, 1)), None
-    if pose != "sit":
-        raise ValueError(f"pose must be one of {', '.join(POSES)}, got {pose!r}")
-    from pip_kinematics.core.body.skeleton import IMU_JOINTS, Skeleton, forward_kinematics
+def load_sit_down(path: str | Path, *, height_m: float = 1.75, asf: str | Path | None = None) -> SitDown:
+    """Read a motion file that ends seated (BVH, or AMC with its ASF: ``asf`` or the one beside it, as the cache
+    finds it) onto our skeleton of ``height_m`` and synthesize its noise-free IMUs (the virtual sensors of the
+    training data, core/data/synthesis.py). Refuses a take whose last frame is not seated (both hips flexed
+    >= 45 deg): the run after it would not measure a held seated pose."""
+    from pip_kinematics.core.data import load_motion
+    from pip_kinematics.core.data.cache import find_asf
+    from pip_kinematics.core.data.synthesis import synthesize_imu
 
-    local = sitting_pose()
-    glob, _ = forward_kinematics(local, Skeleton().offsets)
-    return glob[list(IMU_JOINTS)], local
+    path = Path(path)
+    stem = path.name.split(".")[0]
+    if asf is None and path.name.lower().endswith((".amc", ".amc.gz")):
+        asf = find_asf(path, stem)
+        if asf is None:
+            raise ValueError(f"{path}: no ASF skeleton beside the AMC take")
+    seq = load_motion(path, asf=asf, height_m=height_m)
+    last = seq.local_rot[-1]
+    hips = _angles_deg(last[[1, 2]], np.eye(3))
+    if not (hips >= 45.0).all():
+        raise ValueError(f"{path}: the take does not end seated (hip flexion {hips.round(1).tolist()} deg at its "
+                         "last frame; need >= 45 on both sides)")
+    imu = synthesize_imu(seq)
+    return SitDown(stem, imu.orientation, imu.free_acceleration, seq.local_rot[0].copy(), last.copy())
+
+
+def _seated_error(local_rot: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """Angle (deg) of each of :data:`SEATED_JOINTS` between an estimate and the sit-down's last frame."""
+    return {name: float(_angles_deg(local_rot[j], truth[j])) for name, j in SEATED_JOINTS.items()}
 
 
 def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = None, backend: str = "int8",
-              height_m: float = 1.75, physics: bool = True, pose: str = "tpose",
+              height_m: float = 1.75, physics: bool = True, after: SitDown | None = None,
               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Run ``frames`` still frames (module docstring); returns a JSON-ready dict of figures (m, deg, MiB, ms)."""
+    """Run ``frames`` still frames (module docstring); returns a JSON-ready dict of figures (m, deg, MiB, ms).
+    ``after``: play this sit-down first (the networks seeded with its first frame), then hold its last frame's
+    orientations; the settle and the drift count from the first still frame. Default: the still T-pose."""
     from pip_kinematics.runtime.kinematics_stage import KinematicsStage, load_estimator
 
     if frames < 2 or not 0 < settle_frames < frames:
         raise ValueError(f"need frames >= 2 and 0 < settle_frames < frames, got {frames}, {settle_frames}")
-    ori, seed = still_input(pose)
+    if after is None:
+        ori, seed, pose = np.tile(np.eye(3), (6, 1, 1)), None, "tpose"
+        prefix = np.zeros((0, 6, 3, 3)), np.zeros((0, 6, 3))
+    else:
+        ori, seed, pose = after.orientation[-1], after.first_pose, f"after {after.name}"
+        prefix = after.orientation, after.free_acceleration
     est = load_estimator(weights, backend=backend, height_m=height_m)
     kin = KinematicsStage(est)
     kin.reset(seed)
@@ -110,10 +137,12 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
     phys_rot = {}
     max_slide = max_sink = 0.0
     chunk = max(1, frames // 100)
+    n_prefix = len(prefix[0])
     t0 = time.perf_counter()
-    for k in range(frames):
-        stamp = STAMP0_NS + int(round(k * 1e9 / FPS))
-        out = kin.step(ori, acc, stamp).output
+    for i in range(n_prefix + frames):
+        k = i - n_prefix      # still frame index; < 0 during the sit-down
+        stamp = STAMP0_NS + int(round(i * 1e9 / FPS))
+        out = kin.step(*((prefix[0][i], prefix[1][i]) if k < 0 else (ori, acc)), stamp).output
         finite &= bool(np.isfinite(out.local_rot).all() and np.isfinite(out.joint_velocity).all())
         if stage is not None:
             p = stage.step(out.local_rot, out.joint_velocity, out.contact_probability, stamp)
@@ -128,18 +157,30 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
                 kin_rot[key] = out.local_rot.copy()
                 if stage is not None:
                     root[key], phys_rot[key] = p.root_translation.copy(), p.local_rotation.copy()
-        if progress and (k + 1) % chunk == 0:
+        if progress and k >= 0 and (k + 1) % chunk == 0:
             progress(chunk)
     wall = time.perf_counter() - t0
     drift = _angles_deg(kin_rot["settle"], out.local_rot)
     res: dict[str, Any] = {
         "frames": int(frames), "settle_frames": int(settle_frames), "pose": pose, "backend": backend,
-        "ms_per_frame": round(wall / frames * 1e3, 4), "finite": finite,
+        "ms_per_frame": round(wall / (n_prefix + frames) * 1e3, 4), "finite": finite,
         "kinematics_joint_drift_max_deg": float(drift.max()),
         "kinematics_joint_drift_sum_deg": float(drift.sum()),
         "kinematics_settle_max_deg": float(_angles_deg(kin_rot["start"], kin_rot["settle"]).max()),
         "rss_start_mib": round(rss0, 1), "rss_end_mib": round(_rss_mib(), 1),
     }
+    if after is not None:
+        start = _seated_error(kin_rot["start"], after.last_pose)
+        end = _seated_error(out.local_rot, after.last_pose)
+        res.update({
+            "sit_down_frames": int(n_prefix),
+            "seated_truth_deg": {n: float(_angles_deg(after.last_pose[j], np.eye(3)))
+                                 for n, j in SEATED_JOINTS.items()},
+            "seated_error_start_deg": start, "seated_error_end_deg": end,
+            "seated_error_end_max_deg": max(end.values()),
+        })
+        if stage is not None:
+            res["physics_seated_error_end_deg"] = _seated_error(p.local_rotation, after.last_pose)
     if stage is not None:
         settle = root["settle"] - root["start"]
         end = p.root_translation - root["settle"]
@@ -163,8 +204,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--weights", default=None, help="kinematics weights (default: the shipped weights)")
     parser.add_argument("--backend", default="int8", choices=("int8", "script", "eager"),
                         help="kinematics kernel (default int8, the kinematics node's)")
-    parser.add_argument("--pose", choices=POSES, default="tpose",
-                        help="still input: the T-pose, or seated after a sit-down (default tpose)")
+    parser.add_argument("--after", type=Path, default=None, metavar="MOTION",
+                        help="play this motion file first (BVH, or AMC with --asf / the ASF beside it; it must end "
+                             "seated, e.g. CMU 14_27), then hold its last frame (default: a still T-pose)")
+    parser.add_argument("--asf", type=Path, default=None, help="ASF skeleton of an AMC --after take")
     parser.add_argument("--no-physics", action="store_true", help="kinematics only")
     parser.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
     return parser
@@ -181,8 +224,15 @@ def main(argv: list[str] | None = None, prog: str = "pip-bench still") -> int:
 
 def run(args: argparse.Namespace) -> int:
     """``pip-bench still``: run, print one line per figure, optionally write JSON; 0, or 1 on NaN."""
+    after = None
+    if args.after is not None:
+        try:
+            after = load_sit_down(args.after, asf=args.asf)
+        except (OSError, ValueError) as exc:
+            print(f"error: --after: {exc}", file=sys.stderr)
+            return 2
     res = run_still(args.frames, settle_frames=args.settle_frames, weights=args.weights, backend=args.backend,
-                    physics=not args.no_physics, pose=args.pose)
+                    physics=not args.no_physics, after=after)
     for k, v in res.items():
         print(f"{k:<34} {v}")
     if args.json:

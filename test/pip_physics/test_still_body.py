@@ -17,8 +17,11 @@ import pytest
 import torch
 
 from pip_bringup_scripts.long_run import run_still
+from pip_kinematics.core.paths import mocap_dir
 
 FRAMES = 20_000
+SIT_DOWN = mocap_dir() / "cmu_amc" / "14" / "14_27.amc.gz"        # ends seated on a stool (test split)
+STANDING_END = mocap_dir() / "cmu_amc" / "14" / "14_28.amc.gz"    # sits, then stands up
 
 
 @pytest.fixture(scope="module")
@@ -40,27 +43,35 @@ def test_the_settle_is_bounded_and_memory_flat(still):
     assert still["rss_end_mib"] - still["rss_start_mib"] < 64.0, still
 
 
-def test_seated_input_is_a_seated_body_and_stays_still():
-    """``pose="sit"`` (the original's test holds still AFTER a sit-down): the input is the bone orientations of a
-    seated body (thighs level and forward, shanks vertical), the networks start from that pose, and after the
-    settle nothing drifts (3,000 frames; the 1,000,000-frame figure is ``pip-bench still --pose sit``). The
-    networks stand the body up during the settle (long_run's docstring: the six sensors cannot tell seated from
-    standing without the sit-down's motion); that is measured, not asserted."""
-    import numpy as np
+@pytest.mark.shared_data(SIT_DOWN)
+def test_a_body_seated_by_a_sit_down_stays_seated_and_still():
+    """The original's version: a recorded sit-down first (CMU 14_27, a test take the networks never saw, ending
+    seated on a stool), then its last frame held with zero acceleration for 3,000 frames (the 1,000,000-frame
+    figure: ``pip-bench still --after .../14_27.amc.gz``). The six sensors read the same seated or standing, so only
+    the networks' memory keeps the hips and knees bent: each must stay within 20 deg of the take's last frame (a
+    stood-up body is 57-116 deg off; measured 16.3 deg max, the right knee, 15.3 deg already when the take ends)
+    and nothing drifts after the settle (bounds as above)."""
+    from pip_bringup_scripts.long_run import SEATED_JOINTS, load_sit_down
 
-    from pip_bringup_scripts.long_run import sitting_pose, still_input
-    from pip_kinematics.core.body.skeleton import IMU_JOINTS, Skeleton, forward_kinematics
-
-    ori, seed = still_input("sit")
-    assert seed is not None and np.allclose(seed, sitting_pose())
-    _, pos = forward_kinematics(seed, Skeleton().offsets)
-    hip, knee, ankle = pos[1], pos[4], pos[7]
-    assert knee[0] - hip[0] > 0.3 and abs(knee[2] - hip[2]) < 0.05        # thigh level, forward
-    assert hip[2] - ankle[2] > 0.3 and abs(knee[0] - ankle[0]) < 0.05      # shank vertical
-    assert ori.shape == (6, 3, 3) and list(IMU_JOINTS).index(0) == 5 and np.allclose(ori[5], np.eye(3))
-    with pytest.raises(ValueError, match="pose"):
-        still_input("lying")
     torch.set_num_threads(1)
-    seated = run_still(3000, settle_frames=1200, pose="sit")
-    assert seated["pose"] == "sit" and seated["finite"] and seated["physics_not_ok_frames"] == 0
-    assert seated["kinematics_joint_drift_max_deg"] < 1.0 and seated["root_slide_max_m"] < 0.01, seated
+    sit = load_sit_down(SIT_DOWN)
+    assert sit.orientation.shape == (len(sit.free_acceleration), 6, 3, 3) and len(sit.orientation) > 600
+    seated = run_still(3000, settle_frames=1200, after=sit)
+    assert seated["pose"] == "after 14_27" and seated["finite"] and seated["physics_not_ok_frames"] == 0
+    assert seated["sit_down_frames"] == len(sit.orientation)
+    assert min(seated["seated_truth_deg"][j] for j in ("left_hip", "right_hip")) > 45.0, seated
+    assert set(seated["seated_error_end_deg"]) == set(SEATED_JOINTS)
+    assert seated["seated_error_end_max_deg"] < 20.0, seated
+    assert max(seated["physics_seated_error_end_deg"].values()) < 20.0, seated
+    assert seated["kinematics_joint_drift_max_deg"] < 1.0 and seated["physics_pose_drift_max_deg"] < 1.0, seated
+    assert seated["root_slide_max_m"] < 0.01 and seated["root_sink_max_m"] < 0.01, seated
+
+
+@pytest.mark.shared_data(STANDING_END)
+def test_a_take_that_does_not_end_seated_is_refused(capsys):
+    from pip_bringup_scripts.long_run import load_sit_down, main
+
+    with pytest.raises(ValueError, match="does not end seated"):
+        load_sit_down(STANDING_END)
+    assert main(["--after", str(STANDING_END), "--frames", "10", "--settle-frames", "5"]) == 2
+    assert "does not end seated" in capsys.readouterr().err

@@ -204,7 +204,8 @@ def _read_manifest(root: Path) -> dict[str, tuple[str, str]]:
     return out
 
 
-def _find_asf(amc: Path, stem: str) -> Path | None:
+def find_asf(amc: Path, stem: str) -> Path | None:
+    """The ASF skeleton of an AMC take: the one ASF beside it, else the one named after the subject (14_27 -> 14)."""
     cands = sorted(p for p in amc.parent.iterdir() if p.name.lower().endswith((".asf", ".asf.gz")))
     if len(cands) == 1:
         return cands[0]
@@ -251,7 +252,7 @@ def _discover_one(root: Path) -> list[TakeSource]:
         stem = _stem(p.name)
         asf = None
         if ".amc" in name:
-            found = _find_asf(p, stem)
+            found = find_asf(p, stem)
             asf = str(found) if found is not None else None
         description, split = manifest.get(rel, ("", ""))
         if not split:
