@@ -112,11 +112,10 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
     if frames < 2 or not 0 < settle_frames < frames:
         raise ValueError(f"need frames >= 2 and 0 < settle_frames < frames, got {frames}, {settle_frames}")
     if after is None:
-        ori, seed, pose = np.tile(np.eye(3), (6, 1, 1)), None, "tpose"
-        prefix = np.zeros((0, 6, 3, 3)), np.zeros((0, 6, 3))
+        ori, seed, pose, n_prefix = np.tile(np.eye(3), (6, 1, 1)), None, "tpose", 0
     else:
         ori, seed, pose = after.orientation[-1], after.first_pose, f"after {after.name}"
-        prefix = after.orientation, after.free_acceleration
+        n_prefix = len(after.orientation)
     est = load_estimator(weights, backend=backend, height_m=height_m)
     kin = KinematicsStage(est)
     kin.reset(seed)
@@ -137,12 +136,14 @@ def run_still(frames: int, *, settle_frames: int = 1200, weights: str | None = N
     phys_rot = {}
     max_slide = max_sink = 0.0
     chunk = max(1, frames // 100)
-    n_prefix = len(prefix[0])
     t0 = time.perf_counter()
     for i in range(n_prefix + frames):
         k = i - n_prefix      # still frame index; < 0 during the sit-down
         stamp = STAMP0_NS + int(round(i * 1e9 / FPS))
-        out = kin.step(*((prefix[0][i], prefix[1][i]) if k < 0 else (ori, acc)), stamp).output
+        if k < 0:
+            out = kin.step(after.orientation[i], after.free_acceleration[i], stamp).output
+        else:
+            out = kin.step(ori, acc, stamp).output
         finite &= bool(np.isfinite(out.local_rot).all() and np.isfinite(out.joint_velocity).all())
         if stage is not None:
             p = stage.step(out.local_rot, out.joint_velocity, out.contact_probability, stamp)

@@ -21,9 +21,9 @@ walks driven by the networks (docs/physics.md#measurements): frames of ground-tr
 on bags that start with the calibration T-pose, where the networks do not start in mid-stride).
 With ``hand_over`` (default), a foot that would leave by probability stays while it is the only foot on the floor
 and the other foot's probability is above ``foot_prob_on`` but that foot is not down yet (the physics' swing foot
-lands later than C_F says, or higher): on the six test walks 2 of the 6 frames of ground-truth stance without
-physics contact left over by the start hold were such frames (docs/physics.md#measurements); it does not release
-later by height. So a walk has a frame without support only where both probabilities are at most ``foot_prob_on``.
+lands later than C_F says, or higher): on the six test walks 5 of the 6 frames of ground-truth stance without
+physics contact left over by the start hold were such frames (docs/physics.md#measurements); it still leaves by
+height. So a walk has a frame without support only where both probabilities are at most ``foot_prob_on``.
 For the first ``start_hold_frames`` (12, 0.2 s) after a reset a foot in contact leaves only by height: C_F starts
 from a zero state and its first probabilities are a transient (on the test walks both feet fell below 0.15 within
 2-4 frames of the start while the truth had a foot on the floor), so the feet that start on the floor keep

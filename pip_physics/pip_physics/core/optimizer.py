@@ -19,7 +19,7 @@ Per frame, at the current state (q, v) (docs/physics.md; our variant of PIP's):
             + 1/2 sum_c w_force max(d_c, d_min)^2 |lambda_c|^2 + 1/2 w_tau |tau|^2 + 1/2 w_res |tau_root|^2
        s.t. M ddq + h = S^T tau + [tau_root; 0] + J_c^T lambda                 ("dynamics", 75 rows)
             A_cone lambda_c <= 0 for active slots                                ("friction", 4 per slot)
-            foot body next-step velocity boxes (always, both feet)              ("foot_velocity", 6 per foot)
+            foot body next-step velocity boxes (both feet; a swing foot: floor only) ("foot_velocity", 6 per foot)
             non-foot contact next-step velocity boxes (in-contact joints)       ("contact_velocity", 3 per joint)
             lambda_c = 0 for inactive slots (bounds)
 
@@ -38,6 +38,8 @@ Per frame, at the current state (q, v) (docs/physics.md; our variant of PIP's):
        rise when the REFERENCE foot is heel-up (toe-off) and the toe corners when it is toe-up (heel strike),
        roll = clip(reference heel-minus-toe height / foot_roll_height, -1, 1). Without this a held foot is welded
        flat to the floor and a walking reference cannot roll over it (measured: 1.2 m of root lag on 07_09).
+     A SWING foot (not in contact, c <= contact.foot_prob_on) keeps only the lower vertical bounds (no corner
+     below the floor) unless ``velocity.bound_swing_feet`` (PIP: every foot bounded by th(c); config.py).
    Next-step velocity v+ = v + dt J ddq.
    Non-foot in-contact joints: horizontal |v+| <= 0.1 m/s, vertical in [-z/dt, 100] m/s.
 5. Solve (solvers.py), check (finite, |x| bounded, equation-of-motion residual, constraint violations -- for
@@ -496,7 +498,7 @@ class PhysicsOptimizer:
         return feet
 
     def _fill_foot_rows(self, T, R_ref, prob, corner_z, feet) -> None:
-        """Foot velocity boxes (always, both feet; module docstring, step 4): next-step velocity v+ = v + dt J ddq
+        """Foot velocity boxes (both feet; module docstring, step 4): next-step velocity v+ = v + dt J ddq
         within [lo, hi], rows 0..11 of ``qp.G``, ``qp.l``, ``qp.u``; per foot [x, y, yaw, z, z, z]
         (``horizontal_rows``, ``yaw_rows``, ``vertical_rows``): the compiled ``kernels.foot_rows`` (a few dozen
         scalars and 12 Jacobian rows), then the "edge" anchor's horizontal rows."""
@@ -520,7 +522,8 @@ class PhysicsOptimizer:
         qp.l[:12] = lo12 - cur
         qp.u[:12] = hi12 - cur
         if not vb.bound_swing_feet:
-            # a swing foot keeps only "no corner below the floor" (config.VelocityBounds.bound_swing_feet)
+            # a swing foot keeps only "no corner below the floor": of its rows [x, y, yaw, z, z, z] the lower
+            # vertical bounds (config.VelocityBounds.bound_swing_feet)
             for f in np.flatnonzero(~feet & (prob <= self.config.contact.foot_prob_on)):
                 qp.l[6 * f:6 * f + 3] = -np.inf
                 qp.u[6 * f:6 * f + 6] = np.inf
