@@ -174,11 +174,12 @@ def test_least_distance_flags_an_unconstrained_optimum_and_refuses_an_indefinite
 
 
 def _foot_rows_reference(opt, T, R_ref, prob, corner_z):
-    """The foot rows in plain Python (the optimizer's module docstring, step 4): (G rows, lo, hi, cur)."""
+    """The foot rows in plain Python (the optimizer's module docstring, step 4): (G rows, lo, hi, cur, the spare
+    corner's G rows, its [lo, hi, cur, corner] per foot)."""
     vb, dt, nv = opt.config.velocity, opt.dt, opt.nv
     Jp, Vp = T["Jp"].reshape(-1, nv), T["Vp"]
     anchors = opt.ball_points if vb.foot_anchor == "ball" else opt.sole_centre_points
-    G, lo, hi, cur = [], [], [], []
+    G, lo, hi, cur, G_spare, spare = [], [], [], [], [], []
     for f in range(2):
         hip, knee, ankle = opt._leg_chain[f]
         G_ref = R_ref[0] @ R_ref[hip] @ R_ref[knee] @ R_ref[ankle]
@@ -199,12 +200,14 @@ def _foot_rows_reference(opt, T, R_ref, prob, corner_z):
         pred = [corner_z[f, i] + dt * Vp[corners[i], 2] for i in range(4)]
         drop = max(range(4), key=lambda i: (pred[i], i))
         for i in range(4):
-            if i != drop:
-                up = max(roll, 0.0) if i < 2 else max(-roll, 0.0)
-                zlo = -corner_z[f, i] / dt
-                G.append(dt * Jp[3 * corners[i] + 2]), lo.append(zlo), cur.append(Vp[corners[i], 2])
-                hi.append(max(th + vb.foot_roll_speed * up, zlo) + vb.slack)
-    return np.array(G), np.array(lo), np.array(hi), np.array(cur)
+            up = max(roll, 0.0) if i < 2 else max(-roll, 0.0)
+            zlo = -corner_z[f, i] / dt
+            row, bounds = dt * Jp[3 * corners[i] + 2], (zlo, max(th + vb.foot_roll_speed * up, zlo) + vb.slack)
+            if i == drop:
+                G_spare.append(row), spare.append((*bounds, Vp[corners[i], 2], i))
+            else:
+                G.append(row), lo.append(bounds[0]), hi.append(bounds[1]), cur.append(Vp[corners[i], 2])
+    return np.array(G), np.array(lo), np.array(hi), np.array(cur), np.array(G_spare), np.array(spare)
 
 
 def test_foot_rows_match_the_plain_python_rules(opt):
@@ -221,14 +224,15 @@ def test_foot_rows_match_the_plain_python_rules(opt):
         R_ref = np.array([pin.exp3(rng.normal(scale=0.6, size=3)) for _ in range(24)])
         prob = rng.uniform(0.0, 1.0, size=2)
         corner_z = T["P"][opt.foot_corner_points, 2]
-        G = np.empty((12, opt.nv))
-        lo, hi, cur = kernels.foot_rows(T["Jp"], T["Vp"], T["Vb"], T["Jang"][2], opt._ankle_mask, T["R"], R_ref,
-                                        opt._leg_chain, opt.foot_ankles, opt.foot_corner_points,
-                                        opt._foot_anchor_points, prob, corner_z, opt.heel_minus_toe,
-                                        opt._foot_row_params, G)
-        G_ref, lo_ref, hi_ref, cur_ref = _foot_rows_reference(opt, T, R_ref, prob, corner_z)
+        G, G_spare = np.empty((12, opt.nv)), np.empty((2, opt.nv))
+        lo, hi, cur, spare = kernels.foot_rows(T["Jp"], T["Vp"], T["Vb"], T["Jang"][2], opt._ankle_mask, T["R"],
+                                               R_ref, opt._leg_chain, opt.foot_ankles, opt.foot_corner_points,
+                                               opt._foot_anchor_points, prob, corner_z, opt.heel_minus_toe,
+                                               opt._foot_row_params, G, G_spare)
+        G_ref, lo_ref, hi_ref, cur_ref, Gs_ref, spare_ref = _foot_rows_reference(opt, T, R_ref, prob, corner_z)
         np.testing.assert_allclose(G, G_ref, rtol=0, atol=1e-15)
-        for got, want in ((lo, lo_ref), (hi, hi_ref), (cur, cur_ref)):
+        np.testing.assert_allclose(G_spare, Gs_ref, rtol=0, atol=1e-15)
+        for got, want in ((lo, lo_ref), (hi, hi_ref), (cur, cur_ref), (spare, spare_ref)):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 

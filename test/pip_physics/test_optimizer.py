@@ -1,4 +1,6 @@
 """Physics optimizer acceptance: quiet standing, fallbacks, a full turn, the reference driver."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial import Delaunay
@@ -105,6 +107,31 @@ def test_a_swing_foot_is_not_held_back_by_its_contact_probability():
     th = -np.log(0.01 / 0.75)                                        # 4.32 m/s
     assert free[0] > 5.5 and held[0] < th + 0.1, (free, held)
     np.testing.assert_array_equal(_swing_toe_speeds(False, 0.9), _swing_toe_speeds(True, 0.9))
+
+
+def _landing_step(swap: bool, monkeypatch) -> tuple[np.ndarray, PhysicsOptimizer]:
+    """One recorded frame (data/landing_on_one_sole_edge.npz: the physics state and the networks' reference of
+    CMU 13_40, a jump, at the landing frame 102 of the test split's bag): the left foot lands on its toe edge and
+    rolls. Returns the sole corners' heights (2, 4) after the step (m)."""
+    if not swap:
+        monkeypatch.setattr(PhysicsOptimizer, "_swap_in_fourth_corners", lambda self, x: False)
+    d = np.load(Path(__file__).parent / "data" / "landing_on_one_sole_edge.npz")
+    opt = PhysicsOptimizer()
+    pose, root = opt.humanoid.q_to_pose(d["q"])
+    opt.reset(pose, root, d["v"])
+    out = opt.step(d["local_rotation"], d["joint_velocity_world"], d["contact_probability"])
+    assert out.status == SolverStatus.OK
+    return opt._terms(opt.q, opt.v)["P"][opt.foot_corner_points, 2], opt
+
+
+def test_no_sole_corner_goes_below_the_floor_on_a_rolling_landing(monkeypatch):
+    """Three vertical rows per foot (the corners predicted lowest) fix a rigid sole but not its fourth corner
+    (z0 + z3 = z1 + z2): without the re-solve that swaps the fourth corner's row in, this landing puts a toe
+    corner 4.3 mm into the floor (the penetration maximum of the test split, docs/physics.md#measurements)."""
+    z, opt = _landing_step(True, monkeypatch)
+    assert z.min() > -1e-4 and opt.counters["fourth_corner"] == 1, z
+    z_three_rows, _ = _landing_step(False, monkeypatch)
+    assert z_three_rows.min() < -4e-3, z_three_rows
 
 
 def test_the_stage_starts_with_the_reference_root_velocity():

@@ -451,7 +451,7 @@ static PyObject *rotation_check(PyObject *self, PyObject *args)
 
 PyDoc_STRVAR(foot_rows_doc,
 "foot_rows(Jp, Vp, Vb, Jang_z, ankle_mask, R, R_ref, leg_chain, ankles, corners, anchors, prob, corner_z,\n"
-"          heel_minus_toe, params, G, lo, hi, cur)\n\n"
+"          heel_minus_toe, params, G, lo, hi, cur, G_spare, spare)\n\n"
 "The 12 foot velocity rows of the physics QP (optimizer.py, step 4; per foot f rows 6f..6f+5 = [x, y, yaw, z, z,\n"
 "z]): next-step velocity v+ = v + dt G' ddq with G = dt G' written into G (12, nv), and lo <= v+ <= hi in terms\n"
 "of the raw bounds lo, hi (12,) and the current velocities cur (12,) of the same rows (the QP bounds are\n"
@@ -466,7 +466,10 @@ PyDoc_STRVAR(foot_rows_doc,
 "  widened towards the reference heading by pivot rate * clip(wrapped heading error / pivot angle, -1, 1);\n"
 "  z at the three corners predicted lowest after the step (ties: the later corner dropped) in\n"
 "  [-z/dt, max(th + roll speed * up, -z/dt) + slack], up = max(+-roll, 0) for the heel (toe) corners,\n"
-"  roll = clip(reference heel-minus-toe height / roll height, -1, 1) (0 when roll height <= 0).");
+"  roll = clip(reference heel-minus-toe height / roll height, -1, 1) (0 when roll height <= 0).\n"
+"The dropped corner's row of foot f, with the same bounds, goes to row f of G_spare (2, nv) and spare (2, 4) =\n"
+"[lo, hi, cur, corner index 0..3] per foot (the optimizer swaps it in when the solution takes that corner below\n"
+"the floor).");
 
 static void mat3_mul(const double *A, const double *B, double *C)
 {
@@ -478,7 +481,7 @@ static void mat3_mul(const double *A, const double *B, double *C)
 static PyObject *foot_rows(PyObject *self, PyObject *args)
 {
     (void)self;
-    enum { NB = 19 };
+    enum { NB = 21 };
     PyObject *o[NB];
     if (objects(args, o, NB, "foot_rows"))
         return NULL;
@@ -510,9 +513,11 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
         {"lo", 12, 1, F64, 0},
         {"hi", 12, 1, F64, 0},
         {"cur", 12, 1, F64, 0},
+        {"G_spare", 2 * nv, 1, F64, 0},
+        {"spare", 8, 1, F64, 0},
     };
-    buf_t b[19];
-    if (acquire_all(o, b, spec, 19))
+    buf_t b[NB];
+    if (acquire_all(o, b, spec, NB))
         return NULL;
     const double *Jp = b[0].view.buf, *Vp = b[1].view.buf, *Vb = b[2].view.buf, *Jz = b[3].view.buf;
     const double *amask = b[4].view.buf, *R = b[5].view.buf, *Rr = b[6].view.buf, *prob = b[11].view.buf;
@@ -520,6 +525,7 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
     const int64_t *chain = b[7].view.buf, *ankles = b[8].view.buf, *corners = b[9].view.buf;
     const int64_t *anchors = b[10].view.buf;
     double *G = b[15].view.buf, *lo = b[16].view.buf, *hi = b[17].view.buf, *cur = b[18].view.buf;
+    double *Gs = b[19].view.buf, *spare = b[20].view.buf;
     const double floor_ = par[0], cap = par[1], lock = par[2], radius = par[3], pivot_rate = par[4];
     const double pivot_angle = par[5], roll_speed = par[6], roll_height = par[7], slack = par[8], dt = par[9];
     for (int f = 0; f < 2; f++) {
@@ -562,8 +568,9 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
         hi[row + 2] = yhi;
         cur[row + 2] = Vb[6 * ankles[f] + 5];
         /* vertical rows at the three corners predicted lowest after the step at the current velocity: three
-         * points fix a rigid sole's height, roll and pitch (full rank; four would not be). The fourth cannot reach
-         * the floor in one step unless the sole is level, and then the prediction drops the corner moving up. */
+         * points fix a rigid sole's height, roll and pitch (full rank; four would not be). They do not keep the
+         * fourth above the floor (a rigid sole's corner heights satisfy z0 + z3 = z1 + z2): its row is returned as
+         * the spare one. */
         const int64_t *cp = corners + 4 * f;
         const double *z = cz + 4 * f;
         int drop = 0;
@@ -577,15 +584,22 @@ static PyObject *foot_rows(PyObject *self, PyObject *args)
         }
         Py_ssize_t r = row + 3;
         for (int i = 0; i < 4; i++) {
-            if (i == drop)
-                continue;
             const double *src = Jp + nv * (3 * cp[i] + 2);
+            double *g = i == drop ? Gs + nv * f : G + nv * r;
             for (Py_ssize_t j = 0; j < nv; j++)
-                G[nv * r + j] = dt * src[j];
+                g[j] = dt * src[j];
             /* the edge leaving the floor may rise: the heel corners (0, 1) when the reference heel is up, the
              * toe corners when its toe is */
             double zlo = -z[i] / dt, up = i < 2 ? (roll > 0.0 ? roll : 0.0) : (roll < 0.0 ? -roll : 0.0);
             double top = th + roll_speed * up;
+            double *bounds = i == drop ? spare + 4 * f : NULL;
+            if (bounds) {
+                bounds[0] = zlo;
+                bounds[1] = (top > zlo ? top : zlo) + slack;
+                bounds[2] = Vp[3 * cp[i] + 2];
+                bounds[3] = (double)i;
+                continue;
+            }
             lo[r] = zlo;
             hi[r] = (top > zlo ? top : zlo) + slack;
             cur[r] = Vp[3 * cp[i] + 2];

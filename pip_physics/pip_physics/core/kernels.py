@@ -78,15 +78,16 @@ def rotation_check(R: np.ndarray) -> tuple[float, float]:
 
 
 def foot_rows(Jp, Vp, Vb, Jang_z, ankle_mask, R, R_ref, leg_chain, ankles, corners, anchors, prob, corner_z,
-              heel_minus_toe, params, G) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              heel_minus_toe, params, G, G_spare) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The 12 foot velocity rows of the physics QP (see ``_kernels.foot_rows.__doc__`` for every argument):
     writes dt * J of each row into ``G`` (12, nv) (C-contiguous, e.g. the first rows of ``ContactQP.G``) and
     returns the raw bounds ``lo``, ``hi`` and the rows' current velocities ``cur`` (12,): the QP rows are
-    lo - cur <= G ddq <= hi - cur."""
-    lo, hi, cur = np.empty(12), np.empty(12), np.empty(12)
+    lo - cur <= G ddq <= hi - cur. The row of each foot's fourth (unbounded) sole corner goes to ``G_spare``
+    (2, nv); ``spare`` (2, 4), returned last, holds its [lo, hi, cur, corner index]."""
+    lo, hi, cur, spare = np.empty(12), np.empty(12), np.empty(12), np.empty((2, 4))
     _kernels.foot_rows(Jp, Vp, Vb, _f64(Jang_z), ankle_mask, R, _f64(R_ref), leg_chain, ankles, corners, anchors,
-                       _f64(prob), _f64(corner_z), heel_minus_toe, params, G, lo, hi, cur)
-    return lo, hi, cur
+                       _f64(prob), _f64(corner_z), heel_minus_toe, params, G, lo, hi, cur, G_spare, spare)
+    return lo, hi, cur, spare
 
 
 def joint_state(local_rot, angular_velocity, joint_torque, joints: np.ndarray, axes: np.ndarray, damping: float,

@@ -33,9 +33,12 @@ Per frame, at the current state (q, v) (docs/physics.md; our variant of PIP's):
      * yaw rate in [-th/r, th/r] (r = sole half-diagonal), widened by up to ``foot_pivot_rate`` in the direction
        of the reference foot's heading (a held foot may pivot on its ball in a turn, as PIP's feet can);
      * vertical velocity of the three sole corners predicted lowest after the step (at the current velocity) in
-       [-z_i/dt, max(th + up_i, -z_i/dt) + slack]: no corner goes below the floor, and a locked foot may only come
-       down onto it -- except that it may ROLL: up_i = foot_roll_speed * max(0, +-roll) lets the heel corners
-       rise when the REFERENCE foot is heel-up (toe-off) and the toe corners when it is toe-up (heel strike),
+       [-z_i/dt, max(th + up_i, -z_i/dt) + slack]: no corner goes below the floor (three rows keep a rigid sole
+       full rank; when the solution takes the fourth corner below the floor all the same -- corner heights obey
+       z0 + z3 = z1 + z2 -- its row replaces the corner with the most room and the QP is solved again, step 5),
+       and a locked foot may only come down onto it -- except that it may ROLL: up_i = foot_roll_speed *
+       max(0, +-roll) lets the heel corners rise when the REFERENCE foot is heel-up (toe-off) and the toe corners
+       when it is toe-up (heel strike),
        roll = clip(reference heel-minus-toe height / foot_roll_height, -1, 1). Without this a held foot is welded
        flat to the floor and a walking reference cannot roll over it (measured: 1.2 m of root lag on 07_09).
      A SWING foot (not in contact, c <= contact.foot_prob_on) keeps only the lower vertical bounds (no corner
@@ -44,7 +47,10 @@ Per frame, at the current state (q, v) (docs/physics.md; our variant of PIP's):
    Non-foot in-contact joints: horizontal |v+| <= 0.1 m/s, vertical in [-z/dt, 100] m/s.
 5. Solve (solvers.py), check (finite, |x| bounded, equation-of-motion residual, constraint violations -- for
    DAQP on the condensed rows A y, where the equation of motion holds by construction; the largest violation is
-   compared first, the per-block limits only when it exceeds the smallest of them), and
+   compared first, the per-block limits only when it exceeds the smallest of them), solve once more with a
+   foot's fourth sole corner swapped in if the accepted solution takes it below the floor (counter
+   ``fourth_corner``; 2 of the 155 frames of the jump 13_40; the second solution replaces the first only if it
+   passes the same check), and
    fall back when a check fails -- never silently:
      a. the ``solver.fallback_solver`` (default quadprog) on the same QP          -> status FALLBACK
      b. the QP with the equality only (inequalities dropped, PIP livedemo)       -> status FALLBACK
@@ -170,7 +176,7 @@ class PhysicsOptimizer:
         self._build_points()
         self._build_qp()
         self.counters = {"frames": 0, "ok": 0, "fallback": 0, "failed": 0, "invalid_input": 0,
-                         "fallback_solver": 0, "equality_only": 0, "kinematic": 0}
+                         "fallback_solver": 0, "equality_only": 0, "kinematic": 0, "fourth_corner": 0}
         self.q = h.neutral()
         self.v = np.zeros(self.nv)
         self._last_input = None
@@ -277,6 +283,8 @@ class PhysicsOptimizer:
         self._ankle_mask = self.body_mask[self.foot_ankles]
         vb = self.config.velocity
         self._foot_anchor_points = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
+        self._spare_G = np.zeros((2, self.nv))                # each foot's fourth corner row (_fill_foot_rows)
+        self._spare = np.zeros((2, 4))
         self._foot_row_params = np.array([vb.foot_probability_floor, vb.foot_probability_cap, vb.foot_lock_speed,
                                           self.yaw_radius, vb.foot_pivot_rate, vb.foot_pivot_angle,
                                           vb.foot_roll_speed, vb.foot_roll_height, vb.slack, self.dt])
@@ -406,6 +414,15 @@ class PhysicsOptimizer:
         x, sstat = self.solver.solve(qp)
         solve_time = self.solver.last_info.get("wall_time", 0.0)
         ok, why = self._check(x, sstat, self.solver)
+        if ok and self._swap_in_fourth_corners(x):
+            self.counters["fourth_corner"] += 1
+            x2, sstat2 = self.solver.solve(qp)
+            solve_time += self.solver.last_info.get("wall_time", 0.0)
+            ok2, why2 = self._check(x2, sstat2, self.solver)
+            if ok2:
+                x, sstat = x2, sstat2
+            else:
+                notes.append(f"re-solve with the fourth sole corner rejected ({why2}); first solution kept")
         status = SolverStatus.OK
         solver_status = f"{self.solver.name}:{sstat}"
         if not ok:
@@ -505,10 +522,11 @@ class PhysicsOptimizer:
         vb, dt, nv, qp = self.config.velocity, self.dt, self.nv, self.qp
         Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         G = qp.G
-        lo12, hi12, cur = kernels.foot_rows(Jp, Vp, T["Vb"], T["Jang"][2], self._ankle_mask, T["R"], R_ref,
-                                            self._leg_chain, self.foot_ankles, self.foot_corner_points,
-                                            self._foot_anchor_points, prob, corner_z, self.heel_minus_toe,
-                                            self._foot_row_params, G[:12])
+        lo12, hi12, cur, self._spare = kernels.foot_rows(Jp, Vp, T["Vb"], T["Jang"][2], self._ankle_mask, T["R"],
+                                                         R_ref, self._leg_chain, self.foot_ankles,
+                                                         self.foot_corner_points, self._foot_anchor_points, prob,
+                                                         corner_z, self.heel_minus_toe, self._foot_row_params,
+                                                         G[:12], self._spare_G)
         if vb.foot_anchor == "edge":
             # the sole edge the foot stands on: sole centre when level, blending to the toe- (heel-) edge midpoint
             # as the heel (toe) is up by foot_edge_height in the CURRENT state
@@ -527,6 +545,27 @@ class PhysicsOptimizer:
             for f in np.flatnonzero(~feet & (prob <= self.config.contact.foot_prob_on)):
                 qp.l[6 * f:6 * f + 3] = -np.inf
                 qp.u[6 * f:6 * f + 6] = np.inf
+
+    def _swap_in_fourth_corners(self, x: np.ndarray) -> bool:
+        """Three corner rows fix a rigid sole's height, roll and pitch but do not keep its fourth corner above the
+        floor (corner heights z0 + z3 = z1 + z2): when the solution ``x`` takes a foot's fourth corner below it
+        (its next-step velocity under its lower bound by more than ``fallback.max_velocity_violation``), that
+        corner's row (``kernels.foot_rows``' spare row, same bounds) replaces the foot's bounded corner that
+        ``x`` leaves highest above its bound; True when a row was swapped (the QP must be solved again)."""
+        ddq = x[:self.nv]
+        lo, hi, cur = self._spare[:, 0], self._spare[:, 1], self._spare[:, 2]
+        below = cur + self._spare_G @ ddq < lo - self.config.fallback.max_velocity_violation
+        if not below.any():
+            return False
+        qp = self.qp
+        for f in np.flatnonzero(below):
+            rows = self.vertical_rows[3 * f:3 * f + 3]
+            r = rows[np.argmax(qp.G[rows] @ ddq - qp.l[rows])]
+            qp.G[r] = self._spare_G[f]
+            qp.l[r] = lo[f] - cur[f]
+            if np.isfinite(qp.u[r]):              # a swing foot's upper vertical bounds stay free
+                qp.u[r] = hi[f] - cur[f]
+        return True
 
     def _check(self, x, status: str, solver: QPSolver) -> tuple[bool, str]:
         fb = self.config.fallback
