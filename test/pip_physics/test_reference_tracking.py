@@ -151,7 +151,8 @@ def test_held_feet_do_not_slide_and_no_sole_point_enters_the_floor(tracked, take
     # foot's point moves a little more (deadbeat rotation gain: up to 2.3 mm in one frame of 07_11, 0.2 mm mean)
     assert f["ball_slide_max_mm"] < 2.5
     assert f["ball_slide_mean_mm"] < 0.5
-    assert f["penetration_max_mm"] < 5.0
+    # the fourth sole corner's re-solve (optimizer.py, step 5): before it, 2.3 mm on 06_11; 0.07 mm since
+    assert f["penetration_max_mm"] < 0.5
 
 
 @pytest.mark.parametrize("take", list(WALKS))
