@@ -285,6 +285,7 @@ class PhysicsOptimizer:
         self._foot_anchor_points = self.ball_points if vb.foot_anchor == "ball" else self.sole_centre_points
         self._spare_G = np.zeros((2, self.nv))                # each foot's fourth corner row (_fill_foot_rows)
         self._spare = np.zeros((2, 4))
+        self._velocity_tolerance = self.config.fallback.max_velocity_violation
         self._foot_row_params = np.array([vb.foot_probability_floor, vb.foot_probability_cap, vb.foot_lock_speed,
                                           self.yaw_radius, vb.foot_pivot_rate, vb.foot_pivot_angle,
                                           vb.foot_roll_speed, vb.foot_roll_height, vb.slack, self.dt])
@@ -522,11 +523,12 @@ class PhysicsOptimizer:
         vb, dt, nv, qp = self.config.velocity, self.dt, self.nv, self.qp
         Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         G = qp.G
-        lo12, hi12, cur, self._spare = kernels.foot_rows(Jp, Vp, T["Vb"], T["Jang"][2], self._ankle_mask, T["R"],
+        lo12, hi12, cur, spare = kernels.foot_rows(Jp, Vp, T["Vb"], T["Jang"][2], self._ankle_mask, T["R"],
                                                          R_ref, self._leg_chain, self.foot_ankles,
                                                          self.foot_corner_points, self._foot_anchor_points, prob,
                                                          corner_z, self.heel_minus_toe, self._foot_row_params,
                                                          G[:12], self._spare_G)
+        self._spare = spare
         if vb.foot_anchor == "edge":
             # the sole edge the foot stands on: sole centre when level, blending to the toe- (heel-) edge midpoint
             # as the heel (toe) is up by foot_edge_height in the CURRENT state
@@ -553,18 +555,22 @@ class PhysicsOptimizer:
         corner's row (``kernels.foot_rows``' spare row, same bounds) replaces the foot's bounded corner that
         ``x`` leaves highest above its bound; True when a row was swapped (the QP must be solved again)."""
         ddq = x[:self.nv]
-        lo, hi, cur = self._spare[:, 0], self._spare[:, 1], self._spare[:, 2]
-        below = cur + self._spare_G @ ddq < lo - self.config.fallback.max_velocity_violation
-        if not below.any():
+        tol = self._velocity_tolerance
+        below = [rise < lo - cur - tol                   # plain floats: this runs every frame
+                 for rise, (lo, _, cur, _) in zip((self._spare_G @ ddq).tolist(), self._spare.tolist())]
+        if not (below[0] or below[1]):
             return False
         qp = self.qp
-        for f in np.flatnonzero(below):
+        for f in (0, 1):
+            if not below[f]:
+                continue
+            lo, hi, cur, _ = self._spare[f]
             rows = self.vertical_rows[3 * f:3 * f + 3]
             r = rows[np.argmax(qp.G[rows] @ ddq - qp.l[rows])]
             qp.G[r] = self._spare_G[f]
-            qp.l[r] = lo[f] - cur[f]
+            qp.l[r] = lo - cur
             if np.isfinite(qp.u[r]):              # a swing foot's upper vertical bounds stay free
-                qp.u[r] = hi[f] - cur[f]
+                qp.u[r] = hi - cur
         return True
 
     def _check(self, x, status: str, solver: QPSolver) -> tuple[bool, str]:
