@@ -523,12 +523,11 @@ class PhysicsOptimizer:
         vb, dt, nv, qp = self.config.velocity, self.dt, self.nv, self.qp
         Jp, Vp, Pw = T["Jp"], T["Vp"], T["P"]
         G = qp.G
-        lo12, hi12, cur, spare = kernels.foot_rows(Jp, Vp, T["Vb"], T["Jang"][2], self._ankle_mask, T["R"],
+        lo12, hi12, cur, self._spare = kernels.foot_rows(Jp, Vp, T["Vb"], T["Jang"][2], self._ankle_mask, T["R"],
                                                          R_ref, self._leg_chain, self.foot_ankles,
                                                          self.foot_corner_points, self._foot_anchor_points, prob,
                                                          corner_z, self.heel_minus_toe, self._foot_row_params,
                                                          G[:12], self._spare_G)
-        self._spare = spare
         if vb.foot_anchor == "edge":
             # the sole edge the foot stands on: sole centre when level, blending to the toe- (heel-) edge midpoint
             # as the heel (toe) is up by foot_edge_height in the CURRENT state
