@@ -112,7 +112,7 @@ def test_a_swing_foot_is_not_held_back_by_its_contact_probability():
 def _landing_step(swap: bool, monkeypatch) -> tuple[np.ndarray, PhysicsOptimizer]:
     """One recorded frame (data/landing_on_one_sole_edge.npz: the physics state and the networks' reference of
     CMU 13_40, a jump, at the landing frame 102 of the test split's bag): the left foot lands on its toe edge and
-    rolls. Returns the sole corners' heights (2, 4) after the step (m)."""
+    rolls. Returns the sole corners' heights (2, 4) after the step (m) and the optimizer."""
     if not swap:
         monkeypatch.setattr(PhysicsOptimizer, "_swap_in_fourth_corners", lambda self, x: False)
     d = np.load(Path(__file__).parent / "data" / "landing_on_one_sole_edge.npz")
