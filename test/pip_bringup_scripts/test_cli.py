@@ -231,6 +231,32 @@ def test_a_ctrl_c_while_the_node_module_imports_exits_130_quietly(tmp_path, monk
     assert run_main("threads_probe") == ["1", "3", "1"]
 
 
+def test_a_ctrl_c_that_an_import_swallows_still_stops_the_start(tmp_path, monkeypatch, capsys):
+    """A KeyboardInterrupt can be swallowed while modules import (one raised in an import's lock callback is only
+    printed as ignored); the entry point's record of the signal still ends the start with 130 instead of running
+    ``main``. Without the record, a node process that lost the signal this way started and ran until SIGKILL
+    (seen once in a CI run of the test below)."""
+    from pip_kinematics import process_start
+
+    (tmp_path / "swallowing_module.py").write_text(
+        "import os, signal\n"
+        "try:\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    for _ in range(10 ** 6):\n"
+        "        pass\n"
+        "except KeyboardInterrupt:\n"
+        "    pass\n"
+        "main = lambda: 0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        assert process_start.run_main("swallowing_module") == 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        process_start.clear_stop_signals()
+    assert "interrupted while starting" in capsys.readouterr().err
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("package, executable", [("pip_kinematics", "imu_ingest"), ("pip_kinematics", "kinematics"),
                                                  ("pip_physics", "physics"), ("pip_bringup_scripts", "pip_suite")])

@@ -46,6 +46,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
 
+from pip_kinematics import process_start
 from pip_kinematics.runtime.cdr import CdrError
 from pip_kinematics.runtime.graph import GRAPH, NodeSpec, TopicSpec
 from pip_kinematics.runtime.params import ConfigError, ParamSpec
@@ -479,10 +480,12 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
     (:meth:`NodeUsage.parse`): ``--help`` returns 0 and a bad argument 2, both before ``rclpy.init``.
 
     SIGINT (Ctrl-C) and SIGTERM are this function's, not rclpy's: ``rclpy.init`` runs without its signal handlers
-    and a Python handler records the signal and raises KeyboardInterrupt. The spin loop checks the record every
-    0.1 s, so a KeyboardInterrupt that start-up code swallows (one landing in an import's lock callback is only
-    printed as ignored) still stops the nodes once they are up, instead of leaving them running until SIGKILL.
-    Exit 0 either way; every node built logs its final counts and is destroyed (in reverse order).
+    and a Python handler records the signal (``process_start.record_stop_signal``, the record that the entry
+    point keeps from the process's first instant) and raises KeyboardInterrupt. The record is checked before any
+    node is built and by the spin loop every 0.1 s, so a KeyboardInterrupt that start-up code swallows (one
+    landing in an import's lock callback is only printed as ignored) still stops the process, instead of
+    leaving the nodes running until SIGKILL. Exit 0 either way; every node built logs its final counts and is
+    destroyed (in reverse order); the record is cleared on return.
     """
     if usage is not None:
         try:
@@ -494,22 +497,24 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
-    stop: list[bool] = []
 
-    def on_signal(_signum, _frame) -> None:
-        first = not stop
-        stop.append(True)
-        if first:
+    def on_signal(signum, _frame) -> None:
+        if process_start.record_stop_signal(signum):
             raise KeyboardInterrupt
 
     for sig in STOP_SIGNALS:
         signal.signal(sig, on_signal)
+    if process_start.stop_requested():     # a Ctrl-C during the imports before this call, swallowed
+        process_start.clear_stop_signals()
+        return 0
     HOSTED_NODES.update(hosted)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Node] = []
     try:
         try:
             for factory in node_factories:
+                if process_start.stop_requested():
+                    break
                 nodes.append(factory())
         except ConfigError as exc:  # the user's configuration: one line, exit 2 (a bug keeps its traceback)
             print(f"error: {exc}", file=sys.stderr, flush=True)
@@ -517,7 +522,7 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
         spinner = make_executor(executor)
         for node in nodes:
             spinner.add_node(node)
-        while not stop and rclpy.ok():
+        while not process_start.stop_requested() and rclpy.ok():
             spinner.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -530,4 +535,5 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
                 health.log_final()
             node.destroy_node()
         rclpy.try_shutdown()
+        process_start.clear_stop_signals()
     return 0
