@@ -496,6 +496,7 @@ def process_bag(bag: str | Path, out_dir: str | Path, opts: ProcessOptions = Pro
             summary.update({"not_ok_frames": int(phys.not_ok),
                             "fallback_frames": int(counts.get("status:FALLBACK", 0)),
                             "failed_frames": int(counts.get("status:FAILED", 0)),
+                            "solver_counts": phys.solver_counts(),
                             "mass_kg": float(phys.optimizer.humanoid.total_mass),
                             "solver": phys.optimizer.solver.name,
                             "joint_model": phys.optimizer.config.humanoid.joint_model})

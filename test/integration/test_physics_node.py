@@ -151,6 +151,13 @@ def test_raw_input_and_output_in_process():
         assert all(_ns(m.transforms[0].header if t == "/tf" else m.header) == stamp for t, m in out)
         cf = dict(out)["contact_forces"]
         assert cf.solver_status == ContactForces.SOLVER_OK and len(cf.contacts) > 0
+        for k, nan in ((1, False), (2, True), (3, False)):
+            node._on_kinematics(serialize_message(_standing_kinematics(k, nan=nan)))
+        values = {kv.key: kv.value for kv in node.health.build_diagnostics().status[0].values}
+        # the first frame starts the simulation (a reset, no QP); the optimizer's counters are current at once
+        assert values["not_ok_frames"] == "1" and values["qp:invalid_input"] == "1", values
+        assert (values["qp:frames"], values["qp:ok"], values["qp:fallback"]) == ("3", "2", "1"), values
+        assert values["qp:fourth_corner"] == "0" and values["qp:failed"] == "0", values
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)

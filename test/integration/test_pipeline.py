@@ -71,6 +71,10 @@ def _counts_ok(summary: dict, frames: int) -> None:
         diag = summary["node_diagnostics"][stage]
         assert diag["after_last_output_s"] >= 0.0 and diag["output_counted"], (stage, diag)
         assert summary["node_final_counts"][stage][main_out[stage]] == frames, (stage, summary["node_final_counts"])
+    if "physics" in summary["stages"]:     # the optimizer's counters: one QP step per frame but the (re)starts
+        phys = summary["node_final_counts"]["physics"]
+        assert phys["qp:frames"] + phys["reset"] == frames, phys
+        assert phys["qp:ok"] + phys["qp:fallback"] + phys["qp:failed"] == phys["qp:frames"], phys
 
 
 def _latency_ok(lat: dict | None) -> bool:

@@ -151,6 +151,26 @@ def test_the_stage_starts_with_the_reference_root_velocity():
     assert stage.resets == 3 and not wild.v.any()
 
 
+def test_the_stage_counts_the_optimizer_outcomes_across_restarts():
+    """``PhysicsStage.solver_counts`` sums the optimizer's counters (which each reset zeroes) from the warm-up on."""
+    from pip_physics.runtime.physics_stage import PhysicsStage
+
+    stage = PhysicsStage(PhysicsOptimizer())
+    stage.warm_up(5)
+    assert set(stage.solver_counts().values()) == {0}, "warm-up frames are not counted"
+    pose = stage.optimizer.humanoid.standing_pose()
+    still, bad = np.zeros((24, 3)), np.full((24, 3), np.nan)
+    dt = 10 ** 9 // 60
+    for k, vel in enumerate([still, still, bad, still]):           # frame 0 starts the simulation (no QP)
+        stage.step(pose, vel, np.ones(2), k * dt)
+    stage.step(pose, still, np.ones(2), 2 * 10 ** 9)                 # a gap: the simulation restarts
+    stage.step(pose, bad, np.ones(2), 2 * 10 ** 9 + dt)
+    counts = stage.solver_counts()
+    assert stage.resets == 2 and stage.optimizer.counters["frames"] == 1
+    assert (counts["frames"], counts["ok"], counts["invalid_input"]) == (4, 2, 2), counts
+    assert counts["fallback"] + counts["failed"] == 2 == stage.not_ok, counts
+
+
 def test_original_weights_leave_about_three_percent_on_the_residual():
     """PIP's effective weights (d_min 5 mm, w_res 0.01) with 8 sole points: r = m g / 33 (reported figure)."""
     opt = PhysicsOptimizer(PhysicsConfig(weights=QPWeights.pip_original()))

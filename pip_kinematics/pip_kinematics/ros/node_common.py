@@ -169,6 +169,7 @@ class NodeHealth:
         self._inputs = tuple(inputs)
         self._counts: OrderedDict[str, int] = OrderedDict((name, 0) for name in self._inputs)
         self._values: OrderedDict[str, str] = OrderedDict()
+        self._value_sources: list[Callable[[], dict[str, Any]]] = []
         self._level = DiagnosticStatus.OK
         self._message = "starting"
         self._log_period_s = float(log_period_s)
@@ -224,6 +225,12 @@ class NodeHealth:
         """Add or update one extra diagnostic key/value (shown after the counters)."""
         self._values[key] = str(value)
 
+    def add_values(self, source: Callable[[], dict[str, Any]]) -> None:
+        """Call ``source()`` each time a status is built and show its keys/values after the :meth:`set_value`
+        entries (for counts kept outside the node, e.g. the physics optimizer's, that must be current when the
+        last status goes out)."""
+        self._value_sources.append(source)
+
     # publishing ---------------------------------------------------------------------------------------
     def build_diagnostics(self) -> DiagnosticArray:
         """The DiagnosticArray that the timer publishes (exposed for tests and for on-demand publishing)."""
@@ -238,6 +245,8 @@ class NodeHealth:
         status.message = message
         status.values = [KeyValue(key=k, value=str(v)) for k, v in self._counts.items()]
         status.values += [KeyValue(key=k, value=v) for k, v in self._values.items()]
+        status.values += [KeyValue(key=k, value=str(v)) for source in self._value_sources
+                          for k, v in source().items()]
         status.values.append(KeyValue(key="ready", value=str(self._ready).lower()))
         arr = DiagnosticArray()
         arr.header.stamp = self._node.get_clock().now().to_msg()
@@ -303,7 +312,9 @@ class StageCallback:
 
     def __init__(self, node: Node, input_key: str, extra: Callable[[], dict[str, Any]] | None = None,
                  window: int = 120) -> None:
-        self._node, self._key, self._extra, self._window = node, input_key, extra, window
+        self._node, self._key, self._window = node, input_key, window
+        if extra is not None:
+            node.health.add_values(extra)
         self._step_ms: list[float] = []
         self._withheld: str | None = None
 
@@ -326,8 +337,6 @@ class StageCallback:
             ms = np.array(self._step_ms)
             node.health.set_value("step_ms_median", f"{np.median(ms):.3f}")
             node.health.set_value("step_ms_max", f"{ms.max():.3f}")
-            for k, v in (self._extra() if self._extra else {}).items():
-                node.health.set_value(k, v)
             self._step_ms.clear()
 
 

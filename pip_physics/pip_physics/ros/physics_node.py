@@ -79,7 +79,7 @@ class PhysicsNode(Node):
             raise
         self.config = optimizer_config = self.stage.optimizer.config
         self._on_kinematics = StageCallback(self, "in:body_kinematics",
-                                            extra=lambda: {"not_ok_frames": self.stage.not_ok})
+                                            extra=self._solver_values)
         self.pubs, self.subs = create_endpoints(self, SPEC, {"body_kinematics": self._on_kinematics})
         for topic, message in self.stage.latched_cdr().items():
             self.pubs[topic].publish(message)
@@ -100,6 +100,12 @@ class PhysicsNode(Node):
             self.get_logger().info(f"ready; no peer matched yet ({', '.join(unmatched)})")
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
+
+
+    def _solver_values(self) -> dict[str, int]:
+        """Frames not OK, and the optimizer's counters as ``qp:<name>`` (``PhysicsStage.solver_counts``)."""
+        return {"not_ok_frames": self.stage.not_ok,
+                **{f"qp:{k}": v for k, v in self.stage.solver_counts().items()}}
 
 
 USAGE = NodeUsage(SPEC.name, SPEC.package, __doc__.split("\n\n")[0].replace("``", ""), all_parameters,

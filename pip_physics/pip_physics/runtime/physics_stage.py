@@ -299,6 +299,7 @@ class PhysicsStage:
         self.initial_root_xy = np.asarray(initial_root_xy, dtype=np.float64).reshape(2)
         self.not_ok = 0
         self.resets = 0
+        self._counts_before_reset: dict[str, int] = {}
         self._last_ns: int | None = None
         self._xy = self.initial_root_xy.copy()
 
@@ -307,8 +308,16 @@ class PhysicsStage:
         self._last_ns = None
         self._xy = self.initial_root_xy.copy()
 
+    def solver_counts(self) -> dict[str, int]:
+        """The optimizer's counters (``PhysicsOptimizer.counters``: frames, OK / FALLBACK / FAILED, invalid inputs,
+        fallback solver, equality-only, kinematic steps, fourth-corner re-solves) summed over every (re)start since
+        the warm-up; the optimizer's own counters restart with each reset."""
+        before = self._counts_before_reset
+        return {k: before.get(k, 0) + v for k, v in self.optimizer.counters.items()}
+
     def _reset(self, local_rot: np.ndarray, joint_velocity: np.ndarray, xy: np.ndarray) -> PhysicsOutput:
         opt = self.optimizer
+        self._counts_before_reset = self.solver_counts()
         out = opt.reset(local_rot)        # pelvis height: lowest sole point on the floor
         v0 = np.asarray(joint_velocity[0], dtype=np.float64)
         usable = np.all(np.isfinite(v0)) and 0.0 < np.linalg.norm(v0) <= opt.config.fallback.max_reference_speed
@@ -355,6 +364,8 @@ class PhysicsStage:
         opt.reset(pose)
         for _ in range(frames):
             opt.step(pose, np.zeros((NUM_JOINTS, 3)), np.ones(2))
+        opt.reset(pose)     # the warm-up frames are not the stream's: its counters start at zero
+        self._counts_before_reset = {}
         self.restart()
 
     def handle(self, data: bytes, report: Reporter) -> tuple[dict[str, bytes], PhysicsOutput | None]:
