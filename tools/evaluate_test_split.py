@@ -49,7 +49,8 @@ TAKES = {  # name: (class, path relative to the shared data folder, asf)
     "13_31": ("exercise", "mocap_extra/cmu_amc/13/13_31.amc.gz", "mocap_extra/cmu_amc/13/13.asf"),
 }
 METRICS = ("sip_error_deg", "angular_error_deg", "positional_error_cm", "absolute_jitter_km_s3",
-           "foot_skating_mm_per_frame", "penetration_max_mm", "translation_error_end_m")
+           "foot_skating_mm_per_frame", "foot_skating_gt_stance_mm_per_frame", "penetration_max_mm",
+           "translation_error_end_m")
 PHYSICS_METRICS = ("flight_in_stance_percent", "grf_peak_mg")
 #: the classes whose translation drift is summed (end errors over path lengths)
 LOCOMOTION = ("walk", "run", "turn", "stairs")
@@ -166,7 +167,7 @@ def main() -> int:
     if args.prefix:
         report_tpose(rows, "known" in args.process_arg)
     print(f"{'class':<11} {'takes':>5} | networks: SIP deg, ang deg, pos cm, jitter km/s3 | physics: SIP, ang, pos, "
-          "jitter, skating mm/fr | end transl. m net / phys")
+          "jitter, skating mm/fr (C_F / GT stance) | end transl. m net / phys")
     for c in classes + ["all"]:
         t = table[c]
         n = sum(1 for r in rows if c in ("all", r["class"]))
@@ -174,7 +175,8 @@ def main() -> int:
               f"{t['networks.positional_error_cm']:6.2f} {t['networks.absolute_jitter_km_s3']:6.2f} | "
               f"{t['physics.sip_error_deg']:6.2f} {t['physics.angular_error_deg']:6.2f} "
               f"{t['physics.positional_error_cm']:6.2f} {t['physics.absolute_jitter_km_s3']:6.2f} "
-              f"{t['physics.foot_skating_mm_per_frame']:6.2f} | {t['networks.translation_error_end_m']:5.2f} / "
+              f"{t['physics.foot_skating_mm_per_frame']:6.2f} / {t['physics.foot_skating_gt_stance_mm_per_frame']:5.2f} | "
+              f"{t['networks.translation_error_end_m']:5.2f} / "
               f"{t['physics.translation_error_end_m']:5.2f}")
     drift = report_drift(rows)
     if args.json:

@@ -21,7 +21,9 @@ What it compares (metric definitions: :mod:`pip_kinematics.core.learning.metrics
 * Contact signal: for every estimated pose topic, C_F's ``contact_probability > 0.5`` from
   ``/pip/body_kinematics`` with the same header stamp (frames without one count as "not in contact"; no
   ``/pip/body_kinematics`` topic: no skating figure); for the reference, the ground-truth labels
-  (foot displacement < 0.008 m per frame, :func:`metrics.foot_contact_labels`).
+  (foot displacement < 0.008 m per frame, :func:`metrics.foot_contact_labels`). Every estimate also gets its
+  skating on the ground-truth stance frames (``foot_skating_gt_stance_mm_per_frame``): C_F's signal counts a foot
+  held in the air while C_F calls it down as not skating, the truth's does not.
 * Latency (when the bag has receive times): rosbags' log time of each message is its receive time for bags recorded
   live by ``pip-record``; latency = log time - header stamp of ``/pip/joint_states`` if present, else of each pose
   topic. Bags written offline (log time == header stamp) or whose stamps were mapped back to another clock (latency
@@ -375,6 +377,8 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
         er, et = est.local_rot[ei], est.root_translation[ei]
         rr, rt = ref.local_rot[ri], ref.root_translation[ri]
         res = metrics.evaluate_motion((rr, rt), (er, et), contact_ref_full[ri], contact_est, skeleton, fps)
+        pos = forward_kinematics(er, skeleton.offsets, et)[1]
+        res["foot_skating_gt_stance_mm_per_frame"] = metrics.foot_skating(pos, contact_ref_full[ri])
         res["frames_estimate"] = int(est.stamps.size)
         res["frames_reference"] = int(ref.stamps.size)
         res["gaps"] = int(np.count_nonzero(np.diff(np.sort(ri)) > 1)) + int(ri.min() > 0) \
@@ -395,7 +399,6 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
             zmp = recompute_zmp(er, et, skeleton, fps, **zmp_args)
             res["zmp_source"] = "recomputed" if zmp is not None else None
         if zmp is not None or cop is not None or phys_contact is not None:
-            pos = forward_kinematics(er, skeleton.offsets, et)[1]
             res.update(physics_figures(pos, zmp, cop, phys_contact))
         if ref_zmp_full is not None:
             res["reference"].update(physics_figures(ref_pos[ri], ref_zmp_full[ri], None, None))
@@ -455,6 +458,7 @@ _ROWS = (
     ("Absolute jitter (km/s^3)", "absolute_jitter_km_s3", None, 3),
     ("Foot skating (mm/frame)", "foot_skating_mm_per_frame", None, 2),
     ("  physics contacts (mm/frame)", "foot_skating_physics_contact_mm_per_frame", None, 2),
+    ("  ground-truth stance (mm/frame)", "foot_skating_gt_stance_mm_per_frame", None, 2),
     ("Penetration mean (mm)", "penetration_mean_mm", None, 2),
     ("Penetration max (mm)", "penetration_max_mm", None, 2),
     ("Translation error end (m)", "translation_error_end_m", None, 3),

@@ -130,6 +130,8 @@ def test_end_to_end_figures_and_json(bags, capsys):
     assert kin["foot_skating_mm_per_frame"] == pytest.approx(DRIFT * SPEED / 60 * 1000, rel=1e-6)
     assert kin["penetration_max_mm"] == pytest.approx(0.0, abs=1e-6)
     assert kin["reference"]["foot_skating_mm_per_frame"] == pytest.approx(SPEED / 60 * 1000, rel=1e-6)
+    # on the ground-truth stance frames (every frame: the truth's feet move 5 mm a frame, under the 8 mm label)
+    assert kin["foot_skating_gt_stance_mm_per_frame"] == pytest.approx(DRIFT * SPEED / 60 * 1000, rel=1e-6)
     assert kin["relative_jitter_km_s3"] > 0.0
 
     phys = res["topics"]["/pip/body_pose"]
@@ -143,6 +145,7 @@ def test_end_to_end_figures_and_json(bags, capsys):
     assert phys["cop_distance_m"] == pytest.approx(0.0, abs=1e-9)  # CoP under the pelvis: within 0.1 m of the feet
     assert phys["zmp_cop_distance_m"] == pytest.approx(0.5)
     assert phys["foot_skating_physics_contact_mm_per_frame"] == pytest.approx(SPEED / 60 * 1000, rel=1e-6)
+    assert phys["foot_skating_gt_stance_mm_per_frame"] == pytest.approx(SPEED / 60 * 1000, rel=1e-6)
     # frame 20: no physics contact while the truth stands on its feet; frame 30: an impact of 2 m g
     assert phys["flight_in_stance_frames"] == 1
     assert phys["flight_in_stance_percent"] == pytest.approx(100.0 / (N - 5))
