@@ -22,8 +22,7 @@ What it compares (metric definitions: :mod:`pip_kinematics.core.learning.metrics
   ``/pip/body_kinematics`` with the same header stamp (frames without one count as "not in contact"; no
   ``/pip/body_kinematics`` topic: no skating figure); for the reference, the ground-truth labels
   (foot displacement < 0.008 m per frame, :func:`metrics.foot_contact_labels`). Every estimate also gets its
-  skating on the ground-truth stance frames (``foot_skating_gt_stance_mm_per_frame``): C_F's signal counts a foot
-  held in the air while C_F calls it down as not skating, the truth's does not.
+  skating on the ground-truth stance frames (``foot_skating_gt_stance_mm_per_frame``, :func:`metrics.evaluate_motion`).
 * Latency (when the bag has receive times): rosbags' log time of each message is its receive time for bags recorded
   live by ``pip-record``; latency = log time - header stamp of ``/pip/joint_states`` if present, else of each pose
   topic. Bags written offline (log time == header stamp) or whose stamps were mapped back to another clock (latency
@@ -377,8 +376,6 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
         er, et = est.local_rot[ei], est.root_translation[ei]
         rr, rt = ref.local_rot[ri], ref.root_translation[ri]
         res = metrics.evaluate_motion((rr, rt), (er, et), contact_ref_full[ri], contact_est, skeleton, fps)
-        pos = forward_kinematics(er, skeleton.offsets, et)[1]
-        res["foot_skating_gt_stance_mm_per_frame"] = metrics.foot_skating(pos, contact_ref_full[ri])
         res["frames_estimate"] = int(est.stamps.size)
         res["frames_reference"] = int(ref.stamps.size)
         res["gaps"] = int(np.count_nonzero(np.diff(np.sort(ri)) > 1)) + int(ri.min() > 0) \
@@ -399,6 +396,7 @@ def evaluate_bags(reference: str | Path, estimate: str | Path, *, reference_topi
             zmp = recompute_zmp(er, et, skeleton, fps, **zmp_args)
             res["zmp_source"] = "recomputed" if zmp is not None else None
         if zmp is not None or cop is not None or phys_contact is not None:
+            pos = forward_kinematics(er, skeleton.offsets, et)[1]
             res.update(physics_figures(pos, zmp, cop, phys_contact))
         if ref_zmp_full is not None:
             res["reference"].update(physics_figures(ref_pos[ri], ref_zmp_full[ri], None, None))

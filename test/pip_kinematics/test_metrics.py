@@ -240,7 +240,14 @@ def test_evaluate_motion_and_aggregate():
     assert res["translation_error_end_m"] == pytest.approx(0.1 * 199 / 60)
     assert res["translation_drift_end_percent"] == pytest.approx(10.0)      # 10 % too far, end error / path
     assert math.isnan(res["foot_skating_mm_per_frame"])
+    assert math.isnan(res["foot_skating_gt_stance_mm_per_frame"]), "the truth moves 16.7 mm a frame: no stance"
     assert res["reference"]["absolute_jitter_km_s3"] == pytest.approx(0.0, abs=1e-9)
+    stance = np.zeros((200, 2), dtype=bool)
+    stance[:100, 0] = True                      # the truth says: left foot down; C_F (contact) says: never
+    both = M.evaluate_motion((rot, trans), (est_rot, est_trans), stance, contact, SK)
+    assert math.isnan(both["foot_skating_mm_per_frame"])
+    assert both["foot_skating_gt_stance_mm_per_frame"] == pytest.approx(1.1 * 1000 / 60)   # the estimate's feet
+    assert both["reference"]["foot_skating_mm_per_frame"] == pytest.approx(1000 / 60)
     json.dumps(res)
     other = dict(res, sip_error_deg=2.5, translation_drift={"per_window": {"1": {"error_percent": 20.0}}})
     agg = M.aggregate([res, other])

@@ -101,7 +101,6 @@ class PhysicsNode(Node):
         self.health.set_status(DiagnosticStatus.OK, "running")
         self.health.set_ready(True)
 
-
     def _solver_values(self) -> dict[str, int]:
         """Frames not OK, and the optimizer's counters as ``qp:<name>`` (``PhysicsStage.solver_counts``)."""
         return {"not_ok_frames": self.stage.not_ok,

@@ -400,8 +400,10 @@ def evaluate_motion(reference, estimate, contact_ref, contact_est, skeleton: Ske
     Returns a flat dict (JSON-ready floats; NaN where undefined): ``frames``, ``sip_error_deg``,
     ``sip_error_std_deg``, ``angular_error_deg``, ``angular_error_std_deg``, ``positional_error_cm``,
     ``positional_error_std_cm``, ``relative_jitter_km_s3``, ``absolute_jitter_km_s3``,
-    ``foot_skating_mm_per_frame``, ``penetration_mean_mm``, ``penetration_max_mm``, ``translation_error_mean_m``,
-    ``translation_error_end_m``, ``translation_drift`` (:func:`translation_drift`'s dict),
+    ``foot_skating_mm_per_frame``, ``foot_skating_gt_stance_mm_per_frame`` (the estimate's skating on the
+    frames ``contact_ref`` puts in contact: C_F's signal counts a foot held in the air while C_F calls it down as
+    not skating, the truth's stance does not), ``penetration_mean_mm``, ``penetration_max_mm``,
+    ``translation_error_mean_m``, ``translation_error_end_m``, ``translation_drift`` (:func:`translation_drift`'s dict),
     ``translation_drift_end_percent`` (the end error over the ground truth's path length, %; a split's figure sums
     the end errors and the path lengths over its takes), and ``reference``: the
     reference's own :func:`motion_quality` (absolute jitter, skating with ``contact_ref``, penetration).
@@ -426,6 +428,8 @@ def evaluate_motion(reference, estimate, contact_ref, contact_est, skeleton: Ske
         "positional_error_cm": pos, "positional_error_std_cm": pos_sd,
         "relative_jitter_km_s3": relative_jitter(er, skeleton, fps),
         **quality,
+        "foot_skating_gt_stance_mm_per_frame": foot_skating(forward_kinematics(er, skeleton.offsets, et)[1],
+                                                            contact_ref),
         "translation_error_mean_m": terr["mean_m"],
         "translation_error_end_m": terr["end_m"],
         "translation_drift": drift,
