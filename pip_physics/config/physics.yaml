@@ -59,6 +59,8 @@
     # --- weights
     # QP weight of the rotation tracking term (read-only)
     weights.rotation: 3.0
+    # QP weight of the rotation tracking term of the ankles (the networks do not estimate them) (read-only)
+    weights.rotation_ankles: 0.1
     # QP weight of the joint-position tracking term (root, trunk, legs) (read-only)
     weights.position: 8.0
     # QP weight of the joint-position tracking term of the arm joints (read-only)

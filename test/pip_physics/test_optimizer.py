@@ -112,11 +112,13 @@ def test_a_swing_foot_is_not_held_back_by_its_contact_probability():
 def _landing_step(swap: bool, monkeypatch) -> tuple[np.ndarray, PhysicsOptimizer]:
     """One recorded frame (data/landing_on_one_sole_edge.npz: the physics state and the networks' reference of
     CMU 13_40, a jump, at the landing frame 102 of the test split's bag): the left foot lands on its toe edge and
-    rolls. Returns the sole corners' heights (2, 4) after the step (m) and the optimizer."""
+    rolls. Recorded with the ankles tracked as every joint (``rotation_ankles`` 3, the default then): the
+    reference's ankle pitches the landing foot onto that edge. Returns the sole corners' heights (2, 4) after the
+    step (m) and the optimizer."""
     if not swap:
         monkeypatch.setattr(PhysicsOptimizer, "_swap_in_fourth_corners", lambda self, x: False)
     d = np.load(Path(__file__).parent / "data" / "landing_on_one_sole_edge.npz")
-    opt = PhysicsOptimizer()
+    opt = PhysicsOptimizer(PhysicsConfig(weights=QPWeights(rotation_ankles=3.0)))
     pose, root = opt.humanoid.q_to_pose(d["q"])
     opt.reset(pose, root, d["v"])
     out = opt.step(d["local_rotation"], d["joint_velocity_world"], d["contact_probability"])
@@ -196,6 +198,21 @@ def test_position_weights_split_arms_from_the_rest():
             QPWeights(**bad)
     off = PhysicsOptimizer(PhysicsConfig(weights=QPWeights(position=0.0, position_arms=0.0)))
     assert not off._position_sqrt_w.any()
+
+
+def test_the_ankles_have_their_own_rotation_weight():
+    """QPWeights.rotation_ankles weighs the rotation tracking of the ankles (SMPL 7, 8), rotation every other
+    joint's, in both the linear term and the diagonal of the cost (validated > 0)."""
+    opt = PhysicsOptimizer(PhysicsConfig(weights=QPWeights(rotation=3.0, rotation_ankles=0.1)))
+    h = opt.humanoid
+    diag = opt._P_diag_add - opt.config.weights.acceleration_regulariser
+    for j in range(24):
+        assert np.allclose(diag[h.ang_v_index[j]], 0.1 if j in (7, 8) else 3.0), j
+    assert np.allclose(np.delete(diag, h.ang_v_index.ravel()), 0.0)       # the root position rows: none
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError):
+            QPWeights(rotation_ankles=bad)
+    assert QPWeights.pip_original().rotation_ankles == QPWeights.pip_original().rotation == 1.0
 
 
 def test_nan_frame_falls_back_and_recovers():

@@ -7,7 +7,7 @@ import pytest
 
 from pip_kinematics.core.body import rotations
 from pip_kinematics.core.body.skeleton import NUM_JOINTS, forward_kinematics
-from pip_physics.core.config import PhysicsConfig
+from pip_physics.core.config import PhysicsConfig, QPWeights
 from pip_physics.core.humanoid import Humanoid, HumanoidConfig, make_humanoid
 from pip_physics.core.optimizer import PhysicsOptimizer, SolverStatus, run_reference, stack_outputs
 from pip_physics.core.pd import PDGains
@@ -112,11 +112,13 @@ def test_a_turn_through_90_deg_of_heading_locks_the_euler_root_but_not_the_defau
     """A reference turning the standing body 120 deg about the vertical. The default (free-flyer) model follows it;
     the original's Euler root (middle angle = heading) stays finite and OK but cannot pass its lock at 90 deg: the
     middle angle creeps towards 90 while the first and last wind up against each other
-    (docs/physics.md#the-originals-euler-angle-model)."""
+    (docs/physics.md#the-originals-euler-angle-model). Every joint's rotation is tracked alike here (the ankles'
+    too, as the original does): with the default light ankle weight the held feet let the Euler root creep on to
+    96 deg."""
     n = 240
     headings = {}
     for cfg in (HumanoidConfig(), EULER):
-        opt = PhysicsOptimizer(PhysicsConfig(humanoid=cfg))
+        opt = PhysicsOptimizer(PhysicsConfig(humanoid=cfg, weights=QPWeights(rotation_ankles=QPWeights().rotation)))
         yaw = np.radians(120.0) * np.clip(np.arange(n) / 120.0, 0.0, 1.0)
         R = np.repeat(opt.humanoid.standing_pose()[None], n, 0)
         R[:, 0] = rotations.rot_z(yaw)

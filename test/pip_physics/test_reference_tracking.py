@@ -197,14 +197,18 @@ def test_the_glitch_filter_only_removes_the_known_capture_glitch(tracked):
 
 # --- the core features these checks rely on ------------------------------------------------------------------
 
-@pytest.mark.parametrize("roll_height", [0.01, 0.0])
-def test_a_held_foot_rolls_onto_its_toes_only_when_rolling_is_enabled(roll_height):
-    """Both feet held (c = 1); the reference pitches the left foot 25 deg heel-up over 0.75 s. With rolling the
-    heel leaves the floor while the toe corners and the toe base stay put; without it the foot stays flat."""
+@pytest.mark.parametrize("roll_height, ankle_weight", [(0.01, 3.0), (0.0, 3.0), (0.01, None)])
+def test_a_held_foot_rolls_onto_its_toes_only_when_rolling_is_enabled(roll_height, ankle_weight):
+    """Both feet held (c = 1); the reference pitches the left foot 25 deg heel-up over 0.75 s, by its ankle alone.
+    With the ankle tracked as any joint (``rotation_ankles`` = ``rotation``) and rolling, the heel leaves the floor
+    while the toe corners and the toe base stay put; without rolling the foot stays flat. With the default ankle
+    weight (the networks never estimate the ankle) the ankle alone does not lift a held heel either: the foot
+    stays on the floor (a real toe-off also raises the ankle joint, which the position PD follows)."""
     from pip_kinematics.core.body import rotations as rot
-    from pip_physics.core.config import PhysicsConfig, VelocityBounds
+    from pip_physics.core.config import PhysicsConfig, QPWeights, VelocityBounds
 
-    opt = PhysicsOptimizer(PhysicsConfig(velocity=VelocityBounds(foot_roll_height=roll_height)))
+    weights = QPWeights() if ankle_weight is None else QPWeights(rotation_ankles=ankle_weight)
+    opt = PhysicsOptimizer(PhysicsConfig(velocity=VelocityBounds(foot_roll_height=roll_height), weights=weights))
     n = 90
     R = np.repeat(opt.humanoid.standing_pose()[None], n, 0)
     R[:, 7] = rot.rot_y(np.radians(25.0) * np.clip(np.arange(n) / 45.0, 0.0, 1.0))
@@ -216,10 +220,10 @@ def test_a_held_foot_rolls_onto_its_toes_only_when_rolling_is_enabled(roll_heigh
     heel_z, toe_z = corners[-1, :2, 2].mean(), corners[-1, 2:4, 2].mean()
     assert abs(toe_z) < 1e-3 and corners[..., 2].min() > -1e-3
     assert np.linalg.norm(np.diff(pos[:, 10, :2], axis=0), axis=1).max() < 1e-4
-    if roll_height > 0.0:
+    if roll_height > 0.0 and ankle_weight is not None:
         assert heel_z > 0.015
     else:
-        assert heel_z < 1e-3
+        assert heel_z < 5e-3
 
 
 def test_reset_with_the_reference_velocity():

@@ -11,6 +11,7 @@ so its effective weights are the squares of its parameters; ``QPWeights.pip_orig
 term                residual (units)             PIP (eff.)   ours (default)  why
 ==================  ===========================  ===========  ==============  =====================================
 rotation            ddq_ang - dw_des (rad/s^2)   1            3               see below
+rotation_ankles     the same, ankles 7 / 8       1            0.1             see below
 position            J ddq + dJ v - a_des (m/s^2) 1            8 (arms 1)      see below
 force               max(d, d_min) lambda (N*m)   100          100             unchanged
 force_min_height    d_min (m)                    0.005        0.001           see below
@@ -45,6 +46,15 @@ docs/physics.md#measurements): rotation weight 1 / 1.5 / 2 / 2.5 / 3 raised SIP 
 PIP's lock; with the lock at 0.75 instead, rotation weight 3 gives +0.22 deg, +0.25 cm and foot skating
 0.73 mm/frame (1.18 with PIP's lock): the smallest weight and the lock that keep the pose within 0.3 deg /
 0.3 cm of the networks' and the skating under 1 mm/frame.
+
+Rotation weight 0.1 on the ankles (SMPL 7, 8). The networks do not estimate the ankles: their output holds each foot
+at identity relative to its shank, whatever the foot does. Tracking that at weight 3 pitches a landing foot with
+its shank, so the foot comes down on its toe or heel, or is held in the air, instead of landing flat. At 0.1 the
+contacts and the position PD of the ankle joint set the foot, and the reference still pulls it towards its shank.
+Measured (stop 22, docs/physics.md#measurements), network-driven on the 21 test takes: SIP / positional error
+9.23 / 3.98 -> 9.21 / 3.93, jitter 0.45 -> 0.43, foot skating 0.73 -> 0.65 mm/frame, drift 9.7 -> 9.5 %; prefix
+bags drift 4.8 -> 4.2 %, runs 6.4 -> 4.5 %. Ground-truth-driven walks: joint error 0.39-0.78 -> 0.17-0.56 cm, root
+residual 5.1-18.6 -> 4.5-15.4 % of m g.
 """
 from __future__ import annotations
 
@@ -70,6 +80,7 @@ def _positive(obj, names, allow_zero=False):
 @dataclass(frozen=True)
 class QPWeights:
     rotation: float = 3.0             # PIP: 1 (see the table)
+    rotation_ankles: float = 0.1      # PIP: 1 (the rotation weight); the ankles, which the networks do not estimate
     position: float = 8.0             # PIP: 1 (see the table); root, trunk and legs
     position_arms: float = 1.0        # PIP: 1; the arm joints (pd.ARM_JOINTS)
     force: float = 100.0              # 1/m^2: cost w * max(height, force_min_height)^2 * |lambda|^2
@@ -80,14 +91,14 @@ class QPWeights:
     acceleration_regulariser: float = 1e-8  # on all of ddq: keeps P positive definite with the position PD off
 
     def __post_init__(self) -> None:
-        _positive(self, ("rotation", "force", "force_min_height", "root_residual", "root_residual_torque", "joint_torque",
+        _positive(self, ("rotation", "rotation_ankles", "force", "force_min_height", "root_residual", "root_residual_torque", "joint_torque",
                          "acceleration_regulariser"))
         _positive(self, ("position", "position_arms"), allow_zero=True)
 
     @classmethod
     def pip_original(cls) -> "QPWeights":
         """PIP's released weights as effective quadratic weights (coefficients squared)."""
-        return cls(rotation=1.0, position=1.0, position_arms=1.0, force=100.0, force_min_height=0.005,
+        return cls(rotation=1.0, rotation_ankles=1.0, position=1.0, position_arms=1.0, force=100.0, force_min_height=0.005,
                    root_residual=0.01, root_residual_torque=0.01, joint_torque=1e-4)
 
 

@@ -9,13 +9,15 @@ Per frame, at the current state (q, v) (docs/physics.md; our variant of PIP's):
    (J-dot v) are a_p = a_O + alpha x p + w x v_p from the WORLD spatial acceleration bias (dJ v). Both are the
    compiled kernels of kernels.py (a few thousand multiply-adds that cost less than numpy's calls for them).
 2. Targets (pd.py): rotation PD on SO(3) for all 24 joints (``Humanoid.rotation_targets``; the PIP-faithful Euler
-   model of pip_euler.py uses the original's Euler-angle PD instead), position PD for the 20 joints 0..21 without
-   10/11, weighted ``weights.position`` (root, trunk, legs) and ``weights.position_arms`` (arms; config.py).
+   model of pip_euler.py uses the original's Euler-angle PD instead), weighted ``weights.rotation`` and
+   ``weights.rotation_ankles`` (the ankles, which the networks do not estimate; config.py), position PD for the 20
+   joints 0..21 without 10/11, weighted ``weights.position`` (root, trunk, legs) and ``weights.position_arms``
+   (arms).
 3. Contact selection (contact.py): feet from contact probability + sole height (hysteresis), non-foot joints
    from height. Contact SLOTS are fixed: 4 sole corners per foot (8) + 14 non-foot joint origins = 22 slots.
 4. QP (named blocks, qp_layout.py):  x = [ddq (75) | lambda (66) | tau (69) | tau_root (6)]
 
-       min  1/2 w_rot |ddq_ang - dw_des|^2 + 1/2 w_pos sum_j |J_j ddq + dJ_j v - a_des_j|^2
+       min  1/2 sum_j w_rot_j |ddq_ang_j - dw_des_j|^2 + 1/2 w_pos sum_j |J_j ddq + dJ_j v - a_des_j|^2
             + 1/2 sum_c w_force max(d_c, d_min)^2 |lambda_c|^2 + 1/2 w_tau |tau|^2 + 1/2 w_res |tau_root|^2
        s.t. M ddq + h = S^T tau + [tau_root; 0] + J_c^T lambda                 ("dynamics", 75 rows)
             A_cone lambda_c <= 0 for active slots                                ("friction", 4 per slot)
@@ -241,9 +243,10 @@ class PhysicsOptimizer:
         self._position_sqrt_w = np.sqrt(np.repeat(np.where(arms, w.position_arms, w.position), 3))
         self._position_pd = self.config.gains.dual and bool(self._position_sqrt_w.any())
         self.rot_idx = h.ang_v_index.ravel()
-        self.rot_mask = np.zeros(self.nv)
-        self.rot_mask[self.rot_idx] = 1.0
         self.foot_ankles = np.array(FOOT_ANKLES)
+        rot_w = np.full(NUM_JOINTS, w.rotation)
+        rot_w[self.foot_ankles] = w.rotation_ankles
+        self._rotation_w = np.repeat(rot_w, 3)                  # per rot_idx row: the rotation weight of its joint
         self._parents = np.array(PARENTS[1:])
 
     def _build_qp(self) -> None:
@@ -278,7 +281,8 @@ class PhysicsOptimizer:
         self._tau_x_index = V["tau"].start + self.humanoid.ang_v_index[1:] - 6     # x index of joint j's torque
         self._sole_pose_template = np.zeros((2, 4, 4))
         self._sole_pose_template[:, 3, 3] = 1.0
-        self._P_diag_add = w.rotation * self.rot_mask + w.acceleration_regulariser
+        self._P_diag_add = np.full(self.nv, w.acceleration_regulariser)
+        self._P_diag_add[self.rot_idx] += self._rotation_w
         self._corner_foot = np.repeat([0, 1], 4)
         self._ankle_mask = self.body_mask[self.foot_ankles]
         vb = self.config.velocity
@@ -474,7 +478,7 @@ class PhysicsOptimizer:
         # targets (pd.py) and the tracking cost on ddq
         rot_des = h.rotation_targets(q, v, T["R_local"], R_ref, gains)
         g = np.zeros(nv)
-        g[self.rot_idx] = -w.rotation * rot_des.ravel()
+        g[self.rot_idx] = -self._rotation_w * rot_des.ravel()
         qp.ddq_linear = g
         qp.ddq_diag = self._P_diag_add
         if self._position_pd:

@@ -51,6 +51,8 @@ CONFIG_DESCRIPTIONS: dict[str, str] = {
     "gains.kd_lin": "position PD damping, 1/s",
     "gains.dual": "dual PD (rotation + position); false: rotation PD only (the paper's single-PD ablation)",
     "weights.rotation": "QP weight of the rotation tracking term",
+    "weights.rotation_ankles": "QP weight of the rotation tracking term of the ankles (the networks do not "
+                               "estimate them)",
     "weights.position": "QP weight of the joint-position tracking term (root, trunk, legs)",
     "weights.position_arms": "QP weight of the joint-position tracking term of the arm joints",
     "weights.force": "QP weight of the height-weighted contact force penalty, 1/m^2",
