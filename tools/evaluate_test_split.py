@@ -175,9 +175,9 @@ def main() -> int:
               f"{t['networks.positional_error_cm']:6.2f} {t['networks.absolute_jitter_km_s3']:6.2f} | "
               f"{t['physics.sip_error_deg']:6.2f} {t['physics.angular_error_deg']:6.2f} "
               f"{t['physics.positional_error_cm']:6.2f} {t['physics.absolute_jitter_km_s3']:6.2f} "
-              f"{t['physics.foot_skating_mm_per_frame']:6.2f} / {t['physics.foot_skating_gt_stance_mm_per_frame']:5.2f} | "
-              f"{t['networks.translation_error_end_m']:5.2f} / "
-              f"{t['physics.translation_error_end_m']:5.2f}")
+              f"{t['physics.foot_skating_mm_per_frame']:6.2f} / "
+              f"{t['physics.foot_skating_gt_stance_mm_per_frame']:5.2f} | "
+              f"{t['networks.translation_error_end_m']:5.2f} / {t['physics.translation_error_end_m']:5.2f}")
     drift = report_drift(rows)
     if args.json:
         args.json.write_text(json.dumps({"takes": rows, "classes": table, "drift_percent": drift,

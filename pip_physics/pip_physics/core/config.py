@@ -91,15 +91,15 @@ class QPWeights:
     acceleration_regulariser: float = 1e-8  # on all of ddq: keeps P positive definite with the position PD off
 
     def __post_init__(self) -> None:
-        _positive(self, ("rotation", "rotation_ankles", "force", "force_min_height", "root_residual", "root_residual_torque", "joint_torque",
-                         "acceleration_regulariser"))
+        _positive(self, ("rotation", "rotation_ankles", "force", "force_min_height", "root_residual",
+                         "root_residual_torque", "joint_torque", "acceleration_regulariser"))
         _positive(self, ("position", "position_arms"), allow_zero=True)
 
     @classmethod
     def pip_original(cls) -> "QPWeights":
         """PIP's released weights as effective quadratic weights (coefficients squared)."""
-        return cls(rotation=1.0, rotation_ankles=1.0, position=1.0, position_arms=1.0, force=100.0, force_min_height=0.005,
-                   root_residual=0.01, root_residual_torque=0.01, joint_torque=1e-4)
+        return cls(rotation=1.0, rotation_ankles=1.0, position=1.0, position_arms=1.0, force=100.0,
+                   force_min_height=0.005, root_residual=0.01, root_residual_torque=0.01, joint_torque=1e-4)
 
 
 @dataclass(frozen=True)
