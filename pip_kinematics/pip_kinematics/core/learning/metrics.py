@@ -379,7 +379,11 @@ def motion_quality(local_rot, root_translation, contact, skeleton: Skeleton, fps
     """
     r = _check_rot(local_rot)
     t = _check_trans(root_translation, r.shape[0])
-    gr, pos = forward_kinematics(r, skeleton.offsets, t)
+    return _quality(*forward_kinematics(r, skeleton.offsets, t), contact, skeleton, fps)
+
+
+def _quality(gr, pos, contact, skeleton: Skeleton, fps: float) -> dict:
+    """:func:`motion_quality` from the motion's global rotations and joint positions (forward kinematics)."""
     pen = penetration(gr, pos, skeleton)
     return {
         "absolute_jitter_km_s3": jitter(pos, fps),
@@ -412,13 +416,14 @@ def evaluate_motion(reference, estimate, contact_ref, contact_est, skeleton: Ske
     er, et = _motion_arrays(estimate)
     if rr.shape[0] != er.shape[0]:
         raise ValueError(f"reference and estimate differ in length: {rr.shape[0]} vs {er.shape[0]} frames")
-    ref_pos = forward_kinematics(rr, skeleton.offsets, rt)[1]
+    ref_gr, ref_pos = forward_kinematics(rr, skeleton.offsets, rt)
     if contact_ref is None:
         contact_ref = foot_contact_labels(ref_pos)
     sip, sip_sd = sip_error(er, rr)
     ang, ang_sd = angular_error(er, rr)
     pos, pos_sd = positional_error(er, rr, skeleton)
-    quality = motion_quality(er, et, contact_est, skeleton, fps)
+    est_gr, est_pos = forward_kinematics(er, skeleton.offsets, et)
+    quality = _quality(est_gr, est_pos, contact_est, skeleton, fps)
     terr = translation_error(rt, et)
     drift = translation_drift(rt, et)
     out = {
@@ -428,14 +433,13 @@ def evaluate_motion(reference, estimate, contact_ref, contact_est, skeleton: Ske
         "positional_error_cm": pos, "positional_error_std_cm": pos_sd,
         "relative_jitter_km_s3": relative_jitter(er, skeleton, fps),
         **quality,
-        "foot_skating_gt_stance_mm_per_frame": foot_skating(forward_kinematics(er, skeleton.offsets, et)[1],
-                                                            contact_ref),
+        "foot_skating_gt_stance_mm_per_frame": foot_skating(est_pos, contact_ref),
         "translation_error_mean_m": terr["mean_m"],
         "translation_error_end_m": terr["end_m"],
         "translation_drift": drift,
         "translation_drift_end_percent": (100.0 * terr["end_m"] / drift["path_length_m"]
                                           if drift["path_length_m"] > 0 else math.nan),
-        "reference": motion_quality(rr, rt, contact_ref, skeleton, fps),
+        "reference": _quality(ref_gr, ref_pos, contact_ref, skeleton, fps),
     }
     return out
 
