@@ -56,7 +56,9 @@ def _interrupt(signum, _frame) -> None:
 
 def run_main(module: str, function: str = "main") -> int:
     """:func:`single_thread_blas`, import ``module`` and return ``module.function()``; 130 if interrupted while
-    importing (also when the import swallowed the KeyboardInterrupt: :func:`stop_requested`)."""
+    importing: also when the import swallowed the KeyboardInterrupt (:func:`stop_requested`), or turned it into
+    another error (a KeyboardInterrupt inside a C extension's initialisation surfaces as ``ImportError:
+    initialization failed``, seen with scipy under load); an import error without a stop signal propagates."""
     single_thread_blas()
     clear_stop_signals()
     signal.signal(signal.SIGINT, _interrupt)
@@ -64,6 +66,10 @@ def run_main(module: str, function: str = "main") -> int:
         main = getattr(importlib.import_module(module), function)
         interrupted = stop_requested()
     except KeyboardInterrupt:
+        interrupted = True
+    except Exception:
+        if not stop_requested():
+            raise
         interrupted = True
     if interrupted:
         print(f"{sys.argv[0].rsplit('/', 1)[-1]}: interrupted while starting", file=sys.stderr)

@@ -257,6 +257,34 @@ def test_a_ctrl_c_that_an_import_swallows_still_stops_the_start(tmp_path, monkey
     assert "interrupted while starting" in capsys.readouterr().err
 
 
+def test_a_ctrl_c_that_an_import_turns_into_an_import_error_still_stops_the_start(tmp_path, monkeypatch, capsys):
+    """A KeyboardInterrupt inside a C extension's initialisation reaches the importer as ``ImportError:
+    initialization failed`` (scipy's, seen under load): still a Ctrl-C at start-up, 130 without a traceback. The
+    same error without a stop signal is a real failure and propagates."""
+    from pip_kinematics import process_start
+
+    (tmp_path / "c_extension_module.py").write_text(
+        "import os, signal\n"
+        "try:\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    for _ in range(10 ** 6):\n"
+        "        pass\n"
+        "except KeyboardInterrupt as exc:\n"
+        "    raise ImportError('initialization failed') from exc\n"
+        "main = lambda: 0\n")
+    (tmp_path / "broken_module.py").write_text("raise ImportError('initialization failed')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        assert process_start.run_main("c_extension_module") == 130
+        assert "interrupted while starting" in capsys.readouterr().err
+        with pytest.raises(ImportError, match="initialization failed"):
+            process_start.run_main("broken_module")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        process_start.clear_stop_signals()
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("package, executable", [("pip_kinematics", "imu_ingest"), ("pip_kinematics", "kinematics"),
                                                  ("pip_physics", "physics"), ("pip_bringup_scripts", "pip_suite")])
